@@ -1,0 +1,7 @@
+"""mhtrack: real-time 3D tracking of multiple people from calibrated ceiling cameras.
+
+Modules, one per concept: ``device`` (OpenCL), ``camera`` (calibrated camera model), ``config``
+(the TOML configuration), ``cli`` (the ``mhtrack`` command).
+"""
+
+__version__ = "0.1.0"

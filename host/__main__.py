@@ -1,0 +1,3 @@
+from mhtrack.cli import main
+
+raise SystemExit(main())

@@ -1,0 +1,59 @@
+"""The ``mhtrack`` command: one sub-command per job. Each handler imports what it needs, so that
+``mhtrack config`` works without touching OpenCL."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+
+def _info(args) -> int:
+    from mhtrack import device
+    print(device.describe())
+    return 0
+
+
+def _config(args) -> int:
+    from mhtrack import config
+    if args.defaults:
+        print(config.documented_toml(), end="")
+        return 0
+    cfg = config.load_config(args.check)
+    print(f"{args.check}: valid" if args.check else "built-in defaults: valid")
+    if args.show:
+        print(config.dump_toml(cfg), end="")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="mhtrack", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    p = sub.add_parser("info", help="list OpenCL platforms and devices and the one mhtrack would use")
+    p.set_defaults(handler=_info)
+
+    p = sub.add_parser("config", help="validate a configuration file or print the documented defaults")
+    p.add_argument("--check", type=Path, metavar="FILE", help="TOML file to validate")
+    p.add_argument("--defaults", action="store_true", help="print configs/default.toml")
+    p.add_argument("--show", action="store_true", help="print the configuration in force")
+    p.set_defaults(handler=_config)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    from mhtrack.camera import CalibrationError
+    from mhtrack.config import ConfigError
+    try:
+        return args.handler(args)
+    except (ConfigError, CalibrationError) as exc:
+        print(f"mhtrack {args.command}: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"mhtrack {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

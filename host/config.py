@@ -1,0 +1,484 @@
+"""Configuration: one TOML file, one section per module, loaded into frozen typed objects.
+
+Defaults are the thesis's (§3.5, §4.6) where it gives one. Every key is declared once here with its
+type, its range or choices and a one-line description; ``configs/default.toml`` documents the same
+keys, and a test checks that the two agree. Unknown keys, wrong types and out-of-range values
+raise :class:`ConfigError`, one line per problem, naming the key and what is allowed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import math
+import tomllib
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+
+
+class ConfigError(ValueError):
+    """An invalid configuration; ``problems`` holds one message per invalid key."""
+
+    def __init__(self, problems: list[str], source: str = "config"):
+        self.problems = problems
+        if len(problems) == 1:
+            text = f"{source}: {problems[0]}"
+        else:
+            text = f"{source}: {len(problems)} problems:\n  " + "\n  ".join(problems)
+        super().__init__(text)
+
+
+def opt(default, doc: str, *, lo=None, hi=None, lo_open=False, choices=None, length=None, toml_key=None):
+    """Declare a config key: its default, description and allowed values."""
+    meta = {"doc": doc, "lo": lo, "hi": hi, "lo_open": lo_open, "choices": choices,
+            "length": length, "toml_key": toml_key}
+    return field(default=default, metadata=meta)
+
+
+@dataclass(frozen=True)
+class DeviceConfig:
+    name: str = opt("auto", "OpenCL device: 'auto' (a GPU, else PoCL's CPU device) or a substring of "
+                    "'<platform> / <device>'; the MHTRACK_DEVICE variable overrides it")
+    model_storage: str = opt("auto", "precision of the background model on the device",
+                             choices=("auto", "float32", "float16"))
+
+
+@dataclass(frozen=True)
+class CamerasConfig:
+    calibration: str = opt("", "folder of OpenCV FileStorage calibrations; empty = <input>/calibration")
+    names: tuple[str, ...] = opt((), "cameras to use by name; empty = every calibrated camera")
+
+
+@dataclass(frozen=True)
+class AreasConfig:
+    tracking_area: tuple[float, ...] = opt((0.5, 0.5, 5.5, 5.5), "xmin, ymin, xmax, ymax of the tracking "
+                                           "area on the floor (m); a target leaving it is dropped", length=4)
+    detection_area: tuple[float, ...] = opt((0.5, 0.5, 5.5, 5.5), "xmin, ymin, xmax, ymax of the floor "
+                                            "area scanned for new targets (m), inside the tracking area",
+                                            length=4)
+
+
+@dataclass(frozen=True)
+class BackgroundConfig:
+    modes: int = opt(5, "Gaussian modes per pixel, K (MOG2's nmixtures)", lo=1, hi=8)
+    history: int = opt(500, "frames of history; the automatic learning rate is 1/min(frame, history)", lo=1)
+    learning_rate: float = opt(0.0, "learning rate alpha; 0 = automatic from history", lo=0.0, hi=1.0)
+    var_threshold: float = opt(16.0, "squared Mahalanobis distance for foreground (MOG2's varThreshold)",
+                               lo=0.0, lo_open=True)
+    var_threshold_gen: float = opt(9.0, "squared distance to match an existing mode (MOG2's "
+                                   "varThresholdGen)", lo=0.0, lo_open=True)
+    var_init: float = opt(15.0, "initial variance of a new mode", lo=0.0, lo_open=True)
+    var_min: float = opt(4.0, "lower bound of a mode's variance", lo=0.0, lo_open=True)
+    var_max: float = opt(75.0, "upper bound of a mode's variance", lo=0.0, lo_open=True)
+    background_ratio: float = opt(0.9, "weight fraction of the modes that form the background",
+                                  lo=0.0, hi=1.0, lo_open=True)
+    complexity_reduction: float = opt(0.05, "complexity reduction prior c_T (Zivkovic)", lo=0.0, hi=1.0)
+    detect_shadows: bool = opt(True, "classify shadows (they count as background for occupancy)")
+    shadow_threshold: float = opt(0.5, "shadow darkening threshold tau", lo=0.0, hi=1.0, lo_open=True)
+    hs_bins: tuple[int, ...] = opt((10, 10), "H and S bins of the colour histograms", length=2, lo=1, hi=64)
+
+
+@dataclass(frozen=True)
+class FlowConfig:
+    enabled: bool = opt(True, "compute TV-L1 optical flow for the flow modality")
+    preset: str = opt("realtime", "parameter preset; 'custom' uses the keys below as given",
+                      choices=("realtime", "opencv", "custom"))
+    image_scale: float = opt(0.5, "flow is computed on images scaled by this factor", lo=0.0, hi=1.0,
+                             lo_open=True)
+    tau: float = opt(0.25, "time step of the primal-dual scheme", lo=0.0, hi=0.25, lo_open=True)
+    lambda_: float = opt(0.15, "weight of the data term, lambda", lo=0.0, lo_open=True, toml_key="lambda")
+    theta: float = opt(0.3, "coupling of the two variables, theta", lo=0.0, lo_open=True)
+    scales: int = opt(5, "pyramid levels", lo=1, hi=16)
+    scale_step: float = opt(0.8, "size ratio between pyramid levels", lo=0.1, hi=0.99)
+    warps: int = opt(5, "warps per pyramid level", lo=1, hi=50)
+    epsilon: float = opt(0.01, "stopping threshold on the mean update", lo=0.0, lo_open=True)
+    inner_iterations: int = opt(30, "primal-dual iterations per outer iteration", lo=1)
+    outer_iterations: int = opt(10, "outer iterations (thresholding steps) per warp", lo=1)
+    median_filter: int = opt(5, "median filter size on the flow; 1 = off", choices=(1, 3, 5))
+
+
+@dataclass(frozen=True)
+class DetectorConfig:
+    enabled: bool = opt(True, "scan the floor for new targets")
+    occupancy_threshold: float = opt(0.7, "foreground fraction of a projected box that marks a target",
+                                     lo=0.0, hi=1.0, lo_open=True)
+    grid_step: float = opt(0.1, "spacing of the floor scan (m)", lo=0.01, hi=1.0)
+    exclusion_radius: float = opt(0.5, "cells closer than this to a target are not scanned (m)", lo=0.0)
+    min_views: int = opt(2, "views in which a new target must be visible to register", lo=1)
+    confirm_frames: int = opt(3, "consecutive frames a detection must persist before registration", lo=1)
+
+
+@dataclass(frozen=True)
+class TrackerConfig:
+    particle_budget: int = opt(2000, "global particle count N_p shared evenly by all targets (Eq. 3.7)",
+                               lo=1, hi=1_000_000)
+    motion_model: str = opt("cwna", "motion model of the particle filters", choices=("brownian", "cwna"))
+    position_noise: float = opt(0.03, "Brownian position noise per frame, standard deviation (m)",
+                                lo=0.0, lo_open=True)
+    acceleration_noise: float = opt(3.0, "CWNA acceleration noise, standard deviation (m/s^2)",
+                                    lo=0.0, lo_open=True)
+    adapt_to_speed: float = opt(0.5, "extra position noise per m/s of estimated speed (s), 0 = off", lo=0.0)
+    likelihood_lambda: float = opt(0.08, "lambda of the likelihood exp(-sum_m d_m^2 / lambda) (Eq. 3.13)",
+                                   lo=0.0, lo_open=True)
+    penalty: str = opt("linear", "proximity penalty against other targets (Eq. 3.14-3.15)",
+                       choices=("none", "hard", "linear"))
+    penalty_distance: float = opt(0.35, "hypotheses closer than D_h to another target are penalised (m)",
+                                  lo=0.0)
+    penalty_factor: float = opt(0.35, "F of the linear penalty H = d_min / F", lo=0.0, lo_open=True)
+    smoothing: float = opt(0.5, "exponential smoothing of the estimate; 0 = none, towards 1 = heavy",
+                           lo=0.0, hi=1.0)
+    box_size: tuple[float, ...] = opt((0.2, 0.3, 1.8), "target box: width (x), depth (y), height (z) (m)",
+                                      length=3, lo=0.01)
+    min_views: int = opt(2, "views a target must be visible in to be updated; fewer and it coasts", lo=1)
+    loss_distance: float = opt(0.6, "fused distance above which the evidence counts as missing",
+                               lo=0.0, lo_open=True)
+    loss_frames: int = opt(25, "frames of missing evidence after which a target is declared lost", lo=1)
+    pixel_stride: int = opt(2, "pixel subsampling of the region histograms (1 = every pixel)", lo=1, hi=16)
+    flow_direction_bins: int = opt(8, "bins of the flow-direction histogram (Eq. 3.11)", lo=2, hi=64)
+    flow_min_magnitude_px: float = opt(0.3, "flow vectors shorter than this are ignored (pixels/frame)",
+                                       lo=0.0)
+
+
+@dataclass(frozen=True)
+class OcclusionConfig:
+    visibility_threshold: float = opt(0.7, "visible fraction of a target's region for a view to count",
+                                      lo=0.0, hi=1.0)
+    downscale: int = opt(4, "the label raster is this many times smaller than the image", lo=1, hi=32)
+
+
+@dataclass(frozen=True)
+class FusionRule:
+    colour: str = opt("good", "colour usability class")
+    flow: str = opt("good", "flow usability class")
+    w_colour: float = opt(1.0, "weight of the colour distance", lo=0.0, hi=1.0)
+    w_flow: float = opt(0.0, "weight of the flow distance", lo=0.0, hi=1.0)
+
+
+_BINARY_RULES = (FusionRule("bad", "bad", 0.0, 0.0), FusionRule("bad", "good", 0.0, 1.0),
+                 FusionRule("good", "bad", 1.0, 0.0), FusionRule("good", "good", 0.8, 0.2))
+# The thesis's table of §4.6.3; its (good, ok) row reads 0.9 / 1.0, which does not sum to one as the
+# text requires: 0.9 / 0.1 is used.
+_TERNARY_RULES = (FusionRule("bad", "bad", 0.0, 0.0), FusionRule("bad", "ok", 0.4, 0.6),
+                  FusionRule("bad", "good", 0.5, 0.5), FusionRule("ok", "bad", 1.0, 0.0),
+                  FusionRule("ok", "ok", 0.7, 0.3), FusionRule("ok", "good", 0.5, 0.5),
+                  FusionRule("good", "bad", 1.0, 0.0), FusionRule("good", "ok", 0.9, 0.1),
+                  FusionRule("good", "good", 0.8, 0.2))
+USABILITY_CLASSES = {"binary": ("bad", "good"), "ternary": ("bad", "ok", "good")}
+
+
+@dataclass(frozen=True)
+class FusionConfig:
+    enabled: bool = opt(True, "weight the modalities by scene analysis; off = fixed weights below")
+    classes: str = opt("binary", "usability classes: binary (bad, good) or ternary (bad, ok, good)",
+                       choices=("binary", "ternary"))
+    speed_threshold: float = opt(0.025, "V_st: slower targets make flow unusable (m/s)", lo=0.0)
+    distance_threshold: float = opt(0.5, "d_min: closer targets are checked for similar heading (m)", lo=0.0)
+    heading_threshold_deg: float = opt(25.0, "theta_min: heading difference below which flow is unusable "
+                                       "near another target (degrees)", lo=0.0, hi=180.0)
+    fixed_w_colour: float = opt(1.0, "colour weight when fusion is off", lo=0.0, hi=1.0)
+    fixed_w_flow: float = opt(0.0, "flow weight when fusion is off", lo=0.0, hi=1.0)
+    rule: tuple[FusionRule, ...] = opt((), "rule table [[fusion.rule]] {colour, flow, w_colour, w_flow} "
+                                       "for every pair of classes; empty = the thesis's table")
+
+    @property
+    def rules(self) -> tuple[FusionRule, ...]:
+        """The rule table in force (the configured one, else the default for ``classes``)."""
+        if self.rule:
+            return self.rule
+        return _BINARY_RULES if self.classes == "binary" else _TERNARY_RULES
+
+
+@dataclass(frozen=True)
+class LightingConfig:
+    enabled: bool = opt(True, "classify each camera's lighting and react to light changes")
+    bins: int = opt(32, "bins N of the V-channel histogram (the classifier's feature)", lo=4, hi=256)
+    model: str = opt("", "lighting classifier file; empty = the model shipped with mhtrack")
+    every_n_frames: int = opt(5, "classify every n-th frame", lo=1)
+    stability_frames: int = opt(10, "classifications a new class must persist before it is a change", lo=1)
+
+
+@dataclass(frozen=True)
+class ServerConfig:
+    host: str = opt("127.0.0.1", "address the TCP and HTTP servers bind to")
+    port: int = opt(7700, "TCP port of the target server", lo=1, hi=65535)
+    http_port: int = opt(7701, "HTTP port of the dashboard; 0 = no dashboard", lo=0, hi=65535)
+    token: str = opt("", "token that control commands must carry; empty = none needed")
+    max_clients: int = opt(64, "simultaneous clients", lo=1)
+    queue_length: int = opt(256, "updates queued per subscriber before the oldest are dropped", lo=1)
+    max_line_bytes: int = opt(65536, "longest accepted request line", lo=64)
+
+
+@dataclass(frozen=True)
+class RecorderConfig:
+    enabled: bool = opt(True, "write tracks.csv and events.jsonl to the run folder")
+    video: bool = opt(False, "also write an annotated video of all views")
+    top_view: bool = opt(True, "also write a top-view picture of the trajectories")
+
+
+@dataclass(frozen=True)
+class Config:
+    device: DeviceConfig = DeviceConfig()
+    cameras: CamerasConfig = CamerasConfig()
+    areas: AreasConfig = AreasConfig()
+    background: BackgroundConfig = BackgroundConfig()
+    flow: FlowConfig = FlowConfig()
+    detector: DetectorConfig = DetectorConfig()
+    tracker: TrackerConfig = TrackerConfig()
+    occlusion: OcclusionConfig = OcclusionConfig()
+    fusion: FusionConfig = FusionConfig()
+    lighting: LightingConfig = LightingConfig()
+    server: ServerConfig = ServerConfig()
+    recorder: RecorderConfig = RecorderConfig()
+
+
+SECTIONS = tuple(f.name for f in dataclasses.fields(Config))
+
+
+# parsing and validation ---------------------------------------------------------------------
+
+def _toml_key(f: dataclasses.Field) -> str:
+    return f.metadata.get("toml_key") or f.name
+
+
+def _type_name(tp) -> str:
+    return {int: "an integer", float: "a number", bool: "true or false", str: "a string"}.get(tp, str(tp))
+
+
+def _check_range(value, meta) -> str | None:
+    lo, hi, choices = meta.get("lo"), meta.get("hi"), meta.get("choices")
+    if choices is not None and value not in choices:
+        return f"must be one of {', '.join(repr(c) for c in choices)}"
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        if isinstance(value, float) and not math.isfinite(value):
+            return "must be finite"
+        below = lo is not None and (value <= lo if meta.get("lo_open") else value < lo)
+        above = hi is not None and value > hi
+        if below or above:
+            left = "(" if meta.get("lo_open") else "["
+            return f"must be in {left}{lo if lo is not None else '-inf'}, {hi if hi is not None else 'inf'}]"
+    return None
+
+
+def _scalar(value, tp, where: str, meta, problems: list[str]):
+    if tp is float and isinstance(value, int) and not isinstance(value, bool):
+        value = float(value)
+    ok = isinstance(value, tp) and not (tp is int and isinstance(value, bool))
+    if not ok:
+        problems.append(f"{where}: expected {_type_name(tp)}, got {type(value).__name__} {value!r}")
+        return None
+    msg = _check_range(value, meta)
+    if msg:
+        problems.append(f"{where}: {msg}, got {value!r}")
+        return None
+    return value
+
+
+def _build(cls, table, where: str, problems: list[str]):
+    if not isinstance(table, dict):
+        problems.append(f"{where}: expected a table, got {type(table).__name__} {table!r}")
+        return cls()
+    hints = typing.get_type_hints(cls)
+    fields = {_toml_key(f): f for f in dataclasses.fields(cls)}
+    for key in table:
+        if key not in fields:
+            close = difflib.get_close_matches(key, list(fields), n=1)
+            hint = f" (did you mean '{close[0]}'?)" if close else ""
+            problems.append(f"{where}.{key}: unknown key{hint}; allowed: {', '.join(fields)}")
+    values = {}
+    for key, f in fields.items():
+        if key not in table:
+            continue
+        value, tp, here = table[key], hints[f.name], f"{where}.{key}"
+        n_before = len(problems)
+        if dataclasses.is_dataclass(tp):
+            result = _build(tp, value, here, problems)
+        elif typing.get_origin(tp) is tuple:
+            result = _tuple(value, tp, here, f.metadata, problems)
+        else:
+            result = _scalar(value, tp, here, f.metadata, problems)
+        if len(problems) == n_before:
+            values[f.name] = result
+    return cls(**values)
+
+
+def _tuple(value, tp, where: str, meta, problems: list[str]):
+    item_tp = typing.get_args(tp)[0]
+    if not isinstance(value, list):
+        problems.append(f"{where}: expected a list, got {type(value).__name__} {value!r}")
+        return None
+    if meta.get("length") is not None and len(value) != meta["length"]:
+        problems.append(f"{where}: expected a list of {meta['length']} values, got {len(value)}")
+        return None
+    out = []
+    for i, v in enumerate(value):
+        if dataclasses.is_dataclass(item_tp):
+            out.append(_build(item_tp, v, f"{where}[{i}]", problems))
+        else:
+            item_meta = {k: meta.get(k) for k in ("lo", "hi", "lo_open")}
+            out.append(_scalar(v, item_tp, f"{where}[{i}]", item_meta, problems))
+    return tuple(out)
+
+
+def _cross_checks(cfg: Config, problems: list[str]) -> None:
+    n_before = len(problems)
+    for key in ("tracking_area", "detection_area"):
+        x0, y0, x1, y1 = getattr(cfg.areas, key)
+        if not (x0 < x1 and y0 < y1):
+            problems.append(f"areas.{key}: needs xmin < xmax and ymin < ymax, got {[x0, y0, x1, y1]}")
+    t, d = cfg.areas.tracking_area, cfg.areas.detection_area
+    if len(problems) == n_before and not (t[0] <= d[0] and t[1] <= d[1] and d[2] <= t[2] and d[3] <= t[3]):
+        problems.append(f"areas.detection_area: must lie inside areas.tracking_area {list(t)}, got {list(d)}")
+    b = cfg.background
+    if not b.var_min <= b.var_init <= b.var_max:
+        problems.append(f"background.var_init: must lie in [var_min, var_max] = [{b.var_min}, {b.var_max}], "
+                        f"got {b.var_init}")
+    classes = USABILITY_CLASSES[cfg.fusion.classes]
+    seen = set()
+    for i, r in enumerate(cfg.fusion.rule):
+        for attr in ("colour", "flow"):
+            if getattr(r, attr) not in classes:
+                problems.append(f"fusion.rule[{i}].{attr}: must be one of {', '.join(classes)} "
+                                f"(fusion.classes = '{cfg.fusion.classes}'), got {getattr(r, attr)!r}")
+        total = r.w_colour + r.w_flow
+        if not (abs(total - 1.0) < 1e-6 or total == 0.0):
+            problems.append(f"fusion.rule[{i}]: w_colour + w_flow must be 1 (or both 0: target lost), "
+                            f"got {r.w_colour} + {r.w_flow}")
+        seen.add((r.colour, r.flow))
+    if cfg.fusion.rule:
+        missing = [f"({c}, {f})" for c in classes for f in classes if (c, f) not in seen]
+        if missing:
+            problems.append(f"fusion.rule: no rule for {', '.join(missing)}")
+    total = cfg.fusion.fixed_w_colour + cfg.fusion.fixed_w_flow
+    if abs(total - 1.0) > 1e-6:
+        problems.append(f"fusion.fixed_w_colour + fusion.fixed_w_flow: must be 1, got {total}")
+
+
+def from_dict(data: dict, source: str = "config") -> Config:
+    """Validate a parsed TOML document and build a :class:`Config` (missing keys take defaults)."""
+    problems: list[str] = []
+    cfg = _build(Config, data, "", problems)
+    if not problems:
+        _cross_checks(cfg, problems)
+    if problems:
+        raise ConfigError([p.lstrip(".") for p in problems], source)
+    return cfg
+
+
+def load_config(path: str | Path | None = None) -> Config:
+    """Load and validate a TOML config file; ``None`` gives the defaults."""
+    if path is None:
+        return Config()
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise ConfigError([f"cannot read the config file ({exc.strerror})"], str(path)) from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError([f"not valid TOML: {exc}"], str(path)) from None
+    return from_dict(data, str(path))
+
+
+def to_dict(cfg) -> dict:
+    """The config as plain TOML-ready data (the inverse of :func:`from_dict`)."""
+    out = {}
+    for f in dataclasses.fields(cfg):
+        value = getattr(cfg, f.name)
+        if dataclasses.is_dataclass(value):
+            out[_toml_key(f)] = to_dict(value)
+        elif isinstance(value, tuple):
+            out[_toml_key(f)] = [to_dict(v) if dataclasses.is_dataclass(v) else v for v in value]
+        else:
+            out[_toml_key(f)] = value
+    return out
+
+
+def with_value(cfg: Config, dotted_key: str, value) -> Config:
+    """A copy of ``cfg`` with one key (``section.key``) changed, validated like a file."""
+    data = to_dict(cfg)
+    section, _, key = dotted_key.partition(".")
+    if section not in data or not key:
+        raise ConfigError([f"{dotted_key}: unknown key; sections: {', '.join(SECTIONS)}"])
+    data[section][key] = value
+    return from_dict(data)
+
+
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    return repr(v)
+
+
+def dump_toml(cfg: Config) -> str:
+    """TOML text that :func:`load_config` reads back into an equal :class:`Config`."""
+    lines = []
+    for section, table in to_dict(cfg).items():
+        lines.append(f"[{section}]")
+        arrays = []
+        for key, value in table.items():
+            if isinstance(value, list) and value and isinstance(value[0], dict):
+                arrays.append((key, value))
+            else:
+                lines.append(f"{key} = {_toml_value(value)}")
+        for key, rows in arrays:
+            for row in rows:
+                lines.append(f"[[{section}.{key}]]")
+                lines.extend(f"{k} = {_toml_value(v)}" for k, v in row.items())
+        lines.append("")
+    return "\n".join(lines)
+
+
+def describe_keys(cls=Config, prefix: str = "") -> list[tuple[str, str, str, object, str]]:
+    """(dotted key, type, allowed values, default, description) for every key."""
+    rows = []
+    hints = typing.get_type_hints(cls)
+    for f in dataclasses.fields(cls):
+        tp = hints[f.name]
+        key = f"{prefix}{_toml_key(f)}"
+        if dataclasses.is_dataclass(tp):
+            rows.extend(describe_keys(tp, f"{key}."))
+            continue
+        m = f.metadata
+        if m.get("choices"):
+            allowed = " / ".join(str(c) for c in m["choices"])
+        elif m.get("lo") is not None or m.get("hi") is not None:
+            left = "(" if m.get("lo_open") else "["
+            allowed = f"{left}{m.get('lo', '-inf') if m.get('lo') is not None else '-inf'}, " \
+                      f"{m['hi'] if m.get('hi') is not None else 'inf'}]"
+        else:
+            allowed = ""
+        rows.append((key, getattr(tp, "__name__", str(tp)), allowed, f.default, m.get("doc", "")))
+    return rows
+
+
+def documented_toml() -> str:
+    """The default configuration as TOML with every key's description and allowed values as a
+    comment (the text of ``configs/default.toml``; ``mhtrack config --defaults`` prints it)."""
+    cfg = Config()
+    lines = ["# mhtrack configuration: every key with its default. Any key may be left out.",
+             "# Validate a file with: mhtrack config --check FILE", ""]
+    rows = {key: (allowed, doc) for key, _, allowed, _, doc in describe_keys()}
+    for section, table in to_dict(cfg).items():
+        lines.append(f"[{section}]")
+        for key, value in table.items():
+            allowed, doc = rows[f"{section}.{key}"]
+            note = f"  # {doc}" + (f"; allowed: {allowed}" if allowed else "")
+            if section == "fusion" and key == "rule":
+                lines.append(f"# {key}: {doc}. The default binary table, spelled out:")
+                continue
+            lines.append(f"{key} = {_toml_value(value)}{note}")
+        if section == "fusion":
+            for r in cfg.fusion.rules:
+                lines.append("[[fusion.rule]]")
+                lines.append(f"colour = {_toml_value(r.colour)}")
+                lines.append(f"flow = {_toml_value(r.flow)}")
+                lines.append(f"w_colour = {r.w_colour!r}")
+                lines.append(f"w_flow = {r.w_flow!r}")
+        lines.append("")
+    return "\n".join(lines)

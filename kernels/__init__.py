@@ -1,0 +1,1 @@
+"""OpenCL C sources of mhtrack, shipped as package data (see ``mhtrack.device``)."""

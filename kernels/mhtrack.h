@@ -1,0 +1,50 @@
+/* Shared helpers of the mhtrack kernels: the packed camera model and its projection.
+ *
+ * A camera is MHT_CAMERA_FLOATS consecutive floats (written by mhtrack.camera.Camera.packed()):
+ *   [0..8]   R, row-major (world -> camera rotation)
+ *   [9..11]  t (world -> camera translation, metres)
+ *   [12..15] fx, fy, cx, cy (pixels)
+ *   [16..27] k1 k2 p1 p2 k3 k4 k5 k6 s1 s2 s3 s4 (OpenCV's distortion, unused ones are 0)
+ *   [28..29] image width, height (pixels)
+ *   [30..31] padding
+ * OpenCL 1.2 C, float32 only.
+ */
+#ifndef MHTRACK_H
+#define MHTRACK_H
+
+#define MHT_CAMERA_FLOATS 32
+
+/* Point in the camera frame: Xc = R X + t. */
+inline float3 mht_world_to_camera(__global const float *cam, float3 X)
+{
+    return (float3)(cam[0] * X.x + cam[1] * X.y + cam[2] * X.z + cam[9],
+                    cam[3] * X.x + cam[4] * X.y + cam[5] * X.z + cam[10],
+                    cam[6] * X.x + cam[7] * X.y + cam[8] * X.z + cam[11]);
+}
+
+/* Pixel of a point in the camera frame with OpenCV's distortion model (as cv2.projectPoints).
+ * The caller checks Xc.z > 0: points on or behind the image plane have no meaningful pixel. */
+inline float2 mht_camera_to_pixel(__global const float *cam, float3 Xc)
+{
+    const float inv_z = 1.0f / Xc.z;
+    const float x = Xc.x * inv_z, y = Xc.y * inv_z;
+    const float r2 = x * x + y * y, r4 = r2 * r2, r6 = r4 * r2;
+    const float radial = (1.0f + cam[16] * r2 + cam[17] * r4 + cam[20] * r6)
+                       / (1.0f + cam[21] * r2 + cam[22] * r4 + cam[23] * r6);
+    const float xd = x * radial + 2.0f * cam[18] * x * y + cam[19] * (r2 + 2.0f * x * x)
+                   + cam[24] * r2 + cam[25] * r4;
+    const float yd = y * radial + cam[18] * (r2 + 2.0f * y * y) + 2.0f * cam[19] * x * y
+                   + cam[26] * r2 + cam[27] * r4;
+    return (float2)(cam[12] * xd + cam[14], cam[13] * yd + cam[15]);
+}
+
+inline int mht_camera_width(__global const float *cam) { return (int)cam[28]; }
+inline int mht_camera_height(__global const float *cam) { return (int)cam[29]; }
+
+/* Euclidean distance from the camera centre to a world point: |R X + t| (R is orthonormal). */
+inline float mht_camera_distance(__global const float *cam, float3 X)
+{
+    return length(mht_world_to_camera(cam, X));
+}
+
+#endif

@@ -1,0 +1,135 @@
+import dataclasses
+import subprocess
+import sys
+
+import pytest
+
+from conftest import REPO
+from mhtrack.config import (Config, ConfigError, describe_keys, documented_toml, dump_toml, from_dict,
+                            load_config, to_dict, with_value)
+
+
+def test_defaults_are_the_thesis_values():
+    cfg = Config()
+    assert cfg.detector.occupancy_threshold == 0.7
+    assert cfg.occlusion.visibility_threshold == 0.7
+    assert cfg.tracker.box_size == (0.2, 0.3, 1.8)
+    assert cfg.background.hs_bins == (10, 10)
+    assert (cfg.fusion.speed_threshold, cfg.fusion.distance_threshold, cfg.fusion.heading_threshold_deg) \
+        == (0.025, 0.5, 25.0)
+    assert cfg.tracker.min_views == 2 and cfg.detector.min_views == 2
+    assert cfg.server.host == "127.0.0.1"
+
+
+def test_default_toml_is_current_and_documents_every_key():
+    text = (REPO / "configs" / "default.toml").read_text()
+    assert text == documented_toml(), "configs/default.toml is stale: mhtrack config --defaults > it"
+    cfg = load_config(REPO / "configs" / "default.toml")
+    assert cfg.fusion.rules == Config().fusion.rules
+    assert dataclasses.replace(cfg, fusion=Config().fusion) == Config()
+    for key, _, _, _, doc in describe_keys():
+        section, name = key.split(".", 1)
+        assert doc, key
+        assert any(line.startswith(f"{name} = ") or line.startswith(f"# {name}:")
+                   for line in text.split(f"[{section}]", 1)[1].splitlines()), key
+
+
+def _one_problem(data) -> str:
+    with pytest.raises(ConfigError) as info:
+        from_dict(data, "test.toml")
+    assert len(info.value.problems) == 1, info.value.problems
+    return str(info.value)
+
+
+def test_misspelt_key():
+    msg = _one_problem({"tracker": {"particle_budgt": 100}})
+    assert msg.startswith("test.toml: tracker.particle_budgt: unknown key (did you mean 'particle_budget'?)")
+    assert "allowed:" in msg
+    assert "unknown key" in _one_problem({"trackr": {}})
+
+
+def test_wrong_type():
+    msg = _one_problem({"detector": {"occupancy_threshold": "high"}})
+    assert msg == "test.toml: detector.occupancy_threshold: expected a number, got str 'high'"
+    assert "expected an integer, got bool" in _one_problem({"tracker": {"particle_budget": True}})
+    assert "expected true or false" in _one_problem({"flow": {"enabled": 1}})
+    assert "expected a list of 3 values" in _one_problem({"tracker": {"box_size": [0.2, 0.3]}})
+    assert "expected a table" in _one_problem({"server": 5})
+
+
+def test_out_of_range():
+    msg = _one_problem({"occlusion": {"visibility_threshold": 1.5}})
+    assert msg == "test.toml: occlusion.visibility_threshold: must be in [0.0, 1.0], got 1.5"
+    assert "must be one of 'brownian', 'cwna'" in _one_problem({"tracker": {"motion_model": "kalman"}})
+    assert "must be in (0.0, 1.0]" in _one_problem({"detector": {"occupancy_threshold": 0.0}})
+    assert "tracker.box_size[2]" in _one_problem({"tracker": {"box_size": [0.2, 0.3, -1.0]}})
+    assert "must be finite" in _one_problem({"tracker": {"likelihood_lambda": float("inf")}})
+
+
+def test_several_problems_are_all_reported():
+    with pytest.raises(ConfigError) as info:
+        from_dict({"tracker": {"particle_budgt": 1, "penalty": "soft"}, "server": {"port": 0}})
+    assert len(info.value.problems) == 3
+    assert "3 problems" in str(info.value)
+
+
+def test_cross_checks():
+    assert "must lie inside areas.tracking_area" in _one_problem(
+        {"areas": {"tracking_area": [0, 0, 3, 3], "detection_area": [0, 0, 4, 3]}})
+    assert "tracking_area: needs xmin < xmax" in _one_problem({"areas": {"tracking_area": [3, 0, 1, 3],
+                                                                      "detection_area": [0, 0, 1, 3]}})
+    bad_rule = {"fusion": {"rule": [{"colour": "good", "flow": "good", "w_colour": 0.5, "w_flow": 0.2}]}}
+    with pytest.raises(ConfigError, match="must be 1"):
+        from_dict(bad_rule)
+
+
+def test_fusion_rule_table():
+    rules = [{"colour": c, "flow": f, "w_colour": 1.0 if c == "good" else 0.0,
+              "w_flow": 0.0 if c == "good" else (1.0 if f == "good" else 0.0)}
+             for c in ("bad", "good") for f in ("bad", "good")]
+    cfg = from_dict({"fusion": {"rule": rules}})
+    assert len(cfg.fusion.rules) == 4 and cfg.fusion.rules[3].w_colour == 1.0
+    with pytest.raises(ConfigError, match=r"no rule for \(good, good\)"):
+        from_dict({"fusion": {"rule": rules[:3]}})
+    with pytest.raises(ConfigError, match="must be one of bad, good"):
+        from_dict({"fusion": {"rule": [dict(rules[0], colour="ok")] + rules[1:]}})
+    assert len(from_dict({"fusion": {"classes": "ternary"}}).fusion.rules) == 9
+
+
+def test_dump_round_trip_and_with_value(tmp_path):
+    cfg = with_value(Config(), "tracker.particle_budget", 500)
+    assert cfg.tracker.particle_budget == 500
+    path = tmp_path / "c.toml"
+    path.write_text(dump_toml(cfg))
+    assert load_config(path) == cfg
+    assert to_dict(load_config(path)) == to_dict(cfg)
+    with pytest.raises(ConfigError, match="must be in"):
+        with_value(cfg, "tracker.particle_budget", 0)
+    with pytest.raises(ConfigError, match="unknown key"):
+        with_value(cfg, "nosection.x", 1)
+
+
+def test_file_errors(tmp_path):
+    with pytest.raises(ConfigError, match="cannot read"):
+        load_config(tmp_path / "missing.toml")
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[tracker\nparticle_budget = 3")
+    with pytest.raises(ConfigError, match="bad.toml: not valid TOML"):
+        load_config(bad)
+
+
+def test_cli_reports_one_clear_message(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[tracker]\nparticle_budget = -5\n")
+    run = subprocess.run([sys.executable, "-m", "mhtrack", "config", "--check", str(bad)],
+                         capture_output=True, text=True)
+    assert run.returncode == 2
+    assert run.stderr.strip() == f"mhtrack config: {bad}: tracker.particle_budget: must be in [1, 1000000], got -5"
+    assert "Traceback" not in run.stderr
+
+
+def test_readme_reference_lists_every_key():
+    readme = (REPO / "README.md").read_text()
+    for key, *_ in describe_keys():
+        section, name = key.split(".", 1)
+        assert f"| `{name}` |" in readme.split(f"**[{section}]**", 1)[1].split("**[", 1)[0], key
