@@ -1,0 +1,47 @@
+"""``python -m bench [NAMES ...] [--json FILE]``: run the benchmarks and print a table."""
+
+import argparse
+import datetime
+import importlib
+import pkgutil
+import sys
+from pathlib import Path
+
+import bench
+from bench.harness import Suite, machine_line, save_json, table
+
+
+def available() -> list[str]:
+    return sorted(m.name[len("bench_"):] for m in pkgutil.iter_modules(bench.__path__)
+                  if m.name.startswith("bench_"))
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m bench", description=__doc__)
+    parser.add_argument("names", nargs="*", help=f"benchmarks to run (default all): {', '.join(available())}")
+    parser.add_argument("--json", type=Path, help="write the records to this JSON file")
+    parser.add_argument("--quick", action="store_true", help="fewer repeats (a smoke run)")
+    args = parser.parse_args(argv)
+    unknown = sorted(set(args.names) - set(available()))
+    if unknown:
+        parser.error(f"unknown benchmark(s) {', '.join(unknown)}; available: {', '.join(available())}")
+
+    from mhtrack.device import Device
+    device = Device()
+    suite = Suite(device)
+    for name in args.names or available():
+        importlib.import_module(f"bench.bench_{name}").register(suite)
+    if args.quick:
+        for case in suite.cases:
+            case.repeats, case.warmup = 3, 1
+    print(f"# {datetime.date.today().isoformat()} — {machine_line(device)}")
+    records = [suite.run_case(c, progress=lambda s: print(s, end="", file=sys.stderr, flush=True))
+               for c in suite.cases]
+    print(table(records, suite.bandwidth_gbs))
+    if args.json:
+        save_json(records, args.json)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
