@@ -1,0 +1,134 @@
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from mhtrack.evaluation import (EvaluationError, accumulate, evaluate, floor_distances, read_positions,
+                                summarise, write_report)
+
+# py-motmetrics 1.4.0's test vectors (see ../shared/data/motmetrics_tud/SOURCE.md)
+EXPECTED = {
+    "TUD-Campus": dict(idf1=0.557659, mota=0.526462, motp=0.277201, id_switches=7, false_positives=13,
+                       misses=150, mostly_tracked=1, gt_targets=8),
+    "TUD-Stadtmitte": dict(idf1=0.644619, mota=0.564014, motp=0.345904, id_switches=7, false_positives=45,
+                           misses=452, mostly_tracked=5, gt_targets=10),
+    "OVERALL": dict(idf1=0.624296, mota=0.555116, motp=0.330177, id_switches=14, false_positives=58,
+                    misses=602, gt_targets=18),
+}
+
+
+def _iou_distances(a, b, max_d=0.5):
+    """1 - IoU of boxes (left, top, width, height); NaN above ``max_d``: the test vectors' rule."""
+    a, b = np.asarray(a, float).reshape(-1, 4), np.asarray(b, float).reshape(-1, 4)
+    iw = np.clip(np.minimum(a[:, None, 0] + a[:, None, 2], b[None, :, 0] + b[None, :, 2])
+                 - np.maximum(a[:, None, 0], b[None, :, 0]), 0, None)
+    ih = np.clip(np.minimum(a[:, None, 1] + a[:, None, 3], b[None, :, 1] + b[None, :, 3])
+                 - np.maximum(a[:, None, 1], b[None, :, 1]), 0, None)
+    inter = iw * ih
+    d = 1 - inter / (a[:, None, 2] * a[:, None, 3] + b[None, :, 2] * b[None, :, 3] - inter)
+    d[d > max_d] = np.nan
+    return d
+
+
+def test_wrapper_reproduces_motmetrics_test_vectors(shared_data):
+    root = shared_data / "motmetrics_tud"
+    if not root.is_dir():
+        pytest.skip(f"{root} not found")
+    accs = []
+    for seq in ("TUD-Campus", "TUD-Stadtmitte"):
+        gt = np.loadtxt(root / seq / "gt.txt", delimiter=",")
+        gt = gt[gt[:, 6] >= 1]
+        ts = np.loadtxt(root / seq / "test.txt", delimiter=",")
+        frames = np.union1d(gt[:, 0], ts[:, 0])
+        accs.append(accumulate((f, gt[gt[:, 0] == f, 1], ts[ts[:, 0] == f, 1],
+                                _iou_distances(gt[gt[:, 0] == f, 2:6], ts[ts[:, 0] == f, 2:6]))
+                               for f in frames))
+    got = summarise(accs, ["TUD-Campus", "TUD-Stadtmitte"])
+    for seq, expected in EXPECTED.items():
+        for key, value in expected.items():
+            assert got[seq][key] == pytest.approx(value, abs=1e-3), (seq, key)
+
+
+def _write(path, rows):
+    with open(path, "w") as fh:
+        fh.write("frame,id,x,y,z,vx,vy,vz\n")
+        for r in rows:
+            fh.write(",".join(f"{v:g}" for v in r) + ",0,0,0\n")
+
+
+def _scene(rng, frames=200):
+    t = np.arange(frames)
+    gt = []
+    for gid, (x0, y0, vx, vy) in {1: (1, 1, 0.01, 0.0), 2: (4, 1, 0, 0.012), 3: (2, 4, 0.008, -0.006)}.items():
+        for f in t:
+            gt.append([f, gid, x0 + vx * f, y0 + vy * f, 0.0])
+    return np.array(gt)
+
+
+def test_floor_metrics_against_independent_count(rng, tmp_path):
+    gt = _scene(rng)
+    noise = rng.normal(0, 0.03, (len(gt), 2))
+    tracks = gt.copy()
+    tracks[:, 2:4] += noise
+    tracks[:, 1] += 10                                   # track ids differ from gt ids
+    # target 3 is missed in frames 50-59, and its track comes back with a new id from frame 60
+    keep = ~((gt[:, 1] == 3) & (gt[:, 0] >= 50) & (gt[:, 0] < 60))
+    tracks[(gt[:, 1] == 3) & (gt[:, 0] >= 60), 1] = 99
+    tracks = tracks[keep]
+    # a false positive far from everyone in frames 100-104
+    fp = np.array([[f, 50, 5.5, 5.5, 0] for f in range(100, 105)])
+    tracks = np.vstack([tracks, fp])
+    _write(tmp_path / "gt.csv", gt)
+    _write(tmp_path / "tracks.csv", tracks)
+    metrics, per_target = evaluate(read_positions(tmp_path / "gt.csv"), read_positions(tmp_path / "tracks.csv"))
+    assert metrics["misses"] == 10
+    assert metrics["false_positives"] == 5
+    assert metrics["id_switches"] == 1
+    assert metrics["mota"] == pytest.approx(1 - (10 + 5 + 1) / len(gt))
+    matched = np.linalg.norm(noise[keep], axis=1)
+    assert metrics["motp_m"] == pytest.approx(matched.mean(), rel=1e-4)
+    assert metrics["rmse_m"] == pytest.approx(np.sqrt(np.mean(matched ** 2)), rel=1e-4)
+    t1 = next(t for t in metrics["targets"] if t["gt_id"] == 1)
+    e1 = noise[gt[:, 1] == 1]
+    assert t1["std_x_m"] == pytest.approx(np.std(e1[:, 0]), rel=1e-3)
+    assert t1["rmse_y_m"] == pytest.approx(np.sqrt(np.mean(e1[:, 1] ** 2)), rel=1e-3)
+    t3 = next(t for t in metrics["targets"] if t["gt_id"] == 3)
+    assert t3["matched_frames"] == 190 and t3["track_ids"] == [13, 99]
+    out = write_report(metrics, per_target, tmp_path / "eval")
+    assert json.loads(out.read_text())["id_switches"] == 1
+    assert all((tmp_path / "eval" / f"target_{g}.png").stat().st_size > 1000 for g in (1, 2, 3))
+
+
+def test_gate_excludes_far_tracks():
+    d = floor_distances(np.array([[0, 0], [1, 1]]), np.array([[0.3, 0.4], [3, 3]]), 0.5)
+    assert d[0, 0] == pytest.approx(0.5) and np.isnan(d[0, 1]) and np.isnan(d[1]).all()
+
+
+def test_bad_files(tmp_path):
+    (tmp_path / "a.csv").write_text("frame,id,x\n1,2,3\n")
+    with pytest.raises(EvaluationError, match="header lacks y, z"):
+        read_positions(tmp_path / "a.csv")
+    (tmp_path / "b.csv").write_text("frame,id,x,y,z\n1,2,3,four,5\n")
+    with pytest.raises(EvaluationError, match=r"b.csv:2: malformed row"):
+        read_positions(tmp_path / "b.csv")
+    with pytest.raises(EvaluationError, match="cannot read"):
+        read_positions(tmp_path / "none.csv")
+
+
+def test_cli_evaluate(tmp_path, rng):
+    gt = _scene(rng, 30)
+    _write(tmp_path / "gt.csv", gt)
+    _write(tmp_path / "tracks.csv", gt + [0, 0, 0.02, -0.01, 0])
+    run = subprocess.run([sys.executable, "-m", "mhtrack", "evaluate", "--gt", str(tmp_path / "gt.csv"),
+                          "--tracks", str(tmp_path / "tracks.csv"), "--out", str(tmp_path / "ev")],
+                         capture_output=True, text=True)
+    assert run.returncode == 0, run.stderr
+    m = json.loads((tmp_path / "ev" / "metrics.json").read_text())
+    assert m["mota"] == 1.0 and m["motp_m"] == pytest.approx(np.hypot(0.02, 0.01), rel=1e-6)
+    assert "MOTA 1.000" in run.stdout
+    bad = subprocess.run([sys.executable, "-m", "mhtrack", "evaluate", "--gt", str(tmp_path / "x.csv"),
+                          "--tracks", str(tmp_path / "tracks.csv"), "--out", str(tmp_path / "ev")],
+                         capture_output=True, text=True)
+    assert bad.returncode == 2 and "cannot read" in bad.stderr and "Traceback" not in bad.stderr
