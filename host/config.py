@@ -118,8 +118,9 @@ class TrackerConfig:
                                 lo=0.0, lo_open=True)
     acceleration_noise: float = opt(3.0, "CWNA acceleration noise, standard deviation (m/s^2)",
                                     lo=0.0, lo_open=True)
-    adapt_to_speed: float = opt(0.5, "extra position noise per m/s of estimated speed (s), 0 = off", lo=0.0)
-    likelihood_lambda: float = opt(0.08, "lambda of the likelihood exp(-sum_m d_m^2 / lambda) (Eq. 3.13)",
+    adapt_to_speed: float = opt(0.5, "extra position noise per frame as a fraction of the distance the "
+                                "target moves in a frame (speed x dt); 0 = off", lo=0.0)
+    likelihood_lambda: float = opt(0.05, "lambda of the likelihood exp(-sum_m d_m^2 / lambda) (Eq. 3.13)",
                                    lo=0.0, lo_open=True)
     penalty: str = opt("linear", "proximity penalty against other targets (Eq. 3.14-3.15)",
                        choices=("none", "hard", "linear"))
@@ -131,7 +132,7 @@ class TrackerConfig:
     box_size: tuple[float, ...] = opt((0.2, 0.3, 1.8), "target box: width (x), depth (y), height (z) (m)",
                                       length=3, lo=0.01)
     min_views: int = opt(2, "views a target must be visible in to be updated; fewer and it coasts", lo=1)
-    loss_distance: float = opt(0.6, "fused distance above which the evidence counts as missing",
+    loss_distance: float = opt(0.8, "fused distance above which the evidence counts as missing",
                                lo=0.0, lo_open=True)
     loss_frames: int = opt(25, "frames of missing evidence after which a target is declared lost", lo=1)
     pixel_stride: int = opt(2, "pixel subsampling of the region histograms (1 = every pixel)", lo=1, hi=16)

@@ -1,0 +1,1 @@
+"""Robustness by machine learning (thesis chapter 4): modality fusion weights."""

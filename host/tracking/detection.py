@@ -1,0 +1,146 @@
+"""On-line target detection (thesis §3.5.3): a scan of the floor grid with the target model.
+
+At every grid cell of the detection area, away from existing targets, the target's box is
+projected into each camera and the foreground fraction inside it (the occupancy) measured. The
+region is the silhouette of the projected box (the hull of its 8 corners), cut into horizontal
+strips so that an integral image measures it exactly as rectangles: the bounding rectangle of a
+box seen obliquely is up to half empty, which no threshold could tell from a miss. A cell
+is a candidate when its occupancy passes the threshold in every view that sees the whole box, with
+at least ``min_views`` such views; neighbouring candidates are suppressed around the best one, and a
+candidate that persists for ``confirm_frames`` frames is handed over for registration.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+def floor_grid(area, step: float) -> np.ndarray:
+    """(C, 3) cell centres (x, y, 0) of a grid with spacing ``step`` m over ``area`` (xmin, ymin,
+    xmax, ymax)."""
+    x0, y0, x1, y1 = area
+    xs = np.arange(x0 + step / 2, x1, step)
+    ys = np.arange(y0 + step / 2, y1, step)
+    gx, gy = np.meshgrid(xs, ys, indexing="ij")
+    return np.column_stack([gx.ravel(), gy.ravel(), np.zeros(gx.size)])
+
+
+_EDGES = np.array([(i, j) for i in range(8) for j in range(i + 1, 8)])
+
+
+def box_corners(positions: np.ndarray, box_size) -> np.ndarray:
+    """(N, 8, 3) corners of target boxes (width along x, depth along y, height along z) whose
+    footprint centres are ``positions`` (N, 3), metres."""
+    w, d, h = box_size
+    offsets = np.array([[sx * w / 2, sy * d / 2, sz * h] for sx in (-1, 1) for sy in (-1, 1) for sz in (0, 1)])
+    return np.asarray(positions, dtype=np.float64)[:, None, :] + offsets[None]
+
+
+def silhouette_strips(camera, positions: np.ndarray, box_size, n_strips: int = 6):
+    """The projected box's silhouette as ``n_strips`` horizontal rectangles per position.
+
+    Returns:
+        rects: (N, S, 4) int32 x0, y0, x1, y1 (exclusive ends), clipped to the image; empty strips
+            have x1 <= x0.
+        in_view: (N,) bool, every corner is in front of the camera and inside the image.
+    """
+    px, front = camera.project(box_corners(positions, box_size))
+    n = len(px)
+    ok = front.all(axis=1)
+    px = np.where(ok[:, None, None], px, 0.0)
+    inside = ok & camera.in_image(px).all(axis=1)
+    top, bottom = np.floor(px[..., 1].min(axis=1)), np.ceil(px[..., 1].max(axis=1))
+    a, b = px[:, _EDGES[:, 0]], px[:, _EDGES[:, 1]]                     # (N, 28, 2)
+    # whole-pixel band limits, so that neighbouring strips share no row
+    bands = np.round(top[:, None] + (bottom - top)[:, None] * np.linspace(0, 1, n_strips + 1)[None])
+    lo_y, hi_y = bands[:, :-1], bands[:, 1:]                            # (N, S)
+    # each segment clipped to each band; the silhouette's x-extent in a band is the extent of all
+    # corner-to-corner segments there (a convex hull is the union of its chords)
+    ya, yb = a[..., 1][:, :, None], b[..., 1][:, :, None]
+    seg_lo, seg_hi = np.minimum(ya, yb), np.maximum(ya, yb)
+    y0 = np.maximum(seg_lo, lo_y[:, None, :])
+    y1 = np.minimum(seg_hi, hi_y[:, None, :])
+    overlap = y1 >= y0
+    dy = yb - ya
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t0 = np.where(np.abs(dy) > 1e-12, (y0 - ya) / dy, 0.0)
+        t1 = np.where(np.abs(dy) > 1e-12, (y1 - ya) / dy, 1.0)
+    xa, xb = a[..., 0][:, :, None], b[..., 0][:, :, None]
+    x_at0, x_at1 = xa + t0 * (xb - xa), xa + t1 * (xb - xa)
+    xmin = np.where(overlap, np.minimum(x_at0, x_at1), np.inf).min(axis=1)
+    xmax = np.where(overlap, np.maximum(x_at0, x_at1), -np.inf).max(axis=1)
+    rects = np.stack([np.floor(xmin), lo_y, np.ceil(xmax), hi_y], axis=-1)
+    rects = np.where(np.isfinite(rects), rects, 0)
+    rects[..., [0, 2]] = np.clip(rects[..., [0, 2]], 0, camera.width)
+    rects[..., [1, 3]] = np.clip(rects[..., [1, 3]], 0, camera.height)
+    rects[~ok] = 0
+    return rects.astype(np.int32).reshape(n, n_strips, 4), inside
+
+
+def candidates(cells: np.ndarray, occupancy: np.ndarray, in_view: np.ndarray, threshold: float,
+               min_views: int, suppression_radius: float) -> list[tuple[np.ndarray, float]]:
+    """Detections of one frame.
+
+    Args:
+        cells: (C, 3) scanned positions, m.
+        occupancy: (C, M) foreground fraction of each cell's box in each view.
+        in_view: (C, M) bool, the box lies wholly inside that view.
+    Returns:
+        [(position (3,), score)] best first; position is the occupancy-weighted mean of the
+        passing cells next to the peak (sub-cell accuracy), score its mean occupancy.
+    """
+    n_views = in_view.sum(axis=1)
+    passing = (n_views >= min_views) & np.all((occupancy >= threshold) | ~in_view, axis=1)
+    if not passing.any():
+        return []
+    score = np.where(in_view, occupancy, 0.0).sum(axis=1) / np.maximum(n_views, 1)
+    idx = np.flatnonzero(passing)
+    idx = idx[np.argsort(-score[idx], kind="stable")]
+    taken = np.zeros(len(cells), dtype=bool)
+    out = []
+    for i in idx:
+        if taken[i]:
+            continue
+        d = np.linalg.norm(cells[idx, :2] - cells[i, :2], axis=1)
+        near = idx[d < suppression_radius]
+        taken[near] = True
+        w = score[near] - threshold + 1e-6
+        out.append((np.average(cells[near], axis=0, weights=w), float(score[i])))
+    return out
+
+
+@dataclass
+class _Pending:
+    position: np.ndarray
+    frames: int
+    last_frame: int
+
+
+class Confirmation:
+    """Keeps candidates across frames; one that reappears within ``radius`` m for ``frames``
+    consecutive frames is confirmed."""
+
+    def __init__(self, frames: int, radius: float):
+        self.frames, self.radius = frames, radius
+        self.pending: list[_Pending] = []
+
+    def update(self, frame: int, found: list[tuple[np.ndarray, float]]) -> list[np.ndarray]:
+        """Feed this frame's detections; returns the positions confirmed now."""
+        confirmed = []
+        kept = []
+        for position, _ in found:
+            match = next((p for p in self.pending if p.last_frame == frame - 1
+                          and np.linalg.norm(p.position[:2] - position[:2]) < self.radius), None)
+            if match is None:
+                match = _Pending(position, 0, frame)
+            match.position, match.frames, match.last_frame = position, match.frames + 1, frame
+            if match.frames >= self.frames:
+                confirmed.append(position)
+            kept.append(match)  # until registered (forget_near): registration may be postponed
+        self.pending = [p for p in kept if p.last_frame == frame]
+        return confirmed
+
+    def forget_near(self, xy: np.ndarray, radius: float) -> None:
+        self.pending = [p for p in self.pending if np.linalg.norm(p.position[:2] - xy[:2]) >= radius]

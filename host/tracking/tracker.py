@@ -1,0 +1,238 @@
+"""The per-frame loop of the tracker (thesis Fig. 3.5): predict, occlusion test, fused likelihood
+of every hypothesis in the usable views, update, estimate, resample, lifecycle, detection.
+
+The tracker sees the images only through an *observer* of the current frame set, which the
+pipeline builds from the kernels' device buffers (and the tests from numpy references):
+
+- ``visible_fraction(positions (T, 3)) -> (T, M)``: occlusion test of boxes at these positions;
+- ``distances(particles (P, 3), owner (P,) int, velocities (T, 3), references (T, M, B),
+  views (T, M) bool) -> (colour (P, M), flow (P, M))``: Bhattacharyya distances in [0, 1];
+- ``occupancy(positions (C, 3)) -> (fraction (C, M), in_view (C, M) bool)``;
+- ``histograms(positions (T, 3)) -> (hist (T, M, B) normalised, pixel counts (T, M))``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from mhtrack.robustness.fusion import colour_usability, flow_usability, modality_weights
+from mhtrack.tracking.detection import Confirmation, candidates, floor_grid
+from mhtrack.tracking.filters import FilterBank, fused_distance, fused_likelihood, proximity_penalty
+from mhtrack.tracking.motion import make_motion_model, speed_adapted_sigma
+from mhtrack.tracking.target import Target
+
+INITIAL_VELOCITY_SPREAD = 0.6  # m/s, standard deviation of a new target's particle velocities
+
+
+@dataclass
+class FrameEvents:
+    """What happened in one frame: events as dicts ``{"type": ..., "frame": ..., ...}``."""
+
+    frame: int
+    events: list = field(default_factory=list)
+
+    def add(self, kind: str, **data) -> None:
+        self.events.append({"type": kind, "frame": self.frame, **data})
+
+
+class Tracker:
+    """Multi-target tracker over M cameras.
+
+    Args:
+        cfg: the full :class:`mhtrack.config.Config`.
+        n_cameras: M.
+        fps: frame rate of the source (dt = 1 / fps).
+        seed: seed of the particle filters' random numbers.
+    """
+
+    def __init__(self, cfg, n_cameras: int, fps: float, seed: int = 0):
+        self.cfg = cfg
+        self.n_cameras = n_cameras
+        self.dt = 1.0 / fps
+        self.rng = np.random.default_rng(seed)
+        self.bank = FilterBank(cfg.tracker.particle_budget, self.rng)
+        self.model = make_motion_model(cfg.tracker)
+        self.targets: dict[int, Target] = {}
+        self.confirmation = Confirmation(cfg.detector.confirm_frames, radius=2.5 * cfg.detector.grid_step)
+        self.detection_enabled = cfg.detector.enabled
+        self.n_bins = cfg.background.hs_bins[0] * cfg.background.hs_bins[1] + 1  # + background
+
+    # -- the frame --------------------------------------------------------------------------
+
+    def step(self, frame: int, observer, lighting: list[str] | None = None) -> FrameEvents:
+        """Advance every target by one frame set and look for new ones. ``lighting``: the lighting
+        class per camera (colour usability), if known."""
+        ev = FrameEvents(frame)
+        tcfg = self.cfg.tracker
+        targets = list(self.targets.values())
+        for t in targets:
+            extra = speed_adapted_sigma(t.speed, self.dt, tcfg.adapt_to_speed)
+            t.filter.predict(self.model, self.dt, self.rng, extra)
+        if targets:
+            self._update(frame, targets, observer, lighting, ev)
+        self._lifecycle(frame, ev)
+        if self.detection_enabled:
+            self._detect(frame, observer, ev)
+        for t in self.targets.values():
+            t.remember(frame)
+        return ev
+
+    def _update(self, frame, targets, observer, lighting, ev) -> None:
+        tcfg, ocfg = self.cfg.tracker, self.cfg.occlusion
+        predicted = np.array([t.filter.estimate()[:3] for t in targets])
+        vis = observer.visible_fraction(predicted)
+        positions = np.array([t.position for t in targets])
+        velocities = np.array([t.velocity for t in targets])
+        colour_class = colour_usability(lighting or [], self.cfg.fusion)
+        for i, t in enumerate(targets):
+            t.visible_fraction = vis[i]
+            t.views = (vis[i] >= ocfg.visibility_threshold) & t.has_reference
+            flow_class = flow_usability(i, positions, velocities, self.cfg.fusion)
+            t.weights = modality_weights(colour_class, flow_class, self.cfg.fusion, self.cfg.flow.enabled)
+
+        owner = np.concatenate([np.full(t.filter.n, i) for i, t in enumerate(targets)])
+        particles = np.concatenate([t.filter.states[:, :3] for t in targets])
+        views = np.array([t.views for t in targets])
+        refs = np.array([t.reference for t in targets])
+        colour, flow = observer.distances(particles, owner, velocities, refs, views)
+
+        for i, t in enumerate(targets):
+            sel = owner == i
+            if t.weights == (0.0, 0.0):
+                t.state = "lost"
+                continue
+            if t.views.sum() < tcfg.min_views:
+                if t.state != "coasting":
+                    ev.add("coasting", id=t.id, views=int(t.views.sum()))
+                t.state = "coasting"
+                self._estimate(t)
+                continue
+            if t.state == "coasting":
+                ev.add("resumed", id=t.id)
+            t.state = "tracking"
+            d = fused_distance(colour[sel], flow[sel], *t.weights)
+            lik = fused_likelihood(d, t.views, tcfg.likelihood_lambda)
+            others = np.array([predicted[j, :2] for j in range(len(targets)) if j != i]).reshape(-1, 2)
+            lik = lik * proximity_penalty(t.filter.states[:, :2], others, tcfg.penalty, tcfg.penalty_distance,
+                                          tcfg.penalty_factor)
+            t.filter.update(lik)
+            rms = np.sqrt(np.mean(d[:, t.views] ** 2, axis=1))
+            t.evidence = float(t.filter.weights @ rms)
+            t.missing_frames = t.missing_frames + 1 if t.evidence > tcfg.loss_distance else 0
+            self._estimate(t)
+            t.filter.resample(t.filter.n, self.rng)
+        self._complete_references(targets, observer)
+
+    def _estimate(self, t: Target) -> None:
+        """Weighted mean (Eq. 3.16) smoothed exponentially around the predicted position (so that
+        smoothing adds no lag to a walking target); velocity from the particles (CWNA) or from the
+        smoothed motion (Brownian)."""
+        est = t.filter.estimate()
+        a = self.cfg.tracker.smoothing
+        previous = t.position.copy()
+        t.position = a * (t.position + t.velocity * self.dt) + (1 - a) * est[:3]
+        t.position[2] = est[2]
+        if self.cfg.tracker.motion_model == "cwna":
+            t.velocity = a * t.velocity + (1 - a) * est[3:]
+        else:
+            t.velocity = a * t.velocity + (1 - a) * (t.position - previous) / self.dt
+            t.filter.states[:, 3:] = t.velocity
+
+    def _complete_references(self, targets, observer) -> None:
+        """Build the appearance model in views where it was postponed, once the target is seen
+        there un-occluded (§3.5.3)."""
+        thr = self.cfg.occlusion.visibility_threshold
+        todo = [t for t in targets if t.state == "tracking" and np.any(~t.has_reference & (t.visible_fraction >= thr))]
+        if not todo:
+            return
+        hist, counts = observer.histograms(np.array([t.position for t in todo]))
+        for k, t in enumerate(todo):
+            new = ~t.has_reference & (t.visible_fraction >= thr) & (counts[k] > 0)
+            t.reference[new] = hist[k][new]
+            t.has_reference |= new
+
+    # -- lifecycle ----------------------------------------------------------------------------
+
+    def _lifecycle(self, frame, ev) -> None:
+        x0, y0, x1, y1 = self.cfg.areas.tracking_area
+        for t in list(self.targets.values()):
+            x, y = t.position[:2]
+            if not (x0 <= x <= x1 and y0 <= y <= y1):
+                ev.add("exited", id=t.id, position=[float(x), float(y)])
+                self._drop(t.id)
+            elif t.state == "lost" or t.missing_frames >= self.cfg.tracker.loss_frames:
+                reason = "no usable modality" if t.state == "lost" else "weak evidence"
+                ev.add("lost", id=t.id, position=[float(x), float(y)], reason=reason)
+                self._drop(t.id)
+
+    def _drop(self, target_id: int) -> None:
+        self.targets.pop(target_id, None)
+        self.bank.remove(target_id)
+
+    def _free_id(self) -> int:
+        i = 1
+        while i in self.targets:
+            i += 1
+        return i
+
+    # -- detection ----------------------------------------------------------------------------
+
+    def _detect(self, frame, observer, ev) -> None:
+        dcfg = self.cfg.detector
+        cells = floor_grid(self.cfg.areas.detection_area, dcfg.grid_step)
+        if self.targets:
+            pos = np.array([t.position[:2] for t in self.targets.values()])
+            far = np.min(np.linalg.norm(cells[:, None, :2] - pos[None], axis=2), axis=1) >= dcfg.exclusion_radius
+            cells = cells[far]
+        if len(cells) == 0:
+            self.confirmation.update(frame, [])
+            return
+        occupancy, in_view = observer.occupancy(cells)
+        found = candidates(cells, occupancy, in_view, dcfg.occupancy_threshold, dcfg.min_views,
+                           dcfg.exclusion_radius)
+        for position in self.confirmation.update(frame, found):
+            self._register(frame, position, observer, ev)
+
+    def _refine(self, position, observer) -> np.ndarray:
+        """The position near a detection where the box's silhouette holds the most foreground: the
+        appearance model is taken there, and a model taken off-centre would hold the filter
+        off-centre for good."""
+        step = self.cfg.detector.grid_step
+        offsets = np.linspace(-1.5 * step, 1.5 * step, 11)
+        gx, gy = np.meshgrid(offsets, offsets, indexing="ij")
+        probes = position + np.column_stack([gx.ravel(), gy.ravel(), np.zeros(gx.size)])
+        occupancy, in_view = observer.occupancy(probes)
+        score = np.where(in_view, occupancy, 0.0).sum(axis=1) / np.maximum(in_view.sum(axis=1), 1)
+        return probes[int(np.argmax(score))]
+
+    def _register(self, frame, position, observer, ev) -> None:
+        """Occlusion test at the new position, appearance from the un-occluded views only, at least
+        ``min_views`` of them (§3.5.3)."""
+        position = self._refine(position, observer)
+        if any(np.linalg.norm(t.position[:2] - position[:2]) < self.cfg.detector.exclusion_radius
+               for t in self.targets.values()):
+            return
+        others = [t.position for t in self.targets.values()]
+        vis = observer.visible_fraction(np.array(others + [position]))[-1]
+        visible = vis >= self.cfg.occlusion.visibility_threshold
+        if visible.sum() < self.cfg.detector.min_views:
+            return
+        hist, counts = observer.histograms(position[None])
+        has_ref = visible & (counts[0] > 0)
+        if has_ref.sum() < self.cfg.detector.min_views:
+            return
+        reference = np.zeros((self.n_cameras, self.n_bins))
+        reference[has_ref] = hist[0][has_ref]
+        tid = self._free_id()
+        velocity = np.zeros(3)
+        # a person is detected already walking, at an unknown velocity: a broad prior of walking
+        # speeds lets the filter find it in a few frames instead of accelerating from rest
+        filt = self.bank.add(tid, position, velocity, spread=self.cfg.detector.grid_step,
+                             velocity_spread=INITIAL_VELOCITY_SPREAD if self.cfg.tracker.motion_model == "cwna" else 0.0)
+        self.targets[tid] = Target(tid, filt, position.copy(), velocity, reference, has_ref, frame,
+                                   visible_fraction=vis)
+        self.confirmation.forget_near(position, self.cfg.detector.exclusion_radius)
+        ev.add("registered", id=tid, position=[float(v) for v in position[:2]],
+               views=[int(i) for i in np.flatnonzero(has_ref)])

@@ -1,0 +1,168 @@
+import dataclasses
+
+import numpy as np
+import pytest
+
+from mhtrack.camera import Camera
+from mhtrack.config import Config, from_dict
+from mhtrack.tracking.detection import Confirmation, candidates, floor_grid
+from mhtrack.tracking.filters import (FilterBank, ParticleFilter, fused_likelihood, proximity_penalty,
+                                      systematic_resample)
+from mhtrack.tracking.motion import CWNA, Brownian
+from mhtrack.tracking.tracker import Tracker
+from tracking_reference import BoxScene, ReferenceObserver
+
+
+def test_systematic_resampling_counts_follow_weights(rng):
+    w = rng.random(50)
+    w /= w.sum()
+    idx = systematic_resample(w, 10000, rng)
+    counts = np.bincount(idx, minlength=50)
+    # systematic resampling puts floor(n w) or ceil(n w) copies on each particle
+    assert np.all(np.abs(counts - 10000 * w) <= 1.0 + 1e-9)
+
+
+def test_fused_likelihood_is_the_gaussian_residual(rng):
+    d = rng.random((30, 4))
+    views = np.array([True, False, True, True])
+    lik = fused_likelihood(d, views, 0.1)
+    direct = np.exp(-np.sum(d[:, views] ** 2, axis=1) / 0.1)
+    np.testing.assert_allclose(lik, direct / direct.max(), rtol=1e-12)
+
+
+def test_proximity_penalties():
+    xy = np.array([[0.0, 0.0], [0.2, 0.0], [1.0, 0.0]])
+    others = np.array([[0.0, 0.1]])
+    np.testing.assert_array_equal(proximity_penalty(xy, others, "hard", 0.35, 0.35), [0, 0, 1])
+    np.testing.assert_allclose(proximity_penalty(xy, others, "linear", 0.35, 0.35),
+                               [0.1 / 0.35, np.hypot(0.2, 0.1) / 0.35, 1])
+    np.testing.assert_array_equal(proximity_penalty(xy, others, "none", 0.35, 0.35), 1)
+    np.testing.assert_array_equal(proximity_penalty(xy, np.empty((0, 2)), "hard", 0.35, 0.35), 1)
+
+
+def test_motion_models_statistics(rng):
+    states = np.zeros((200000, 6))
+    states[:, 3:5] = [1.0, -0.5]
+    dt, q = 0.04, 3.0
+    out = CWNA(q).predict(states, dt, rng)
+    np.testing.assert_allclose(out[:, :2].mean(0), [dt, -0.5 * dt], atol=1e-4)
+    np.testing.assert_allclose(out[:, :2].std(0), 0.5 * q * dt * dt, rtol=0.02)
+    np.testing.assert_allclose(out[:, 3:5].std(0), q * dt, rtol=0.02)
+    assert np.all(out[:, 2] == 0)
+    b = Brownian(0.03).predict(states, dt, rng, extra_sigma=0.04)
+    np.testing.assert_allclose(b[:, :2].std(0), 0.05, rtol=0.02)
+    np.testing.assert_array_equal(b[:, 3:], states[:, 3:])
+
+
+def test_bank_shares_one_budget(rng):
+    bank = FilterBank(1000, rng)
+    for i in range(1, 4):
+        bank.add(i, np.zeros(3), np.zeros(3), 0.1)
+        assert all(f.n == 1000 // i for f in bank.filters.values())
+    bank.remove(2)
+    assert [f.n for f in bank.filters.values()] == [500, 500]
+    bank.set_budget(300)
+    assert [f.n for f in bank.filters.values()] == [150, 150]
+
+
+def test_filter_update_and_estimate(rng):
+    f = ParticleFilter(np.array([1.0, 2.0, 0.0]), np.zeros(3), 4000, 0.2, rng)
+    target = np.array([1.1, 1.9])
+    lik = np.exp(-np.sum((f.states[:, :2] - target) ** 2, axis=1) / (2 * 0.05 ** 2))
+    assert f.update(lik)
+    # the product of the N(mu, 0.2) prior and the N(target, 0.05) likelihood
+    post = (np.array([1.0, 2.0]) / 0.2 ** 2 + target / 0.05 ** 2) / (1 / 0.2 ** 2 + 1 / 0.05 ** 2)
+    np.testing.assert_allclose(f.estimate()[:2], post, atol=0.01)
+    assert not f.update(np.zeros(f.n)) and np.allclose(f.weights, 1 / f.n)
+
+
+def test_candidates_and_confirmation():
+    cells = floor_grid((0, 0, 2, 1), 0.1)
+    assert len(cells) == 200 and np.allclose(cells[0], [0.05, 0.05, 0])
+    occ = np.zeros((len(cells), 3))
+    in_view = np.ones_like(occ, dtype=bool)
+    peak = np.argmin(np.linalg.norm(cells[:, :2] - [1.25, 0.45], axis=1))
+    near = np.linalg.norm(cells[:, :2] - cells[peak, :2], axis=1) < 0.15
+    occ[near] = 0.75
+    occ[peak] = 0.95
+    occ[near, 2] = 0.1
+    in_view[:, 2] = False  # the failing view does not see these boxes whole: ignored
+    found = candidates(cells, occ, in_view, 0.7, 2, 0.5)
+    assert len(found) == 1 and np.linalg.norm(found[0][0][:2] - cells[peak, :2]) < 0.05
+    in_view[:, 1:] = False
+    assert candidates(cells, occ, in_view, 0.7, 2, 0.5) == []  # one view is not enough
+    conf = Confirmation(3, 0.25)
+    p = np.array([1.0, 1.0, 0.0])
+    assert conf.update(1, [(p, 1)]) == [] and conf.update(2, [(p + 0.05, 1)]) == []
+    assert len(conf.update(3, [(p + 0.1, 1)])) == 1
+    assert conf.update(5, [(p, 1)]) == []  # a gap restarts the count
+
+
+def _cameras(w=200, h=150):
+    return [Camera.look_at(f"c{i}", pos, (3, 3, 0.8), (w, h), 85)
+            for i, pos in enumerate([(0.2, 0.2, 2.9), (5.8, 0.2, 2.9), (5.8, 5.8, 2.9), (0.2, 5.8, 2.9)])]
+
+
+def _path(start, end, frames):
+    a = np.linspace(0, 1, frames)[:, None]
+    return np.column_stack([(1 - a) * np.array(start) + a * np.array(end), np.zeros(frames)])
+
+
+def test_tracks_two_people_on_rendered_boxes():
+    """End to end on exact geometry: two people walk, get registered, keep their identities, and
+    one walks out of the tracking area."""
+    cams = _cameras()
+    cfg = from_dict({"tracker": {"particle_budget": 400, "pixel_stride": 1},
+                     "flow": {"enabled": False}, "areas": {"tracking_area": [0.5, 0.5, 5.5, 5.5],
+                                                           "detection_area": [1.0, 1.0, 5.0, 5.0]}})
+    scene = BoxScene(cams, seed=3)
+    frames = 60
+    paths = {1: _path((1.8, 2.0), (3.8, 2.6), frames), 2: _path((4.0, 4.2), (4.2, 6.3), frames)}
+    looks = {1: ((40, 40, 200), (120, 40, 40)), 2: ((40, 200, 40), (30, 30, 30))}
+    tracker = Tracker(cfg, len(cams), fps=25, seed=1)
+    estimates, events = {}, []
+    for f in range(frames):
+        people = [(paths[k][f], *looks[k]) for k in paths if paths[k][f, 1] < 6.0]
+        bins, mask = scene.render(people)
+        ev = tracker.step(f, ReferenceObserver(cams, bins, mask))
+        events += ev.events
+        for t in tracker.targets.values():
+            estimates.setdefault(t.id, []).append((f, t.position.copy()))
+    registered = [e for e in events if e["type"] == "registered"]
+    assert len(registered) == 2 and all(e["frame"] <= 5 for e in registered)
+    exited = [e for e in events if e["type"] == "exited"]
+    assert len(exited) == 1
+    for tid, rows in estimates.items():
+        fr = np.array([r[0] for r in rows])
+        pos = np.array([r[1] for r in rows])
+        truth_id = min(paths, key=lambda k: np.linalg.norm(paths[k][fr[0], :2] - pos[0, :2]))
+        err = np.linalg.norm(pos[:, :2] - paths[truth_id][fr, :2], axis=1)
+        assert np.all(err < 0.2), (tid, err.max())
+        assert np.sqrt(np.mean(err[10:] ** 2)) < 0.06, tid  # once its velocity is found
+    assert not any(e["type"] == "lost" for e in events)
+
+
+def test_no_people_no_targets():
+    cams = _cameras(120, 90)
+    tracker = Tracker(Config(), len(cams), fps=25)
+    scene = BoxScene(cams, seed=0)
+    for f in range(5):
+        bins, mask = scene.render([])
+        assert tracker.step(f, ReferenceObserver(cams, bins, mask)).events == []
+    assert not tracker.targets
+
+
+def test_vanished_person_is_declared_lost_and_id_freed():
+    cams = _cameras(160, 120)
+    cfg = from_dict({"tracker": {"particle_budget": 200, "loss_frames": 5}, "flow": {"enabled": False}})
+    scene = BoxScene(cams, seed=5)
+    tracker = Tracker(cfg, len(cams), fps=25, seed=2)
+    events = []
+    for f in range(24):
+        people = [(np.array([2.5, 3.0, 0.0]), (200, 40, 40), (40, 40, 120))] if f < 12 else []
+        events += tracker.step(f, ReferenceObserver(cams, *scene.render(people))).events
+    kinds = [(e["type"], e["frame"]) for e in events]
+    assert kinds[0][0] == "registered"
+    lost = [e for e in events if e["type"] == "lost"]
+    assert len(lost) == 1 and 12 + 4 <= lost[0]["frame"] <= 12 + 6 and lost[0]["reason"] == "weak evidence"
+    assert not tracker.targets and tracker._free_id() == 1

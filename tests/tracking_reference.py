@@ -1,0 +1,145 @@
+"""Numpy references for the tracker tests: a scene of box-shaped people drawn into the bin images
+and foreground masks of ceiling cameras, and an observer that measures them exactly as the
+tracker's kernels are specified to (bounding rectangle of the 8 projected corners, clipped)."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from mhtrack.camera import Camera
+from mhtrack.tracking.detection import silhouette_strips
+
+NO_BIN = 255
+
+
+def box_corners(positions: np.ndarray, box) -> np.ndarray:
+    """(N, 8, 3) corners of boxes whose footprint centres are ``positions`` (N, 3)."""
+    w, d, h = box
+    offs = np.array([[sx * w / 2, sy * d / 2, sz * h] for sx in (-1, 1) for sy in (-1, 1) for sz in (0, 1)])
+    return positions[:, None, :] + offs[None]
+
+
+def regions(cam: Camera, positions: np.ndarray, box):
+    """(N, 4) int rectangles x0, y0, x1, y1 (exclusive ends) clipped to the image, (N,) valid,
+    (N,) wholly inside the image."""
+    px, front = cam.project(box_corners(positions, box))
+    ok = front.all(axis=1)
+    px = np.where(ok[:, None, None], px, 0)
+    lo = np.floor(px.min(axis=1)).astype(int)
+    hi = np.ceil(px.max(axis=1)).astype(int)
+    inside = ok & (lo[:, 0] >= 0) & (lo[:, 1] >= 0) & (hi[:, 0] <= cam.width) & (hi[:, 1] <= cam.height)
+    lo = np.clip(lo, 0, [cam.width, cam.height])
+    hi = np.clip(hi, 0, [cam.width, cam.height])
+    valid = ok & (hi[:, 0] > lo[:, 0]) & (hi[:, 1] > lo[:, 1])
+    return np.column_stack([lo, hi]), valid, inside
+
+
+def hs_bin(colour_bgr, hs_bins=(10, 10)) -> int:
+    hsv = cv2.cvtColor(np.uint8([[colour_bgr]]), cv2.COLOR_BGR2HSV)[0, 0].astype(int)
+    return int(min(hsv[0] * hs_bins[0] // 180, hs_bins[0] - 1) * hs_bins[1] + min(hsv[1] * hs_bins[1] // 256, hs_bins[1] - 1))
+
+
+class BoxScene:
+    """People as boxes with a shirt (upper 55 %) and trousers colour, rendered far-to-near as
+    filled convex hulls into per-camera bin images and masks, with bin noise and clutter."""
+
+    def __init__(self, cameras, box=(0.2, 0.3, 1.8), hs_bins=(10, 10), seed=0):
+        self.cameras, self.box, self.hs_bins = cameras, box, hs_bins
+        self.rng = np.random.default_rng(seed)
+
+    def render(self, people):
+        """``people``: list of (position (3,), shirt BGR, trousers BGR). Returns bins (M, H, W)
+        uint8 and mask (M, H, W) bool."""
+        bins, masks = [], []
+        for cam in self.cameras:
+            img = np.full((cam.height, cam.width), NO_BIN, np.uint8)
+            order = sorted(people, key=lambda p: -np.linalg.norm(p[0] - cam.centre))
+            for pos, shirt, trousers in order:
+                for z0, z1, colour in ((0.0, 0.45, trousers), (0.45, 1.0, shirt)):
+                    part = box_corners(np.array([pos]), (self.box[0], self.box[1], self.box[2]))[0]
+                    part[:, 2] = np.where(part[:, 2] > 0, z1 * self.box[2], z0 * self.box[2])
+                    px, front = cam.project(part)
+                    if not front.all():
+                        continue
+                    hull = cv2.convexHull(np.round(px).astype(np.int32))
+                    cv2.fillConvexPoly(img, hull, hs_bin(colour, self.hs_bins))
+            fg = img != NO_BIN
+            flip = fg & (self.rng.random(img.shape) < 0.05)
+            img[flip] = self.rng.integers(0, self.hs_bins[0] * self.hs_bins[1], flip.sum())
+            clutter = self.rng.random(img.shape) < 0.003
+            img[clutter & ~fg] = self.rng.integers(0, 100, (clutter & ~fg).sum())
+            bins.append(img)
+            masks.append(img != NO_BIN)
+        return np.array(bins), np.array(masks)
+
+
+class ReferenceObserver:
+    """The tracker's observer over numpy bin images and masks (colour only: flow distance 1)."""
+
+    def __init__(self, cameras, bins, mask, box=(0.2, 0.3, 1.8), hs_bins=(10, 10), stride=1):
+        self.cameras, self.bins, self.mask, self.box, self.stride = cameras, bins, mask, box, stride
+        self.n_bins = hs_bins[0] * hs_bins[1]
+
+    def _hist(self, m, r):
+        """Counts over B + 1 bins: the H-S bins of the foreground pixels, then the background."""
+        x0, y0, x1, y1 = r
+        b = self.bins[m, y0:y1:self.stride, x0:x1:self.stride].ravel()
+        return np.bincount(np.minimum(b, self.n_bins), minlength=self.n_bins + 1).astype(np.float64)
+
+    def histograms(self, positions):
+        """Appearance models: (T, M, B + 1) foreground histograms (background bin 0), counts (T, M)."""
+        out = np.zeros((len(positions), len(self.cameras), self.n_bins + 1))
+        counts = np.zeros((len(positions), len(self.cameras)), int)
+        for m, cam in enumerate(self.cameras):
+            rects, valid, _ = regions(cam, positions, self.box)
+            for i in np.flatnonzero(valid):
+                h = self._hist(m, rects[i])
+                counts[i, m] = h[:-1].sum()
+                if counts[i, m]:
+                    out[i, m, :-1] = h[:-1] / counts[i, m]
+        return out, counts
+
+    def distances(self, particles, owner, velocities, references, views):
+        """Bhattacharyya distance between the region's histogram over all its pixels (background
+        in its own bin) and the foreground-only reference: a region that holds less of the
+        person scores worse even where its colours match."""
+        colour = np.ones((len(particles), len(self.cameras)))
+        for m, cam in enumerate(self.cameras):
+            rects, valid, _ = regions(cam, particles, self.box)
+            for i in np.flatnonzero(valid & views[owner, m]):
+                h = self._hist(m, rects[i])
+                if h[:-1].sum() == 0:
+                    continue
+                bc = np.sum(np.sqrt(h / h.sum() * references[owner[i], m]))
+                colour[i, m] = np.sqrt(max(0.0, 1 - bc))
+        return colour, np.ones_like(colour)
+
+    def occupancy(self, positions):
+        frac = np.zeros((len(positions), len(self.cameras)))
+        in_view = np.zeros_like(frac, dtype=bool)
+        for m, cam in enumerate(self.cameras):
+            strips, in_view[:, m] = silhouette_strips(cam, positions, self.box)
+            for i in range(len(positions)):
+                fg = area = 0
+                for x0, y0, x1, y1 in strips[i]:
+                    if x1 > x0 and y1 > y0:
+                        fg += self.mask[m, y0:y1, x0:x1].sum()
+                        area += (x1 - x0) * (y1 - y0)
+                frac[i, m] = fg / area if area else 0.0
+        return frac, in_view
+
+    def visible_fraction(self, positions):
+        vis = np.zeros((len(positions), len(self.cameras)))
+        for m, cam in enumerate(self.cameras):
+            rects, valid, _ = regions(cam, positions, self.box)
+            labels = np.full((cam.height, cam.width), -1, int)
+            order = np.argsort(-np.linalg.norm(positions - cam.centre, axis=1))
+            for i in order:
+                if valid[i]:
+                    x0, y0, x1, y1 = rects[i]
+                    labels[y0:y1, x0:x1] = i
+            for i in np.flatnonzero(valid):
+                x0, y0, x1, y1 = rects[i]
+                vis[i, m] = np.mean(labels[y0:y1, x0:x1] == i)
+        return vis
