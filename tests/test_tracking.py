@@ -128,9 +128,9 @@ def test_tracks_two_people_on_rendered_boxes():
         events += ev.events
         for t in tracker.targets.values():
             estimates.setdefault(t.id, []).append((f, t.position.copy()))
-    registered = [e for e in events if e["type"] == "registered"]
+    registered = [e for e in events if e["type"] == "target_registered"]
     assert len(registered) == 2 and all(e["frame"] <= 5 for e in registered)
-    exited = [e for e in events if e["type"] == "exited"]
+    exited = [e for e in events if e["type"] == "target_exited"]
     assert len(exited) == 1
     for tid, rows in estimates.items():
         fr = np.array([r[0] for r in rows])
@@ -139,7 +139,7 @@ def test_tracks_two_people_on_rendered_boxes():
         err = np.linalg.norm(pos[:, :2] - paths[truth_id][fr, :2], axis=1)
         assert np.all(err < 0.2), (tid, err.max())
         assert np.sqrt(np.mean(err[10:] ** 2)) < 0.06, tid  # once its velocity is found
-    assert not any(e["type"] == "lost" for e in events)
+    assert not any(e["type"] == "target_lost" for e in events)
 
 
 def test_no_people_no_targets():
@@ -162,7 +162,7 @@ def test_vanished_person_is_declared_lost_and_id_freed():
         people = [(np.array([2.5, 3.0, 0.0]), (200, 40, 40), (40, 40, 120))] if f < 12 else []
         events += tracker.step(f, ReferenceObserver(cams, *scene.render(people))).events
     kinds = [(e["type"], e["frame"]) for e in events]
-    assert kinds[0][0] == "registered"
-    lost = [e for e in events if e["type"] == "lost"]
+    assert kinds[0][0] == "target_registered"
+    lost = [e for e in events if e["type"] == "target_lost"]
     assert len(lost) == 1 and 12 + 4 <= lost[0]["frame"] <= 12 + 6 and lost[0]["reason"] == "weak evidence"
     assert not tracker.targets and tracker._free_id() == 1

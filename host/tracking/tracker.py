@@ -105,12 +105,12 @@ class Tracker:
                 continue
             if t.views.sum() < tcfg.min_views:
                 if t.state != "coasting":
-                    ev.add("coasting", id=t.id, views=int(t.views.sum()))
+                    ev.add("target_coasting", id=t.id, views=int(t.views.sum()))
                 t.state = "coasting"
                 self._estimate(t)
                 continue
             if t.state == "coasting":
-                ev.add("resumed", id=t.id)
+                ev.add("target_resumed", id=t.id)
             t.state = "tracking"
             d = fused_distance(colour[sel], flow[sel], *t.weights)
             lik = fused_likelihood(d, t.views, tcfg.likelihood_lambda)
@@ -160,11 +160,11 @@ class Tracker:
         for t in list(self.targets.values()):
             x, y = t.position[:2]
             if not (x0 <= x <= x1 and y0 <= y <= y1):
-                ev.add("exited", id=t.id, position=[float(x), float(y)])
+                ev.add("target_exited", id=t.id, position=[float(x), float(y)])
                 self._drop(t.id)
             elif t.state == "lost" or t.missing_frames >= self.cfg.tracker.loss_frames:
                 reason = "no usable modality" if t.state == "lost" else "weak evidence"
-                ev.add("lost", id=t.id, position=[float(x), float(y)], reason=reason)
+                ev.add("target_lost", id=t.id, position=[float(x), float(y)], reason=reason)
                 self._drop(t.id)
 
     def _drop(self, target_id: int) -> None:
@@ -234,5 +234,5 @@ class Tracker:
         self.targets[tid] = Target(tid, filt, position.copy(), velocity, reference, has_ref, frame,
                                    visible_fraction=vis)
         self.confirmation.forget_near(position, self.cfg.detector.exclusion_radius)
-        ev.add("registered", id=tid, position=[float(v) for v in position[:2]],
+        ev.add("target_registered", id=tid, position=[float(v) for v in position[:2]],
                views=[int(i) for i in np.flatnonzero(has_ref)])

@@ -1,0 +1,205 @@
+"""Frame sources: synchronised frame sets from a folder of per-camera videos or image sequences.
+
+A source folder holds ``calibration/<camera>.yml`` (OpenCV FileStorage) and, per calibrated
+camera, either an image sequence ``<camera>/<number>.png`` (also .jpg, .bmp; the number is the
+frame) or a video ``<camera>.mkv`` (also .mp4, .avi). The simulator writes such folders, with the
+frame rate in ``scenario.toml``.
+
+A missing or unreadable frame never stops the source: that camera's image is ``None`` for the
+frame and the problem is reported in :attr:`FrameSet.problems`; a camera that fails
+``STOPPED_AFTER`` frames in a row is reported as stopped until it delivers again.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from mhtrack.camera import CalibrationError, Camera, load_calibration_dir
+
+IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".bmp")
+VIDEO_EXTENSIONS = (".mkv", ".mp4", ".avi")
+DEFAULT_FPS = 25.0
+STOPPED_AFTER = 5
+
+
+class SourceError(ValueError):
+    """A source folder that cannot be opened; the message names the path."""
+
+
+@dataclass
+class FrameSet:
+    """The frames of all cameras at one instant.
+
+    Attributes:
+        index: frame number.
+        images: one (H, W, 3) uint8 BGR image per camera, ``None`` where it could not be read.
+        problems: one message per camera that failed this frame.
+    """
+
+    index: int
+    images: list
+    problems: list = field(default_factory=list)
+
+    @property
+    def complete(self) -> bool:
+        return all(img is not None for img in self.images)
+
+
+class _ImageSequence:
+    def __init__(self, folder: Path):
+        self.files = {}
+        for p in folder.iterdir():
+            if p.suffix.lower() in IMAGE_EXTENSIONS and p.stem.isdigit():
+                self.files[int(p.stem)] = p
+        if not self.files:
+            raise SourceError(f"{folder}: no numbered images ({', '.join(IMAGE_EXTENSIONS)})")
+        self.first = min(self.files)
+        self.count = max(self.files) - self.first + 1
+
+    def read(self, index: int):
+        path = self.files.get(self.first + index)
+        if path is None:
+            return None, f"frame {self.first + index} missing"
+        img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+        if img is None:
+            return None, f"{path.name} unreadable"
+        return img, None
+
+
+class _Video:
+    def __init__(self, path: Path):
+        self.path = path
+        self.cap = cv2.VideoCapture(str(path))
+        if not self.cap.isOpened():
+            raise SourceError(f"{path}: cannot open the video")
+        self.count = int(self.cap.get(cv2.CAP_PROP_FRAME_COUNT)) or 0
+        self.fps = float(self.cap.get(cv2.CAP_PROP_FPS)) or None
+        self.next = 0
+
+    def read(self, index: int):
+        if index != self.next:
+            self.cap.set(cv2.CAP_PROP_POS_FRAMES, index)
+        ok, img = self.cap.read()
+        self.next = index + 1
+        if not ok or img is None:
+            return None, f"frame {index} unreadable"
+        return img, None
+
+
+class FolderSource:
+    """Synchronised frame sets of a source folder.
+
+    Args:
+        folder: the source folder.
+        camera_names: cameras to use (default: every calibrated camera that has frames).
+        calibration: calibration folder (default ``folder/calibration``).
+    """
+
+    def __init__(self, folder, camera_names=(), calibration=None):
+        self.folder = Path(folder)
+        if not self.folder.is_dir():
+            raise SourceError(f"{self.folder}: source folder not found")
+        try:
+            cameras = load_calibration_dir(Path(calibration) if calibration else self.folder / "calibration")
+        except CalibrationError as exc:
+            raise SourceError(str(exc)) from None
+        by_name = {c.name: c for c in cameras}
+        unknown = [n for n in camera_names if n not in by_name]
+        if unknown:
+            raise SourceError(f"{self.folder}: no calibration for camera(s) {', '.join(unknown)}; "
+                              f"calibrated: {', '.join(by_name)}")
+        chosen = [by_name[n] for n in camera_names] if camera_names else cameras
+        self.cameras: list[Camera] = []
+        self._readers = []
+        for cam in chosen:
+            reader = self._reader(cam.name)
+            if reader is None:
+                if camera_names:
+                    raise SourceError(f"{self.folder}: no frames for camera {cam.name!r} "
+                                      f"(expected {cam.name}/000000.png or {cam.name}.mkv)")
+                continue
+            self.cameras.append(cam)
+            self._readers.append(reader)
+        if not self.cameras:
+            raise SourceError(f"{self.folder}: none of the calibrated cameras ({', '.join(by_name)}) has frames")
+        self.frame_count = max(r.count for r in self._readers)
+        self.fps = self._fps()
+        self._failures = [0] * len(self.cameras)
+        self._check_sizes()
+
+    def _reader(self, name: str):
+        folder = self.folder / name
+        if folder.is_dir():
+            return _ImageSequence(folder)
+        for ext in VIDEO_EXTENSIONS:
+            if (self.folder / f"{name}{ext}").is_file():
+                return _Video(self.folder / f"{name}{ext}")
+        return None
+
+    def _fps(self) -> float:
+        scenario = self.folder / "scenario.toml"
+        if scenario.is_file():
+            try:
+                fps = tomllib.loads(scenario.read_text()).get("scenario", {}).get("fps")
+                if isinstance(fps, (int, float)) and fps > 0:
+                    return float(fps)
+            except (tomllib.TOMLDecodeError, OSError):
+                pass
+        for r in self._readers:
+            if getattr(r, "fps", None):
+                return r.fps
+        return DEFAULT_FPS
+
+    def _check_sizes(self) -> None:
+        for cam, reader in zip(self.cameras, self._readers):
+            for i in range(min(reader.count, 10)):
+                img, _ = reader.read(i)
+                if img is not None:
+                    if img.shape[:2] != (cam.height, cam.width):
+                        raise SourceError(f"{self.folder}: camera {cam.name} delivers {img.shape[1]}x{img.shape[0]} "
+                                          f"images but is calibrated for {cam.width}x{cam.height}")
+                    break
+
+    @property
+    def camera_names(self) -> list[str]:
+        return [c.name for c in self.cameras]
+
+    def read(self, index: int) -> FrameSet:
+        """The frame set ``index`` (0-based); unreadable images are ``None`` with a problem noted."""
+        images, problems = [], []
+        for k, (cam, reader) in enumerate(zip(self.cameras, self._readers)):
+            img, problem = reader.read(index) if index < reader.count else (None, "past its last frame")
+            if img is not None and img.shape[:2] != (cam.height, cam.width):
+                img, problem = None, f"frame {index} is {img.shape[1]}x{img.shape[0]}, not {cam.width}x{cam.height}"
+            if img is None:
+                self._failures[k] += 1
+                note = " (camera stopped)" if self._failures[k] == STOPPED_AFTER else ""
+                problems.append(f"camera {cam.name}: {problem}{note}")
+            else:
+                self._failures[k] = 0
+            images.append(img)
+        return FrameSet(index, images, problems)
+
+    def __len__(self) -> int:
+        return self.frame_count
+
+    def __iter__(self):
+        for i in range(self.frame_count):
+            yield self.read(i)
+
+
+def stack_frames(frame_set: FrameSet, cameras) -> tuple[np.ndarray, np.ndarray]:
+    """(M, H, W, 3) uint8 frames for the device, with black images where a camera failed, and the
+    (M,) bool mask of the cameras that delivered."""
+    ok = np.array([img is not None for img in frame_set.images])
+    h, w = cameras[0].height, cameras[0].width
+    frames = np.zeros((len(cameras), h, w, 3), np.uint8)
+    for k, img in enumerate(frame_set.images):
+        if img is not None:
+            frames[k] = img
+    return frames, ok

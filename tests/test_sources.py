@@ -1,0 +1,78 @@
+import cv2
+import numpy as np
+import pytest
+
+from camera_helpers import random_camera
+from mhtrack.camera import Camera, save_calibration
+from mhtrack.sources import STOPPED_AFTER, FolderSource, SourceError, stack_frames
+
+
+def _folder(tmp_path, rng, n=6, w=65, h=49, video=False):
+    frames = {}
+    for name in ("cam0", "cam1"):
+        cam = Camera("x", np.array([[60.0, 0, w / 2], [0, 60, h / 2], [0, 0, 1]]), None, np.eye(3), [0, 0, 3], w, h)
+        save_calibration(cam, tmp_path / "calibration" / f"{name}.yml")
+        frames[name] = rng.integers(0, 256, (n, h, w, 3), dtype=np.uint8)
+        if video and name == "cam1":
+            vw = cv2.VideoWriter(str(tmp_path / f"{name}.mkv"), cv2.VideoWriter_fourcc(*"FFV1"), 30, (w, h))
+            for f in frames[name]:
+                vw.write(f)
+            vw.release()
+        else:
+            (tmp_path / name).mkdir()
+            for i, f in enumerate(frames[name]):
+                cv2.imwrite(str(tmp_path / name / f"{i:06d}.png"), f)
+    return frames
+
+
+def test_reads_image_sequences_and_videos_losslessly(tmp_path, rng):
+    frames = _folder(tmp_path, rng, w=64, h=48, video=True)  # FFV1 in OpenCV wants even sizes
+    (tmp_path / "scenario.toml").write_text("[scenario]\nfps = 12.5\n")
+    src = FolderSource(tmp_path)
+    assert src.camera_names == ["cam0", "cam1"] and len(src) == 6 and src.fps == 12.5
+    for i, fs in enumerate(src):
+        assert fs.complete and not fs.problems
+        np.testing.assert_array_equal(fs.images[0], frames["cam0"][i])
+        np.testing.assert_array_equal(fs.images[1], frames["cam1"][i])  # FFV1 is lossless
+
+
+def test_missing_and_corrupt_frames_are_reported_not_fatal(tmp_path, rng):
+    frames = _folder(tmp_path, rng, n=12)
+    (tmp_path / "cam1" / "000002.png").unlink()
+    (tmp_path / "cam0" / "000003.png").write_bytes(b"\x89PNG garbage")
+    src = FolderSource(tmp_path)
+    fs = src.read(2)
+    assert fs.images[1] is None and "camera cam1: frame 2 missing" in fs.problems[0]
+    np.testing.assert_array_equal(fs.images[0], frames["cam0"][2])
+    assert "000003.png unreadable" in src.read(3).problems[0]
+    stacked, ok = stack_frames(src.read(2), src.cameras)
+    assert stacked.shape == (2, 49, 65, 3) and list(ok) == [True, False] and not stacked[1].any()
+    for i in range(5, 12):
+        (tmp_path / "cam1" / f"{i:06d}.png").unlink()
+    assert not src.read(4).problems
+    problems = [src.read(i).problems for i in range(5, 12)]
+    stopped = [i for i, p in zip(range(5, 12), problems) if p and "camera stopped" in p[0]]
+    assert stopped == [5 + STOPPED_AFTER - 1]
+
+
+def test_clear_errors(tmp_path, rng):
+    with pytest.raises(SourceError, match="source folder not found"):
+        FolderSource(tmp_path / "nope")
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(SourceError, match="calibration folder not found"):
+        FolderSource(tmp_path / "empty")
+    _folder(tmp_path, rng)
+    with pytest.raises(SourceError, match="no calibration for camera.*cam7"):
+        FolderSource(tmp_path, camera_names=["cam7"])
+    save_calibration(random_camera(rng, width=80, height=60), tmp_path / "calibration" / "cam0.yml")
+    with pytest.raises(SourceError, match="cam0 delivers 65x49 images but is calibrated for 80x60"):
+        FolderSource(tmp_path)
+
+
+def test_only_calibrated_cameras_with_frames(tmp_path, rng):
+    _folder(tmp_path, rng)
+    (tmp_path / "masks").mkdir()  # other folders (the simulator's masks) are not cameras
+    save_calibration(random_camera(rng), tmp_path / "calibration" / "cam9.yml")
+    assert FolderSource(tmp_path).camera_names == ["cam0", "cam1"]
+    with pytest.raises(SourceError, match="no frames for camera 'cam9'"):
+        FolderSource(tmp_path, camera_names=["cam0", "cam9"])
