@@ -1,0 +1,221 @@
+"""Lighting conditions by machine learning (thesis §4.5.2–4.5.3) and light-change events (§4.5.4).
+
+The feature of an image is the normalised N-bin histogram of its V channel (V = max(B, G, R),
+bin = V * N // 256, as the pre-processing kernel counts it). A multi-class linear SVM
+(scikit-learn's ``LinearSVC``, one-vs-rest) on standardised features classifies it as
+insufficient / good / saturated, or bad / ok / good in the variant of §4.5.3. The trained model
+is stored as plain JSON (classes, scaler, weights): no pickled code is ever loaded, and a model
+file made by another scikit-learn version still loads as the same numbers.
+
+The change detector turns each camera's class sequence into events with a stability window: a new
+class must be seen ``stability_frames`` classifications in a row before it counts, so a lamp
+that takes seconds to settle, or flickers on a class boundary, gives one change, not several.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+CLASSES_3 = ("insufficient", "good", "saturated")
+CLASSES_BAD_OK_GOOD = ("bad", "ok", "good")
+MODEL_FORMAT = "mhtrack-lighting-svm/1"
+DEFAULT_MODEL = "lighting_svm.json"
+
+
+class LightingModelError(ValueError):
+    """A lighting model or training set that cannot be used; the message names the file."""
+
+
+def v_histogram(image_bgr: np.ndarray, bins: int) -> np.ndarray:
+    """(bins,) float64 normalised histogram of V = max(B, G, R) of a (H, W, 3) uint8 image."""
+    v = np.asarray(image_bgr).max(axis=2).astype(np.int64)
+    h = np.bincount((v * bins // 256).ravel(), minlength=bins).astype(np.float64)
+    return h / max(1.0, h.sum())
+
+
+def normalise_counts(counts: np.ndarray) -> np.ndarray:
+    """(..., N) histogram counts (the pre-processing kernel's V histogram) -> normalised features."""
+    c = np.asarray(counts, dtype=np.float64)
+    return c / np.maximum(c.sum(axis=-1, keepdims=True), 1.0)
+
+
+@dataclass
+class LightingClassifier:
+    """A trained linear multi-class SVM over V histograms.
+
+    Attributes:
+        classes: class names, in the order of the rows of ``coef``.
+        bins: N, the feature's histogram size.
+        mean, scale: (N,) standardisation of the features.
+        coef: (C, N) and intercept (C,): one-vs-rest decision functions.
+    """
+
+    classes: tuple[str, ...]
+    bins: int
+    mean: np.ndarray
+    scale: np.ndarray
+    coef: np.ndarray
+    intercept: np.ndarray
+    info: dict
+
+    def decision(self, features: np.ndarray) -> np.ndarray:
+        """(n, C) decision values of (n, N) normalised histograms."""
+        x = (np.atleast_2d(features) - self.mean) / self.scale
+        return x @ self.coef.T + self.intercept
+
+    def predict(self, features: np.ndarray) -> list[str]:
+        """Class names of (n, N) normalised histograms."""
+        f = np.atleast_2d(features)
+        if f.shape[1] != self.bins:
+            raise ValueError(f"the lighting model expects {self.bins}-bin histograms, got {f.shape[1]} "
+                             f"(set lighting.bins = {self.bins} or train a model with {f.shape[1]} bins)")
+        return [self.classes[i] for i in np.argmax(self.decision(f), axis=1)]
+
+    def classify(self, image_bgr: np.ndarray) -> str:
+        return self.predict(v_histogram(image_bgr, self.bins))[0]
+
+    # persistence ------------------------------------------------------------------------------
+
+    def to_json(self) -> str:
+        return json.dumps({"format": MODEL_FORMAT, "classes": list(self.classes), "bins": self.bins,
+                           "mean": self.mean.tolist(), "scale": self.scale.tolist(),
+                           "coef": self.coef.tolist(), "intercept": self.intercept.tolist(),
+                           "info": self.info}, indent=1)
+
+    def save(self, path: str | Path) -> None:
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        Path(path).write_text(self.to_json())
+
+    @classmethod
+    def load(cls, path: str | Path | None = None) -> "LightingClassifier":
+        """Load a model file; ``None`` or empty: the model shipped with mhtrack."""
+        if not path:
+            text = resources.files("mhtrack").joinpath("data", DEFAULT_MODEL).read_text()
+            where = f"the shipped model {DEFAULT_MODEL}"
+        else:
+            where = str(path)
+            try:
+                text = Path(path).read_text()
+            except OSError as exc:
+                raise LightingModelError(f"{where}: cannot read the lighting model ({exc.strerror})") from None
+        try:
+            data = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise LightingModelError(f"{where}: not a lighting model (invalid JSON: {exc.msg}); models are "
+                                     f"written by 'mhtrack train-light'") from None
+        if not isinstance(data, dict) or data.get("format") != MODEL_FORMAT:
+            found = data.get("format") if isinstance(data, dict) else None
+            raise LightingModelError(f"{where}: format {found!r} is not {MODEL_FORMAT!r}; "
+                                     f"retrain it with 'mhtrack train-light'")
+        try:
+            model = cls(tuple(data["classes"]), int(data["bins"]), np.array(data["mean"], float),
+                        np.array(data["scale"], float), np.array(data["coef"], float),
+                        np.array(data["intercept"], float), dict(data.get("info", {})))
+        except (KeyError, TypeError, ValueError) as exc:
+            raise LightingModelError(f"{where}: malformed lighting model ({exc})") from None
+        c, n = len(model.classes), model.bins
+        if model.mean.shape != (n,) or model.scale.shape != (n,) or model.intercept.shape != (c,) or \
+                model.coef.shape != (c, n):
+            raise LightingModelError(f"{where}: inconsistent array shapes in the lighting model")
+        return model
+
+
+def train(features: np.ndarray, labels, seed: int = 0, c: float = 10.0) -> LightingClassifier:
+    """Fit the linear multi-class SVM on (n, N) normalised histograms and their class names."""
+    import sklearn
+    from sklearn.preprocessing import StandardScaler
+    from sklearn.svm import LinearSVC
+    x = np.asarray(features, dtype=np.float64)
+    y = np.asarray(labels)
+    classes = tuple(sorted(set(y.tolist()), key=lambda k: (CLASSES_3 + CLASSES_BAD_OK_GOOD + (k,)).index(k)))
+    if len(classes) < 2:
+        raise LightingModelError(f"training needs images of at least two classes, got {classes}")
+    scaler = StandardScaler().fit(x)
+    svm = LinearSVC(C=c, random_state=seed, max_iter=20000).fit(scaler.transform(x), y)
+    order = [list(svm.classes_).index(k) for k in classes]
+    coef, intercept = svm.coef_, svm.intercept_
+    if len(classes) == 2:  # LinearSVC keeps one decision function for two classes
+        coef, intercept = np.vstack([-coef, coef]), np.array([-intercept[0], intercept[0]])
+    return LightingClassifier(classes, x.shape[1], scaler.mean_, np.where(scaler.scale_ > 0, scaler.scale_, 1.0),
+                              coef[order], intercept[order],
+                              {"samples": int(len(y)), "seed": int(seed), "C": c, "sklearn": sklearn.__version__})
+
+
+def read_training_set(folder: str | Path, bins: int):
+    """Features (n, bins) and labels of a folder with ``labels.csv`` (``file,label,...``) and the
+    images it names (``mhtrack simulate-lighting`` writes such folders)."""
+    import cv2
+    folder = Path(folder)
+    try:
+        rows = list(csv.DictReader((folder / "labels.csv").open()))
+    except OSError as exc:
+        raise LightingModelError(f"{folder / 'labels.csv'}: cannot read ({exc.strerror})") from None
+    feats, labels = [], []
+    for i, row in enumerate(rows, start=2):
+        if "file" not in row or "label" not in row:
+            raise LightingModelError(f"{folder / 'labels.csv'}: needs columns file,label")
+        img = cv2.imread(str(folder / row["file"]), cv2.IMREAD_COLOR)
+        if img is None:
+            raise LightingModelError(f"{folder / 'labels.csv'}:{i}: cannot read image {row['file']}")
+        feats.append(v_histogram(img, bins))
+        labels.append(row["label"])
+    if not feats:
+        raise LightingModelError(f"{folder / 'labels.csv'}: no images")
+    return np.array(feats), np.array(labels)
+
+
+def confusion_matrix(truth, predicted, classes) -> np.ndarray:
+    """(C, C) counts: row = true class, column = predicted class."""
+    index = {k: i for i, k in enumerate(classes)}
+    m = np.zeros((len(classes), len(classes)), int)
+    for t, p in zip(truth, predicted):
+        m[index[t], index[p]] += 1
+    return m
+
+
+def format_confusion(m: np.ndarray, classes) -> str:
+    width = max(len(c) for c in classes) + 2
+    lines = ["true \\ predicted".ljust(width + 4) + "".join(c.rjust(width) for c in classes)]
+    for c, row in zip(classes, m):
+        lines.append(c.ljust(width + 4) + "".join(str(v).rjust(width) for v in row))
+    acc = np.trace(m) / max(1, m.sum())
+    lines.append(f"accuracy {100 * acc:.2f} % on {m.sum()} held-out images")
+    return "\n".join(lines)
+
+
+class LightChangeDetector:
+    """Per-camera light-change events with a stability window.
+
+    ``update(classes)`` takes one class name per camera and returns the changes confirmed now as
+    ``(camera index, old class, new class)``. A class becomes the camera's state only after
+    ``stability_frames`` consecutive identical classifications; the first stable class of a camera
+    is its initial state, not a change.
+    """
+
+    def __init__(self, n_cameras: int, stability_frames: int):
+        self.stability = int(stability_frames)
+        self.state: list[str | None] = [None] * n_cameras
+        self._candidate: list[str | None] = [None] * n_cameras
+        self._run = [0] * n_cameras
+
+    def update(self, classes) -> list[tuple[int, str, str]]:
+        changes = []
+        for m, c in enumerate(classes):
+            if c == self.state[m]:
+                self._candidate[m], self._run[m] = None, 0
+                continue
+            if c == self._candidate[m]:
+                self._run[m] += 1
+            else:
+                self._candidate[m], self._run[m] = c, 1
+            if self._run[m] >= self.stability:
+                if self.state[m] is not None:
+                    changes.append((m, self.state[m], c))
+                self.state[m], self._candidate[m], self._run[m] = c, None, 0
+        return changes

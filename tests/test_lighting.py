@@ -1,0 +1,72 @@
+import cv2
+import numpy as np
+import pytest
+
+from mhtrack.robustness.lighting import (CLASSES_3, LightChangeDetector, LightingClassifier, LightingModelError,
+                                         confusion_matrix, train, v_histogram)
+
+
+def test_v_histogram_matches_opencv(rng):
+    img = rng.integers(0, 256, (37, 53, 3), dtype=np.uint8)
+    for bins in (8, 32, 256):
+        v = cv2.cvtColor(img, cv2.COLOR_BGR2HSV)[..., 2]
+        ref = cv2.calcHist([v], [0], None, [bins], [0, 256]).ravel()
+        np.testing.assert_allclose(v_histogram(img, bins), ref / ref.sum())
+
+
+def _images(rng, n):
+    """Textured images whose true intensity (mean V / 255, before clipping) sets the label:
+    insufficient below 0.2, saturated above 0.75."""
+    feats, labels = [], []
+    for _ in range(n):
+        level = rng.uniform(0.02, 1.3)
+        texture = rng.uniform(0.3, 1.7, (24, 32, 1)) * rng.uniform(0.5, 1.0, (1, 1, 3))
+        img = np.clip(texture * level * 255 / texture.max(axis=2, keepdims=True).mean(), 0, 255).astype(np.uint8)
+        labels.append("insufficient" if level < 0.2 else "saturated" if level > 0.75 else "good")
+        feats.append(v_histogram(img, 32))
+    return np.array(feats), np.array(labels)
+
+
+def test_svm_separates_the_three_classes(rng, tmp_path):
+    x, y = _images(rng, 900)
+    model = train(x[:600], y[:600], seed=1)
+    assert model.classes == CLASSES_3
+    pred = model.predict(x[600:])
+    m = confusion_matrix(y[600:], pred, model.classes)
+    assert np.trace(m) / m.sum() >= 0.97
+    model.save(tmp_path / "m.json")
+    back = LightingClassifier.load(tmp_path / "m.json")
+    assert back.predict(x[600:]) == pred
+    with pytest.raises(ValueError, match="expects 32-bin histograms, got 16"):
+        back.predict(np.ones((1, 16)) / 16)
+
+
+def test_bad_model_files(tmp_path):
+    (tmp_path / "a.json").write_text("{not json")
+    with pytest.raises(LightingModelError, match="a.json: not a lighting model"):
+        LightingClassifier.load(tmp_path / "a.json")
+    (tmp_path / "b.json").write_text('{"format": "sklearn-pickle"}')
+    with pytest.raises(LightingModelError, match="retrain it"):
+        LightingClassifier.load(tmp_path / "b.json")
+    with pytest.raises(LightingModelError, match="cannot read"):
+        LightingClassifier.load(tmp_path / "none.json")
+
+
+def test_a_lamp_ramping_over_two_seconds_gives_one_change(rng):
+    """25 fps, classified every frame: the light falls from good to insufficient over 50 frames,
+    with camera noise making the class flicker near the threshold."""
+    det = LightChangeDetector(n_cameras=2, stability_frames=10)
+    intensity = np.concatenate([np.full(40, 0.5), np.linspace(0.5, 0.1, 50), np.full(60, 0.1)])
+    changes = []
+    for f, level in enumerate(intensity):
+        classes = ["insufficient" if level + rng.normal(0, 0.03) < 0.2 else "good" for _ in range(2)]
+        changes += [(f, *c) for c in det.update(classes)]
+    assert sorted((c[1], c[2], c[3]) for c in changes) == [(0, "good", "insufficient"), (1, "good", "insufficient")]
+    assert all(40 < c[0] < 110 for c in changes)
+
+
+def test_flicker_shorter_than_the_window_is_no_change():
+    det = LightChangeDetector(1, 5)
+    seq = ["good"] * 6 + ["saturated", "good"] * 10 + ["saturated"] * 4 + ["good"] * 3
+    assert [c for s in seq for c in det.update([s])] == []
+    assert det.state == ["good"]
