@@ -1,0 +1,258 @@
+"""Host wrapper of ``kernels/bgsub.cl``: background subtraction fused with HSV binning, grey image
+and V histogram, for M cameras in one launch (thesis §3.5.2, Eq. 3.1-3.3).
+
+Device buffers (attributes of :class:`BackgroundSubtractor`, ``cl.Buffer``; P = M * H * W pixels,
+camera-major then row-major, so pixel (c, y, x) is at index ``(c * H + y) * W + x``):
+
+- ``frames``: P * 3 uint8, the BGR frames of the current frame set (uploaded by :meth:`apply`).
+- ``mask``: P uint8, 255 foreground, 127 shadow (only with ``detect_shadows``), 0 background.
+  Shadows count as background for occupancy.
+- ``hs_bin``: P int16, ``h_bin * s_bins + s_bin`` of foreground (255) pixels, -1 elsewhere;
+  ``h_bin = h * h_bins // 180`` and ``s_bin = s * s_bins // 256`` of the 8-bit HSV of
+  ``cv2.cvtColor(BGR2HSV)`` (H in [0, 180), S in [0, 255]).
+- ``grey``: P uint8, exactly ``cv2.cvtColor(BGR2GRAY)`` (the flow's input).
+- ``v_hist``: M * v_bins int32, per camera the counts of ``v * v_bins // 256`` over all pixels
+  (V = max(B, G, R)); small, read with :meth:`read_v_histogram`.
+- ``model``: the Gaussian mixture, 5 * K planes of P values (float32, or float16 storage): plane
+  5k weight, 5k+1..5k+3 mean B, G, R, 5k+4 variance of mode k; ``modes_used``: P uint8.
+
+The model stays on the device between frames. :meth:`apply` only queues work on the device's
+in-order queue: kernels queued after it (occupancy, hypotheses) see its outputs without a host
+round trip; call ``device.queue.finish()`` or one of the ``read_*`` methods to wait.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pyopencl as cl
+
+from mhtrack.config import BackgroundConfig
+from mhtrack.device import Device
+
+PLANES_PER_MODE = 5
+FOREGROUND = 255
+SHADOW = 127
+NO_BIN = -1
+
+
+def hsv_tables() -> np.ndarray:
+    """OpenCV's fixed-point HSV divisors: 256 entries ``round((255 << 12) / v)`` then 256 entries
+    ``round((180 << 12) / (6 d))``, 0 at index 0 (int32, 512). No entry lies on a rounding tie,
+    so numpy's rounding gives OpenCV's values."""
+    i = np.arange(1, 256, dtype=np.float64)
+    table = np.zeros(512, np.int32)
+    table[1:256] = np.rint((255 << 12) / i)
+    table[257:] = np.rint((180 << 12) / (6.0 * i))
+    return table
+
+
+def learning_rate(frame_number: int, history: int, configured: float) -> float:
+    """Learning rate of frame ``frame_number`` (1 for the first frame since the model was reset),
+    as OpenCV's MOG2: ``configured`` when > 0 and not the first frame, else
+    ``1 / min(2 * frame_number, history)``."""
+    if configured > 0 and frame_number > 1:
+        return float(configured)
+    return 1.0 / min(2 * frame_number, history)
+
+
+@dataclass(frozen=True)
+class BgsubParams:
+    """The per-frame scalars of the update, float32 as the kernel sees them."""
+
+    alpha: np.float32
+    prune: np.float32
+    var_threshold: np.float32
+    background_ratio: np.float32
+    var_threshold_gen: np.float32
+    var_init: np.float32
+    var_min: np.float32
+    var_max: np.float32
+    shadow_tau: np.float32
+
+    @classmethod
+    def make(cls, cfg: BackgroundConfig, alpha: float) -> "BgsubParams":
+        f = np.float32
+        return cls(alpha=f(alpha), prune=f(-alpha * cfg.complexity_reduction),
+                   var_threshold=f(cfg.var_threshold), background_ratio=f(cfg.background_ratio),
+                   var_threshold_gen=f(cfg.var_threshold_gen), var_init=f(cfg.var_init),
+                   var_min=f(min(cfg.var_min, cfg.var_max)), var_max=f(max(cfg.var_min, cfg.var_max)),
+                   shadow_tau=f(cfg.shadow_threshold))
+
+
+def choose_storage(device: Device, storage: str) -> str:
+    """``float32`` or ``float16`` for the model on ``device``; ``auto`` picks float32.
+
+    Measured (bench/RESULTS.md): float16 storage halves the model traffic, but its 11-bit mantissa
+    cannot hold the small mean and variance steps of a slow learning rate (a mean near 200 moves in
+    steps of 0.125), so it is chosen only on request.
+    """
+    if storage not in ("auto", "float32", "float16"):
+        raise ValueError(f"device.model_storage: must be auto, float32 or float16, got {storage!r}")
+    return "float32" if storage == "auto" else storage
+
+
+class BackgroundSubtractor:
+    """MOG2 background subtraction, HSV bins, grey image and V histogram for M cameras of H x W.
+
+    ``cfg`` is the config's ``background`` section (K, thresholds, learning rate, shadows, bins);
+    ``v_bins`` the lighting classifier's histogram size (``lighting.bins``); ``storage`` the
+    config's ``device.model_storage``. The learning rate follows OpenCV's MOG2 (see
+    :func:`learning_rate`), counted from construction or :meth:`reset`.
+    """
+
+    def __init__(self, device: Device, cameras: int, height: int, width: int,
+                 cfg: BackgroundConfig | None = None, v_bins: int = 32, storage: str = "auto",
+                 local_atomics: bool | None = None):
+        for name, value in (("cameras", cameras), ("height", height), ("width", width)):
+            if int(value) < 1:
+                raise ValueError(f"BackgroundSubtractor: {name} must be >= 1, got {value}")
+        if not 1 <= int(v_bins) <= 256:
+            raise ValueError(f"lighting.bins: must be in [1, 256], got {v_bins}")
+        self.device = device
+        self.cfg = cfg or BackgroundConfig()
+        self.cameras, self.height, self.width = int(cameras), int(height), int(width)
+        self.camera_pixels = self.height * self.width
+        self.pixels = self.cameras * self.camera_pixels
+        if self.pixels * 3 >= 2**31:
+            raise ValueError(f"BackgroundSubtractor: {cameras} x {height} x {width} pixels is too many "
+                             "for 32-bit indexing")
+        self.modes = self.cfg.modes
+        self.h_bins, self.s_bins = self.cfg.hs_bins
+        self.v_bins = int(v_bins)
+        self.storage = choose_storage(device, storage)
+        self.local_atomics = device.is_gpu if local_atomics is None else bool(local_atomics)
+        defines = {"MODES": self.modes, "DETECT_SHADOWS": self.cfg.detect_shadows,
+                   "MODEL_HALF": self.storage == "float16", "H_BINS": self.h_bins,
+                   "S_BINS": self.s_bins, "V_BINS": self.v_bins, "LOCAL_ATOMICS": self.local_atomics}
+        self._apply = device.kernel("bgsub", "bgsub_apply", defines)
+        self._reinit = device.kernel("bgsub", "bgsub_reinitialise", defines)
+        self._local = device.local_size_1d(self._apply, 256)
+        self._local_reinit = device.local_size_1d(self._reinit, 256)
+        scratch_ints = max(self._local, self.v_bins) * (1 if self.local_atomics else 2)
+        self._scratch = cl.LocalMemory(4 * scratch_ints)
+
+        P = self.pixels
+        self.value_bytes = 2 if self.storage == "float16" else 4
+        self.frames = device.empty(3 * P)
+        self.model = device.empty(PLANES_PER_MODE * self.modes * P * self.value_bytes)
+        self.modes_used = device.empty(P)
+        self.mask = device.empty(P)
+        self.hs_bin = device.empty(2 * P)
+        self.grey = device.empty(P)
+        self.v_hist = device.empty(4 * self.cameras * self.v_bins)
+        self._reinit_mask = device.empty(P)
+        self._tables = device.to_device(hsv_tables())
+        self.reset()
+
+    # -- the model ------------------------------------------------------------------------------
+
+    def reset(self) -> None:
+        """Forget the model (no modes anywhere); the next frame restarts the learning-rate schedule."""
+        cl.enqueue_fill_buffer(self.device.queue, self.modes_used, np.uint8(0), 0, self.pixels)
+        cl.enqueue_fill_buffer(self.device.queue, self.model, np.uint8(0), 0, self.model.size)
+        self.frame_number = 0
+
+    def _upload(self, frames) -> None:
+        if isinstance(frames, cl.Buffer):
+            if frames.size < 3 * self.pixels:
+                raise ValueError(f"frames buffer holds {frames.size} bytes, needs {3 * self.pixels}")
+            cl.enqueue_copy(self.device.queue, self.frames, frames, byte_count=3 * self.pixels)
+            return
+        frames = np.asarray(frames)
+        expected = (self.cameras, self.height, self.width, 3)
+        if frames.dtype != np.uint8 or frames.shape != expected:
+            raise ValueError(f"frames must be uint8 of shape {expected} (cameras, height, width, BGR), "
+                             f"got {frames.dtype} {frames.shape}")
+        cl.enqueue_copy(self.device.queue, self.frames, np.ascontiguousarray(frames))
+
+    def apply(self, frames, learning_rate_override: float | None = None) -> float:
+        """Queue one frame set: upload ``frames`` ((M, H, W, 3) uint8 BGR, or a device buffer of
+        M*H*W*3 bytes in that layout), update the model and write ``mask``, ``hs_bin``, ``grey``
+        and ``v_hist``. Returns the learning rate used. Does not wait for the device.
+
+        ``learning_rate_override`` replaces the config's ``learning_rate`` for this frame (0 keeps
+        the model as it is; the first frame after a reset always learns at 1/2, as OpenCV)."""
+        self._upload(frames)
+        self.frame_number += 1
+        if learning_rate_override is not None and self.frame_number > 1:
+            alpha = float(learning_rate_override)
+        else:
+            alpha = learning_rate(self.frame_number, self.cfg.history, self.cfg.learning_rate)
+        prm = BgsubParams.make(self.cfg, alpha)
+        queue = self.device.queue
+        cl.enqueue_fill_buffer(queue, self.v_hist, np.int32(0), 0, self.v_hist.size)
+        self._apply.set_args(self.frames, self.model, self.modes_used, self.mask, self.hs_bin, self.grey,
+                             self.v_hist, self._tables, np.int32(self.camera_pixels), np.int32(self.pixels),
+                             prm.alpha, prm.prune, prm.var_threshold, prm.background_ratio,
+                             prm.var_threshold_gen, prm.var_init, prm.var_min, prm.var_max,
+                             prm.shadow_tau, self._scratch)
+        global_size = (self.device.round_up(self.camera_pixels, self._local), self.cameras)
+        cl.enqueue_nd_range_kernel(queue, self._apply, global_size, (self._local, 1))
+        return alpha
+
+    def reinitialise(self, frames, reinit_mask) -> None:
+        """Re-initialise the model where ``reinit_mask`` ((M, H, W), non-zero = re-initialise; a
+        numpy array or a device buffer of P uint8) is set, from ``frames`` (as in :meth:`apply`):
+        one mode with weight 1, mean the pixel, variance ``var_init``. Elsewhere the model is left
+        exactly as it is (the background update procedure, thesis §4.5.4). Queued, not waited."""
+        self._upload(frames)
+        if isinstance(reinit_mask, cl.Buffer):
+            if reinit_mask.size < self.pixels:
+                raise ValueError(f"reinit_mask buffer holds {reinit_mask.size} bytes, needs {self.pixels}")
+            mask_buffer = reinit_mask
+        else:
+            m = np.asarray(reinit_mask)
+            if m.shape != (self.cameras, self.height, self.width):
+                raise ValueError(f"reinit_mask must have shape {(self.cameras, self.height, self.width)}, "
+                                 f"got {m.shape}")
+            cl.enqueue_copy(self.device.queue, self._reinit_mask, np.ascontiguousarray(m != 0, dtype=np.uint8))
+            mask_buffer = self._reinit_mask
+        self._reinit.set_args(self.frames, self.model, self.modes_used, mask_buffer,
+                              np.int32(self.pixels), np.float32(self.cfg.var_init))
+        cl.enqueue_nd_range_kernel(self.device.queue, self._reinit,
+                                   (self.device.round_up(self.pixels, self._local_reinit),),
+                                   (self._local_reinit,))
+
+    # -- reading back (tests, tools; the pipeline keeps these on the device) --------------------
+
+    def _read(self, buffer: cl.Buffer, dtype, shape) -> np.ndarray:
+        out = np.empty(shape, dtype)
+        cl.enqueue_copy(self.device.queue, out, buffer)
+        return out
+
+    def read_mask(self) -> np.ndarray:
+        """(M, H, W) uint8: 255 foreground, 127 shadow, 0 background."""
+        return self._read(self.mask, np.uint8, (self.cameras, self.height, self.width))
+
+    def read_hs_bin(self) -> np.ndarray:
+        """(M, H, W) int16: H-S bin of foreground pixels, -1 elsewhere."""
+        return self._read(self.hs_bin, np.int16, (self.cameras, self.height, self.width))
+
+    def read_grey(self) -> np.ndarray:
+        """(M, H, W) uint8 grey levels."""
+        return self._read(self.grey, np.uint8, (self.cameras, self.height, self.width))
+
+    def read_v_histogram(self) -> np.ndarray:
+        """(M, v_bins) int32: per camera, pixel counts of the V channel's bins (sum = H * W)."""
+        return self._read(self.v_hist, np.int32, (self.cameras, self.v_bins))
+
+    def read_model(self) -> dict[str, np.ndarray]:
+        """The model as float32 arrays: ``weight`` and ``variance`` (M, H, W, K), ``mean``
+        (M, H, W, K, 3) BGR, ``modes_used`` (M, H, W) uint8. Entries of modes >= modes_used are
+        unused."""
+        dtype = np.float16 if self.storage == "float16" else np.float32
+        planes = self._read(self.model, dtype, (self.modes, PLANES_PER_MODE, self.pixels)).astype(np.float32)
+        shape = (self.cameras, self.height, self.width)
+        return {"weight": np.moveaxis(planes[:, 0], 0, -1).reshape(*shape, self.modes),
+                "mean": np.moveaxis(planes[:, 1:4], (0, 1), (-2, -1)).reshape(*shape, self.modes, 3),
+                "variance": np.moveaxis(planes[:, 4], 0, -1).reshape(*shape, self.modes),
+                "modes_used": self._read(self.modes_used, np.uint8, shape)}
+
+    @property
+    def bytes_per_frame(self) -> int:
+        """Bytes one :meth:`apply` must move on the device: frames read, model and mode counts
+        read and written, mask, bins and grey written (the upload is not counted)."""
+        P = self.pixels
+        return P * (3 + 2 * PLANES_PER_MODE * self.modes * self.value_bytes + 2 + 1 + 2 + 1)

@@ -1,0 +1,179 @@
+"""bgsub kernel against the numpy MOG2 reference, OpenCV's MOG2, cv2.cvtColor and numpy histograms."""
+
+import cv2
+import numpy as np
+import pytest
+
+from mhtrack.config import BackgroundConfig
+from mhtrack.ops.bgsub import BackgroundSubtractor, BgsubParams, hsv_tables, learning_rate
+from mog2_reference import Mog2Reference, hs_bin_of, v_histogram
+
+
+def scene_video(rng, cameras, height, width, frames):
+    """A random static background with sensor noise, darkened patches (shadow-like), random
+    bright objects and a few pixels of pure noise: every branch of the update is exercised."""
+    background = rng.integers(0, 256, (cameras, height, width, 3)).astype(np.float64)
+    for _ in range(frames):
+        frame = background + rng.normal(0, 3, background.shape)
+        dark = rng.random((cameras, height, width, 1)) < 0.08
+        frame = np.where(dark, frame * rng.uniform(0.4, 0.9), frame)
+        obj = rng.random((cameras, height, width, 1)) < 0.08
+        frame = np.where(obj, rng.integers(0, 256, background.shape), frame)
+        yield np.clip(np.rint(frame), 0, 255).astype(np.uint8)
+
+
+def model_of(ref: Mog2Reference, shape):
+    return {"weight": ref.weight.reshape(*shape, -1), "mean": ref.mean.reshape(*shape, -1, 3),
+            "variance": ref.variance.reshape(*shape, -1), "modes_used": ref.modes_used.reshape(shape)}
+
+
+def assert_models_close(ours, ref, atol):
+    """modes_used equal; the used modes' parameters within ``atol``."""
+    np.testing.assert_array_equal(ours["modes_used"], ref["modes_used"])
+    used = np.arange(ours["weight"].shape[-1]) < ours["modes_used"][..., None]
+    for key in ("weight", "variance"):
+        np.testing.assert_allclose(ours[key][used], ref[key][used], rtol=0, atol=atol, err_msg=key)
+    np.testing.assert_allclose(ours["mean"][used], ref["mean"][used], rtol=0, atol=atol, err_msg="mean")
+
+
+@pytest.mark.parametrize("storage, modes, shadows", [("float32", 5, True), ("float32", 3, False),
+                                                    ("float16", 4, True)])
+def test_matches_numpy_reference_over_200_frames(device, rng, storage, modes, shadows):
+    cams, h, w = 2, 27, 33
+    cfg = BackgroundConfig(modes=modes, detect_shadows=shadows, history=60)
+    ours = BackgroundSubtractor(device, cams, h, w, cfg, storage=storage)
+    ref = Mog2Reference(cams * h * w, modes, shadows, storage=storage)
+    agree = []
+    for frame in scene_video(rng, cams, h, w, 200):
+        alpha = ours.apply(frame)
+        expected = ref.apply(frame.reshape(-1, 3), BgsubParams.make(cfg, alpha)).reshape(cams, h, w)
+        agree.append(np.mean(ours.read_mask() == expected))
+    assert min(agree) >= 0.999, f"worst frame agreement {min(agree):.4f}"
+    assert_models_close(ours.read_model(), model_of(ref, (cams, h, w)), atol=1e-4)
+    assert np.any(expected == 255) and np.any(expected == 0)
+    if shadows:
+        assert np.any(expected == 127)
+
+
+@pytest.mark.parametrize("modes, shadows", [(3, False), (5, True)])
+def test_agrees_with_opencv_mog2(device, rng, modes, shadows):
+    cams, h, w = 3, 31, 45
+    cfg = BackgroundConfig(modes=modes, detect_shadows=shadows, history=80)
+    ours = BackgroundSubtractor(device, cams, h, w, cfg)
+    cv = []
+    for _ in range(cams):
+        s = cv2.createBackgroundSubtractorMOG2(history=cfg.history, varThreshold=cfg.var_threshold,
+                                               detectShadows=shadows)
+        s.setNMixtures(modes)
+        cv.append(s)
+    agree = []
+    for t, frame in enumerate(scene_video(rng, cams, h, w, 120)):
+        ours.apply(frame)
+        expected = np.stack([cv[c].apply(frame[c]) for c in range(cams)])
+        if t >= 20:  # after warm-up
+            agree.append(np.mean(ours.read_mask() == expected))
+    assert np.mean(agree) >= 0.97 and min(agree) >= 0.97, f"mean {np.mean(agree):.4f}, worst {min(agree):.4f}"
+
+
+@pytest.mark.parametrize("cams, h, w", [(1, 37, 53), (8, 5, 7), (2, 1, 1)])
+def test_hsv_bins_grey_and_histogram(device, rng, cams, h, w):
+    cfg = BackgroundConfig(hs_bins=(10, 7), detect_shadows=False)
+    v_bins = 13
+    ours = BackgroundSubtractor(device, cams, h, w, cfg, v_bins=v_bins)
+    for frame in scene_video(rng, cams, h, w, 6):
+        ours.apply(frame)
+    mask, bins = ours.read_mask(), ours.read_hs_bin()
+    hsv = np.stack([cv2.cvtColor(f, cv2.COLOR_BGR2HSV) for f in frame])
+    expected = np.where(mask == 255, hs_bin_of(hsv, 10, 7), -1)
+    np.testing.assert_array_equal(bins, expected)
+    np.testing.assert_array_equal(ours.read_grey(), np.stack([cv2.cvtColor(f, cv2.COLOR_BGR2GRAY) for f in frame]))
+    np.testing.assert_array_equal(ours.read_v_histogram(), np.stack([v_histogram(f, v_bins) for f in frame]))
+
+
+def test_hsv_of_every_colour_class(device, rng):
+    """Greys, pure hues, ties between channels and random colours, against cv2; both histogram
+    strategies (local atomics for GPUs, counting for CPUs) give the same counts."""
+    values = np.arange(256)
+    special = [np.stack([values, values, values], -1), np.stack([values, 0 * values, 0 * values], -1),
+               np.stack([0 * values, values, 0 * values], -1), np.stack([0 * values, 0 * values, values], -1),
+               np.stack([values, values, 255 - values], -1), np.stack([255 - values, values, values], -1),
+               np.stack([values, 255 - values, values], -1), rng.integers(0, 256, (4 * 256, 3))]
+    pixels = np.concatenate(special).astype(np.uint8)
+    w = 64
+    frame = pixels.reshape(1, -1, w, 3)
+    cfg = BackgroundConfig(hs_bins=(18, 16), detect_shadows=False)
+    ours = BackgroundSubtractor(device, 1, frame.shape[1], w, cfg, v_bins=256)
+    ours.apply(frame)  # first frame: every pixel is foreground
+    assert np.all(ours.read_mask() == 255)
+    hsv = cv2.cvtColor(frame[0], cv2.COLOR_BGR2HSV)
+    np.testing.assert_array_equal(ours.read_hs_bin()[0], hs_bin_of(hsv, 18, 16))
+    hist = ours.read_v_histogram()
+    other = BackgroundSubtractor(device, 1, frame.shape[1], w, cfg, v_bins=256,
+                                 local_atomics=not ours.local_atomics)
+    other.apply(frame)
+    np.testing.assert_array_equal(other.read_v_histogram(), hist)
+    np.testing.assert_array_equal(hist[0], v_histogram(frame[0], 256))
+
+
+def test_hsv_tables_reproduce_cv2_on_all_colours():
+    """The fixed-point formula the kernel uses, over all 2^24 colours, against cv2."""
+    v = np.arange(1 << 24, dtype=np.uint32)
+    img = np.stack([(v >> 16) & 255, (v >> 8) & 255, v & 255], -1).astype(np.uint8).reshape(4096, 4096, 3)
+    expected = cv2.cvtColor(img, cv2.COLOR_BGR2HSV)
+    t = hsv_tables().astype(np.int64)
+    b, g, r = (img[..., c].astype(np.int64) for c in range(3))
+    vmax = np.maximum(np.maximum(b, g), r)
+    diff = vmax - np.minimum(np.minimum(b, g), r)
+    vr, vg = np.where(vmax == r, -1, 0), np.where(vmax == g, -1, 0)
+    s = (diff * t[vmax] + 2048) >> 12
+    h = (vr & (g - b)) + (~vr & ((vg & (b - r + 2 * diff)) + (~vg & (r - g + 4 * diff))))
+    h = (h * t[256 + diff] + 2048) >> 12
+    h = np.where(h < 0, h + 180, h)
+    np.testing.assert_array_equal(h, expected[..., 0])
+    np.testing.assert_array_equal(s, expected[..., 1])
+
+
+def test_reinitialise_changes_exactly_the_masked_pixels(device, rng):
+    cams, h, w = 2, 19, 23
+    cfg = BackgroundConfig(modes=4)
+    ours = BackgroundSubtractor(device, cams, h, w, cfg)
+    video = list(scene_video(rng, cams, h, w, 31))
+    for frame in video[:30]:
+        ours.apply(frame)
+    before = ours.read_model()
+    assert np.any(before["modes_used"] > 1)
+    reinit = rng.random((cams, h, w)) < 0.3
+    ours.reinitialise(video[30], reinit)
+    after = ours.read_model()
+    keep = ~reinit
+    for key in ("weight", "mean", "variance", "modes_used"):
+        np.testing.assert_array_equal(after[key][keep], before[key][keep], err_msg=key)
+    assert np.all(after["modes_used"][reinit] == 1)
+    np.testing.assert_array_equal(after["weight"][reinit][:, 0], 1.0)
+    np.testing.assert_array_equal(after["mean"][reinit][:, 0], video[30][reinit].astype(np.float32))
+    np.testing.assert_array_equal(after["variance"][reinit][:, 0], np.float32(cfg.var_init))
+    np.testing.assert_array_equal(after["weight"][reinit][:, 1:], 0.0)
+    # the next frame classifies a re-initialised pixel that did not change as background
+    ours.apply(video[30])
+    assert np.all(ours.read_mask()[reinit] == 0)
+
+
+def test_learning_rate_schedule_follows_opencv():
+    assert learning_rate(1, 500, 0.0) == 0.5
+    assert learning_rate(3, 500, 0.0) == 1 / 6
+    assert learning_rate(400, 500, 0.0) == 1 / 500
+    assert learning_rate(1, 500, 0.01) == 0.5
+    assert learning_rate(2, 500, 0.01) == 0.01
+    assert learning_rate(1, 1, 0.0) == 1.0
+
+
+def test_bad_input_is_a_clear_error(device):
+    ours = BackgroundSubtractor(device, 2, 4, 5)
+    with pytest.raises(ValueError, match="shape"):
+        ours.apply(np.zeros((2, 5, 4, 3), np.uint8))
+    with pytest.raises(ValueError, match="uint8"):
+        ours.apply(np.zeros((2, 4, 5, 3), np.float32))
+    with pytest.raises(ValueError, match="reinit_mask"):
+        ours.reinitialise(np.zeros((2, 4, 5, 3), np.uint8), np.zeros((4, 5), bool))
+    with pytest.raises(ValueError, match="width"):
+        BackgroundSubtractor(device, 1, 4, 0)
