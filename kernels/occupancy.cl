@@ -1,0 +1,79 @@
+/* Occupancy (thesis §3.5.3): the integral image of each camera's foreground mask and the
+ * foreground fraction of many axis-aligned rectangles per camera.
+ *
+ * The mask is bgsub's: 255 is foreground; shadows (127) and background (0) are not.
+ * integral[c][y][x] (M planes of (H + 1) x (W + 1) int32) is the number of foreground pixels
+ * (x', y') of camera c with x' < x and y' < y: row 0 and column 0 are zero, as cv2.integral.
+ * Two passes: prefix sums along each row, then down each column (each work-item walks one line;
+ * a frame holds a few thousand lines, enough work-items for a CPU or a GPU).
+ */
+
+#define FOREGROUND_VALUE 255
+
+__kernel void integral_rows(__global const uchar *mask,   /* M * H * W */
+                            __global int *integral,       /* M * (H + 1) * (W + 1) */
+                            const int width, const int height)
+{
+    const int y = get_global_id(0);
+    const int cam = get_global_id(1);
+    if (y > height)
+        return;
+    const int stride = width + 1;
+    __global int *out = integral + ((size_t)cam * (height + 1) + y) * stride;
+    out[0] = 0;
+    if (y == 0) {
+        for (int x = 1; x <= width; ++x)
+            out[x] = 0;
+        return;
+    }
+    __global const uchar *row = mask + ((size_t)cam * height + (y - 1)) * width;
+    int sum = 0;
+    for (int x = 0; x < width; ++x) {
+        sum += row[x] == FOREGROUND_VALUE;
+        out[x + 1] = sum;
+    }
+}
+
+__kernel void integral_columns(__global int *integral, const int width, const int height)
+{
+    const int x = get_global_id(0);
+    const int cam = get_global_id(1);
+    if (x > width)
+        return;
+    const int stride = width + 1;
+    __global int *column = integral + (size_t)cam * (height + 1) * stride + x;
+    int sum = 0;
+    for (int y = 1; y <= height; ++y) {
+        sum += column[(size_t)y * stride];
+        column[(size_t)y * stride] = sum;
+    }
+}
+
+/* rects[c * count + j] = (x0, y0, x1, y1): pixels x0 <= x < x1, y0 <= y < y1 of camera c,
+ * clipped to the image. Writes the foreground count, the clipped area (pixels) and their
+ * ratio (0 for an empty rectangle). */
+__kernel void rect_occupancy(__global const int4 *rects,
+                             __global const int *integral,
+                             __global int *foreground,
+                             __global int *area,
+                             __global float *fraction,
+                             const int count, const int width, const int height)
+{
+    const int j = get_global_id(0);
+    const int cam = get_global_id(1);
+    if (j >= count)
+        return;
+    const size_t r = (size_t)cam * count + j;
+    const int4 box = rects[r];
+    const int x0 = clamp(box.x, 0, width), x1 = clamp(box.z, 0, width);
+    const int y0 = clamp(box.y, 0, height), y1 = clamp(box.w, 0, height);
+    const int empty = x1 <= x0 || y1 <= y0;
+    const int stride = width + 1;
+    __global const int *plane = integral + (size_t)cam * (height + 1) * stride;
+    const int fg = plane[y1 * stride + x1] - plane[y0 * stride + x1] - plane[y1 * stride + x0]
+                 + plane[y0 * stride + x0];
+    const int pixels = empty ? 0 : (x1 - x0) * (y1 - y0);
+    foreground[r] = empty ? 0 : fg;
+    area[r] = pixels;
+    fraction[r] = empty ? 0.0f : (float)fg / (float)pixels;
+}
