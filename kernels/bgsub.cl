@@ -21,8 +21,12 @@
  * Decisions are written as selects rather than branches: PoCL vectorises across work-items.
  *
  * Build defines: MODES (K), DETECT_SHADOWS (0/1), MODEL_HALF (0/1), H_BINS, S_BINS, V_BINS,
- * LOCAL_ATOMICS (1: the histogram by local atomics, for GPUs; 0: by counting comparisons, which
- * PoCL vectorises and which needs no atomics per pixel).
+ * TAIL (0: every work-item has a pixel, no bounds test: the launch covers whole work-groups of
+ * each camera; 1: the last partial work-group of each camera, with a bounds test),
+ * FUSED_HISTOGRAM (1: the V histogram is counted here with local atomics, for GPUs; 0: by
+ * bgsub_v_histogram). On PoCL a bounds test around the stores, or the barrier and local counts
+ * of the histogram, stop the vectorisation across work-items (measured: 16 ms -> 60-110 ms for
+ * 4 x 752 x 480, K = 3), hence the split launches and the separate histogram kernel.
  */
 #pragma OPENCL FP_CONTRACT OFF
 
@@ -44,9 +48,17 @@
 #ifndef V_BINS
 #define V_BINS 32
 #endif
-#ifndef LOCAL_ATOMICS
-#define LOCAL_ATOMICS 0
+#ifndef TAIL
+#define TAIL 0
 #endif
+#ifndef FUSED_HISTOGRAM
+#define FUSED_HISTOGRAM 0
+#endif
+
+/* Plain selects: PoCL calls (does not inline) the min/max/fabs builtins, and a call in the
+ * work-item loop stops its vectorisation. */
+#define MAX_OF(a, b) ((a) > (b) ? (a) : (b))
+#define MIN_OF(a, b) ((a) < (b) ? (a) : (b))
 
 #define PLANES_PER_MODE 5
 #define SHADOW_VALUE 127
@@ -86,6 +98,7 @@ __kernel void bgsub_apply(__global const uchar *frames,   /* P * 3 bytes, BGR */
                           __constant int *hsv_div,        /* 512 */
                           const int camera_pixels,        /* H * W */
                           const int total_pixels,         /* P */
+                          const int first_pixel,          /* of this launch, in each camera */
                           const float alpha,              /* learning rate of this frame */
                           const float prune,              /* -alpha * c_T */
                           const float var_threshold,      /* Tb */
@@ -95,13 +108,17 @@ __kernel void bgsub_apply(__global const uchar *frames,   /* P * 3 bytes, BGR */
                           const float var_min,
                           const float var_max,
                           const float shadow_tau,
-                          __local int *scratch)           /* max(local size, V_BINS) * 2 ints */
+                          __local int *scratch)           /* V_BINS ints (FUSED_HISTOGRAM) */
 {
-    const int i = get_global_id(0);
+    const int i = first_pixel + get_global_id(0);
     const int cam = get_global_id(1);
-    const int inside = i < camera_pixels;
+#if TAIL
     /* Work-items past the image redo the last pixel (in-bounds reads) and store nothing; they
-     * must still reach the barrier below. */
+     * must still reach the barrier of the fused histogram. */
+    const int inside = i < camera_pixels;
+#else
+    const int inside = 1;
+#endif
     const int p = cam * camera_pixels + (inside ? i : camera_pixels - 1);
     const int P = total_pixels;
 
@@ -161,7 +178,7 @@ __kernel void bgsub_apply(__global const uchar *frames,   /* P * 3 bytes, BGR */
             moving = here ? swap : moving;
         }
     }
-    const float inv_weight = fabs(total_weight) > FLT_EPSILON ? 1.0f / total_weight : 0.0f;
+    const float inv_weight = (total_weight > FLT_EPSILON || total_weight < -FLT_EPSILON) ? 1.0f / total_weight : 0.0f;
 #pragma unroll
     for (int k = 0; k < MODES; ++k)
         w[k] = k < n ? w[k] * inv_weight : w[k];
@@ -216,8 +233,8 @@ __kernel void bgsub_apply(__global const uchar *frames,   /* P * 3 bytes, BGR */
     const uchar mask_value = background ? 0 : (shadow ? SHADOW_VALUE : FOREGROUND_VALUE);
 
     /* HSV with OpenCV's fixed-point arithmetic (12 fractional bits). */
-    const int v = max(max(bi, gi), ri);
-    const int vmin = min(min(bi, gi), ri);
+    const int v = MAX_OF(MAX_OF(bi, gi), ri);
+    const int vmin = MIN_OF(MIN_OF(bi, gi), ri);
     const int diff = v - vmin;
     const int vr = v == ri ? -1 : 0;
     const int vg = v == gi ? -1 : 0;
@@ -227,7 +244,10 @@ __kernel void bgsub_apply(__global const uchar *frames,   /* P * 3 bytes, BGR */
     h += h < 0 ? 180 : 0;
     const int bin = (h * H_BINS / 180) * S_BINS + s * S_BINS / 256;
 
-    if (inside) {
+#if TAIL
+    if (inside)
+#endif
+    {
 #pragma unroll
         for (int k = 0; k < MODES; ++k) {
             STORE_PLANE(model, PLANES_PER_MODE * k + 0, p, P, w[k]);
@@ -243,46 +263,45 @@ __kernel void bgsub_apply(__global const uchar *frames,   /* P * 3 bytes, BGR */
         grey[p] = (uchar)((bi * 3735 + gi * 19235 + ri * 9798 + (1 << 14)) >> 15);
     }
 
+#if FUSED_HISTOGRAM
     /* V histogram of this work-group, added to the camera's counts. */
     const int lid = get_local_id(0);
     const int group = get_local_size(0);
-    const int v_bin = inside ? v * V_BINS / 256 : V_BINS; /* V_BINS: not counted */
-#if LOCAL_ATOMICS
     for (int j = lid; j < V_BINS; j += group)
         scratch[j] = 0;
     barrier(CLK_LOCAL_MEM_FENCE);
-    if (v_bin < V_BINS)
-        atomic_inc(&scratch[v_bin]);
+    if (inside)
+        atomic_inc(&scratch[v * V_BINS / 256]);
     barrier(CLK_LOCAL_MEM_FENCE);
     for (int j = lid; j < V_BINS; j += group) {
         const int count = scratch[j];
         if (count)
             atomic_add(&v_hist[cam * V_BINS + j], count);
     }
-#else
-    /* Each task counts one bin over one slice of the group's pixels: branch-free compares that
-     * vectorise, instead of one atomic per pixel. */
-    __local int *bins_of_group = scratch;                  /* group entries */
-    __local int *partial = scratch + max(group, V_BINS);   /* V_BINS * slices entries */
-    const int slices = max(1, group / V_BINS);
-    bins_of_group[lid] = v_bin;
-    barrier(CLK_LOCAL_MEM_FENCE);
-    for (int task = lid; task < V_BINS * slices; task += group) {
-        const int bin_index = task % V_BINS, slice = task / V_BINS;
-        int count = 0;
-        for (int j = slice; j < group; j += slices)
-            count += bins_of_group[j] == bin_index;
-        partial[task] = count;
-    }
-    barrier(CLK_LOCAL_MEM_FENCE);
-    for (int j = lid; j < V_BINS; j += group) {
-        int count = 0;
-        for (int slice = 0; slice < slices; ++slice)
-            count += partial[slice * V_BINS + j];
-        if (count)
-            atomic_add(&v_hist[cam * V_BINS + j], count);
-    }
 #endif
+}
+
+/* The V histogram for CPUs: one work-item per image row, counting into private bins, then one
+ * atomic per bin and row. The frame is read a second time (3 bytes a pixel, against the
+ * model's 30-100). */
+__kernel void bgsub_v_histogram(__global const uchar *frames, __global int *v_hist,
+                                const int width, const int height)
+{
+    const int y = get_global_id(0);
+    const int cam = get_global_id(1);
+    if (y >= height)
+        return;
+    int counts[V_BINS];
+    for (int j = 0; j < V_BINS; ++j)
+        counts[j] = 0;
+    __global const uchar *row = frames + ((size_t)cam * height + y) * width * 3;
+    for (int x = 0; x < width; ++x) {
+        const int v = MAX_OF(MAX_OF(row[3 * x], row[3 * x + 1]), row[3 * x + 2]);
+        counts[v * V_BINS / 256] += 1;
+    }
+    for (int j = 0; j < V_BINS; ++j)
+        if (counts[j])
+            atomic_add(&v_hist[cam * V_BINS + j], counts[j]);
 }
 
 /* Re-initialise the model where reinit[p] != 0: one mode (weight 1, mean the current pixel,

@@ -92,7 +92,7 @@ def test_hsv_bins_grey_and_histogram(device, rng, cams, h, w):
 
 def test_hsv_of_every_colour_class(device, rng):
     """Greys, pure hues, ties between channels and random colours, against cv2; both histogram
-    strategies (local atomics for GPUs, counting for CPUs) give the same counts."""
+    strategies (fused with local atomics for GPUs, a separate kernel for CPUs) give the same counts."""
     values = np.arange(256)
     special = [np.stack([values, values, values], -1), np.stack([values, 0 * values, 0 * values], -1),
                np.stack([0 * values, values, 0 * values], -1), np.stack([0 * values, 0 * values, values], -1),
@@ -109,7 +109,7 @@ def test_hsv_of_every_colour_class(device, rng):
     np.testing.assert_array_equal(ours.read_hs_bin()[0], hs_bin_of(hsv, 18, 16))
     hist = ours.read_v_histogram()
     other = BackgroundSubtractor(device, 1, frame.shape[1], w, cfg, v_bins=256,
-                                 local_atomics=not ours.local_atomics)
+                                 fused_histogram=not ours.fused_histogram)
     other.apply(frame)
     np.testing.assert_array_equal(other.read_v_histogram(), hist)
     np.testing.assert_array_equal(hist[0], v_histogram(frame[0], 256))
@@ -177,3 +177,23 @@ def test_bad_input_is_a_clear_error(device):
         ours.reinitialise(np.zeros((2, 4, 5, 3), np.uint8), np.zeros((4, 5), bool))
     with pytest.raises(ValueError, match="width"):
         BackgroundSubtractor(device, 1, 4, 0)
+
+
+def test_agrees_with_opencv_mog2_on_cdnet_highway(device, shared_data):
+    """Real video: the first 120 frames of CDnet 2012 highway, shadows on (the scored F-measures
+    are computed by ``python -m bench bgsub``)."""
+    root = shared_data / "cdnet2012_baseline_highway"
+    if not root.is_dir():
+        pytest.skip(f"{root} not found")
+    ours, cv = None, cv2.createBackgroundSubtractorMOG2()
+    agree = []
+    for t in range(1, 121):
+        frame = cv2.imread(str(root / "input" / f"in{t:06d}.jpg"), cv2.IMREAD_COLOR)
+        if ours is None:
+            ours = BackgroundSubtractor(device, 1, *frame.shape[:2], BackgroundConfig())
+        ours.apply(frame[None])
+        expected = cv.apply(frame)
+        if t > 10:
+            agree.append(np.mean(ours.read_mask()[0] == expected))
+    assert min(agree) >= 0.97, f"worst frame agreement {min(agree):.4f}"
+    assert np.any(expected == 255) and np.any(expected == 127)

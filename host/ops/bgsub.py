@@ -104,7 +104,7 @@ class BackgroundSubtractor:
 
     def __init__(self, device: Device, cameras: int, height: int, width: int,
                  cfg: BackgroundConfig | None = None, v_bins: int = 32, storage: str = "auto",
-                 local_atomics: bool | None = None):
+                 fused_histogram: bool | None = None):
         for name, value in (("cameras", cameras), ("height", height), ("width", width)):
             if int(value) < 1:
                 raise ValueError(f"BackgroundSubtractor: {name} must be >= 1, got {value}")
@@ -122,16 +122,24 @@ class BackgroundSubtractor:
         self.h_bins, self.s_bins = self.cfg.hs_bins
         self.v_bins = int(v_bins)
         self.storage = choose_storage(device, storage)
-        self.local_atomics = device.is_gpu if local_atomics is None else bool(local_atomics)
+        # GPUs count the V histogram inside bgsub_apply with local atomics; on CPUs (PoCL) that
+        # stops the vectorisation, and a separate kernel that re-reads the frame is faster.
+        self.fused_histogram = device.is_gpu if fused_histogram is None else bool(fused_histogram)
         defines = {"MODES": self.modes, "DETECT_SHADOWS": self.cfg.detect_shadows,
                    "MODEL_HALF": self.storage == "float16", "H_BINS": self.h_bins,
-                   "S_BINS": self.s_bins, "V_BINS": self.v_bins, "LOCAL_ATOMICS": self.local_atomics}
-        self._apply = device.kernel("bgsub", "bgsub_apply", defines)
+                   "S_BINS": self.s_bins, "V_BINS": self.v_bins, "FUSED_HISTOGRAM": self.fused_histogram}
+        self._apply = device.kernel("bgsub", "bgsub_apply", {**defines, "TAIL": 0})
+        self._apply_tail = device.kernel("bgsub", "bgsub_apply", {**defines, "TAIL": 1})
         self._reinit = device.kernel("bgsub", "bgsub_reinitialise", defines)
+        self._histogram = device.kernel("bgsub", "bgsub_v_histogram", defines)
         self._local = device.local_size_1d(self._apply, 256)
+        self._local_tail = device.local_size_1d(self._apply_tail, 64)
         self._local_reinit = device.local_size_1d(self._reinit, 256)
-        scratch_ints = max(self._local, self.v_bins) * (1 if self.local_atomics else 2)
-        self._scratch = cl.LocalMemory(4 * scratch_ints)
+        self._local_histogram = device.local_size_1d(self._histogram, 16)
+        self._scratch = cl.LocalMemory(4 * self.v_bins)
+        # Whole work-groups of each camera run without a bounds test; the rest in a tail launch.
+        self._full_pixels = (self.camera_pixels // self._local) * self._local
+        self._tail_pixels = self.camera_pixels - self._full_pixels
 
         P = self.pixels
         self.value_bytes = 2 if self.storage == "float16" else 4
@@ -183,13 +191,24 @@ class BackgroundSubtractor:
         prm = BgsubParams.make(self.cfg, alpha)
         queue = self.device.queue
         cl.enqueue_fill_buffer(queue, self.v_hist, np.int32(0), 0, self.v_hist.size)
-        self._apply.set_args(self.frames, self.model, self.modes_used, self.mask, self.hs_bin, self.grey,
-                             self.v_hist, self._tables, np.int32(self.camera_pixels), np.int32(self.pixels),
-                             prm.alpha, prm.prune, prm.var_threshold, prm.background_ratio,
-                             prm.var_threshold_gen, prm.var_init, prm.var_min, prm.var_max,
-                             prm.shadow_tau, self._scratch)
-        global_size = (self.device.round_up(self.camera_pixels, self._local), self.cameras)
-        cl.enqueue_nd_range_kernel(queue, self._apply, global_size, (self._local, 1))
+        args = [self.frames, self.model, self.modes_used, self.mask, self.hs_bin, self.grey, self.v_hist,
+                self._tables, np.int32(self.camera_pixels), np.int32(self.pixels), np.int32(0),
+                prm.alpha, prm.prune, prm.var_threshold, prm.background_ratio, prm.var_threshold_gen,
+                prm.var_init, prm.var_min, prm.var_max, prm.shadow_tau, self._scratch]
+        if self._full_pixels:
+            self._apply.set_args(*args)
+            cl.enqueue_nd_range_kernel(queue, self._apply, (self._full_pixels, self.cameras), (self._local, 1))
+        if self._tail_pixels:
+            args[10] = np.int32(self._full_pixels)
+            self._apply_tail.set_args(*args)
+            cl.enqueue_nd_range_kernel(queue, self._apply_tail,
+                                       (self.device.round_up(self._tail_pixels, self._local_tail), self.cameras),
+                                       (self._local_tail, 1))
+        if not self.fused_histogram:
+            self._histogram.set_args(self.frames, self.v_hist, np.int32(self.width), np.int32(self.height))
+            cl.enqueue_nd_range_kernel(queue, self._histogram,
+                                       (self.device.round_up(self.height, self._local_histogram), self.cameras),
+                                       (self._local_histogram, 1))
         return alpha
 
     def reinitialise(self, frames, reinit_mask) -> None:
