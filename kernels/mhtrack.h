@@ -47,4 +47,10 @@ inline float mht_camera_distance(__global const float *cam, float3 X)
     return length(mht_world_to_camera(cam, X));
 }
 
+/* Projected target boxes (kernels/project.cl), read by the likelihood and occlusion kernels.
+ * A region is the integer pixel rectangle [x0, x1) x [y0, y1), clipped to the image. */
+#define MHT_NEAR_M 0.01f          /* a box corner nearer than this to the image plane is "behind" */
+#define MHT_REGION_BEHIND 1       /* some corner behind the camera: no region */
+#define MHT_REGION_OUTSIDE 2      /* the projected rectangle misses the image: no region */
+
 #endif

@@ -1,0 +1,29 @@
+"""Device buffers kept between frames by the kernel wrappers, grown when a frame needs more."""
+
+from __future__ import annotations
+
+import numpy as np
+import pyopencl as cl
+
+
+class BufferPool:
+    """Named read-write device buffers of at least the requested size, reused between calls."""
+
+    def __init__(self, device):
+        self.device = device
+        self._buffers: dict[str, cl.Buffer] = {}
+
+    def get(self, name: str, nbytes: int) -> cl.Buffer:
+        nbytes = max(4, int(nbytes))
+        buf = self._buffers.get(name)
+        if buf is None or buf.size < nbytes:
+            buf = self._buffers[name] = self.device.empty(nbytes)
+        return buf
+
+    def upload(self, name: str, array: np.ndarray) -> cl.Buffer:
+        """Copy ``array`` (C-contiguous) into the pool buffer ``name`` (non-blocking)."""
+        array = np.ascontiguousarray(array)
+        buf = self.get(name, array.nbytes)
+        if array.nbytes:
+            cl.enqueue_copy(self.device.queue, buf, array, is_blocking=False)
+        return buf
