@@ -1,0 +1,301 @@
+"""Colour and flow distances of hypothesis regions (wrapper of ``kernels/likelihood.cl``).
+
+For P hypotheses (particles) of T targets in M cameras, given their projected regions
+(:class:`mhtrack.ops.project.ProjectedBoxes`), computes
+
+* the colour distance B (thesis Eq. 3.10, the value of ``cv2.compareHist(..., HISTCMP_BHATTACHARYYA)``)
+  between the H-S histogram of the region's foreground pixels and the target's reference histogram
+  for that camera, and the number of foreground pixels sampled;
+* the flow distance F (Eq. 3.11): the Bhattacharyya distance between the magnitude-weighted histogram
+  of the flow directions in the region (vectors shorter than ``flow_min_magnitude_px`` ignored) and
+  the direction of the hypothesis' projected velocity (``ProjectedBoxes.motion_px``), soft-assigned
+  linearly between the two nearest of ``flow_direction_bins`` bin centres (bin k centred on the image
+  direction k * 360° / bins, u right, v down); and the number of flow vectors used.
+
+Empty regions (no foreground pixel, no flow vector over the minimum), a missing reference histogram
+and a zero reference motion give distance 1 (maximal) and count 0.
+
+Inputs on the device, all M cameras in one buffer, camera-major:
+* ``bins``: (M, H, W) uint8 (or uint16) H-S bin index ``h * s_bins + s`` of each foreground pixel
+  (the flattened ``cv2.calcHist`` layout), ``no_bin`` (default 255) for background;
+* ``flow``: (M, H', W', 2) float32 interleaved (u, v) in pixels of the flow field per frame, computed
+  at ``flow_scale`` of the image (H' x W' given explicitly).
+
+The colour histogram samples every ``pixel_stride``-th pixel in x and y, on a grid anchored at the
+image origin; the flow histogram uses every vector of the (already scaled) flow field.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pyopencl as cl
+
+from mhtrack.ops._pool import BufferPool
+from mhtrack.ops.project import ProjectedBoxes
+
+CHUNK = 16          # channels per work-item of the integral kernels
+TILE_INTS = 8       # ints per tile record (kernels/likelihood.cl)
+DEFAULT_WORKSPACE_BYTES = 256 << 20
+
+
+def _padded(n: int) -> int:
+    return (n + CHUNK - 1) // CHUNK * CHUNK
+
+
+@dataclass
+class LikelihoodResult:
+    """colour, flow: float32 (P, M) distances in [0, 1]; colour_pixels: int32 (P, M) foreground
+    pixels sampled; flow_vectors: int32 (P, M) flow vectors over the minimum magnitude."""
+
+    colour: np.ndarray
+    flow: np.ndarray
+    colour_pixels: np.ndarray
+    flow_vectors: np.ndarray
+
+
+def _windows(grid: np.ndarray, counts: np.ndarray) -> np.ndarray:
+    """(T, M, 4) bounding rectangles [x0, y0, x1, y1) of the non-empty grid rectangles (P, M, 4) of
+    each target's consecutive hypotheses; empty windows have x0 >= x1."""
+    T, M = len(counts), grid.shape[1]
+    out = np.zeros((T, M, 4), np.int64)
+    empty = (grid[..., 0] >= grid[..., 2]) | (grid[..., 1] >= grid[..., 3])
+    big = np.int64(1) << 40
+    lo = np.where(empty[..., None], big, grid[..., :2])
+    hi = np.where(empty[..., None], -big, grid[..., 2:])
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64)
+    used = counts > 0
+    if used.any():
+        out[used, :, :2] = np.minimum.reduceat(lo, starts[used], axis=0)
+        out[used, :, 2:] = np.maximum.reduceat(hi, starts[used], axis=0)
+    out[~used] = 0
+    bad = (out[..., 0] >= out[..., 2]) | (out[..., 1] >= out[..., 3])
+    out[bad] = 0
+    return out
+
+
+def _plan(windows: np.ndarray, channels: int, itemsize: int, workspace_bytes: int):
+    """Split windows into row-band tiles and the tiles into batches that fit the workspace, with at
+    most one tile of a window per batch. Returns a list of (tile records (n, 8) int32,
+    tile_of_window (T*M,) int32, elements used)."""
+    T, M = windows.shape[:2]
+    budget = workspace_bytes // itemsize
+    tiles = []  # (band index, window index, record)
+    for w, (x0, y0, x1, y1) in enumerate(windows.reshape(-1, 4)):
+        gw, gh = int(x1 - x0), int(y1 - y0)
+        if gw <= 0 or gh <= 0:
+            continue
+        row = (gw + 1) * channels
+        rows = budget // row - 1
+        if rows < 1:
+            raise ValueError(f"likelihood workspace of {workspace_bytes} bytes cannot hold one row of a "
+                             f"{gw}-cell window; raise workspace_bytes")
+        for band, b0 in enumerate(range(0, gh, rows)):
+            bh = min(rows, gh - b0)
+            tiles.append((band, w, [w % M, int(x0), int(y0) + b0, gw, bh, (bh + 1) * row]))
+    tiles.sort(key=lambda item: (item[0], item[1]))
+    batches = []
+    current, used, members = [], 0, set()
+    for _, w, rec in tiles:
+        size = rec[5]
+        if current and (w in members or used + size > budget):
+            batches.append((current, used))
+            current, used, members = [], 0, set()
+        current.append((w, rec))
+        members.add(w)
+        used += size
+    if current:
+        batches.append((current, used))
+    plans = []
+    for batch, used in batches:
+        records = np.zeros((len(batch), TILE_INTS), np.int32)
+        tile_of_window = np.full(T * M, -1, np.int32)
+        offset = 0
+        for i, (w, rec) in enumerate(batch):
+            size = rec[5]
+            records[i, :5] = rec[:5]
+            records[i, 5] = offset
+            tile_of_window[w] = i
+            offset += size
+        plans.append((records, tile_of_window, used))
+    return plans
+
+
+class HypothesisLikelihood:
+    """Colour and flow distances for M cameras of ``width`` x ``height`` pixels.
+
+    Args:
+        hs_bins: (H bins, S bins) of the colour histograms; bin index = h * s_bins + s.
+        pixel_stride: colour histogram subsampling in x and y (1 = every pixel).
+        flow_direction_bins, flow_min_magnitude_px: the flow histogram's bins and the minimum flow
+            magnitude in image pixels per frame (the field's own pixels divided by ``flow_scale``).
+        no_bin: the bin image's value for background pixels.
+        bin_dtype: np.uint8 or np.uint16 storage of the bin image.
+        flow_scale, flow_size: scale of the flow field relative to the image and its (W', H');
+            default size: round(width * scale) x round(height * scale).
+        workspace_bytes: bound on each integral-histogram workspace (colour and flow).
+    """
+
+    def __init__(self, device, n_cameras: int, width: int, height: int, hs_bins=(10, 10),
+                 pixel_stride: int = 2, flow_direction_bins: int = 8, flow_min_magnitude_px: float = 0.3,
+                 no_bin: int = 255, bin_dtype=np.uint8, flow_scale: float = 1.0, flow_size=None,
+                 workspace_bytes: int = DEFAULT_WORKSPACE_BYTES):
+        self.device = device
+        self.n_cameras, self.width, self.height = int(n_cameras), int(width), int(height)
+        if self.n_cameras < 1 or self.width < 1 or self.height < 1:
+            raise ValueError(f"need at least one camera and a positive image size, got {n_cameras} "
+                             f"cameras of {width}x{height}")
+        self.hs_bins = tuple(int(b) for b in hs_bins)
+        self.n_bins = self.hs_bins[0] * self.hs_bins[1]
+        self.bin_dtype = np.dtype(bin_dtype)
+        if self.bin_dtype not in (np.dtype(np.uint8), np.dtype(np.uint16)):
+            raise ValueError(f"bin_dtype must be uint8 or uint16, got {self.bin_dtype}")
+        if self.n_bins > np.iinfo(self.bin_dtype).max:
+            raise ValueError(f"{self.n_bins} H-S bins do not fit {self.bin_dtype} bin indices")
+        self.no_bin = int(no_bin)
+        self.pixel_stride = int(pixel_stride)
+        if self.pixel_stride < 1:
+            raise ValueError(f"pixel_stride must be >= 1, got {pixel_stride}")
+        self.flow_direction_bins = int(flow_direction_bins)
+        if self.flow_direction_bins < 2:
+            raise ValueError(f"flow_direction_bins must be >= 2, got {flow_direction_bins}")
+        self.flow_min_magnitude_px = float(flow_min_magnitude_px)
+        self.flow_scale = float(flow_scale)
+        if not 0 < self.flow_scale <= 1:
+            raise ValueError(f"flow_scale must be in (0, 1], got {flow_scale}")
+        if flow_size is None:
+            flow_size = (max(1, round(self.width * self.flow_scale)), max(1, round(self.height * self.flow_scale)))
+        self.flow_width, self.flow_height = (int(s) for s in flow_size)
+        self.workspace_bytes = int(workspace_bytes)
+        self.colour_channels = _padded(self.n_bins + 1)
+        self.flow_channels = _padded(self.flow_direction_bins + 1)
+        defines = {"NB": self.n_bins, "COLOUR_CHANNELS": self.colour_channels,
+                   "BIN_T": "uchar" if self.bin_dtype == np.uint8 else "ushort",
+                   "NBF": self.flow_direction_bins, "FLOW_CHANNELS": self.flow_channels, "CHUNK": CHUNK}
+        program = device.program("likelihood", defines)
+        self._k = {name: device.kernel_from(program, name)
+                   for name in ("colour_integral", "flow_integral", "colour_distance", "flow_distance")}
+        # An integral work-item is one long sequential job (a tile's rows depend on each other): groups
+        # of one let the device spread the tiles of different sizes over all its compute units.
+        self._integral_local = {n: device.local_size_2d(self._k[n], (1, 1)) for n in ("colour_integral", "flow_integral")}
+        self._lookup_local = {n: device.local_size_1d(self._k[n], 64) for n in ("colour_distance", "flow_distance")}
+        self._pool = BufferPool(device)
+
+    # helpers ----------------------------------------------------------------------------------
+
+    def _check_buffer(self, name: str, buf: cl.Buffer, nbytes: int) -> None:
+        if not isinstance(buf, cl.Buffer):
+            raise TypeError(f"{name} must be a pyopencl Buffer, got {type(buf).__name__}")
+        if buf.size < nbytes:
+            raise ValueError(f"{name} buffer holds {buf.size} bytes, needs {nbytes} for {self.n_cameras} cameras")
+
+    def _launch_integral(self, name: str, args, n_tiles: int, channels: int) -> None:
+        lx, ly = self._integral_local[name]
+        global_size = (self.device.round_up(channels // CHUNK, lx), self.device.round_up(n_tiles, ly))
+        k = self._k[name]
+        k.set_args(*args)
+        cl.enqueue_nd_range_kernel(self.device.queue, k, global_size, (lx, ly))
+
+    def _launch_lookup(self, name: str, args, n: int) -> None:
+        local = self._lookup_local[name]
+        k = self._k[name]
+        k.set_args(*args)
+        cl.enqueue_nd_range_kernel(self.device.queue, k, (self.device.round_up(n, local),), (local,))
+
+    # the job ----------------------------------------------------------------------------------
+
+    def compute(self, boxes: ProjectedBoxes, particle_counts, bins: cl.Buffer, references: np.ndarray,
+                flow: cl.Buffer | None = None) -> LikelihoodResult:
+        """Distances of every hypothesis in every camera.
+
+        Args:
+            boxes: the projected regions of the P hypotheses (same camera order).
+            particle_counts: (T,) ints, the hypotheses of target t are the next counts[t] of the P.
+            bins: device buffer (M, H, W) of ``bin_dtype``, see the module docstring.
+            references: (T, M, n_bins) reference H-S histograms (any non-negative scale; all zeros =
+                no reference, distance 1).
+            flow: device buffer (M, H', W', 2) float32, or None (flow distances 1, counts 0).
+        Returns:
+            :class:`LikelihoodResult` on the host.
+        """
+        P, M = boxes.n_boxes, self.n_cameras
+        if boxes.n_cameras != M:
+            raise ValueError(f"boxes were projected into {boxes.n_cameras} cameras, expected {M}")
+        counts = np.asarray(particle_counts, dtype=np.int64).reshape(-1)
+        if (counts < 0).any() or counts.sum() != P:
+            raise ValueError(f"particle_counts must be non-negative and sum to the {P} hypotheses, "
+                             f"got {counts.tolist()[:8]}{'...' if counts.size > 8 else ''}")
+        T = counts.size
+        refs = np.asarray(references, dtype=np.float64)
+        if refs.shape != (T, M, self.n_bins):
+            raise ValueError(f"references must be (T, M, bins) = ({T}, {M}, {self.n_bins}), got {refs.shape}")
+        if not np.all(np.isfinite(refs)) or (refs < 0).any():
+            raise ValueError("references must be finite and non-negative")
+        self._check_buffer("bins", bins, M * self.height * self.width * self.bin_dtype.itemsize)
+        if flow is not None:
+            self._check_buffer("flow", flow, M * self.flow_height * self.flow_width * 8)
+        result = LikelihoodResult(np.ones((P, M), np.float32), np.ones((P, M), np.float32),
+                                  np.zeros((P, M), np.int32), np.zeros((P, M), np.int32))
+        if P == 0:
+            return result
+        queue, pool = self.device.queue, self._pool
+        regions = np.empty((P, M, 4), np.int32)
+        cl.enqueue_copy(queue, regions, boxes.regions, is_blocking=True)
+        target_of = pool.upload("target_of", np.repeat(np.arange(T, dtype=np.int32), counts))
+
+        mass = refs.sum(axis=2)
+        valid = mass > 0
+        sqrt_ref = np.sqrt(refs / np.where(valid, mass, 1.0)[..., None]).astype(np.float32)
+        ref_buf = pool.upload("sqrt_reference", sqrt_ref)
+        valid_buf = pool.upload("reference_valid", valid.astype(np.int32))
+
+        out = {name: pool.get(name, P * M * 4) for name in ("colour", "colour_pixels", "flow", "flow_vectors")}
+        s = self.pixel_stride
+        colour_grid = (regions.astype(np.int64) + s - 1) // s
+        self._run("colour", _windows(colour_grid, counts), self.colour_channels, 4, P * M, batch_args=lambda tiles, n_tiles, tow, integral, first, last, acc: (
+            (bins, np.int32(self.width), np.int32(self.height), np.int32(s), np.int32(self.no_bin),
+             tiles, np.int32(n_tiles), integral),
+            (boxes.regions, np.int32(P), np.int32(M), target_of, np.int32(s), tow, tiles, integral,
+             ref_buf, valid_buf, np.int32(first), np.int32(last), acc, out["colour"], out["colour_pixels"])))
+
+        if flow is not None:
+            fs = np.float32(self.flow_scale)
+            r = regions.astype(np.float32)
+            size = np.array([self.flow_width, self.flow_height] * 2, np.float32)
+            flow_grid = np.concatenate([np.floor(r[..., :2] * fs), np.ceil(r[..., 2:] * fs)], axis=-1)
+            flow_grid = np.clip(flow_grid, 0, size).astype(np.int64)
+            flow_grid[(regions[..., 0] >= regions[..., 2]) | (regions[..., 1] >= regions[..., 3])] = 0
+            min_mag = np.float32(self.flow_min_magnitude_px * self.flow_scale)
+            self._run("flow", _windows(flow_grid, counts), self.flow_channels, 8, P * M, batch_args=lambda tiles, n_tiles, tow, integral, first, last, acc: (
+                (flow, np.int32(self.flow_width), np.int32(self.flow_height), min_mag,
+                 tiles, np.int32(n_tiles), integral),
+                (boxes.regions, np.int32(P), np.int32(M), target_of, fs, np.int32(self.flow_width),
+                 np.int32(self.flow_height), tow, tiles, integral, boxes.motion_px, np.int32(first),
+                 np.int32(last), acc, out["flow"], out["flow_vectors"])))
+
+        cl.enqueue_copy(queue, result.colour, out["colour"], is_blocking=False)
+        cl.enqueue_copy(queue, result.colour_pixels, out["colour_pixels"], is_blocking=False)
+        if flow is not None:
+            cl.enqueue_copy(queue, result.flow, out["flow"], is_blocking=False)
+            cl.enqueue_copy(queue, result.flow_vectors, out["flow_vectors"], is_blocking=False)
+        queue.finish()
+        return result
+
+    def _run(self, kind: str, windows: np.ndarray, channels: int, itemsize: int, n: int, batch_args) -> None:
+        """Enqueue integral + lookup launches for every batch of tiles of one modality."""
+        plans = _plan(windows, channels, itemsize, self.workspace_bytes)
+        pool = self._pool
+        if not plans:  # every region is empty: the lookups still write distance 1 and count 0
+            plans = [(np.zeros((1, TILE_INTS), np.int32), np.full(windows.shape[0] * windows.shape[1], -1, np.int32), 1)]
+        workspace = pool.get(f"{kind}_integral", max(p[2] for p in plans) * itemsize)
+        acc = pool.get(f"{kind}_accumulator", n * channels * itemsize if len(plans) > 1 else 8)
+        for i, (records, tile_of_window, _) in enumerate(plans):
+            # In-order queue: a later upload into the same buffer runs after this batch's launches.
+            tiles = pool.upload(f"{kind}_tiles", records)
+            tow = pool.upload(f"{kind}_tile_of_window", tile_of_window)
+            n_tiles = len(records) if tile_of_window.max(initial=-1) >= 0 else 0
+            integral_args, lookup_args = batch_args(tiles, n_tiles, tow, workspace, i == 0, i == len(plans) - 1, acc)
+            if n_tiles:
+                self._launch_integral(f"{kind}_integral", integral_args, n_tiles, channels)
+            self._launch_lookup(f"{kind}_distance", lookup_args, n)

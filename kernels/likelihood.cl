@@ -1,0 +1,251 @@
+/* Colour and flow distances of every hypothesis region in every camera (thesis §3.5.5, Eq. 3.10-3.11).
+ *
+ * Hypotheses of one target overlap heavily, so instead of visiting every pixel of every region, each
+ * (target, camera) window (the bounding rectangle of its hypotheses' regions) gets an integral
+ * histogram, and a region's histogram is 4 lookups per bin. The window may be split into row bands
+ * ("tiles") so that the integrals fit a bounded workspace; a region's counts are then accumulated
+ * over several launches (first / last flags).
+ *
+ * Integral layout of a tile of gw x gh grid cells: (gh + 1) x (gw + 1) cells of CHANNELS values,
+ * row 0 and column 0 zero, cell (y, x) = sums over the grid cells [0, x) x [0, y) of the tile.
+ *   colour: channel n < NB counts foreground pixels of bin n, channel NB counts all foreground pixels;
+ *   flow:   channel k < NBF sums the magnitudes of flow vectors in direction bin k, channel NBF counts
+ *           the vectors; channels up to the padded CHANNELS are zero.
+ * Both integrals are integers, so that a region's sums are exact: float prefix sums lose ~1e-7 of
+ * the tile's total in the subtraction, and the square roots of Eq. 3.10-3.11 turn such an error in a
+ * bin that should be empty into ~1e-3 of distance. Flow magnitudes are fixed point (1/65536 pixel,
+ * clamped at 1e6 pixels) in 64-bit sums.
+ * Colour grid: pixel (gx * stride, gy * stride) of the image (the subsampling is anchored at the image
+ * origin, so overlapping regions share their samples); region [x0, x1) -> [ceil(x0/s), ceil(x1/s)).
+ * Flow grid: pixel (fx, fy) of the flow field at scale fs; region [x0, x1) -> [floor(x0 fs), ceil(x1 fs))
+ * clipped to the flow field.
+ *
+ * Distances: with c the region's histogram and q the reference, both normalised, the Bhattacharyya
+ * distance sqrt(1 - sum sqrt(c_n q_n)) (Eq. 3.10, = cv2.compareHist HISTCMP_BHATTACHARYYA) is computed
+ * as sqrt(0.5 sum (sqrt(c_n) - sqrt(q_n))^2), equal for normalised histograms, and free of the
+ * cancellation that 1 - sum loses in float32 when the histograms are close. An empty region (no
+ * foreground pixel, no flow vector over the minimum, no reference, no reference direction) gives 1.
+ *
+ * Defines: NB (colour bins), COLOUR_CHANNELS (padded), BIN_T (uchar or ushort), NBF (flow direction
+ * bins), FLOW_CHANNELS (padded), CHUNK (channels per work-item of the integral kernels).
+ */
+#include "mhtrack.h"
+
+#define TILE_INTS 8 /* camera, gx0, gy0, gw, gh, offset, -, - */
+
+/* ---------------------------------------------------------------------------------------------- */
+/* Integral histograms. Work-item (chunk, tile) builds channels [chunk * CHUNK, +CHUNK) of one tile in
+ * one pass: row y = row y - 1 + the running row histogram. The explicit channel loop is contiguous
+ * in memory and vectorises; the rows of a tile depend on each other, so a tile is one sequence. */
+
+__kernel void colour_integral(__global const BIN_T *bins, const int width, const int height,
+                              const int stride, const int no_bin,
+                              __global const int *tiles, const int n_tiles, __global int *integral)
+{
+    const int chunk = get_global_id(0), t = get_global_id(1);
+    if (chunk * CHUNK >= COLOUR_CHANNELS || t >= n_tiles)
+        return;
+    __global const int *tile = tiles + t * TILE_INTS;
+    const int cam = tile[0], gx0 = tile[1], gy0 = tile[2], gw = tile[3], gh = tile[4];
+    const int c0 = chunk * CHUNK;
+    __global int *out = integral + tile[5] + c0;
+    const int row = (gw + 1) * COLOUR_CHANNELS;
+    for (int x = 0; x <= gw; ++x)
+        for (int k = 0; k < CHUNK; ++k)
+            out[x * COLOUR_CHANNELS + k] = 0;
+    __global const BIN_T *image = bins + (size_t)cam * width * height;
+    for (int y = 0; y < gh; ++y) {
+        __global const BIN_T *src = image + (size_t)(gy0 + y) * stride * width + (size_t)gx0 * stride;
+        __global const int *prev = out + y * row;
+        __global int *cur = out + (y + 1) * row;
+        int acc[CHUNK];
+        for (int k = 0; k < CHUNK; ++k) {
+            acc[k] = 0;
+            cur[k] = 0;
+        }
+        for (int x = 0; x < gw; ++x) {
+            const int b = src[x * stride];
+            const int valid = b < NB && b != no_bin;
+            const int cell = (x + 1) * COLOUR_CHANNELS;
+            for (int k = 0; k < CHUNK; ++k) {
+                acc[k] += valid & ((c0 + k == b) | (c0 + k == NB));
+                cur[cell + k] = prev[cell + k] + acc[k];
+            }
+        }
+    }
+}
+
+#define FLOW_UNIT 65536.0f
+
+__kernel void flow_integral(__global const float *flow, const int flow_width, const int flow_height,
+                            const float min_magnitude,
+                            __global const int *tiles, const int n_tiles, __global long *integral)
+{
+    const int chunk = get_global_id(0), t = get_global_id(1);
+    if (chunk * CHUNK >= FLOW_CHANNELS || t >= n_tiles)
+        return;
+    __global const int *tile = tiles + t * TILE_INTS;
+    const int cam = tile[0], gx0 = tile[1], gy0 = tile[2], gw = tile[3], gh = tile[4];
+    const int c0 = chunk * CHUNK;
+    __global long *out = integral + tile[5] + c0;
+    const int row = (gw + 1) * FLOW_CHANNELS;
+    const float bins_per_radian = NBF / (2.0f * M_PI_F);
+    for (int x = 0; x <= gw; ++x)
+        for (int k = 0; k < CHUNK; ++k)
+            out[x * FLOW_CHANNELS + k] = 0;
+    __global const float *field = flow + (size_t)cam * flow_width * flow_height * 2;
+    for (int y = 0; y < gh; ++y) {
+        __global const float *src = field + ((size_t)(gy0 + y) * flow_width + gx0) * 2;
+        __global const long *prev = out + y * row;
+        __global long *cur = out + (y + 1) * row;
+        long acc[CHUNK];
+        for (int k = 0; k < CHUNK; ++k) {
+            acc[k] = 0;
+            cur[k] = 0;
+        }
+        for (int x = 0; x < gw; ++x) {
+            const float2 f = vload2(x, src);
+            const float magnitude = length(f);
+            const int valid = magnitude >= min_magnitude;  /* also false for NaN */
+            const long weight = (long)rint(fmin(magnitude, 1e6f) * FLOW_UNIT);
+            /* bin k is centred on the direction k * 2 pi / NBF (image axes: u right, v down) */
+            int bin = (int)floor(atan2(f.y, f.x) * bins_per_radian + 0.5f);
+            bin = bin < 0 ? bin + NBF : (bin >= NBF ? bin - NBF : bin);
+            const int cell = (x + 1) * FLOW_CHANNELS;
+            for (int k = 0; k < CHUNK; ++k) {
+                const int c = c0 + k;
+                acc[k] += valid ? (c == bin ? weight : (c == NBF ? 1 : 0)) : 0;
+                cur[cell + k] = prev[cell + k] + acc[k];
+            }
+        }
+    }
+}
+
+/* ---------------------------------------------------------------------------------------------- */
+/* Region lookups: one work-item per (hypothesis, camera); every work-item does the same amount of
+ * work whatever its region's size, so regions of very different sizes keep all cores busy. */
+
+/* The region's rectangle in a tile's integral: offsets of the 4 corner cells; 0 if it holds no cell. */
+inline int tile_corners(__global const int *tile, int gx0, int gy0, int gx1, int gy1, int channels,
+                        int *i11, int *i01, int *i10, int *i00)
+{
+    const int tx0 = tile[1], ty0 = tile[2], gw = tile[3], gh = tile[4];
+    const int ry0 = max(gy0, ty0) - ty0, ry1 = min(gy1, ty0 + gh) - ty0;
+    const int rx0 = gx0 - tx0, rx1 = gx1 - tx0;
+    if (ry0 >= ry1 || rx0 >= rx1)
+        return 0;
+    const int row = gw + 1;
+    *i11 = tile[5] + (ry1 * row + rx1) * channels;
+    *i01 = tile[5] + (ry0 * row + rx1) * channels;
+    *i10 = tile[5] + (ry1 * row + rx0) * channels;
+    *i00 = tile[5] + (ry0 * row + rx0) * channels;
+    return 1;
+}
+
+__kernel void colour_distance(__global const int *regions, const int n_hypotheses, const int n_cameras,
+                              __global const int *target_of, const int stride,
+                              __global const int *tile_of_window, __global const int *tiles,
+                              __global const int *integral,
+                              __global const float *sqrt_reference, /* T x M x NB, sqrt of normalised */
+                              __global const int *reference_valid,  /* T x M */
+                              const int first, const int last,
+                              __global int *accumulator,            /* P x M x COLOUR_CHANNELS */
+                              __global float *distance, __global int *pixels)
+{
+    const int gid = get_global_id(0);
+    if (gid >= n_hypotheses * n_cameras)
+        return;
+    const int p = gid / n_cameras, m = gid - p * n_cameras;
+    const int window = target_of[p] * n_cameras + m;
+    const int4 r = vload4(gid, regions);
+    const int gx0 = (r.x + stride - 1) / stride, gx1 = (r.z + stride - 1) / stride;
+    const int gy0 = (r.y + stride - 1) / stride, gy1 = (r.w + stride - 1) / stride;
+    const int t = tile_of_window[window];
+    int i11 = 0, i01 = 0, i10 = 0, i00 = 0;
+    const int inside = t >= 0 && tile_corners(tiles + t * TILE_INTS, gx0, gy0, gx1, gy1, COLOUR_CHANNELS,
+                                              &i11, &i01, &i10, &i00);
+    __global int *acc = accumulator + (size_t)gid * COLOUR_CHANNELS;
+#define COUNT(n) ((inside ? integral[i11 + (n)] - integral[i01 + (n)] - integral[i10 + (n)] \
+                   + integral[i00 + (n)] : 0) + (first ? 0 : acc[n]))
+    if (!last) {
+        for (int n = 0; n <= NB; ++n)
+            acc[n] = COUNT(n);
+        return;
+    }
+    const int total = COUNT(NB);
+    pixels[gid] = total;
+    if (total == 0 || !reference_valid[window]) {
+        distance[gid] = 1.0f;
+        return;
+    }
+    const float inv_total = 1.0f / (float)total;
+    __global const float *q = sqrt_reference + (size_t)window * NB;
+    float sum = 0.0f;
+    for (int n = 0; n < NB; ++n) {
+        const float d = sqrt((float)COUNT(n) * inv_total) - q[n];
+        sum += d * d;
+    }
+#undef COUNT
+    distance[gid] = sqrt(0.5f * sum);
+}
+
+__kernel void flow_distance(__global const int *regions, const int n_hypotheses, const int n_cameras,
+                            __global const int *target_of, const float flow_scale,
+                            const int flow_width, const int flow_height,
+                            __global const int *tile_of_window, __global const int *tiles,
+                            __global const long *integral,
+                            __global const float *motion_px,  /* P x M x 2: reference motion */
+                            const int first, const int last,
+                            __global long *accumulator,       /* P x M x FLOW_CHANNELS */
+                            __global float *distance, __global int *vectors)
+{
+    const int gid = get_global_id(0);
+    if (gid >= n_hypotheses * n_cameras)
+        return;
+    const int p = gid / n_cameras, m = gid - p * n_cameras;
+    const int window = target_of[p] * n_cameras + m;
+    const int4 r = vload4(gid, regions);
+    const int fx0 = (int)clamp(floor((float)r.x * flow_scale), 0.0f, (float)flow_width);
+    const int fx1 = (int)clamp(ceil((float)r.z * flow_scale), 0.0f, (float)flow_width);
+    const int fy0 = (int)clamp(floor((float)r.y * flow_scale), 0.0f, (float)flow_height);
+    const int fy1 = (int)clamp(ceil((float)r.w * flow_scale), 0.0f, (float)flow_height);
+    const int t = tile_of_window[window];
+    int i11 = 0, i01 = 0, i10 = 0, i00 = 0;
+    const int inside = r.x < r.z && r.y < r.w && t >= 0
+        && tile_corners(tiles + t * TILE_INTS, fx0, fy0, fx1, fy1, FLOW_CHANNELS, &i11, &i01, &i10, &i00);
+    __global long *acc = accumulator + (size_t)gid * FLOW_CHANNELS;
+#define SUM(n) ((inside ? integral[i11 + (n)] - integral[i01 + (n)] - integral[i10 + (n)] \
+                 + integral[i00 + (n)] : 0) + (first ? 0 : acc[n]))
+    if (!last) {
+        for (int n = 0; n <= NBF; ++n)
+            acc[n] = SUM(n);
+        return;
+    }
+    const int count = (int)SUM(NBF);
+    vectors[gid] = count;
+    long total = 0;
+    for (int n = 0; n < NBF; ++n)
+        total += SUM(n);
+    const float2 motion = vload2(gid, motion_px);
+    if (count == 0 || total <= 0 || (motion.x == 0.0f && motion.y == 0.0f)) {
+        distance[gid] = 1.0f;
+        return;
+    }
+    /* Reference: the direction of the projected velocity, soft-assigned linearly between the two
+     * nearest bin centres (so that F varies smoothly with the direction). */
+    const float a = atan2(motion.y, motion.x) * (NBF / (2.0f * M_PI_F));
+    const float fa = floor(a);
+    const float frac = a - fa;
+    int k0 = (int)fa % NBF;
+    k0 = k0 < 0 ? k0 + NBF : k0;
+    const int k1 = k0 + 1 == NBF ? 0 : k0 + 1;
+    const float inv_total = 1.0f / (float)total;
+    float sum = 0.0f;
+    for (int n = 0; n < NBF; ++n) {
+        const float ref = n == k0 ? 1.0f - frac : (n == k1 ? frac : 0.0f);
+        const float d = sqrt((float)SUM(n) * inv_total) - sqrt(ref);
+        sum += d * d;
+    }
+#undef SUM
+    distance[gid] = sqrt(0.5f * sum);
+}
