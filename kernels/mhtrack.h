@@ -38,6 +38,29 @@ inline float2 mht_camera_to_pixel(__global const float *cam, float3 Xc)
     return (float2)(cam[12] * xd + cam[14], cam[13] * yd + cam[15]);
 }
 
+/* The same model on scalars: world point (X, Y, Z) -> depth z_cam and, if z_cam > 0, its pixel.
+ * Written without vector types, which keep LLVM's loop vectoriser (PoCL's work-item loops) from
+ * vectorising a kernel across work-items. Depths below z_min are clamped to it for the division. */
+inline void mht_project_scalar(__global const float *cam, float X, float Y, float Z, float z_min,
+                               float *u, float *v, float *z_cam)
+{
+    const float xc = cam[0] * X + cam[1] * Y + cam[2] * Z + cam[9];
+    const float yc = cam[3] * X + cam[4] * Y + cam[5] * Z + cam[10];
+    const float zc = cam[6] * X + cam[7] * Y + cam[8] * Z + cam[11];
+    *z_cam = zc;
+    const float inv_z = 1.0f / (zc > z_min ? zc : z_min);
+    const float x = xc * inv_z, y = yc * inv_z;
+    const float r2 = x * x + y * y, r4 = r2 * r2, r6 = r4 * r2;
+    const float radial = (1.0f + cam[16] * r2 + cam[17] * r4 + cam[20] * r6)
+                       / (1.0f + cam[21] * r2 + cam[22] * r4 + cam[23] * r6);
+    const float xd = x * radial + 2.0f * cam[18] * x * y + cam[19] * (r2 + 2.0f * x * x)
+                   + cam[24] * r2 + cam[25] * r4;
+    const float yd = y * radial + cam[18] * (r2 + 2.0f * y * y) + 2.0f * cam[19] * x * y
+                   + cam[26] * r2 + cam[27] * r4;
+    *u = cam[12] * xd + cam[14];
+    *v = cam[13] * yd + cam[15];
+}
+
 inline int mht_camera_width(__global const float *cam) { return (int)cam[28]; }
 inline int mht_camera_height(__global const float *cam) { return (int)cam[29]; }
 

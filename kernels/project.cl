@@ -16,6 +16,20 @@
  */
 #include "mhtrack.h"
 
+/* Scalar, branch-free and free of library calls (fmin, floor, vload3, float3 arithmetic...): PoCL then
+ * vectorises the kernel across work-items, several times faster on CPUs; GPUs do not mind. */
+inline float min_f(float a, float b) { return a < b ? a : b; }
+inline float max_f(float a, float b) { return a > b ? a : b; }
+inline int finite_f(float a) { return a - a == 0.0f; }  /* false for inf and NaN */
+/* floor(x) clamped to [lo, hi] (clamped first, so that huge values cannot overflow the conversion) */
+inline int floor_clamped(float x, float lo, float hi)
+{
+    const float c = x < lo ? lo : (x > hi ? hi : x);
+    const int i = (int)c;
+    return i - ((float)i > c);
+}
+
+/* One work-item per (box, camera). */
 __kernel void project_boxes(__global const float *positions,   /* P x 3, metres */
                             __global const float *velocities,  /* P x 3, m/s */
                             __global const float *cameras,     /* M x MHT_CAMERA_FLOATS */
@@ -33,48 +47,48 @@ __kernel void project_boxes(__global const float *positions,   /* P x 3, metres 
     const int p = gid / n_cameras;
     const int m = gid - p * n_cameras;
     __global const float *cam = cameras + m * MHT_CAMERA_FLOATS;
-    const float3 X = vload3(p, positions);
+    const float X = positions[3 * p], Y = positions[3 * p + 1], Z = positions[3 * p + 2];
 
     float umin = INFINITY, umax = -INFINITY, vmin = INFINITY, vmax = -INFINITY;
     int behind = 0;
+#pragma unroll
     for (int j = 0; j < 8; ++j) {
-        const float3 corner = X + (float3)((j & 1) ? half_width : -half_width,
-                                           (j & 2) ? half_depth : -half_depth,
-                                           (j & 4) ? height : 0.0f);
-        float3 Xc = mht_world_to_camera(cam, corner);
-        behind |= !(Xc.z >= MHT_NEAR_M);
-        Xc.z = fmax(Xc.z, MHT_NEAR_M);  /* keeps the division finite; the result is unused if behind */
-        const float2 uv = mht_camera_to_pixel(cam, Xc);
-        umin = fmin(umin, uv.x);
-        umax = fmax(umax, uv.x);
-        vmin = fmin(vmin, uv.y);
-        vmax = fmax(vmax, uv.y);
+        float u, v, zc;
+        mht_project_scalar(cam, X + ((j & 1) ? half_width : -half_width),
+                           Y + ((j & 2) ? half_depth : -half_depth), Z + ((j & 4) ? height : 0.0f),
+                           MHT_NEAR_M, &u, &v, &zc);
+        behind |= !(zc >= MHT_NEAR_M);
+        umin = min_f(umin, u);
+        umax = max_f(umax, u);
+        vmin = min_f(vmin, v);
+        vmax = max_f(vmax, v);
     }
     /* A rational distortion model can divide by ~0 far outside the field of view. */
-    behind |= !(isfinite(umin) && isfinite(umax) && isfinite(vmin) && isfinite(vmax));
+    behind |= !(finite_f(umin) && finite_f(umax) && finite_f(vmin) && finite_f(vmax));
 
-    const float w = (float)mht_camera_width(cam), h = (float)mht_camera_height(cam);
-    /* Clamp in float before converting: huge coordinates must not overflow the int conversion. */
-    const int x0 = (int)clamp(floor(umin + 0.5f), 0.0f, w);
-    const int x1 = (int)clamp(floor(umax + 0.5f) + 1.0f, 0.0f, w);
-    const int y0 = (int)clamp(floor(vmin + 0.5f), 0.0f, h);
-    const int y1 = (int)clamp(floor(vmax + 0.5f) + 1.0f, 0.0f, h);
-    int flag = behind ? MHT_REGION_BEHIND : 0;
-    if (!behind && (x0 >= x1 || y0 >= y1))
-        flag = MHT_REGION_OUTSIDE;
-    const int4 region = flag ? (int4)(0, 0, 0, 0) : (int4)(x0, y0, x1, y1);
-    vstore4(region, gid, regions);
+    const float w = cam[28], h = cam[29];
+    const int x0 = floor_clamped(umin + 0.5f, 0.0f, w);
+    const int x1 = floor_clamped(umax + 0.5f, -1.0f, w - 1.0f) + 1;
+    const int y0 = floor_clamped(vmin + 0.5f, 0.0f, h);
+    const int y1 = floor_clamped(vmax + 0.5f, -1.0f, h - 1.0f) + 1;
+    const int flag = behind ? MHT_REGION_BEHIND : ((x0 >= x1 || y0 >= y1) ? MHT_REGION_OUTSIDE : 0);
+    const int keep = flag == 0;
+    regions[4 * gid] = keep ? x0 : 0;
+    regions[4 * gid + 1] = keep ? y0 : 0;
+    regions[4 * gid + 2] = keep ? x1 : 0;
+    regions[4 * gid + 3] = keep ? y1 : 0;
     flags[gid] = flag;
 
-    const float3 centre = X + (float3)(0.0f, 0.0f, 0.5f * height);
-    const float3 c0 = mht_world_to_camera(cam, centre);
-    const float3 c1 = mht_world_to_camera(cam, centre + vload3(p, velocities) * dt);
-    distance[gid] = length(c0);
-    float2 motion = (float2)(0.0f, 0.0f);
-    if (c0.z >= MHT_NEAR_M && c1.z >= MHT_NEAR_M) {
-        motion = mht_camera_to_pixel(cam, c1) - mht_camera_to_pixel(cam, c0);
-        if (!(isfinite(motion.x) && isfinite(motion.y)))
-            motion = (float2)(0.0f, 0.0f);
-    }
-    vstore2(motion, gid, motion_px);
+    const float Zc = Z + 0.5f * height;
+    float u0, v0, z0, u1, v1, z1;
+    mht_project_scalar(cam, X, Y, Zc, MHT_NEAR_M, &u0, &v0, &z0);
+    mht_project_scalar(cam, X + velocities[3 * p] * dt, Y + velocities[3 * p + 1] * dt,
+                       Zc + velocities[3 * p + 2] * dt, MHT_NEAR_M, &u1, &v1, &z1);
+    const float xc = cam[0] * X + cam[1] * Y + cam[2] * Zc + cam[9];
+    const float yc = cam[3] * X + cam[4] * Y + cam[5] * Zc + cam[10];
+    distance[gid] = sqrt(xc * xc + yc * yc + z0 * z0);
+    const float du = u1 - u0, dv = v1 - v0;
+    const int ok = z0 >= MHT_NEAR_M && z1 >= MHT_NEAR_M && finite_f(du) && finite_f(dv);
+    motion_px[2 * gid] = ok ? du : 0.0f;
+    motion_px[2 * gid + 1] = ok ? dv : 0.0f;
 }

@@ -77,7 +77,7 @@ class BoxProjector:
         self.box_size = box
         self.cameras_buffer = device.to_device(np.stack([c.packed() for c in self.cameras]))
         self.kernel = device.kernel("project", "project_boxes")
-        self.local = device.local_size_1d(self.kernel, 64)
+        self.local = device.local_size_1d(self.kernel, 256)
         self._pool = BufferPool(device)
 
     @property

@@ -1,0 +1,181 @@
+"""Hypothesis kernels on the thesis's set-up: 4 ceiling cameras at 752 x 480, 2000 hypotheses.
+
+Cases (each against the best CPU way to get the same numbers, in the same run):
+* projection of 2000 boxes (16,000 corners) into 4 cameras with distortion vs a vectorised numpy
+  projection of the same model;
+* colour distances with every pixel of each region, and with the default subsampling (stride 2), vs
+  the OpenCV loop ``cv2.calcHist`` + ``cv2.compareHist(HISTCMP_BHATTACHARYYA)`` over all 8000
+  regions with every pixel; the error that subsampling adds is recorded;
+* colour + flow distances (the tracker's call) at the default stride;
+* the occlusion raster of 10 targets in 4 cameras vs a numpy painter's algorithm.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from bench.harness import Case
+from mhtrack.camera import Camera
+
+WIDTH, HEIGHT, M = 752, 480, 4
+BOX = (0.2, 0.3, 1.8)
+
+
+def ceiling_cameras(rng) -> list[Camera]:
+    """Four cameras in the corners of a 6 x 6 m room, 3 m up, looking at its centre, mild distortion."""
+    cams = []
+    for i, (x, y) in enumerate([(0.0, 0.0), (6.0, 0.0), (0.0, 6.0), (6.0, 6.0)]):
+        c = Camera.look_at(f"cam{i}", (x, y, 3.0), (3.0, 3.0, 0.6), (WIDTH, HEIGHT), 85.0)
+        dist = np.array([-0.25, 0.08, 0.001, -0.001, -0.01]) * rng.uniform(0.8, 1.2, 5)
+        cams.append(Camera(c.name, c.K, dist, c.R, c.t, WIDTH, HEIGHT))
+    return cams
+
+
+def hypotheses(rng, n_targets: int, n_particles: int, spread: float = 0.1):
+    """Targets in the middle of the room and their particles (P, 3), grouped by target."""
+    targets = np.column_stack([rng.uniform(1.5, 4.5, n_targets), rng.uniform(1.5, 4.5, n_targets),
+                               np.zeros(n_targets)])
+    counts = np.full(n_targets, n_particles // n_targets)
+    counts[: n_particles - counts.sum()] += 1
+    particles = np.repeat(targets, counts, axis=0)
+    particles[:, :2] += rng.normal(0, spread, (n_particles, 2))
+    return targets, counts, particles
+
+
+def frames(rng, cameras, targets, hs_bins=(10, 10)):
+    """HSV images, foreground masks and bin images: noise foreground plus each target's box filled with
+    a few colours, as the pre-processing would produce; and a flow field at half scale."""
+    from mhtrack.ops.project import box_corners
+    hsv = rng.integers(0, 256, (M, HEIGHT, WIDTH, 3), dtype=np.uint8)
+    hsv[..., 0] %= 180
+    mask = ((rng.random((M, HEIGHT, WIDTH)) < 0.03) * 255).astype(np.uint8)
+    corners = box_corners(targets, BOX)
+    for m, cam in enumerate(cameras):
+        uv, _ = cam.project(corners)
+        for t in range(len(targets)):
+            x0, y0 = np.clip(np.floor(uv[t].min(axis=0)).astype(int), 0, [WIDTH, HEIGHT])
+            x1, y1 = np.clip(np.ceil(uv[t].max(axis=0)).astype(int), 0, [WIDTH, HEIGHT])
+            mask[m, y0:y1, x0:x1] = np.where(rng.random((y1 - y0, x1 - x0)) < 0.85, 255, 0)
+            for band in np.array_split(np.arange(y0, y1), 3):
+                if band.size:
+                    hsv[m, band[0]:band[-1] + 1, x0:x1, 0] = rng.integers(0, 180)
+                    hsv[m, band[0]:band[-1] + 1, x0:x1, 1] = rng.integers(60, 256)
+    hb, sb = hs_bins
+    h_bin = np.minimum(hsv[..., 0].astype(np.int32) * hb // 180, hb - 1)
+    s_bin = np.minimum(hsv[..., 1].astype(np.int32) * sb // 256, sb - 1)
+    bins = np.where(mask > 0, h_bin * sb + s_bin, 255).astype(np.uint8)
+    flow = rng.normal(0, 1.5, (M, HEIGHT // 2, WIDTH // 2, 2)).astype(np.float32)
+    return hsv, mask, bins, flow
+
+
+def opencv_colour_distances(hsv, mask, regions, references, target_of, hs_bins=(10, 10)):
+    """The OpenCV loop: calcHist + compareHist(BHATTACHARYYA) for every region of every camera."""
+    P, Mc = regions.shape[:2]
+    out = np.ones((P, Mc), np.float32)
+    ranges = [0, 180, 0, 256]
+    for m in range(Mc):
+        img, msk = hsv[m], mask[m]
+        for p in range(P):
+            x0, y0, x1, y1 = regions[p, m]
+            if x0 >= x1 or y0 >= y1:
+                continue
+            hist = cv2.calcHist([img[y0:y1, x0:x1]], [0, 1], msk[y0:y1, x0:x1], list(hs_bins), ranges)
+            out[p, m] = cv2.compareHist(hist, references[target_of[p], m], cv2.HISTCMP_BHATTACHARYYA)
+    return out
+
+
+def numpy_projection(cameras, positions):
+    """Vectorised numpy projection of the 8 corners of every box into every camera (same model)."""
+    from mhtrack.ops.project import box_corners
+    corners = box_corners(positions, BOX).reshape(-1, 3)
+    out = []
+    for cam in cameras:
+        uv, front = cam.project(corners)
+        uv = uv.reshape(-1, 8, 2)
+        out.append((uv.min(axis=1), uv.max(axis=1), front.reshape(-1, 8).all(axis=1)))
+    return out
+
+
+def _likelihood_state(device, rng, n_targets, stride):
+    from mhtrack.ops.likelihood import HypothesisLikelihood
+    from mhtrack.ops.project import BoxProjector
+    cameras = ceiling_cameras(rng)
+    targets, counts, particles = hypotheses(rng, n_targets, 2000)
+    hsv, mask, bins, flow = frames(rng, cameras, targets)
+    projector = BoxProjector(device, cameras, BOX)
+    boxes = projector.project(particles, rng.normal(0, 1, particles.shape), 0.04)
+    regions = boxes.read(device.queue)["regions"]
+    target_of = np.repeat(np.arange(n_targets), counts)
+    # references: each target's histogram at its own position in every view
+    ref_boxes = projector.project(targets, prefix="ref").read(device.queue)["regions"]
+    refs = np.zeros((n_targets, M, 10, 10), np.float32)
+    for t in range(n_targets):
+        for m in range(M):
+            x0, y0, x1, y1 = ref_boxes[t, m]
+            if x0 < x1 and y0 < y1:
+                refs[t, m] = cv2.calcHist([hsv[m, y0:y1, x0:x1]], [0, 1], mask[m, y0:y1, x0:x1], [10, 10],
+                                          [0, 180, 0, 256])
+    lik = {s: HypothesisLikelihood(device, M, WIDTH, HEIGHT, pixel_stride=s, flow_scale=0.5,
+                                   flow_size=(WIDTH // 2, HEIGHT // 2)) for s in (1, stride)}
+    return {"hsv": hsv, "mask": mask, "regions": regions, "refs": refs, "target_of": target_of,
+            "counts": counts, "boxes": boxes, "bins": device.to_device(bins), "flow": device.to_device(flow),
+            "lik": lik, "stride": stride, "area": float(np.mean((regions[..., 2] - regions[..., 0])
+                                                                * (regions[..., 3] - regions[..., 1])))}
+
+
+def register(suite) -> None:
+    device = suite.device
+    rng = suite.rng
+
+    def proj_setup(rng):
+        from mhtrack.ops.project import BoxProjector
+        cameras = ceiling_cameras(rng)
+        _, _, particles = hypotheses(rng, 4, 2000)
+        return {"cameras": cameras, "particles": particles, "projector": BoxProjector(device, cameras, BOX),
+                "velocities": rng.normal(0, 1, particles.shape)}
+
+    def proj_ours(s):
+        s["projector"].project(s["particles"], s["velocities"], 0.04)
+        device.queue.finish()
+
+    suite.add(Case("project_boxes", "2000 boxes x 4 cams", proj_setup, proj_ours,
+                   lambda s: numpy_projection(s["cameras"], s["particles"]), "numpy vectorised projection",
+                   bytes_moved=2000 * 24 + 8000 * 36, repeats=30))
+
+    for n_targets in (1, 4):
+        for stride in (1, 2):
+            def setup(rng, n_targets=n_targets, stride=stride):
+                return _likelihood_state(device, rng, n_targets, stride)
+
+            def ours(s):
+                s["result"] = s["lik"][s["stride"]].compute(s["boxes"], s["counts"], s["bins"],
+                                                            s["refs"].reshape(len(s["counts"]), M, -1))
+
+            def reference(s):
+                s["reference"] = opencv_colour_distances(s["hsv"], s["mask"], s["regions"], s["refs"],
+                                                         s["target_of"])
+
+            def extra(s):
+                full = s["lik"][1].compute(s["boxes"], s["counts"], s["bins"],
+                                           s["refs"].reshape(len(s["counts"]), M, -1)).colour
+                ref = opencv_colour_distances(s["hsv"], s["mask"], s["regions"], s["refs"], s["target_of"])
+                got = s["result"].colour
+                return {"mean region px": s["area"], "max err vs OpenCV": float(np.abs(got - ref).max()),
+                        "mean err vs OpenCV": float(np.abs(got - ref).mean()),
+                        "max err stride 1": float(np.abs(full - ref).max())}
+
+            suite.add(Case(f"colour_distance stride {stride}", f"{n_targets} targets, 2000 hyp x 4 cams",
+                           setup, ours, reference, "cv2.calcHist+compareHist loop, every pixel",
+                           bytes_moved=M * WIDTH * HEIGHT, repeats=10, warmup=2, extra=extra))
+
+    def both_setup(rng):
+        return _likelihood_state(device, rng, 4, 2)
+
+    def both_ours(s):
+        s["lik"][2].compute(s["boxes"], s["counts"], s["bins"], s["refs"].reshape(4, M, -1), s["flow"])
+
+    suite.add(Case("colour+flow distance stride 2", "4 targets, 2000 hyp x 4 cams", both_setup, both_ours,
+                   lambda s: opencv_colour_distances(s["hsv"], s["mask"], s["regions"], s["refs"], s["target_of"]),
+                   "cv2 colour loop only", bytes_moved=M * WIDTH * HEIGHT * 5, repeats=10, warmup=2))
+    del rng
