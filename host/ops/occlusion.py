@@ -1,0 +1,102 @@
+"""Occlusion test of the targets in every camera (wrapper of ``kernels/occlusion.cl``, thesis §3.5.4).
+
+The targets' boxes are projected (``kernels/project.cl``), their regions painted far-to-near into a
+label raster per camera at ``downscale``, and each target's ``visible_fraction`` in each camera is
+the share of its region's raster cells that show it. A target behind a camera or outside its image
+has visible fraction 0. The union mask of all regions per camera is built on the device for the
+background update.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+import pyopencl as cl
+
+from mhtrack.camera import Camera
+from mhtrack.ops._pool import BufferPool
+from mhtrack.ops.project import BoxProjector, ProjectedBoxes
+
+
+@dataclass
+class OcclusionResult:
+    """visible_fraction: float32 (T, M) in [0, 1]; boxes: the targets' projections (device);
+    labels: device int32 (M, cells_y, cells_x), index of the visible target per cell, -1 for none;
+    union_mask: device uint8 (M, H, W), 255 inside any target's region."""
+
+    visible_fraction: np.ndarray
+    boxes: ProjectedBoxes
+    labels: cl.Buffer
+    union_mask: cl.Buffer
+
+
+class OcclusionTest:
+    """Occlusion raster for ``cameras`` (all of one image size) at ``downscale`` (config
+    ``occlusion.downscale``), for target boxes of ``box_size`` metres (config ``tracker.box_size``)."""
+
+    def __init__(self, device, cameras: Sequence[Camera], downscale: int = 4,
+                 box_size: Sequence[float] = (0.2, 0.3, 1.8)):
+        sizes = {(c.width, c.height) for c in cameras}
+        if len(sizes) > 1:
+            raise ValueError(f"all cameras must have one image size, got {sorted(sizes)}")
+        if int(downscale) < 1:
+            raise ValueError(f"downscale must be >= 1, got {downscale}")
+        self.device = device
+        self.projector = BoxProjector(device, cameras, box_size)
+        self.n_cameras = len(cameras)
+        self.width, self.height = sizes.pop()
+        self.downscale = int(downscale)
+        self.cells_x = -(-self.width // self.downscale)
+        self.cells_y = -(-self.height // self.downscale)
+        program = device.program("occlusion")
+        self._k = {n: device.kernel_from(program, n) for n in ("label_raster", "visible_fraction", "union_mask")}
+        self._local2 = {n: device.local_size_2d(self._k[n], (32, 4)) for n in ("label_raster", "union_mask")}
+        self._local_fraction = device.local_size_1d(self._k["visible_fraction"], 64)
+        self._pool = BufferPool(device)
+
+    def _launch_2d(self, name: str, args, nx: int, ny: int) -> None:
+        lx, ly = self._local2[name]
+        k = self._k[name]
+        k.set_args(*args)
+        cl.enqueue_nd_range_kernel(self.device.queue, k, (self.device.round_up(nx, lx), self.device.round_up(ny, ly)),
+                                   (lx, ly))
+
+    def compute(self, positions: np.ndarray) -> OcclusionResult:
+        """Visible fraction of the targets at ``positions`` (T, 3) metres (T may be 0)."""
+        pos = np.asarray(positions, dtype=np.float32).reshape(-1, 3)
+        T, M = len(pos), self.n_cameras
+        boxes = self.projector.project(pos, prefix="occlusion")
+        pool = self._pool
+        labels = pool.get("labels", M * self.cells_y * self.cells_x * 4)
+        mask = pool.get("union_mask", M * self.height * self.width)
+        regions = boxes.regions if T else pool.get("no_regions", 16)
+        distance = boxes.distance if T else pool.get("no_distance", 4)
+        self._launch_2d("label_raster", (regions, distance, np.int32(T), np.int32(M), np.int32(self.cells_x),
+                                         np.int32(self.cells_y), np.int32(self.downscale), labels),
+                        self.cells_x, M * self.cells_y)
+        self._launch_2d("union_mask", (regions, np.int32(T), np.int32(M), np.int32(self.width),
+                                       np.int32(self.height), mask), self.width, M * self.height)
+        fraction = np.zeros((T, M), np.float32)
+        if T:
+            out = pool.get("fraction", T * M * 4)
+            local = self._local_fraction
+            k = self._k["visible_fraction"]
+            k.set_args(labels, regions, np.int32(M), np.int32(self.cells_x), np.int32(self.cells_y),
+                       np.int32(self.downscale), out, cl.LocalMemory(4 * local))
+            cl.enqueue_nd_range_kernel(self.device.queue, k, (T * M * local,), (local,))
+            cl.enqueue_copy(self.device.queue, fraction, out, is_blocking=True)
+        return OcclusionResult(fraction, boxes, labels, mask)
+
+    def read_labels(self, result: OcclusionResult) -> np.ndarray:
+        """(M, cells_y, cells_x) int32 label raster on the host (for tests and displays)."""
+        out = np.empty((self.n_cameras, self.cells_y, self.cells_x), np.int32)
+        cl.enqueue_copy(self.device.queue, out, result.labels, is_blocking=True)
+        return out
+
+    def read_union_mask(self, result: OcclusionResult) -> np.ndarray:
+        """(M, H, W) uint8 union mask on the host."""
+        out = np.empty((self.n_cameras, self.height, self.width), np.uint8)
+        cl.enqueue_copy(self.device.queue, out, result.union_mask, is_blocking=True)
+        return out
