@@ -1,0 +1,94 @@
+/* Batched projection of target boxes (thesis §3.5.4, Eq. 3.4-3.5): for every hypothesis p and camera m
+ * the 8 corners of the axis-aligned box [x +- w/2] x [y +- d/2] x [z, z + h] are projected with the
+ * full OpenCV camera model; the region is the bounding rectangle of the projected corners.
+ *
+ * Region rounding: pixel i covers [i - 0.5, i + 0.5) (OpenCV's pixel centres are integers), so the
+ * region holds every pixel that contains an extreme corner: x0 = floor(umin + 0.5),
+ * x1 = floor(umax + 0.5) + 1, then clipped to [0, width]; likewise in y.
+ * A box with any corner nearer than MHT_NEAR_M to the image plane gets MHT_REGION_BEHIND and an empty
+ * region: its projection is unbounded and the polynomial distortion folds such points back into the
+ * image, so no rectangle of it would mean anything. A clipped rectangle with no pixel gets
+ * MHT_REGION_OUTSIDE. Flagged boxes have the region (0, 0, 0, 0).
+ *
+ * The distance (for far-to-near ordering) is from the camera centre to the box centre (x, y, z + h/2).
+ * motion_px is the image displacement of the box centre over one frame, from (x, y, z + h/2) to that
+ * point + velocity * dt; (0, 0) where either end is behind the camera (no reference direction).
+ */
+#include "mhtrack.h"
+
+/* Scalar, branch-free and free of library calls (fmin, floor, vload3, float3 arithmetic...): PoCL then
+ * vectorises the kernel across work-items, several times faster on CPUs; GPUs do not mind. */
+inline float min_f(float a, float b) { return a < b ? a : b; }
+inline float max_f(float a, float b) { return a > b ? a : b; }
+inline int finite_f(float a) { return a - a == 0.0f; }  /* false for inf and NaN */
+/* floor(x) clamped to [lo, hi] (clamped first, so that huge values cannot overflow the conversion) */
+inline int floor_clamped(float x, float lo, float hi)
+{
+    const float c = x < lo ? lo : (x > hi ? hi : x);
+    const int i = (int)c;
+    return i - ((float)i > c);
+}
+
+/* One work-item per (box, camera). */
+__kernel void project_boxes(__global const float *positions,   /* P x 3, metres */
+                            __global const float *velocities,  /* P x 3, m/s */
+                            __global const float *cameras,     /* M x MHT_CAMERA_FLOATS */
+                            const int n_boxes, const int n_cameras,
+                            const float half_width, const float half_depth, const float height,
+                            const float dt,
+                            __global int *regions,             /* P x M x 4: x0, y0, x1, y1 */
+                            __global int *flags,               /* P x M */
+                            __global float *distance,          /* P x M, metres */
+                            __global float *motion_px)         /* P x M x 2, pixels per frame */
+{
+    const int gid = get_global_id(0);
+    if (gid >= n_boxes * n_cameras)
+        return;
+    const int p = gid / n_cameras;
+    const int m = gid - p * n_cameras;
+    __global const float *cam = cameras + m * MHT_CAMERA_FLOATS;
+    const float X = positions[3 * p], Y = positions[3 * p + 1], Z = positions[3 * p + 2];
+
+    float umin = INFINITY, umax = -INFINITY, vmin = INFINITY, vmax = -INFINITY;
+    int behind = 0;
+#pragma unroll
+    for (int j = 0; j < 8; ++j) {
+        float u, v, zc;
+        mht_project_scalar(cam, X + ((j & 1) ? half_width : -half_width),
+                           Y + ((j & 2) ? half_depth : -half_depth), Z + ((j & 4) ? height : 0.0f),
+                           MHT_NEAR_M, &u, &v, &zc);
+        behind |= !(zc >= MHT_NEAR_M);
+        umin = min_f(umin, u);
+        umax = max_f(umax, u);
+        vmin = min_f(vmin, v);
+        vmax = max_f(vmax, v);
+    }
+    /* A rational distortion model can divide by ~0 far outside the field of view. */
+    behind |= !(finite_f(umin) && finite_f(umax) && finite_f(vmin) && finite_f(vmax));
+
+    const float w = cam[28], h = cam[29];
+    const int x0 = floor_clamped(umin + 0.5f, 0.0f, w);
+    const int x1 = floor_clamped(umax + 0.5f, -1.0f, w - 1.0f) + 1;
+    const int y0 = floor_clamped(vmin + 0.5f, 0.0f, h);
+    const int y1 = floor_clamped(vmax + 0.5f, -1.0f, h - 1.0f) + 1;
+    const int flag = behind ? MHT_REGION_BEHIND : ((x0 >= x1 || y0 >= y1) ? MHT_REGION_OUTSIDE : 0);
+    const int keep = flag == 0;
+    regions[4 * gid] = keep ? x0 : 0;
+    regions[4 * gid + 1] = keep ? y0 : 0;
+    regions[4 * gid + 2] = keep ? x1 : 0;
+    regions[4 * gid + 3] = keep ? y1 : 0;
+    flags[gid] = flag;
+
+    const float Zc = Z + 0.5f * height;
+    float u0, v0, z0, u1, v1, z1;
+    mht_project_scalar(cam, X, Y, Zc, MHT_NEAR_M, &u0, &v0, &z0);
+    mht_project_scalar(cam, X + velocities[3 * p] * dt, Y + velocities[3 * p + 1] * dt,
+                       Zc + velocities[3 * p + 2] * dt, MHT_NEAR_M, &u1, &v1, &z1);
+    const float xc = cam[0] * X + cam[1] * Y + cam[2] * Zc + cam[9];
+    const float yc = cam[3] * X + cam[4] * Y + cam[5] * Zc + cam[10];
+    distance[gid] = sqrt(xc * xc + yc * yc + z0 * z0);
+    const float du = u1 - u0, dv = v1 - v0;
+    const int ok = z0 >= MHT_NEAR_M && z1 >= MHT_NEAR_M && finite_f(du) && finite_f(dv);
+    motion_px[2 * gid] = ok ? du : 0.0f;
+    motion_px[2 * gid + 1] = ok ? dv : 0.0f;
+}
