@@ -26,6 +26,115 @@ def _config(args) -> int:
     return 0
 
 
+def _live(args, engine, cfg, record) -> int:
+    from mhtrack.server import LiveServer, serve
+    recorder = None
+    if record is not None:
+        from mhtrack.recorder import Recorder
+        recorder = Recorder(record, meta={"fps": engine.fps, "cameras": list(engine.cameras),
+                                          "source": str(args.input)})
+    server = LiveServer(engine, cfg, recorder=recorder, state="standby" if args.standby else "running",
+                        host=args.host, port=args.port, http_port=args.http_port,
+                        dashboard=args.http_port != 0)
+    try:
+        serve(server, announce=lambda text: print(text, flush=True))
+    finally:
+        if recorder is not None:
+            recorder.close()
+            print(f"mhtrack: recorded to {record}", file=sys.stderr)
+    return 0
+
+
+def _serve_config(args):
+    from mhtrack import config
+    cfg = config.load_config(args.config)
+    if args.token is not None:
+        cfg = config.with_value(cfg, "server.token", args.token)
+    return cfg
+
+
+def _serve(args) -> int:
+    import time
+    from mhtrack.server import open_engine
+    from mhtrack.snapshot import SourceError
+    cfg = _serve_config(args)
+    try:
+        engine = open_engine(args.input, cfg, images=args.images)
+    except SourceError as exc:
+        print(f"mhtrack serve: {exc}", file=sys.stderr)
+        return 2
+    record = args.record
+    if record is None and cfg.recorder.enabled:
+        record = Path("runs") / time.strftime("serve-%Y%m%d-%H%M%S")
+    return _guarded("serve", lambda: _live(args, engine, cfg, record))
+
+
+def _replay(args) -> int:
+    from mhtrack.snapshot import ReplayEngine, SourceError
+    cfg = _serve_config(args)
+    try:
+        engine = ReplayEngine(args.input, args.images, cfg, fps=args.fps, loop=args.loop)
+    except SourceError as exc:
+        print(f"mhtrack replay: {exc}", file=sys.stderr)
+        return 2
+    return _guarded("replay", lambda: _live(args, engine, cfg, args.record))
+
+
+def _guarded(command: str, fn) -> int:
+    """Errors a user causes at start-up (a port in use, an existing recording) as one line."""
+    try:
+        return fn()
+    except (OSError, ValueError, OverflowError) as exc:
+        print(f"mhtrack {command}: {exc}", file=sys.stderr)
+        return 2
+
+
+def _client_value(text: str):
+    import json
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        return text
+
+
+def _client(args) -> int:
+    import json
+    from mhtrack.client import Client, ClientError
+    params = {}
+    for item in args.args:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            print(f"mhtrack client: argument {item!r} is not KEY=VALUE", file=sys.stderr)
+            return 2
+        params[key] = _client_value(value)
+    cmd = int(args.cmd) if args.cmd.isdigit() else args.cmd
+    try:
+        with Client(args.host, args.port, token=args.token or None, timeout=args.timeout) as client:
+            result = client.request(cmd, **params)
+            print(json.dumps(result, indent=None if args.compact else 1))
+            if cmd in ("subscribe", 5):
+                for update in client.updates(args.count):
+                    print(json.dumps(update), flush=True)
+    except ClientError as exc:
+        print(f"mhtrack client: {exc}", file=sys.stderr)
+        return 1 if exc.code != "connection" else 2
+    except TimeoutError as exc:
+        print(f"mhtrack client: {exc}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def _add_live_options(p) -> None:
+    p.add_argument("--config", type=Path, metavar="CFG", help="TOML configuration")
+    p.add_argument("--host", help="address to bind (default: [server] host, 127.0.0.1)")
+    p.add_argument("--port", type=int, help="TCP port of the target server (default: [server] port, 7700)")
+    p.add_argument("--http-port", type=int, help="dashboard port (default: [server] http_port, 7701; 0 = none)")
+    p.add_argument("--token", help="token for control commands (default: [server] token)")
+    p.add_argument("--images", type=Path, metavar="DIR",
+                   help="simulator output folder with the camera images of a recorded run")
+    p.add_argument("--standby", action="store_true", help="start in standby (a client's start runs it)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="mhtrack", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -38,6 +147,33 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--defaults", action="store_true", help="print configs/default.toml")
     p.add_argument("--show", action="store_true", help="print the configuration in force")
     p.set_defaults(handler=_config)
+
+    p = sub.add_parser("serve", help="run the tracker live on a source and serve its targets (TCP + dashboard)")
+    p.add_argument("--input", required=True, metavar="SOURCE",
+                   help="recorded run folder, simulator output folder, video file or camera index")
+    _add_live_options(p)
+    p.add_argument("--record", type=Path, metavar="RUN",
+                   help="run folder to record to (default: runs/serve-<time> when [recorder] enabled)")
+    p.set_defaults(handler=_serve)
+
+    p = sub.add_parser("replay", help="serve a recorded run (RUN/tracks.csv, RUN/events.jsonl) as if live")
+    p.add_argument("input", type=Path, metavar="RUN", help="the recorded run folder")
+    _add_live_options(p)
+    p.add_argument("--fps", type=float, help="frame rate (default: RUN/run.json's, else 25)")
+    p.add_argument("--loop", action="store_true", help="start again after the last frame")
+    p.add_argument("--record", type=Path, metavar="RUN2", help="record what is served to this run folder")
+    p.set_defaults(handler=_replay)
+
+    p = sub.add_parser("client", help="send one command to a target server and print the answer")
+    p.add_argument("cmd", metavar="CMD", help="command name or number (mhtrack client commands lists them)")
+    p.add_argument("args", nargs="*", metavar="KEY=VALUE", help="arguments; values are JSON or plain strings")
+    p.add_argument("--host", default="127.0.0.1")
+    p.add_argument("--port", type=int, default=7700)
+    p.add_argument("--token", default="", help="token for control commands")
+    p.add_argument("--timeout", type=float, default=5.0, help="seconds to wait for each answer")
+    p.add_argument("--count", type=int, default=10, help="subscribe: updates to print before exiting")
+    p.add_argument("--compact", action="store_true", help="print the answer on one line")
+    p.set_defaults(handler=_client)
     return parser
 
 

@@ -199,6 +199,14 @@ class LightingConfig:
 
 
 @dataclass(frozen=True)
+class ZoneConfig:
+    name: str = opt("", "zone name")
+    polygon: tuple[float, ...] = opt((), "floor polygon x0, y0, x1, y1, ... (m), at least 3 points")
+    safety_distance: float = opt(0.0, "robot zone: a target this close (m) raises an intrusion event; "
+                                 "0 = plain zone (enter / leave only)", lo=0.0)
+
+
+@dataclass(frozen=True)
 class ServerConfig:
     host: str = opt("127.0.0.1", "address the TCP and HTTP servers bind to")
     port: int = opt(7700, "TCP port of the target server", lo=1, hi=65535)
@@ -207,6 +215,8 @@ class ServerConfig:
     max_clients: int = opt(64, "simultaneous clients", lo=1)
     queue_length: int = opt(256, "updates queued per subscriber before the oldest are dropped", lo=1)
     max_line_bytes: int = opt(65536, "longest accepted request line", lo=64)
+    zone: tuple[ZoneConfig, ...] = opt((), "named floor zones [[server.zone]] {name, polygon, "
+                                       "safety_distance} watched for enter / leave / intrusion events")
 
 
 @dataclass(frozen=True)
@@ -349,6 +359,16 @@ def _cross_checks(cfg: Config, problems: list[str]) -> None:
         missing = [f"({c}, {f})" for c in classes for f in classes if (c, f) not in seen]
         if missing:
             problems.append(f"fusion.rule: no rule for {', '.join(missing)}")
+    names = set()
+    for i, z in enumerate(cfg.server.zone):
+        if not z.name.strip():
+            problems.append(f"server.zone[{i}].name: must be a non-empty string")
+        elif z.name in names:
+            problems.append(f"server.zone[{i}].name: zone {z.name!r} is defined twice")
+        names.add(z.name)
+        if len(z.polygon) < 6 or len(z.polygon) % 2:
+            problems.append(f"server.zone[{i}].polygon: needs x, y pairs of at least 3 points, "
+                            f"got {len(z.polygon)} numbers")
     total = cfg.fusion.fixed_w_colour + cfg.fusion.fixed_w_flow
     if abs(total - 1.0) > 1e-6:
         problems.append(f"fusion.fixed_w_colour + fusion.fixed_w_flow: must be 1, got {total}")
@@ -471,6 +491,13 @@ def documented_toml() -> str:
             note = f"  # {doc}" + (f"; allowed: {allowed}" if allowed else "")
             if section == "fusion" and key == "rule":
                 lines.append(f"# {key}: {doc}. The default binary table, spelled out:")
+                continue
+            if section == "server" and key == "zone":
+                lines.append(f"# {key}: {doc}; none by default. For example:")
+                lines.append('# [[server.zone]]')
+                lines.append('# name = "robot_cell"')
+                lines.append('# polygon = [3.0, 3.0, 4.0, 3.0, 4.0, 4.0, 3.0, 4.0]')
+                lines.append('# safety_distance = 0.5')
                 continue
             lines.append(f"{key} = {_toml_value(value)}{note}")
         if section == "fusion":

@@ -1,0 +1,109 @@
+"""The live service: the target server (TCP), the dashboard (HTTP) and the engine they serve.
+
+:func:`open_engine` picks the engine for a source; :class:`LiveServer` runs an engine with both
+servers on one asyncio loop; :func:`serve` is ``mhtrack serve`` / ``mhtrack replay``;
+:class:`ServerThread` runs a :class:`LiveServer` in a background thread (tests, embedding).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import threading
+from pathlib import Path
+
+from mhtrack.config import Config
+from mhtrack.snapshot import ReplayEngine, SourceError
+
+
+def open_engine(source, config: Config, images=None, loop: bool = False):
+    """The engine for ``source``: a recorded run folder (with ``tracks.csv``) is replayed with a
+    :class:`~mhtrack.snapshot.ReplayEngine` (``images``: the simulator folder it was made from);
+    simulator folders, video files and cameras go to the tracker's engine."""
+    path = Path(str(source))
+    if path.is_dir() and (path / "tracks.csv").is_file():
+        return ReplayEngine(path, images, config, loop=loop)
+    if path.is_dir() or path.is_file() or str(source).isdigit() or "://" in str(source):
+        raise SourceError(f"{source}: running the tracker live on a simulator folder, video files or cameras "
+                          "needs the tracker (issue 7); until then serve a recorded run (a folder with tracks.csv)")
+    raise SourceError(f"{source}: not found (expected a recorded run folder, a simulator output folder, "
+                      "a video file or a camera index)")
+
+
+class LiveServer:
+    """An engine served over TCP and HTTP on one asyncio loop.
+
+    ``port`` / ``http_port`` default to the config's [server] port and http_port (where an
+    http_port of 0 means no dashboard); given here, 0 picks a free port. ``dashboard=False`` serves
+    TCP only."""
+
+    def __init__(self, engine, config: Config, recorder=None, state: str = "running", host: str | None = None,
+                 port: int | None = None, http_port: int | None = None, dashboard: bool = True):
+        from mhtrack.server.http import DashboardServer
+        from mhtrack.server.service import Service
+        from mhtrack.server.tcp import TcpServer
+        sc = config.server
+        self.service = Service(engine, config, recorder=recorder, state=state)
+        host = sc.host if host is None else host
+        self.tcp = TcpServer(self.service, host, sc.port if port is None else port, sc.max_clients,
+                             sc.queue_length, sc.max_line_bytes)
+        if http_port is None:
+            http_port = sc.http_port
+            dashboard = dashboard and http_port != 0
+        self.http = DashboardServer(self.service, host, http_port) if dashboard else None
+        self.tcp_address: tuple[str, int] | None = None
+        self.http_address: tuple[str, int] | None = None
+
+    async def start(self) -> None:
+        self.tcp_address = await self.tcp.start()
+        if self.http is not None:
+            self.http_address = await self.http.start()
+        self.service.start_engine(asyncio.get_running_loop())
+
+    async def close(self) -> None:
+        await self.tcp.close()
+        if self.http is not None:
+            await self.http.close()
+        await asyncio.to_thread(self.service.shutdown)
+
+
+def serve(server: LiveServer, announce=print) -> None:
+    """Run ``server`` until interrupted (Ctrl-C)."""
+    async def main():
+        await server.start()
+        host, port = server.tcp_address
+        announce(f"mhtrack: target server on {host}:{port}")
+        if server.http_address:
+            announce(f"mhtrack: dashboard on http://{server.http_address[0]}:{server.http_address[1]}/")
+        try:
+            await asyncio.Event().wait()
+        finally:
+            await server.close()
+    asyncio.run(main())
+
+
+class ServerThread:
+    """Runs a :class:`LiveServer` on its own event loop in a background thread; a context manager.
+    ``start`` returns once both servers listen."""
+
+    def __init__(self, server: LiveServer, start_timeout_s: float = 10.0):
+        self.server = server
+        self.loop = asyncio.new_event_loop()
+        self._thread = threading.Thread(target=self.loop.run_forever, name="mhtrack-server", daemon=True)
+        self._timeout = start_timeout_s
+
+    def start(self) -> "ServerThread":
+        self._thread.start()
+        asyncio.run_coroutine_threadsafe(self.server.start(), self.loop).result(self._timeout)
+        return self
+
+    def stop(self) -> None:
+        asyncio.run_coroutine_threadsafe(self.server.close(), self.loop).result(self._timeout)
+        self.loop.call_soon_threadsafe(self.loop.stop)
+        self._thread.join(self._timeout)
+        self.loop.close()
+
+    def __enter__(self) -> "ServerThread":
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()

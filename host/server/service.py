@@ -1,0 +1,378 @@
+"""The live service's core: the engine thread, the state machine, the data bank and the function
+mapper that both the TCP server and the dashboard call.
+
+The engine runs in its own thread, paced to the source's frame rate, so that no client can delay
+it: each frame's snapshot gets its zone events, is recorded, then handed to the asyncio loop, which
+updates the data bank (the latest snapshot) and queues updates for the subscribers. Everything that
+touches the engine (state changes, parameter changes) runs in the engine thread between frames.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import collections
+import concurrent.futures
+import hmac
+import json
+import logging
+import math
+import queue
+import threading
+import time
+from dataclasses import dataclass, field
+
+from mhtrack.config import Config, ConfigError
+from mhtrack.server import protocol as P
+from mhtrack.server.zones import Zone, ZoneError, ZoneMonitor
+from mhtrack.snapshot import Snapshot
+
+log = logging.getLogger("mhtrack.server")
+
+RUNNING, STANDBY, STOPPED = "running", "standby", "stopped"
+EVENT_HISTORY = 1000
+ENGINE_CALL_TIMEOUT_S = 10.0
+
+
+@dataclass
+class Subscription:
+    """One subscription of a client: what it wants and when it last got an update."""
+
+    number: int
+    every_s: float = 0.0
+    ids: tuple[int, ...] | None = None
+    fields: tuple[str, ...] | None = None
+    zone: str | None = None
+    events: bool = True
+    last_sent: float = -math.inf
+
+    def key(self):
+        return (self.ids, self.fields, self.zone)
+
+
+@dataclass(eq=False)
+class Session:
+    """A client's subscriptions; the transport gives ``push`` (bounded, drops the oldest)."""
+
+    push: object
+    subscriptions: dict = field(default_factory=dict)
+    next_number: int = 1
+    dropped: int = 0
+
+
+class Service:
+    """Runs an engine and answers commands.
+
+    Args:
+        engine: an object following :class:`mhtrack.snapshot.Engine`.
+        config: the configuration ([server] token and zones, [areas] for the dashboard).
+        recorder: optional :class:`mhtrack.recorder.Recorder` that gets every snapshot and event.
+        state: the state to begin in (running, standby or stopped).
+    """
+
+    def __init__(self, engine, config: Config, recorder=None, state: str = RUNNING):
+        if state not in (RUNNING, STANDBY, STOPPED):
+            raise ValueError(f"state must be running, standby or stopped, got {state!r}")
+        self.engine = engine
+        self.config = config
+        self.recorder = recorder
+        self.zones = ZoneMonitor(Zone.from_config(z) for z in config.server.zone)
+        self.token = config.server.token
+        self.latest = Snapshot(frame=-1, timestamp=0.0)
+        self.events = collections.deque(maxlen=EVENT_HISTORY)
+        self.sessions: set[Session] = set()
+        self.frames_published = 0
+        self.publish_times = collections.deque(maxlen=4096)
+        self._state = state
+        self._reason: str | None = None
+        self._stopped_before = state == STOPPED
+        self._cond = threading.Condition()
+        self._calls: queue.SimpleQueue = queue.SimpleQueue()
+        self._shutdown = False
+        self._thread: threading.Thread | None = None
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._handlers = {name: getattr(self, f"_cmd_{name}") for name in P.COMMANDS}
+
+    # engine thread ------------------------------------------------------------------------
+
+    @property
+    def state(self) -> str:
+        return self._state
+
+    def start_engine(self, loop: asyncio.AbstractEventLoop) -> None:
+        """Start the engine thread; its snapshots are published on ``loop``."""
+        self._loop = loop
+        self._thread = threading.Thread(target=self._run, name="mhtrack-engine", daemon=True)
+        self._thread.start()
+
+    def shutdown(self, timeout_s: float = 5.0) -> None:
+        with self._cond:
+            self._shutdown = True
+            self._cond.notify_all()
+        if self._thread is not None:
+            self._thread.join(timeout_s)
+        close = getattr(self.engine, "close", None)
+        if close is not None:
+            close()
+
+    def call_in_engine(self, fn) -> concurrent.futures.Future:
+        """Run ``fn()`` in the engine thread between two frames."""
+        future: concurrent.futures.Future = concurrent.futures.Future()
+        self._calls.put((fn, future))
+        with self._cond:
+            self._cond.notify_all()
+        return future
+
+    def _run_calls(self) -> None:
+        while True:
+            try:
+                fn, future = self._calls.get_nowait()
+            except queue.Empty:
+                return
+            try:
+                future.set_result(fn())
+            except Exception as exc:  # handed to the caller, who turns it into an error answer
+                future.set_exception(exc)
+
+    def _run(self) -> None:
+        fps = float(getattr(self.engine, "fps", 0.0) or 0.0)
+        period = 1.0 / fps if fps > 0 else 0.0
+        next_t = None
+        while True:
+            self._run_calls()
+            with self._cond:
+                if self._shutdown:
+                    return
+                if self._state != RUNNING:
+                    next_t = None
+                    self._cond.wait(0.1)
+                    continue
+                now = time.monotonic()
+                if next_t is not None and now < next_t:
+                    self._cond.wait(next_t - now)  # a state change or call wakes it early
+                    continue
+            base = next_t if next_t is not None else time.monotonic()
+            try:
+                snapshot = self.engine.step()
+            except Exception as exc:
+                log.exception("engine step failed")
+                self._change_state(STOPPED, f"engine error: {exc}")
+                continue
+            if snapshot is None:
+                self._emit({"type": "source_ended", "frame": self.latest.frame})
+                self._change_state(STOPPED, "source ended")
+                continue
+            snapshot = self.zones.process(snapshot)
+            if self.recorder is not None:
+                self.recorder.write(snapshot)
+            self._to_loop(self._publish, snapshot, time.monotonic())
+            next_t = base + period
+            if next_t < time.monotonic() - period:
+                next_t = None  # far behind (a slow frame): no burst to catch up
+
+    def _to_loop(self, fn, *args) -> None:
+        if self._loop is not None and not self._loop.is_closed():
+            try:
+                self._loop.call_soon_threadsafe(fn, *args)
+            except RuntimeError:  # the loop closed meanwhile: nobody listens any more
+                pass
+
+    def _emit(self, event: dict) -> None:
+        if self.recorder is not None:
+            self.recorder.write_event(event)
+        self._to_loop(self._publish_events, [event])
+
+    def _change_state(self, state: str, reason: str | None = None) -> dict:
+        """Engine thread: apply a state change."""
+        before = self._state
+        if state == RUNNING and before != RUNNING:
+            if self._stopped_before and hasattr(self.engine, "reset"):
+                self.engine.reset()
+            self._stopped_before = False
+        if state == STOPPED and before != STOPPED:
+            self._stopped_before = True
+            gone = self.zones.update(self.latest.frame, ())
+            empty = Snapshot(frame=self.latest.frame, timestamp=self.latest.timestamp,
+                             lighting=self.latest.lighting, background_update=self.latest.background_update)
+            for e in gone:
+                self._emit(e)
+            self._to_loop(self._publish, empty, None)
+        with self._cond:
+            self._state = state
+            self._reason = reason
+            self._cond.notify_all()
+        if before != state:
+            self._emit({"type": "state", "frame": self.latest.frame, "state": state, "reason": reason})
+        return {"state": state, "previous": before}
+
+    # loop thread --------------------------------------------------------------------------
+
+    def _publish(self, snapshot: Snapshot, published_at: float | None) -> None:
+        self.latest = snapshot
+        if published_at is not None:
+            self.frames_published += 1
+            self.publish_times.append(published_at)
+        now = time.monotonic()
+        bodies: dict = {}
+        for session in list(self.sessions):
+            for sub in list(session.subscriptions.values()):
+                if published_at is not None and now - sub.last_sent < sub.every_s - 1e-3:
+                    continue
+                sub.last_sent = now
+                body = bodies.get(sub.key())
+                if body is None:
+                    body = bodies[sub.key()] = self._targets_body(snapshot, sub)
+                session.push(b'{"type":"targets","sub":%d,"dropped":%d,%s' % (sub.number, session.dropped, body))
+        self._publish_events(snapshot.events)
+
+    def _publish_events(self, events) -> None:
+        if not events:
+            return
+        self.events.extend(events)
+        for session in list(self.sessions):
+            for sub in list(session.subscriptions.values()):
+                if sub.events:
+                    for e in events:
+                        session.push(b'{"type":"event","sub":%d,"event":%s}\n'
+                                     % (sub.number, json.dumps(e, default=str).encode()))
+
+    def _targets_body(self, snapshot: Snapshot, sub: Subscription) -> bytes:
+        targets = self._select(snapshot, sub.ids, sub.zone)
+        text = json.dumps({"frame": snapshot.frame, "timestamp": snapshot.timestamp, "state": self._state,
+                           "targets": [t.to_dict(sub.fields) for t in targets]}, separators=(",", ":"))
+        return text[1:].encode() + b"\n"
+
+    def _select(self, snapshot: Snapshot, ids, zone_name):
+        targets = snapshot.targets
+        if ids is not None:
+            wanted = set(ids)
+            targets = [t for t in targets if t.id in wanted]
+        if zone_name is not None:
+            zone = self.zones.get(zone_name)
+            targets = [t for t in targets if zone is not None and zone.relevant(t.position[0], t.position[1])]
+        return list(targets)
+
+    def measured_fps(self, window_s: float = 2.0) -> float:
+        """Frames per second over the last ``window_s`` seconds of published frames."""
+        times = self.publish_times
+        if len(times) < 2 or time.monotonic() - times[-1] > 1.0:
+            return 0.0
+        recent = [t for t in times if t >= times[-1] - window_s]
+        if len(recent) < 2:
+            return 0.0
+        return (len(recent) - 1) / (recent[-1] - recent[0])
+
+    async def execute(self, request: P.Request, session: Session | None):
+        """Run one request (the function mapper); raises :class:`ProtocolError` for an error answer."""
+        cmd = request.command
+        if cmd.control and self.token and not hmac.compare_digest((request.token or "").encode(),
+                                                                   self.token.encode()):
+            raise P.ProtocolError(P.UNAUTHORIZED, f"{cmd.name} needs the server's token", request.id)
+        try:
+            return await self._handlers[cmd.name](request.args, session)
+        except P.ProtocolError as exc:
+            exc.request_id = request.id
+            raise
+
+    async def _in_engine(self, fn):
+        return await asyncio.wait_for(asyncio.wrap_future(self.call_in_engine(fn)), ENGINE_CALL_TIMEOUT_S)
+
+    # the commands ----------------------------------------------------------------------------
+
+    async def _cmd_ping(self, args, session):
+        return {"pong": True, "time": time.time()}
+
+    def state_dict(self, session: Session | None = None) -> dict:
+        s = self.latest
+        return {"state": self._state, "reason": self._reason, "frame": s.frame, "timestamp": s.timestamp,
+                "fps": round(self.measured_fps(), 3) if self._state == RUNNING else 0.0, "source_fps": float(getattr(self.engine, "fps", 0.0) or 0.0),
+                "cameras": list(self.engine.cameras), "lighting": dict(s.lighting),
+                "background_update": s.background_update, "timings_ms": dict(s.timings_ms),
+                "targets": len(s.targets), "clients": len(self.sessions),
+                "dropped": session.dropped if session is not None else 0,
+                "recording": str(self.recorder.run_dir) if self.recorder is not None else None}
+
+    async def _cmd_get_state(self, args, session):
+        return self.state_dict(session)
+
+    async def _cmd_get_targets(self, args, session):
+        s = self.latest
+        targets = self._select(s, args.get("ids"), args.get("zone"))
+        if "zone" in args and self.zones.get(args["zone"]) is None:
+            raise P.ProtocolError(P.NOT_FOUND, f"no zone named {args['zone']!r}")
+        return {"frame": s.frame, "timestamp": s.timestamp,
+                "targets": [t.to_dict(args.get("fields")) for t in targets]}
+
+    async def _cmd_get_target(self, args, session):
+        t = self.latest.target(args["target"])
+        if t is None:
+            raise P.ProtocolError(P.NOT_FOUND, f"no target {args['target']} in frame {self.latest.frame}")
+        return {"frame": self.latest.frame, "timestamp": self.latest.timestamp, "target": t.to_dict(args.get("fields"))}
+
+    async def _cmd_subscribe(self, args, session):
+        if session is None:
+            raise P.ProtocolError(P.BAD_REQUEST, "subscribe needs a TCP connection")
+        if "zone" in args and self.zones.get(args["zone"]) is None:
+            raise P.ProtocolError(P.NOT_FOUND, f"no zone named {args['zone']!r}")
+        sub = Subscription(number=session.next_number, every_s=float(args.get("every_ms", 0.0)) / 1000.0,
+                           ids=tuple(args["ids"]) if "ids" in args else None,
+                           fields=tuple(args["fields"]) if "fields" in args else None,
+                           zone=args.get("zone"), events=args.get("events", True))
+        session.next_number += 1
+        session.subscriptions[sub.number] = sub
+        return {"sub": sub.number}
+
+    async def _cmd_unsubscribe(self, args, session):
+        if session is None:
+            raise P.ProtocolError(P.BAD_REQUEST, "unsubscribe needs a TCP connection")
+        if "sub" in args:
+            if session.subscriptions.pop(args["sub"], None) is None:
+                raise P.ProtocolError(P.NOT_FOUND, f"no subscription {args['sub']}")
+            return {"removed": [args["sub"]]}
+        removed = sorted(session.subscriptions)
+        session.subscriptions.clear()
+        return {"removed": removed}
+
+    async def _cmd_start(self, args, session):
+        return await self._in_engine(lambda: self._change_state(RUNNING))
+
+    async def _cmd_stop(self, args, session):
+        return await self._in_engine(lambda: self._change_state(STOPPED, "stopped by a client"))
+
+    async def _cmd_standby(self, args, session):
+        return await self._in_engine(lambda: self._change_state(STANDBY, "standby by a client"))
+
+    async def _cmd_get_params(self, args, session):
+        return self.engine.get_params()
+
+    async def _cmd_set_param(self, args, session):
+        key, value = args["key"], args["value"]
+        try:
+            await self._in_engine(lambda: self.engine.set_param(key, value))
+        except ConfigError as exc:
+            raise P.ProtocolError(P.INVALID_VALUE, str(exc).removeprefix("config: ")) from None
+        return {"key": key, "value": self.engine.get_params().get(key, value)}
+
+    async def _cmd_get_zones(self, args, session):
+        return {"zones": [z.to_json() for z in self.zones.zones()],
+                "intruding": [{"zone": z, "id": i} for z, i in self.zones.intruding()]}
+
+    async def _cmd_set_zone(self, args, session):
+        try:
+            zone = Zone.from_json(args["zone"])
+        except ZoneError as exc:
+            raise P.ProtocolError(P.INVALID_VALUE, str(exc)) from None
+        self.zones.set_zone(zone)
+        return zone.to_json()
+
+    async def _cmd_remove_zone(self, args, session):
+        if not self.zones.remove_zone(args["name"]):
+            raise P.ProtocolError(P.NOT_FOUND, f"no zone named {args['name']!r}")
+        return {"removed": args["name"]}
+
+    async def _cmd_get_events(self, args, session):
+        since = args.get("since")
+        events = [e for e in self.events if since is None or e.get("frame", -1) > since]
+        return {"frame": self.latest.frame, "events": events}
+
+    async def _cmd_commands(self, args, session):
+        return {"commands": P.command_table()}

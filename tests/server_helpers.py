@@ -1,0 +1,111 @@
+"""A fake engine with analytic target paths, for the server tests (the tracker is not needed)."""
+
+import math
+import threading
+
+import numpy as np
+
+from mhtrack.config import Config
+from mhtrack.snapshot import OnlineParams, Snapshot, TargetState
+
+
+def fake_position(target_id: int, frame: int, fps: float) -> tuple[float, float, float]:
+    """Target ``target_id`` walks a circle of radius 1 m around (3, 3) at 0.5 rad/s."""
+    a = 0.5 * frame / fps + target_id * 2 * math.pi / 5
+    return (3.0 + math.cos(a), 3.0 + math.sin(a), 0.0)
+
+
+class FakeEngine:
+    """Follows the engine protocol: ``n_targets`` targets on :func:`fake_position`, ``frames`` frames
+    (None = endless), camera images and a foreground stage of (h, w) pixels."""
+
+    def __init__(self, n_targets=3, fps=25.0, frames=None, cameras=("cam0", "cam1"), size=(48, 64), config=None):
+        self.n_targets, self.fps, self.frames = n_targets, fps, frames
+        self.cameras = tuple(cameras)
+        self.size = size
+        self.params = OnlineParams(config or Config())
+        self.frame = -1
+        self.steps = 0
+        self.resets = 0
+        self.step_thread = None
+        self._images = {}
+        self._lock = threading.Lock()
+
+    def step(self):
+        self.step_thread = threading.get_ident()
+        if self.frames is not None and self.frame + 1 >= self.frames:
+            return None
+        self.frame += 1
+        self.steps += 1
+        f = self.frame
+        targets = []
+        for i in range(1, self.n_targets + 1):
+            p = fake_position(i, f, self.fps)
+            q = fake_position(i, f - 1, self.fps)
+            v = tuple((a - b) * self.fps for a, b in zip(p, q))
+            regions = {c: (4.0 + i, 5.0, 14.0 + i, 30.0) for c in self.cameras}
+            targets.append(TargetState(id=i, position=p, velocity=v, views=self.cameras, weights=(0.8, 0.2),
+                                       trajectory=tuple((fake_position(i, k, self.fps)[:2]) for k in range(max(0, f - 4), f + 1)),
+                                       regions=regions))
+        h, w = self.size
+        images = {}
+        for c in self.cameras:
+            img = np.full((h, w, 3), (f * 7) % 255, np.uint8)
+            images[c] = img
+            images[f"{c}:foreground"] = 255 - img
+        with self._lock:
+            self._images = images
+        events = ({"type": "target_registered", "frame": f, "id": 1},) if f == 0 else ()
+        return Snapshot(frame=f, timestamp=f / self.fps, targets=tuple(targets),
+                        lighting={c: "good" for c in self.cameras}, background_update="idle",
+                        timings_ms={"bgsub": 1.5, "filters": 2.0}, events=events)
+
+    def latest_images(self):
+        with self._lock:
+            return self._images
+
+    def get_params(self):
+        return self.params.get()
+
+    def set_param(self, key, value):
+        self.params.set(key, value)
+
+    def reset(self):
+        self.resets += 1
+        self.frame = -1
+
+
+def make_scene(folder, frames, fps=25.0, n_targets=3, size=(160, 120), box_size=(0.2, 0.3, 1.8)):
+    """A simulator-style output folder: calibration/<camera>.yml, <camera>/%06d.png with every
+    target's box filled in its own grey level, scenario.toml with the frame rate. Returns the cameras."""
+    import cv2
+
+    from mhtrack.camera import Camera, save_calibration
+    from mhtrack.snapshot import box_corners
+    folder.mkdir(parents=True, exist_ok=True)
+    cams = [Camera.look_at("cam0", (0.2, 0.2, 2.8), (3.0, 3.0, 0.9), size, 80.0),
+            Camera.look_at("cam1", (5.8, 0.3, 2.8), (3.0, 3.0, 0.9), size, 80.0)]
+    (folder / "calibration").mkdir(exist_ok=True)
+    for cam in cams:
+        save_calibration(cam, folder / "calibration" / f"{cam.name}.yml")
+        (folder / cam.name).mkdir(exist_ok=True)
+        for f in range(frames):
+            img = np.full((size[1], size[0], 3), 90, np.uint8)
+            for i in range(1, n_targets + 1):
+                px, _ = cam.project(box_corners(fake_position(i, f, fps), box_size))
+                hull = cv2.convexHull(np.round(px).astype(np.int32))
+                cv2.fillConvexPoly(img, hull, (40 * i % 255, 200, 255 - 50 * i))
+            cv2.imwrite(str(folder / cam.name / f"{f:06d}.png"), img)
+    (folder / "scenario.toml").write_text(f'[scenario]\nname = "fake"\nframes = {frames}\nfps = {fps}\n')
+    return cams
+
+
+def record_fake(run_dir, engine, frames):
+    """Record ``frames`` frames of ``engine`` with the Recorder; returns the snapshots."""
+    from mhtrack.recorder import Recorder
+    snaps = []
+    with Recorder(run_dir, meta={"fps": engine.fps, "cameras": list(engine.cameras)}) as rec:
+        for _ in range(frames):
+            snaps.append(engine.step())
+            rec.write(snaps[-1])
+    return snaps

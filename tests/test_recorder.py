@@ -1,0 +1,129 @@
+"""The recorder writes every frame as it happens; the replay reads the same data back."""
+
+import csv
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from conftest import REPO
+from mhtrack.recorder import TRACKS_HEADER, Recorder
+from mhtrack.snapshot import ReplayEngine, Snapshot, SourceError, TargetState
+from server_helpers import FakeEngine, fake_position, record_fake
+
+
+def _rows(path):
+    with open(path, newline="") as f:
+        return list(csv.reader(f))
+
+
+def test_every_frame_is_on_disk_before_the_next(tmp_path):
+    engine = FakeEngine(n_targets=3, fps=20.0)
+    with Recorder(tmp_path / "run") as rec:
+        for n in range(1, 8):
+            snap = engine.step()
+            rec.write(snap)
+            rows = _rows(tmp_path / "run" / "tracks.csv")  # read while the recorder is still open
+            assert tuple(rows[0]) == TRACKS_HEADER
+            assert len(rows) == 1 + 3 * n
+            for row in rows[-3:]:
+                frame, tid = int(row[0]), int(row[1])
+                assert frame == n - 1
+                assert [float(v) for v in row[2:5]] == pytest.approx(fake_position(tid, frame, 20.0), abs=1e-6)
+                assert (float(row[8]), float(row[9]), row[10]) == (0.8, 0.2, "tracking")
+    events = [json.loads(line) for line in (tmp_path / "run" / "events.jsonl").read_text().splitlines()]
+    assert events == [{"type": "target_registered", "frame": 0, "id": 1}]
+
+
+def test_a_crash_loses_nothing_already_written(tmp_path):
+    script = f"""
+import os, sys
+sys.path.insert(0, {str(REPO / 'tests')!r})
+from server_helpers import FakeEngine
+from mhtrack.recorder import Recorder
+engine = FakeEngine(n_targets=2, fps=10.0)
+rec = Recorder({str(tmp_path / 'run')!r})
+for _ in range(5):
+    rec.write(engine.step())
+rec.write_event({{"type": "state", "frame": 4, "state": "standby"}})
+os._exit(3)   # no close, no flush at exit: as if the process had crashed
+"""
+    result = subprocess.run([sys.executable, "-c", script], timeout=60)
+    assert result.returncode == 3
+    rows = _rows(tmp_path / "run" / "tracks.csv")
+    assert len(rows) == 1 + 5 * 2 and rows[-1][0] == "4"
+    events = (tmp_path / "run" / "events.jsonl").read_text().splitlines()
+    assert json.loads(events[-1])["state"] == "standby"
+
+
+def test_refuses_to_overwrite_a_recording(tmp_path):
+    Recorder(tmp_path / "run").close()
+    with pytest.raises(FileExistsError, match="tracks.csv: a recording exists already"):
+        Recorder(tmp_path / "run")
+    with Recorder(tmp_path / "run", overwrite=True, meta={"fps": 12.5}) as rec:
+        rec.write(Snapshot(frame=0, timestamp=0.0, targets=(TargetState(7, (1.0, 2.0, 0.0)),)))
+    assert _rows(tmp_path / "run" / "tracks.csv")[1][:2] == ["0", "7"]
+    assert json.loads((tmp_path / "run" / "run.json").read_text()) == {"fps": 12.5}
+
+
+def test_replay_gives_back_what_was_recorded(tmp_path):
+    fps = 30.0
+    snaps = record_fake(tmp_path / "run", FakeEngine(n_targets=4, fps=fps), 60)
+    replay = ReplayEngine(tmp_path / "run", trajectory_length=5)
+    assert replay.fps == fps  # from run.json
+    for original in snaps:
+        got = replay.step()
+        assert got.frame == original.frame and got.timestamp == pytest.approx(original.frame / fps)
+        assert [t.id for t in got.targets] == [t.id for t in original.targets]
+        for a, b in zip(got.targets, original.targets):
+            assert a.position == pytest.approx(b.position, abs=1e-6)
+            assert a.velocity == pytest.approx(b.velocity, abs=1e-6)
+            assert (a.weights, a.state) == (b.weights, b.state)
+            first = max(0, got.frame - 4)
+            expected = [fake_position(a.id, f, fps)[:2] for f in range(first, got.frame + 1)]
+            assert np.allclose(a.trajectory, expected, atol=1e-6)
+        assert got.events == original.events
+    assert replay.step() is None
+    replay.reset()
+    assert replay.step().frame == 0
+
+
+def test_replay_keeps_frames_without_targets_and_reads_lighting_events(tmp_path):
+    with Recorder(tmp_path / "run") as rec:
+        rec.write(Snapshot(0, 0.0, (TargetState(1, (1.0, 1.0, 0.0)),)))
+        rec.write(Snapshot(1, 0.04, ()))
+        rec.write(Snapshot(2, 0.08, (), events=({"type": "lighting_change", "frame": 2, "camera": "cam0",
+                                                 "from": "good", "to": "insufficient"},
+                                                {"type": "zone_enter", "frame": 2, "zone": "a", "id": 1})))
+        rec.write(Snapshot(3, 0.12, (TargetState(1, (1.5, 1.0, 0.0)),)))
+    replay = ReplayEngine(tmp_path / "run", fps=25)
+    frames = [replay.step() for _ in range(4)]
+    assert [len(s.targets) for s in frames] == [1, 0, 0, 1]
+    assert frames[2].lighting == {"cam0": "insufficient"} and frames[3].lighting == {"cam0": "insufficient"}
+    # zone events are the replaying server's to raise, not repeated from the recording
+    assert [e["type"] for e in frames[2].events] == ["lighting_change"]
+    assert frames[3].targets[0].trajectory == ((1.5, 1.0),)  # the target was gone in between
+
+
+@pytest.mark.parametrize("text, message", [
+    ("frame,id,x,y\n0,1,2,3\n", "missing z, vx, vy, vz"),
+    ("frame,id,x,y,z,vx,vy,vz\n0,1,2,3,0,0,0,0\n1,1,abc,3,0,0,0,0\n", "tracks.csv:3: not a number"),
+    ("frame,id,x,y,z,vx,vy,vz,state\n0,1,2,3,0,0,0,0,flying\n", "tracks.csv:2: state must be one of"),
+    ("frame,id,x,y,z,vx,vy,vz\n0,1,nan,3,0,0,0,0\n", "non-finite"),
+    ("frame,id,x,y,z,vx,vy,vz\n", "holds no frame"),
+])
+def test_bad_recordings_are_named(tmp_path, text, message):
+    (tmp_path / "tracks.csv").write_text(text)
+    with pytest.raises(SourceError, match=message):
+        ReplayEngine(tmp_path)
+
+
+def test_bad_events_file_is_named(tmp_path):
+    (tmp_path / "tracks.csv").write_text("frame,id,x,y,z,vx,vy,vz\n0,1,2,3,0,0,0,0\n")
+    (tmp_path / "events.jsonl").write_text('{"type": "a", "frame": 0}\n{broken\n')
+    with pytest.raises(SourceError, match=r"events.jsonl:2: not JSON"):
+        ReplayEngine(tmp_path)
+    with pytest.raises(SourceError, match="not a recording"):
+        ReplayEngine(tmp_path / "missing")
