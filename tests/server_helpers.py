@@ -1,7 +1,11 @@
 """A fake engine with analytic target paths, for the server tests (the tracker is not needed)."""
 
+import contextlib
+import json
 import math
+import socket
 import threading
+import time
 
 import numpy as np
 
@@ -9,9 +13,9 @@ from mhtrack.config import Config
 from mhtrack.snapshot import OnlineParams, Snapshot, TargetState
 
 
-def fake_position(target_id: int, frame: int, fps: float) -> tuple[float, float, float]:
-    """Target ``target_id`` walks a circle of radius 1 m around (3, 3) at 0.5 rad/s."""
-    a = 0.5 * frame / fps + target_id * 2 * math.pi / 5
+def fake_position(target_id: int, frame: int, fps: float, omega: float = 0.5) -> tuple[float, float, float]:
+    """Target ``target_id`` walks a circle of radius 1 m around (3, 3) at ``omega`` rad/s."""
+    a = omega * frame / fps + target_id * 2 * math.pi / 5
     return (3.0 + math.cos(a), 3.0 + math.sin(a), 0.0)
 
 
@@ -19,8 +23,9 @@ class FakeEngine:
     """Follows the engine protocol: ``n_targets`` targets on :func:`fake_position`, ``frames`` frames
     (None = endless), camera images and a foreground stage of (h, w) pixels."""
 
-    def __init__(self, n_targets=3, fps=25.0, frames=None, cameras=("cam0", "cam1"), size=(48, 64), config=None):
-        self.n_targets, self.fps, self.frames = n_targets, fps, frames
+    def __init__(self, n_targets=3, fps=25.0, frames=None, cameras=("cam0", "cam1"), size=(48, 64), config=None,
+                 omega=0.5):
+        self.n_targets, self.fps, self.frames, self.omega = n_targets, fps, frames, omega
         self.cameras = tuple(cameras)
         self.size = size
         self.params = OnlineParams(config or Config())
@@ -40,12 +45,13 @@ class FakeEngine:
         f = self.frame
         targets = []
         for i in range(1, self.n_targets + 1):
-            p = fake_position(i, f, self.fps)
-            q = fake_position(i, f - 1, self.fps)
+            p = fake_position(i, f, self.fps, self.omega)
+            q = fake_position(i, f - 1, self.fps, self.omega)
             v = tuple((a - b) * self.fps for a, b in zip(p, q))
             regions = {c: (4.0 + i, 5.0, 14.0 + i, 30.0) for c in self.cameras}
             targets.append(TargetState(id=i, position=p, velocity=v, views=self.cameras, weights=(0.8, 0.2),
-                                       trajectory=tuple((fake_position(i, k, self.fps)[:2]) for k in range(max(0, f - 4), f + 1)),
+                                       trajectory=tuple(fake_position(i, k, self.fps, self.omega)[:2]
+                                                        for k in range(max(0, f - 4), f + 1)),
                                        regions=regions))
         h, w = self.size
         images = {}
@@ -109,3 +115,52 @@ def record_fake(run_dir, engine, frames):
             snaps.append(engine.step())
             rec.write(snaps[-1])
     return snaps
+
+
+@contextlib.contextmanager
+def running(engine, config=None, **kw):
+    """A LiveServer on ephemeral 127.0.0.1 ports in a background thread."""
+    from mhtrack.server import LiveServer, ServerThread
+    server = LiveServer(engine, config or Config(), host="127.0.0.1", port=0, http_port=0, **kw)
+    with ServerThread(server) as st:
+        yield st
+
+
+def wait_for(predicate, timeout_s=10.0, step_s=0.02):
+    """Poll ``predicate`` until true (bounded in time); returns its last value."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        value = predicate()
+        if value or time.monotonic() > deadline:
+            return value
+        time.sleep(step_s)
+
+
+class RawClient:
+    """Bytes in, parsed lines out, for the malformed-input tests."""
+
+    def __init__(self, port, timeout=5.0):
+        self.sock = socket.create_connection(("127.0.0.1", port), timeout=timeout)
+        self.buf = b""
+
+    def send(self, data: bytes):
+        self.sock.sendall(data)
+
+    def line(self) -> dict:
+        while b"\n" not in self.buf:
+            chunk = self.sock.recv(65536)
+            if not chunk:
+                raise ConnectionError("closed")
+            self.buf += chunk
+        line, self.buf = self.buf.split(b"\n", 1)
+        return json.loads(line)
+
+    def answer(self) -> dict:
+        """The next line that is an answer (skips pushed updates)."""
+        while True:
+            msg = self.line()
+            if "ok" in msg:
+                return msg
+
+    def close(self):
+        self.sock.close()

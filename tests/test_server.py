@@ -1,0 +1,321 @@
+"""The target server over real sockets on 127.0.0.1: commands, errors, token, states, zones."""
+
+import json
+import socket
+import struct
+import threading
+import time
+import urllib.error
+import urllib.request
+
+import pytest
+
+from mhtrack.client import Client, ClientError
+from mhtrack.config import Config, from_dict
+from mhtrack.server import open_engine
+from mhtrack.server.protocol import COMMANDS, COMMANDS_BY_ID
+from mhtrack.snapshot import ONLINE_PARAMS, TARGET_FIELDS, SourceError
+from server_helpers import FakeEngine, RawClient, fake_position, record_fake, running, wait_for
+
+
+def _port(st):
+    return st.server.tcp_address[1]
+
+
+def _frame_at_least(client, n):
+    return wait_for(lambda: client.request("get_state")["frame"] >= n)
+
+
+def test_targets_are_the_engines(rng):
+    fps = 50.0
+    engine = FakeEngine(n_targets=4, fps=fps)
+    with running(engine) as st, Client(port=_port(st)) as c:
+        assert _frame_at_least(c, 3)
+        for _ in range(3):
+            got = c.request("get_targets")
+            assert [t["id"] for t in got["targets"]] == [1, 2, 3, 4]
+            for t in got["targets"]:
+                assert t["position"] == pytest.approx(fake_position(t["id"], got["frame"], fps), abs=1e-9)
+                assert set(t) == set(TARGET_FIELDS)
+            ids = sorted(rng.choice([1, 2, 3, 4], size=2, replace=False).tolist())
+            some = c.request(3, ids=ids, fields=["id", "velocity"])  # the numeric id of get_targets
+            assert [t["id"] for t in some["targets"]] == ids and all(set(t) == {"id", "velocity"}
+                                                                     for t in some["targets"])
+        one = c.request("get_target", target=2, fields=["position"])
+        assert one["target"]["position"] == pytest.approx(fake_position(2, one["frame"], fps), abs=1e-9)
+        with pytest.raises(ClientError, match="not_found"):
+            c.request("get_target", target=99)
+        state = c.request("get_state")
+        assert state["state"] == "running" and state["cameras"] == ["cam0", "cam1"]
+        assert state["lighting"] == {"cam0": "good", "cam1": "good"} and state["background_update"] == "idle"
+        assert state["timings_ms"] == {"bgsub": 1.5, "filters": 2.0} and state["source_fps"] == fps
+        assert c.request("ping")["pong"] is True
+
+
+def test_every_command_has_a_number_and_answers_by_it():
+    assert sorted(c.id for c in COMMANDS.values()) == list(range(1, len(COMMANDS) + 1))
+    engine = FakeEngine()
+    with running(engine) as st, Client(port=_port(st)) as c:
+        table = c.request("commands")["commands"]
+        assert {row["name"]: row["id"] for row in table} == {n: cmd.id for n, cmd in COMMANDS.items()}
+        assert c.request(COMMANDS["ping"].id)["pong"] is True
+        assert c.request(COMMANDS["get_state"].id)["state"] == "running"
+        assert set(c.request(COMMANDS["get_params"].id)) == set(ONLINE_PARAMS)
+        assert COMMANDS_BY_ID[COMMANDS["standby"].id].control
+
+
+BAD = [
+    (b"{not json}\n", "bad_json", None),
+    (b"\xff\xfe\x00garbage\n", "bad_json", None),
+    (b"[1, 2, 3]\n", "bad_request", None),
+    (b'"ping"\n', "bad_request", None),
+    (b'{"id": 5}\n', "bad_request", 5),
+    (b'{"id": 6, "cmd": 3.5}\n', "bad_request", 6),
+    (b'{"id": 7, "cmd": ["ping"]}\n', "bad_request", 7),
+    (b'{"id": {"a": 1}, "cmd": "ping"}\n', "bad_request", None),
+    (b'{"id": 8, "cmd": "ping", "token": 12}\n', "bad_request", 8),
+    (b'{"id": 9, "cmd": "teleport"}\n', "unknown_command", 9),
+    (b'{"id": 10, "cmd": 999}\n', "unknown_command", 10),
+    (b'{"id": 11, "cmd": "get_targets", "ids": "1,2"}\n', "bad_argument", 11),
+    (b'{"id": 12, "cmd": "get_targets", "ids": [1, true]}\n', "bad_argument", 12),
+    (b'{"id": 13, "cmd": "get_targets", "fields": ["id", "colour"]}\n', "bad_argument", 13),
+    (b'{"id": 14, "cmd": "get_targets", "fields": []}\n', "bad_argument", 14),
+    (b'{"id": 15, "cmd": "get_target"}\n', "bad_argument", 15),
+    (b'{"id": 16, "cmd": "get_target", "target": true}\n', "bad_argument", 16),
+    (b'{"id": 17, "cmd": "get_target", "target": 1.5}\n', "bad_argument", 17),
+    (b'{"id": 18, "cmd": "subscribe", "every_ms": -5}\n', "bad_argument", 18),
+    (b'{"id": 19, "cmd": "subscribe", "every_ms": "fast"}\n', "bad_argument", 19),
+    (b'{"id": 20, "cmd": "subscribe", "events": 1}\n', "bad_argument", 20),
+    (b'{"id": 21, "cmd": "ping", "verbose": true}\n', "bad_argument", 21),
+    (b'{"id": 22, "cmd": "set_param", "key": "tracker.particle_budget"}\n', "bad_argument", 22),
+    (b'{"id": 23, "cmd": "set_param", "key": "tracker.particle_budget", "value": -3}\n', "invalid_value", 23),
+    (b'{"id": 24, "cmd": "set_param", "key": "tracker.particle_budget", "value": "many"}\n', "invalid_value", 24),
+    (b'{"id": 25, "cmd": "set_param", "key": "tracker.box_size", "value": [1, 1, 1]}\n', "invalid_value", 25),
+    (b'{"id": 26, "cmd": "set_param", "key": 7, "value": 1}\n', "bad_argument", 26),
+    (b'{"id": 27, "cmd": "set_zone", "zone": {"name": "a", "polygon": [[0, 0]]}}\n', "invalid_value", 27),
+    (b'{"id": 28, "cmd": "set_zone", "zone": "robot"}\n', "bad_argument", 28),
+    (b'{"id": 29, "cmd": "remove_zone", "name": "nowhere"}\n', "not_found", 29),
+    (b'{"id": 30, "cmd": "get_targets", "zone": "nowhere"}\n', "not_found", 30),
+    (b'{"id": 31, "cmd": "unsubscribe", "sub": 42}\n', "not_found", 31),
+    (b'{"id": 32, "cmd": "get_events", "since": "yesterday"}\n', "bad_argument", 32),
+    (b'{"id": 33, "cmd": "get_target", "target": 1e400}\n', "bad_argument", 33),
+    (b'{"id": "s", "cmd": "subscribe", "every_ms": NaN}\n', "bad_argument", "s"),
+]
+
+
+def test_bad_requests_get_error_answers_and_the_connection_survives():
+    engine = FakeEngine()
+    with running(engine) as st:
+        raw = RawClient(_port(st))
+        for line, code, rid in BAD:
+            raw.send(line)
+            answer = raw.answer()
+            assert answer["ok"] is False and answer["error"]["code"] == code, (line, answer)
+            assert answer["id"] == rid and answer["error"]["message"]
+        raw.send(b'\n   \n{"id": "after", "cmd": "ping"}\n')  # blank lines are ignored
+        assert raw.answer() == {"id": "after", "ok": True, "result": raw_result_ping(raw)}
+        raw.close()
+
+
+def raw_result_ping(raw):
+    return {"pong": True, "time": pytest.approx(time.time(), abs=30)}
+
+
+def test_over_long_lines_are_refused_and_skipped():
+    cfg = from_dict({"server": {"max_line_bytes": 1024}})
+    with running(FakeEngine(), cfg) as st:
+        raw = RawClient(_port(st))
+        raw.send(b'{"id": 1, "cmd": "ping", "pad": "' + b"x" * 5000)  # no newline yet: refused early
+        assert raw.answer()["error"]["code"] == "line_too_long"
+        raw.send(b'x' * 3000 + b'"}\n{"id": 2, "cmd": "ping"}\n')  # the rest of it is skipped
+        assert raw.answer()["id"] == 2
+        raw.send(b'{"id": 3, "cmd": "ping", "pad": "' + b"y" * 1100 + b'"}\n{"id": 4, "cmd": "ping"}\n')
+        assert raw.answer()["error"]["code"] == "line_too_long"
+        assert raw.answer()["id"] == 4
+        raw.close()
+
+
+def test_control_commands_need_the_token():
+    cfg = from_dict({"server": {"token": "s3cret"}})
+    engine = FakeEngine()
+    with running(engine, cfg) as st:
+        port = _port(st)
+        for token in (None, "wrong", "s3cre", "s3cret!"):
+            with Client(port=port, token=token) as c:
+                for cmd, args in (("standby", {}), ("stop", {}), ("start", {}),
+                                  ("set_param", {"key": "tracker.particle_budget", "value": 10}),
+                                  ("set_zone", {"zone": {"name": "a", "polygon": [[0, 0], [1, 0], [1, 1]]}}),
+                                  ("remove_zone", {"name": "a"})):
+                    with pytest.raises(ClientError) as info:
+                        c.request(cmd, **args)
+                    assert info.value.code == "unauthorized", (token, cmd)
+                assert c.request("get_state")["state"] == "running"  # reading needs no token
+        assert engine.get_params()["tracker.particle_budget"] == 2000
+        with Client(port=port, token="s3cret") as c:
+            assert c.request("standby") == {"state": "standby", "previous": "running"}
+            assert c.request("get_state")["state"] == "standby"
+            assert c.request("set_param", key="tracker.particle_budget", value=10)["value"] == 10
+            assert c.request("set_zone", zone={"name": "a", "polygon": [[0, 0], [1, 0], [1, 1]]})["name"] == "a"
+            assert c.request("remove_zone", name="a") == {"removed": "a"}
+        assert engine.get_params()["tracker.particle_budget"] == 10
+        url = f"http://127.0.0.1:{st.server.http_address[1]}/api/command"
+
+        def post(body):
+            req = urllib.request.Request(url, data=json.dumps(body).encode(), method="POST")
+            try:
+                with urllib.request.urlopen(req, timeout=5) as r:
+                    return r.status, json.loads(r.read())
+            except urllib.error.HTTPError as err:
+                return err.code, json.loads(err.read())
+
+        status, answer = post({"id": 1, "cmd": "start"})
+        assert status == 403 and answer["error"]["code"] == "unauthorized"
+        status, answer = post({"id": 2, "cmd": "start", "token": "s3cret"})
+        assert status == 200 and answer["result"]["state"] == "running"
+
+
+def test_set_param_runs_in_the_engine_thread_and_is_validated():
+    engine = FakeEngine()
+    calls = []
+    original = engine.set_param
+
+    def recording_set_param(key, value):
+        calls.append(threading.get_ident())
+        original(key, value)
+
+    engine.set_param = recording_set_param
+    with running(engine) as st, Client(port=_port(st)) as c:
+        assert _frame_at_least(c, 1)
+        rules = [{"colour": "bad", "flow": "bad", "w_colour": 0.0, "w_flow": 0.0},
+                 {"colour": "bad", "flow": "good", "w_colour": 0.0, "w_flow": 1.0},
+                 {"colour": "good", "flow": "bad", "w_colour": 1.0, "w_flow": 0.0},
+                 {"colour": "good", "flow": "good", "w_colour": 0.6, "w_flow": 0.4}]
+        assert c.request("set_param", key="fusion.rule", value=rules)["value"] == rules
+        assert c.request("set_param", key="tracker.penalty", value="hard")["value"] == "hard"
+        with pytest.raises(ClientError) as info:
+            c.request("set_param", key="occlusion.visibility_threshold", value=1.5)
+        assert info.value.code == "invalid_value"
+        assert info.value.message == "occlusion.visibility_threshold: must be in [0.0, 1.0], got 1.5"
+        with pytest.raises(ClientError, match="not a parameter that may change online"):
+            c.request("set_param", key="server.port", value=1)
+        params = c.request("get_params")
+        assert params["tracker.penalty"] == "hard" and params["fusion.rule"] == rules
+        assert params["occlusion.visibility_threshold"] == 0.7
+    assert calls and all(t == engine.step_thread for t in calls)
+
+
+def test_standby_stop_start_and_the_end_of_the_source():
+    engine = FakeEngine(fps=50.0, frames=40)
+    with running(engine) as st, Client(port=_port(st)) as c:
+        assert _frame_at_least(c, 5)
+        c.request("standby")
+        frame = c.request("get_state")["frame"]
+        time.sleep(0.2)
+        state = c.request("get_state")
+        assert state["state"] == "standby" and state["frame"] == frame and state["fps"] == 0.0
+        assert len(c.request("get_targets")["targets"]) == 3  # standby keeps the last targets
+        c.request("start")
+        assert wait_for(lambda: c.request("get_state")["frame"] > frame)
+        c.request("stop")
+        assert c.request("get_targets")["targets"] == []  # stop empties the list
+        assert engine.resets == 0
+        c.request("start")  # after a stop, the source starts again
+        assert engine.resets == 1
+        assert wait_for(lambda: c.request("get_state")["state"] == "stopped", timeout_s=5)
+        state = c.request("get_state")
+        assert state["reason"] == "source ended" and state["frame"] == 39
+        kinds = [e["type"] for e in c.request("get_events")["events"]]
+        assert kinds.count("source_ended") == 1 and "state" in kinds
+        assert [e for e in c.request("get_events", since=39)["events"]] == []
+
+
+def test_subscriptions_every_frame_throttled_and_filtered():
+    fps = 50.0
+    engine = FakeEngine(n_targets=3, fps=fps)
+    with running(engine) as st, Client(port=_port(st)) as c:
+        every = c.subscribe(ids=[2], fields=["id", "position"])
+        slow = c.subscribe(every_ms=100, events=False)
+        got = {every: [], slow: []}
+        deadline = time.monotonic() + 5
+        while len(got[slow]) < 6 and time.monotonic() < deadline:
+            msg = c.next_update()
+            if msg["type"] == "targets":
+                got[msg["sub"]].append((time.monotonic(), msg))
+        frames = [m["frame"] for _, m in got[every]]
+        assert frames == list(range(frames[0], frames[0] + len(frames)))  # every frame, none missing
+        for _, m in got[every]:
+            assert m["targets"] == [{"id": 2, "position": pytest.approx(fake_position(2, m["frame"], fps))}]
+            assert m["dropped"] == 0
+        slow_frames = [m["frame"] for _, m in got[slow]]
+        gaps = [b - a for a, b in zip(slow_frames, slow_frames[1:])]
+        assert all(g >= 4 for g in gaps), gaps  # 100 ms at 50 fps: 5 frames (one of slack for jitter)
+        assert len(got[every]) >= 4 * len(got[slow]) - 5
+        assert c.request("unsubscribe") == {"removed": [every, slow]}
+        time.sleep(0.1)
+        c.pending.clear()
+        c.request("ping")
+        assert not [m for m in c.pending if m["type"] == "targets"]
+
+
+def test_zone_events_reach_subscribers():
+    fps, omega = 50.0, 2.0
+    engine = FakeEngine(n_targets=1, fps=fps, omega=omega)  # target 1 circles (3, 3), radius 1 m, from 72 deg
+    west = [[1.5, 2.0], [2.1, 2.0], [2.1, 4.0], [1.5, 4.0]]  # x <= 2.1: from about 154 to 206 deg
+    with running(engine) as st, Client(port=_port(st)) as c:
+        c.request("set_zone", zone={"name": "west", "polygon": west, "safety_distance": 0.2})
+        c.subscribe(fields=["id"], zone="west")
+        events, in_zone = [], []
+        deadline = time.monotonic() + 8
+        while not any(e["type"] == "intrusion_cleared" for e in events) and time.monotonic() < deadline:
+            msg = c.next_update()
+            if msg["type"] == "event":
+                events.append(msg["event"])
+            else:
+                in_zone.append((msg["frame"], [t["id"] for t in msg["targets"]]))
+        kinds = [e["type"] for e in events]
+        assert kinds == ["intrusion", "zone_enter", "zone_leave", "intrusion_cleared"], kinds
+        x = lambda f: fake_position(1, f, fps, omega)[0]  # noqa: E731
+        by_kind = {e["type"]: e["frame"] for e in events}
+        assert x(by_kind["zone_enter"]) <= 2.1 < x(by_kind["zone_enter"] - 1)
+        assert x(by_kind["intrusion"]) <= 2.3 < x(by_kind["intrusion"] - 1)
+        assert x(by_kind["zone_leave"]) > 2.1 >= x(by_kind["zone_leave"] - 1)
+        assert x(by_kind["intrusion_cleared"]) > 2.3 >= x(by_kind["intrusion_cleared"] - 1)
+        for frame, ids in in_zone:  # the zone filter: relevant = within the safety distance of the zone
+            assert ids == ([1] if x(frame) <= 2.3 else []), (frame, ids)
+        assert any(ids for _, ids in in_zone)
+        assert c.request("get_zones")["zones"] == [{"name": "west", "polygon": west, "safety_distance": 0.2}]
+
+
+def test_too_many_clients_and_abrupt_disconnects_are_handled():
+    cfg = from_dict({"server": {"max_clients": 3}})
+    with running(FakeEngine(fps=50.0), cfg) as st:
+        service = st.server.service
+        port = _port(st)
+        clients = [Client(port=port) for _ in range(3)]
+        for c in clients:
+            c.subscribe()
+        assert wait_for(lambda: len(service.sessions) == 3)
+        with pytest.raises(ClientError, match="too_many_clients"):
+            with Client(port=port) as extra:
+                extra.request("ping")
+        for c in clients[:2]:  # reset the connections (RST, no FIN) while updates stream
+            c.sock.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER, struct.pack("ii", 1, 0))
+            c.close()
+        assert wait_for(lambda: len(service.sessions) == 1)
+        assert clients[2].request("ping")["pong"]
+        with Client(port=port) as again:
+            assert again.request("get_state")["clients"] == 2
+        clients[2].close()
+        assert wait_for(lambda: len(service.sessions) == 0)
+
+
+def test_open_engine_replays_recordings_and_names_what_needs_the_tracker(tmp_path):
+    record_fake(tmp_path / "run", FakeEngine(), 5)
+    engine = open_engine(tmp_path / "run", Config())
+    assert engine.step().frame == 0
+    (tmp_path / "scene" / "calibration").mkdir(parents=True)
+    for source in (tmp_path / "scene", "0", "rtsp://127.0.0.1/cam"):
+        with pytest.raises(SourceError, match=r"needs the tracker \(issue 7\)"):
+            open_engine(source, Config())
+    with pytest.raises(SourceError, match="not found"):
+        open_engine(tmp_path / "nothing", Config())
