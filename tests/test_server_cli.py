@@ -1,0 +1,112 @@
+"""``mhtrack replay`` / ``serve`` / ``client`` as separate processes on 127.0.0.1."""
+
+import csv
+import json
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from server_helpers import FakeEngine, fake_position, record_fake
+
+MHTRACK = [sys.executable, "-m", "mhtrack"]
+
+
+def _start(args, tmp_path):
+    """Start a server process and return it with its TCP port (read from its announcement)."""
+    proc = subprocess.Popen(MHTRACK + args + ["--port", "0", "--http-port", "0"], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    line = proc.stdout.readline()  # "mhtrack: target server on 127.0.0.1:PORT"
+    if not line.startswith("mhtrack: target server on 127.0.0.1:"):
+        proc.kill()
+        pytest.fail(f"server did not start: {line!r} {proc.stderr.read()}")
+    return proc, int(line.rsplit(":", 1)[1])
+
+
+def _client(port, *args):
+    return subprocess.run(MHTRACK + ["client", *args, "--port", str(port)], capture_output=True, text=True,
+                          timeout=30)
+
+
+def _interrupt(proc):
+    proc.send_signal(signal.SIGINT)
+    try:
+        return proc.wait(15)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        raise
+
+
+def test_replay_and_client_commands(tmp_path):
+    fps = 25.0
+    record_fake(tmp_path / "run", FakeEngine(n_targets=2, fps=fps), 2000)
+    proc, port = _start(["replay", str(tmp_path / "run"), "--token", "tk"], tmp_path)
+    try:
+        time.sleep(0.3)
+        out = _client(port, "get_targets", "ids=[2]", 'fields=["id", "position"]', "--compact")
+        assert out.returncode == 0, out.stderr
+        got = json.loads(out.stdout)
+        assert got["targets"][0]["position"] == pytest.approx(fake_position(2, got["frame"], fps), abs=2e-6)
+        refused = _client(port, "standby")
+        assert refused.returncode == 1 and refused.stderr.strip() == \
+            "mhtrack client: unauthorized: standby needs the server's token"
+        assert _client(port, "9", "--token", "tk").returncode == 0  # standby by its number
+        assert json.loads(_client(port, "get_state").stdout)["state"] == "standby"
+        _client(port, "start", "--token", "tk")
+        sub = _client(port, "subscribe", 'fields=["id"]', "events=false", "--count", "3", "--compact")
+        lines = sub.stdout.strip().splitlines()
+        assert sub.returncode == 0 and json.loads(lines[0]) == {"sub": 1}
+        updates = [json.loads(x) for x in lines[-3:]]
+        assert [u["frame"] - updates[0]["frame"] for u in updates] == [0, 1, 2]
+        bad = _client(port, "ping", "verbose")
+        assert bad.returncode == 2 and "not KEY=VALUE" in bad.stderr
+        bad = _client(port, "ping", "verbose=1")
+        assert bad.returncode == 1 and "bad_argument" in bad.stderr
+    finally:
+        code = _interrupt(proc)
+    assert code == 130 and "Traceback" not in proc.stderr.read()
+
+
+def test_serve_records_what_it_serves(tmp_path):
+    record_fake(tmp_path / "run", FakeEngine(n_targets=3, fps=50.0), 30)
+    proc, port = _start(["serve", "--input", str(tmp_path / "run"), "--record", str(tmp_path / "again")], tmp_path)
+    try:
+        deadline = time.monotonic() + 20
+        while time.monotonic() < deadline:
+            state = json.loads(_client(port, "get_state").stdout)
+            if state["state"] == "stopped":
+                break
+            time.sleep(0.1)
+        assert state["reason"] == "source ended" and state["recording"] == str(tmp_path / "again")
+    finally:
+        _interrupt(proc)
+    with open(tmp_path / "run" / "tracks.csv") as a, open(tmp_path / "again" / "tracks.csv") as b:
+        assert list(csv.reader(a)) == list(csv.reader(b))
+    events = [json.loads(x) for x in (tmp_path / "again" / "events.jsonl").read_text().splitlines()]
+    assert [e["type"] for e in events] == ["target_registered", "source_ended", "state"]
+
+
+@pytest.mark.parametrize("args, message", [
+    (["serve", "--input", "/nonexistent/run"], "not found"),
+    (["replay", "/nonexistent/run"], "not a recording"),
+    (["serve", "--input", "0"], "needs the tracker (issue 7)"),
+    (["replay", "/nonexistent/run", "--token", "x", "--config", "/nonexistent.toml"], "cannot read the config"),
+])
+def test_user_errors_are_one_line(args, message):
+    run = subprocess.run(MHTRACK + args, capture_output=True, text=True, timeout=60)
+    assert run.returncode == 2 and message in run.stderr and "Traceback" not in run.stderr
+    assert len(run.stderr.strip().splitlines()) == 1
+
+
+def test_a_busy_port_is_one_line(tmp_path):
+    record_fake(tmp_path / "run", FakeEngine(), 3)
+    proc, port = _start(["replay", str(tmp_path / "run"), "--loop"], tmp_path)
+    try:
+        run = subprocess.run(MHTRACK + ["replay", str(tmp_path / "run"), "--port", str(port)], capture_output=True,
+                             text=True, timeout=60)
+        assert run.returncode == 2 and "address already in use" in run.stderr.lower()
+        assert "Traceback" not in run.stderr
+    finally:
+        _interrupt(proc)
