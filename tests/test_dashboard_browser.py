@@ -180,3 +180,27 @@ def test_dashboard_shows_moving_targets_and_standby_works(recorded_run, browser)
         frame = st.server.service.latest.frame
         time.sleep(0.3)
         assert st.server.service.latest.frame == frame  # standby: no new frames
+
+
+def test_dashboard_shows_processing_stages_lighting_and_timings(browser):
+    engine = FakeEngine(n_targets=2, fps=25.0, size=(40, 56))  # gives camera images and a foreground stage
+    with running(engine) as st:
+        browser.call("Page.navigate", url=f"http://127.0.0.1:{st.server.http_address[1]}/")
+        loaded = "[...document.querySelectorAll('figure.stage img')].filter(i => i.naturalWidth === 56).length"
+        assert wait_for(lambda: browser.js(loaded) == 2, timeout_s=20), "the stage images never loaded"
+        captions = browser.js("[...document.querySelectorAll('figure.stage figcaption')].map(c => c.textContent)")
+        assert captions == ["foreground", "foreground"]
+        lighting = browser.js("[...document.querySelectorAll('#lighting tr')].map(r => r.textContent)")
+        assert lighting == ["cam0good", "cam1good"]
+        timings = browser.js("[...document.querySelectorAll('#timings tr')].map(r => r.textContent)")
+        assert timings == ["bgsub1.5", "filters2.0"]
+        weights = browser.js("[...document.querySelectorAll('#targets tbody tr')].map(r => "
+                             "[...r.cells].slice(7, 9).map(c => c.textContent))")
+        assert weights == [["0.80", "0.20"], ["0.80", "0.20"]]
+        assert browser.js("document.getElementById('token').hidden") is True  # no token on this server
+        browser.click("#btn-stop")
+        assert wait_for(lambda: st.server.service.state == "stopped", timeout_s=10)
+        assert wait_for(lambda: browser.js("document.querySelectorAll('#targets tbody tr').length") == 0)
+        browser.click("#btn-start")
+        assert wait_for(lambda: st.server.service.state == "running", timeout_s=10)
+        assert engine.resets == 1

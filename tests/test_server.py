@@ -319,3 +319,21 @@ def test_open_engine_replays_recordings_and_names_what_needs_the_tracker(tmp_pat
             open_engine(source, Config())
     with pytest.raises(SourceError, match="not found"):
         open_engine(tmp_path / "nothing", Config())
+
+
+def test_an_engine_or_recording_failure_stops_visibly():
+    engine = FakeEngine(fps=50.0)
+    original = engine.step
+
+    def failing_step():
+        if engine.frame >= 4:
+            raise RuntimeError("camera unplugged")
+        return original()
+
+    engine.step = failing_step
+    with running(engine) as st, Client(port=_port(st)) as c:
+        assert wait_for(lambda: c.request("get_state")["state"] == "stopped", timeout_s=5)
+        state = c.request("get_state")
+        assert state["reason"] == "engine error: RuntimeError: camera unplugged" and state["frame"] == 4
+        assert c.request("get_targets")["targets"] == []
+        assert c.request("ping")["pong"]

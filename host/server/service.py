@@ -152,22 +152,25 @@ class Service:
                     continue
             base = next_t if next_t is not None else time.monotonic()
             try:
-                snapshot = self.engine.step()
-            except Exception as exc:
-                log.exception("engine step failed")
-                self._change_state(STOPPED, f"engine error: {exc}")
+                self._one_frame()
+            except Exception as exc:  # stop visibly (clients see the reason) rather than hang
+                log.exception("frame failed")
+                self._change_state(STOPPED, f"engine error: {type(exc).__name__}: {exc}")
                 continue
-            if snapshot is None:
-                self._emit({"type": "source_ended", "frame": self.latest.frame})
-                self._change_state(STOPPED, "source ended")
-                continue
-            snapshot = self.zones.process(snapshot)
-            if self.recorder is not None:
-                self.recorder.write(snapshot)
-            self._to_loop(self._publish, snapshot, time.monotonic())
             next_t = base + period
             if next_t < time.monotonic() - period:
                 next_t = None  # far behind (a slow frame): no burst to catch up
+
+    def _one_frame(self) -> None:
+        snapshot = self.engine.step()
+        if snapshot is None:
+            self._emit({"type": "source_ended", "frame": self.latest.frame})
+            self._change_state(STOPPED, "source ended")
+            return
+        snapshot = self.zones.process(snapshot)
+        if self.recorder is not None:
+            self.recorder.write(snapshot)
+        self._to_loop(self._publish, snapshot, time.monotonic())
 
     def _to_loop(self, fn, *args) -> None:
         if self._loop is not None and not self._loop.is_closed():

@@ -140,6 +140,7 @@ class TcpServer:
         self.queue_length = queue_length
         self.max_line_bytes = max_line_bytes
         self.connections: set[Connection] = set()
+        self._handlers: set[asyncio.Task] = set()
         self._server: asyncio.AbstractServer | None = None
 
     async def start(self) -> tuple[str, int]:
@@ -150,6 +151,14 @@ class TcpServer:
         return host, port
 
     async def _handle(self, reader, writer) -> None:
+        task = asyncio.current_task()
+        self._handlers.add(task)
+        try:
+            await self._serve_client(reader, writer)
+        finally:
+            self._handlers.discard(task)
+
+    async def _serve_client(self, reader, writer) -> None:
         if len(self.connections) >= self.max_clients:
             try:
                 writer.write(P.error(None, P.TOO_MANY_CLIENTS, f"the server takes {self.max_clients} clients"))
@@ -180,5 +189,7 @@ class TcpServer:
             self._server.close()
         for conn in list(self.connections):
             conn.close()
+        if self._handlers:
+            await asyncio.wait(list(self._handlers), timeout=2.0)
         if self._server is not None:
             await self._server.wait_closed()
