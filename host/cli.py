@@ -164,6 +164,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, required=True, help="folder for metrics.json and target_<id>.png")
     p.add_argument("--gate", type=float, default=0.5, help="largest matching distance on the floor (m)")
     p.set_defaults(handler=_evaluate)
+
     p = sub.add_parser("serve", help="run the tracker live on a source and serve its targets (TCP + dashboard)")
     p.add_argument("--input", required=True, metavar="SOURCE",
                    help="recorded run folder, simulator output folder, video file or camera index")
