@@ -59,7 +59,7 @@ class HypothesisKernels:
     frames."""
 
     def __init__(self, device, cameras: Sequence[Camera], config: Config | None = None,
-                 flow_size: tuple[int, int] | None = None, no_bin: int = 255):
+                 flow_size: tuple[int, int] | None = None, no_bin: int = 255, bin_dtype=np.uint8):
         config = config or Config()
         sizes = {(c.width, c.height) for c in cameras}
         if len(sizes) != 1:
@@ -70,7 +70,7 @@ class HypothesisKernels:
         self.likelihood = HypothesisLikelihood(
             device, len(cameras), width, height, hs_bins=config.background.hs_bins,
             pixel_stride=tr.pixel_stride, flow_direction_bins=tr.flow_direction_bins,
-            flow_min_magnitude_px=tr.flow_min_magnitude_px, no_bin=no_bin,
+            flow_min_magnitude_px=tr.flow_min_magnitude_px, no_bin=no_bin, bin_dtype=bin_dtype,
             flow_scale=config.flow.image_scale, flow_size=flow_size)
 
     def evaluate(self, particles: np.ndarray, targets: Sequence[HypothesisTarget], dt: float,

@@ -1,0 +1,286 @@
+"""One frame set through the system (DESIGN.md "One frame, as data"; thesis Fig. 3.5).
+
+:class:`FrameProcessor` owns the kernels of a camera set and keeps their buffers on the device:
+upload and pre-processing (``bgsub``), flow (``tvl1``), integral images (``occupancy``), and, on
+the tracker's demand, the occlusion test (``occlusion``) and the hypotheses (``project`` +
+``likelihood``). :class:`DeviceObserver` is the tracker's view of one processed frame set;
+:class:`TrackerEngine` runs source -> processor -> tracker -> snapshot for ``mhtrack track`` and
+the live service.
+
+The colour distance the filters use is the Bhattacharyya distance between the region's histogram
+over all its pixels, background pixels in a bin of their own, and the target's foreground-only
+reference. The likelihood kernel gives the foreground-only coefficient BC_fg and the foreground
+pixel count n_fg of each region; with the region's sampled pixel count n, the coefficient over all
+pixels is sqrt(n_fg / n) * BC_fg. A region that holds less of the person then scores worse even
+where its colours match: that is what localises a target (the thesis's background-segmented
+image has its background black, which lands in one bin in the same way).
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pyopencl as cl
+
+from mhtrack.config import Config
+from mhtrack.ops.bgsub import BackgroundSubtractor
+from mhtrack.ops.hypotheses import HypothesisKernels
+from mhtrack.ops.occlusion import OcclusionTest
+from mhtrack.ops.occupancy import Occupancy
+from mhtrack.ops.project import REGION_BEHIND, REGION_OUTSIDE
+from mhtrack.robustness.lighting import LightChangeDetector, LightingClassifier, normalise_counts
+from mhtrack.snapshot import OnlineParams, Snapshot, TargetState
+from mhtrack.sources import FolderSource, stack_frames
+from mhtrack.tracking.detection import silhouette_strips
+from mhtrack.tracking.tracker import Tracker
+
+NO_BIN_U16 = 0xFFFF  # bgsub's int16 "no bin" (-1) read as the likelihood kernel's uint16
+DETECTION_STRIPS = 6
+
+
+def sampled_pixels(regions: np.ndarray, stride: int) -> np.ndarray:
+    """Pixels the likelihood kernel samples in regions (..., 4) x0, y0, x1, y1 on its stride grid
+    (anchored at the image origin)."""
+    r = regions.astype(np.int64)
+    c = -(-r // stride)  # ceil division
+    return np.maximum(c[..., 2] - c[..., 0], 0) * np.maximum(c[..., 3] - c[..., 1], 0)
+
+
+def full_region_distance(colour_fg: np.ndarray, fg_pixels: np.ndarray, sampled: np.ndarray) -> np.ndarray:
+    """Bhattacharyya distance over all the region's pixels (background in its own bin) from the
+    kernel's foreground-only distance ``colour_fg``, its foreground count and the sampled count."""
+    fill = np.where(sampled > 0, fg_pixels / np.maximum(sampled, 1), 0.0)
+    bc = np.sqrt(np.clip(fill, 0.0, 1.0)) * (1.0 - colour_fg.astype(np.float64) ** 2)
+    return np.where(fg_pixels > 0, np.sqrt(np.clip(1.0 - bc, 0.0, 1.0)), 1.0)
+
+
+class FrameProcessor:
+    """The kernels of M cameras of one image size, for one config."""
+
+    def __init__(self, device, cameras, cfg: Config):
+        sizes = {(c.width, c.height) for c in cameras}
+        if len(sizes) != 1:
+            raise ValueError(f"all cameras must have one image size; got {sorted(sizes)}")
+        self.device, self.cameras, self.cfg = device, list(cameras), cfg
+        self.width, self.height = sizes.pop()
+        m = len(cameras)
+        self.bgsub = BackgroundSubtractor(device, m, self.height, self.width, cfg.background,
+                                          v_bins=cfg.lighting.bins, storage=cfg.device.model_storage)
+        self.occupancy = Occupancy(device, m, self.height, self.width)
+        self.occlusion = OcclusionTest(device, cameras, cfg.occlusion.downscale, cfg.tracker.box_size)
+        self.flow = None
+        if cfg.flow.enabled:
+            from mhtrack.ops.tvl1 import TVL1Flow, params_from_config
+            self.flow = TVL1Flow(device, m, self.height, self.width, params_from_config(cfg.flow),
+                                 image_scale=cfg.flow.image_scale)
+        flow_size = None if self.flow is None else (self.flow.flow_shape[2], self.flow.flow_shape[1])
+        self.hypotheses = HypothesisKernels(device, cameras, cfg, flow_size=flow_size, no_bin=NO_BIN_U16,
+                                            bin_dtype=np.uint16)
+        self.frames_seen = 0
+
+    def process(self, frames: np.ndarray, timings: dict) -> None:
+        """Queue one frame set ((M, H, W, 3) uint8 BGR) through pre-processing, flow and the
+        integral images, timing each stage."""
+        q = self.device.queue
+        t0 = time.perf_counter()
+        self.bgsub.apply(frames)
+        q.finish()
+        t1 = time.perf_counter()
+        timings["preprocess"] = 1e3 * (t1 - t0)
+        if self.flow is not None:
+            self.flow.push(self.bgsub.grey)
+            if self.frames_seen >= 1:
+                self.flow.compute()
+            q.finish()
+            t2 = time.perf_counter()
+            timings["flow"] = 1e3 * (t2 - t1)
+            t1 = t2
+        self.occupancy.integrate(self.bgsub.mask)
+        self.frames_seen += 1
+        timings["integral"] = 1e3 * (time.perf_counter() - t1)
+
+    @property
+    def flow_ready(self) -> bool:
+        return self.flow is not None and self.frames_seen >= 2
+
+    def v_histograms(self) -> np.ndarray:
+        """(M, bins) normalised V histograms of the last frame set (small: read back)."""
+        return normalise_counts(self.bgsub.read_v_histogram())
+
+
+class DeviceObserver:
+    """The tracker's observer (see :mod:`mhtrack.tracking.tracker`) over the processor's buffers
+    for the current frame set. ``usable``: (M,) bool, the cameras that delivered this frame."""
+
+    def __init__(self, processor: FrameProcessor, dt: float, usable: np.ndarray):
+        self.p, self.dt, self.usable = processor, dt, np.asarray(usable, bool)
+        self.box = processor.cfg.tracker.box_size
+
+    def visible_fraction(self, positions):
+        vis = self.p.occlusion.compute(np.asarray(positions, np.float64)).visible_fraction.astype(np.float64)
+        return vis * self.usable[None, :]
+
+    def distances(self, particles, owner, velocities, references, views):
+        from mhtrack.ops.hypotheses import HypothesisTarget
+        p = self.p
+        counts = np.bincount(owner, minlength=len(references))
+        refs = np.where(views[..., None], references[..., :-1], 0.0)  # views without a model: distance 1
+        targets = [HypothesisTarget(int(n), refs[t], velocities[t]) for t, n in enumerate(counts)]
+        hk = p.hypotheses
+        parts = np.asarray(particles, np.float64)
+        boxes = hk.projector.project(parts, np.repeat(velocities, counts, axis=0), self.dt)
+        flow = p.flow.flow if p.flow_ready else None
+        res = hk.likelihood.compute(boxes, counts, p.bgsub.hs_bin, refs, flow)
+        regions = boxes.read(p.device.queue)["regions"]
+        colour = full_region_distance(res.colour, res.colour_pixels,
+                                      sampled_pixels(regions, p.cfg.tracker.pixel_stride))
+        colour[:, ~self.usable] = 1.0
+        flow_d = res.flow.astype(np.float64)
+        flow_d[:, ~self.usable] = 1.0
+        return colour, flow_d
+
+    def occupancy(self, positions):
+        p = self.p
+        pos = np.asarray(positions, np.float64)
+        rects, in_view = [], []
+        for cam in p.cameras:
+            r, v = silhouette_strips(cam, pos, self.box, DETECTION_STRIPS)
+            rects.append(r.reshape(-1, 4))
+            in_view.append(v)
+        _, fg, area = p.occupancy.rectangles(np.array(rects, np.int32))
+        fg = fg.reshape(len(p.cameras), len(pos), DETECTION_STRIPS).sum(axis=2)
+        area = area.reshape(len(p.cameras), len(pos), DETECTION_STRIPS).sum(axis=2)
+        fraction = np.where(area > 0, fg / np.maximum(area, 1), 0.0).T
+        return fraction, np.array(in_view).T & self.usable[None, :]
+
+    def histograms(self, positions):
+        """Foreground H-S histograms of the boxes at ``positions``: only the boxes' pixels of the bin
+        image are read back (rectangular reads), for the few new appearance models."""
+        p = self.p
+        pos = np.asarray(positions, np.float64)
+        boxes = p.hypotheses.projector.project(pos, np.zeros_like(pos), self.dt).read(p.device.queue)
+        n_bins = p.hypotheses.likelihood.n_bins
+        hist = np.zeros((len(pos), len(p.cameras), n_bins + 1))
+        counts = np.zeros((len(pos), len(p.cameras)), int)
+        for i in range(len(pos)):
+            for m in range(len(p.cameras)):
+                if boxes["flags"][i, m] or not self.usable[m]:
+                    continue
+                x0, y0, x1, y1 = (int(v) for v in boxes["regions"][i, m])
+                if x1 <= x0 or y1 <= y0:
+                    continue
+                crop = np.empty((y1 - y0, x1 - x0), np.int16)
+                cl.enqueue_copy(p.device.queue, crop, p.bgsub.hs_bin, buffer_origin=(2 * x0, m * p.height + y0),
+                                host_origin=(0, 0), region=(2 * (x1 - x0), y1 - y0),
+                                buffer_pitches=(2 * p.width,), host_pitches=(2 * (x1 - x0),))
+                b = crop.ravel()
+                b = b[b >= 0]
+                counts[i, m] = len(b)
+                if len(b):
+                    hist[i, m, :n_bins] = np.bincount(b, minlength=n_bins) / len(b)
+        return hist, counts
+
+
+class TrackerEngine:
+    """Source -> frame processor -> tracker -> :class:`~mhtrack.snapshot.Snapshot`, one frame set
+    per :meth:`step`; the engine the live service and ``mhtrack track`` drive."""
+
+    def __init__(self, source: FolderSource, cfg: Config, device=None, seed: int = 0):
+        if device is None:
+            from mhtrack.device import Device
+            device = Device(cfg.device.name if cfg.device.name != "auto" else None)
+        self.source, self.cfg, self.device = source, cfg, device
+        self.cameras = tuple(source.camera_names)
+        self.fps = source.fps
+        self.processor = FrameProcessor(device, source.cameras, cfg)
+        self.tracker = Tracker(cfg, len(source.cameras), source.fps, seed=seed)
+        self.params = OnlineParams(cfg)
+        self.lighting_model = LightingClassifier.load(cfg.lighting.model) if cfg.lighting.enabled else None
+        self.light_changes = LightChangeDetector(len(source.cameras), cfg.lighting.stability_frames)
+        self.lighting = {name: "good" for name in self.cameras}
+        self.index = 0
+        self._last_good = [None] * len(source.cameras)
+        self._images: dict = {}
+
+    def reset(self) -> None:
+        self.index = 0
+        self.processor = FrameProcessor(self.device, self.source.cameras, self.cfg)
+        self.tracker = Tracker(self.cfg, len(self.source.cameras), self.fps)
+
+    def step(self) -> Snapshot | None:
+        if self.index >= len(self.source):
+            return None
+        timings: dict[str, float] = {}
+        t0 = time.perf_counter()
+        fs = self.source.read(self.index)
+        # a camera that failed this frame keeps its last image for the background model and is
+        # left out of every measurement of the frame
+        images = [img if img is not None else last for img, last in zip(fs.images, self._last_good)]
+        usable = np.array([img is not None for img in fs.images])
+        self._last_good = [img if img is not None else last for img, last in zip(fs.images, self._last_good)]
+        frames, have = stack_frames(type(fs)(fs.index, images), self.source.cameras)
+        usable &= have
+        timings["acquire"] = 1e3 * (time.perf_counter() - t0)
+        self.processor.process(frames, timings)
+        events = [{"type": "camera_problem", "frame": self.index, "message": m} for m in fs.problems]
+        events += self._classify_lighting()
+        t1 = time.perf_counter()
+        ev = self.tracker.step(self.index, DeviceObserver(self.processor, 1.0 / self.fps, usable),
+                               [self.lighting[c] for c in self.cameras])
+        timings["tracker"] = 1e3 * (time.perf_counter() - t1)
+        timings["total"] = 1e3 * (time.perf_counter() - t0)
+        self._images = {name: img for name, img in zip(self.cameras, images) if img is not None}
+        snap = Snapshot(self.index, self.index / self.fps, tuple(self._target_states()), dict(self.lighting),
+                        "idle", timings, tuple(events + ev.events))
+        self.index += 1
+        return snap
+
+    def _classify_lighting(self) -> list[dict]:
+        if self.lighting_model is None or self.index % self.cfg.lighting.every_n_frames:
+            return []
+        classes = self.lighting_model.predict(self.processor.v_histograms())
+        events = []
+        for m, old, new in self.light_changes.update(classes):
+            events.append({"type": "lighting_change", "frame": self.index, "camera": self.cameras[m],
+                           "from": old, "to": new})
+        for m, state in enumerate(self.light_changes.state):
+            if state is not None:
+                self.lighting[self.cameras[m]] = state
+        return events
+
+    def _target_states(self):
+        targets = list(self.tracker.targets.values())
+        if not targets:
+            return []
+        boxes = self.processor.hypotheses.projector.project(
+            np.array([t.position for t in targets]), np.zeros((len(targets), 3)), 1.0 / self.fps
+        ).read(self.device.queue)
+        out = []
+        for i, t in enumerate(targets):
+            regions = {self.cameras[m]: tuple(float(v) for v in boxes["regions"][i, m])
+                       for m in range(len(self.cameras))
+                       if not boxes["flags"][i, m] & (REGION_BEHIND | REGION_OUTSIDE)}
+            out.append(TargetState(
+                t.id, tuple(float(v) for v in t.position), tuple(float(v) for v in t.velocity),
+                "coasting" if t.state == "coasting" else "tracking",
+                tuple(self.cameras[m] for m in np.flatnonzero(t.views)), tuple(float(w) for w in t.weights),
+                tuple((float(x), float(y)) for _, x, y in t.history[-100:]), regions))
+        return out
+
+    def latest_images(self) -> dict:
+        return dict(self._images)
+
+    def get_params(self) -> dict:
+        return self.params.get()
+
+    def set_param(self, key: str, value) -> None:
+        cfg = self.params.set(key, value)
+        self.cfg = cfg
+        self.tracker.cfg = cfg
+        self.tracker.detection_enabled = cfg.detector.enabled
+        if cfg.tracker.particle_budget != self.tracker.bank.particle_budget:
+            self.tracker.bank.set_budget(cfg.tracker.particle_budget)
+
+    def close(self) -> None:
+        self.device.queue.finish()
