@@ -1,0 +1,472 @@
+"""Rendering of a scenario with moderngl (headless EGL; Mesa's llvmpipe where there is no GPU).
+
+Two passes per camera. Pass 1 draws every part with Lambertian shading (ambient plus point lights
+with a soft inverse-square fall-off) into a float radiance image, an 8-bit target-label image and
+a depth buffer; its projection is the OpenCV camera exactly (x right, y down, z forward, pixel
+(i, j) centred on the continuous pixel coordinate (i, j)). Pass 2 applies optional Gaussian blur,
+the camera gain and Poisson shot noise, clips at the white point and quantises to 8 bits BGR.
+
+Image values are linear: a surface of albedo a under irradiance E gives a * E * gain, and 1.0 is
+the white point (255). Shot noise: a pixel of pre-gain value v (0-255 scale) collects
+Poisson(v / k) electrons with k = NOISE_DN_PER_ELECTRON * noise_gain, and reads k * gain * that
+(exact Poisson sampling by inversion below 12 electrons, its normal approximation above).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from mhtrack.camera import Camera
+from mhtrack.simulator.scenario import Scenario
+from mhtrack.simulator.scene import MESH_BUILDERS, MESHES, Part, dynamic_parts, figure_parts, room_parts
+
+MAX_LIGHTS = 32
+LIGHT_POWER = 2.0          # irradiance of a light of intensity 1 seen head-on at distance 0
+LIGHT_FALLOFF_M = 2.5      # distance at which a light's irradiance has halved
+NOISE_DN_PER_ELECTRON = 0.05  # at noise_gain 1: noise std 2.5 DN at mid-grey (128)
+NEAR_M, FAR_M = 0.05, 500.0
+# Lighting classes from the true intensity (mean of the noise-free V = max(R, G, B) before
+# clipping, 1 = white point): below 0.15 (a mean under ~38 of 255) the scene is too dark to
+# see clothing colours; above 0.70 (~180) most bright surfaces clip.
+INSUFFICIENT_BELOW = 0.15
+SATURATED_ABOVE = 0.70
+LIGHTING_LABELS = ("insufficient", "good", "saturated")
+
+
+class SimulatorError(RuntimeError):
+    """The simulator cannot run (no OpenGL context, unwritable output, ...)."""
+
+
+def lighting_label(intensity: float) -> str:
+    """The lighting class a person would give an image of this true intensity."""
+    if intensity < INSUFFICIENT_BELOW:
+        return "insufficient"
+    if intensity > SATURATED_ABOVE:
+        return "saturated"
+    return "good"
+
+
+def projection_matrix(cam: Camera, near: float = NEAR_M, far: float = FAR_M) -> np.ndarray:
+    """(4, 4) world -> clip matrix of ``cam`` (distortion-free cameras only).
+
+    GL window x = u + 0.5 and window y = v + 0.5 for OpenCV pixel coordinates (u, v), so window
+    row v (counted from the bottom, as glReadPixels returns rows) is image row v and pixel index i
+    covers u in [i - 0.5, i + 0.5): OpenCV's convention.
+    """
+    if np.any(cam.dist):
+        raise SimulatorError(f"camera {cam.name!r}: the renderer draws distortion-free cameras only")
+    w, h = cam.width, cam.height
+    fx, fy, cx, cy = cam.K[0, 0], cam.K[1, 1], cam.K[0, 2], cam.K[1, 2]
+    proj = np.array([[2 * fx / w, 0, 2 * (cx + 0.5) / w - 1, 0],
+                     [0, 2 * fy / h, 2 * (cy + 0.5) / h - 1, 0],
+                     [0, 0, (far + near) / (far - near), -2 * far * near / (far - near)],
+                     [0, 0, 1, 0]])
+    view = np.eye(4)
+    view[:3, :3], view[:3, 3] = cam.R, cam.t
+    return proj @ view
+
+
+def depth_to_z(depth: np.ndarray, near: float = NEAR_M, far: float = FAR_M) -> np.ndarray:
+    """Window depth in [0, 1] -> camera-frame z (metres)."""
+    ndc = 2.0 * depth.astype(np.float64) - 1.0
+    return 2.0 * far * near / (far + near - ndc * (far - near))
+
+
+_SCENE_VS = """
+#version 330
+uniform mat4 mvp;
+in vec3 in_pos;
+in vec3 in_normal;
+in vec4 m0; in vec4 m1; in vec4 m2; in vec4 m3;
+in vec3 in_colour;
+in float in_material;
+in float in_label;
+out vec3 v_world;
+out vec3 v_normal;
+flat out vec3 v_colour;
+flat out int v_material;
+flat out float v_label;
+void main() {
+    mat4 model = mat4(m0, m1, m2, m3);
+    vec4 w = model * vec4(in_pos, 1.0);
+    v_world = w.xyz;
+    v_normal = transpose(inverse(mat3(model))) * in_normal;
+    v_colour = in_colour;
+    v_material = int(in_material + 0.5);
+    v_label = in_label;
+    gl_Position = mvp * w;
+}
+"""
+
+_HASH = """
+uint mh_hash(uint x) {
+    x ^= x >> 16u; x *= 0x7feb352du; x ^= x >> 15u; x *= 0x846ca68bu; x ^= x >> 16u;
+    return x;
+}
+uint mh_hash3(uint a, uint b, uint c) { return mh_hash(a ^ mh_hash(b ^ mh_hash(c))); }
+float mh_unit(uint h) { return (float(h >> 8u) + 0.5) * (1.0 / 16777216.0); }
+"""
+
+_SCENE_FS_HEAD = """
+// N_LIGHTS is a compile-time constant: llvmpipe runs a loop of uniform length much slower.
+uniform vec3 light_pos[N_LIGHTS + 1];
+uniform float light_intensity[N_LIGHTS + 1];
+uniform float ambient;
+uniform float light_power;
+uniform float light_falloff;
+uniform vec3 eye;
+uniform uint texture_seed;
+in vec3 v_world;
+in vec3 v_normal;
+flat in vec3 v_colour;
+flat in int v_material;
+flat in float v_label;
+layout(location = 0) out vec4 out_radiance;
+layout(location = 1) out float out_label;
+"""
+
+_SCENE_FS_MAIN = """
+float cell_value(vec2 p, float size, uint salt) {
+    ivec2 c = ivec2(floor(p / size));
+    return mh_unit(mh_hash3(uint(c.x + 100000), uint(c.y + 100000), texture_seed ^ salt));
+}
+void main() {
+    out_label = v_label / 255.0;
+    if (v_material == 3) {  // emissive light panel
+        out_radiance = vec4(v_colour, 1.0);
+        return;
+    }
+    vec3 albedo = v_colour;
+    if (v_material == 1) {  // floor tiles of 0.5 m, grout lines, speckle
+        vec2 q = fract(v_world.xy / 0.5);
+        float grout = (min(min(q.x, 1.0 - q.x), min(q.y, 1.0 - q.y)) < 0.02) ? 0.55 : 1.0;
+        albedo *= grout * (0.86 + 0.28 * cell_value(v_world.xy, 0.5, 17u))
+                  * (0.9 + 0.2 * cell_value(v_world.xy, 0.04, 91u));
+    } else if (v_material == 2) {  // wall panels of 1 m, a darker skirting board
+        float panel = 0.93 + 0.14 * cell_value(vec2(v_world.x + v_world.y, 0.0), 1.0, 33u);
+        albedo *= (v_world.z < 0.1) ? 0.45 : panel;
+    }
+    vec3 n = normalize(v_normal);
+    if (dot(n, eye - v_world) < 0.0) n = -n;
+    float e = ambient;
+    for (int i = 0; i < N_LIGHTS; ++i) {
+        vec3 d = light_pos[i] - v_world;
+        float dist = length(d);
+        float cosine = max(dot(n, d / max(dist, 1e-6)), 0.0);
+        e += light_intensity[i] * light_power * cosine / (1.0 + (dist * dist) / (light_falloff * light_falloff));
+    }
+    out_radiance = vec4(albedo * e, 1.0);
+}
+"""
+
+_POST_VS = """
+#version 330
+void main() {
+    vec2 p = vec2((gl_VertexID == 1) ? 3.0 : -1.0, (gl_VertexID == 2) ? 3.0 : -1.0);
+    gl_Position = vec4(p, 0.0, 1.0);
+}
+"""
+
+_POST_FS_HEAD = """
+// NOISE (0/1) and BLUR_RADIUS are compile-time constants: llvmpipe pays for a loop or branch
+// even where no pixel takes it.
+uniform sampler2D radiance;
+uniform sampler2D poisson_table;  // (POISSON_COLUMNS x POISSON_ROWS) quantiles, rows lambda = j / POISSON_STEPS
+uniform float gain;
+uniform float dn_per_electron;
+uniform uint noise_seed;
+uniform float blur_sigma;
+layout(location = 0) out vec4 out_bgr;
+layout(location = 1) out float out_value;
+"""
+
+_POST_MAIN = """
+uint rng_state;
+float uniform01() { rng_state = mh_hash(rng_state + 0x9e3779b9u); return mh_unit(rng_state); }
+float poisson(float lambda) {
+    float small_lambda = lambda * float(POISSON_STEPS);
+    if (small_lambda < float(POISSON_ROWS - 1)) {
+        // table of inverse CDFs; the row is rounded up or down at random so that the mean stays lambda
+        float row = floor(small_lambda);
+        row += (uniform01() < small_lambda - row) ? 1.0 : 0.0;
+        int column = min(int(uniform01() * float(POISSON_COLUMNS)), POISSON_COLUMNS - 1);
+        return texelFetch(poisson_table, ivec2(column, int(row)), 0).r;
+    }
+    float r = sqrt(-2.0 * log(uniform01())), a = 6.28318530718 * uniform01();
+    return max(floor(lambda + sqrt(lambda) * r * cos(a) + 0.5), 0.0);
+}
+void main() {
+    ivec2 p = ivec2(gl_FragCoord.xy);
+#if BLUR_RADIUS > 0
+    ivec2 size = textureSize(radiance, 0);
+    vec3 acc = vec3(0.0);
+    float wsum = 0.0;
+    for (int dy = -BLUR_RADIUS; dy <= BLUR_RADIUS; ++dy)
+        for (int dx = -BLUR_RADIUS; dx <= BLUR_RADIUS; ++dx) {
+            float w = exp(-float(dx * dx + dy * dy) / (2.0 * blur_sigma * blur_sigma));
+            acc += w * texelFetch(radiance, clamp(p + ivec2(dx, dy), ivec2(0), size - 1), 0).rgb;
+            wsum += w;
+        }
+    vec3 e = acc / wsum;
+#else
+    vec3 e = texelFetch(radiance, p, 0).rgb;
+#endif
+    out_value = max(max(e.r, e.g), e.b) * gain;
+    vec3 dn = e * 255.0;
+#if NOISE
+    rng_state = mh_hash3(uint(p.x), uint(p.y), noise_seed);
+    dn = vec3(poisson(dn.r / dn_per_electron), poisson(dn.g / dn_per_electron),
+              poisson(dn.b / dn_per_electron)) * dn_per_electron;
+#endif
+    vec3 q = clamp(floor(dn * gain + 0.5), 0.0, 255.0) / 255.0;
+    out_bgr = vec4(q.bgr, 1.0);
+}
+"""
+
+POISSON_STEPS = 32      # table rows per unit of lambda
+POISSON_ROWS = 12 * POISSON_STEPS + 1  # the table covers lambda < 12; the normal approximation above
+POISSON_COLUMNS = 1024  # quantiles per row
+
+
+def poisson_table() -> np.ndarray:
+    """(POISSON_ROWS, POISSON_COLUMNS) float32: row j, column c holds the smallest k with
+    P(Poisson(j / POISSON_STEPS) <= k) > (c + 0.5) / POISSON_COLUMNS."""
+    lam = np.arange(POISSON_ROWS, dtype=np.float64)[:, None] / POISSON_STEPS
+    k = np.arange(64, dtype=np.float64)[None, :]
+    from math import lgamma
+    log_fact = np.array([lgamma(v + 1) for v in range(64)])[None, :]
+    with np.errstate(divide="ignore"):
+        logp = np.where(lam > 0, k * np.log(np.maximum(lam, 1e-300)) - lam - log_fact,
+                        np.where(k == 0, 0.0, -np.inf))
+    cdf = np.cumsum(np.exp(logp), axis=1)
+    q = (np.arange(POISSON_COLUMNS) + 0.5) / POISSON_COLUMNS
+    return np.stack([np.searchsorted(row, q, side="right") for row in cdf]).astype(np.float32)
+
+
+def _source(defines: dict, *pieces: str) -> str:
+    lines = ["#version 330"] + [f"#define {k} {v}" for k, v in defines.items()]
+    return "\n".join(lines) + "\n" + "\n".join(pieces)
+
+
+def create_context():
+    """A headless OpenGL 3.3 context through EGL, or :class:`SimulatorError` saying what is missing."""
+    try:
+        import moderngl
+        return moderngl.create_standalone_context(backend="egl", require=330)
+    except Exception as exc:  # moderngl raises plain Exception for a missing EGL/GL driver
+        raise SimulatorError(
+            f"cannot create a headless OpenGL context through EGL ({exc}); on Debian/Ubuntu install "
+            "libegl1 libgl1 libegl-mesa0 libgl1-mesa-dri (software rendering with llvmpipe)") from None
+
+
+def _instance_rows(parts: list[Part]) -> np.ndarray:
+    rows = np.zeros((len(parts), 21), np.float32)
+    for i, p in enumerate(parts):
+        rows[i, :16] = p.matrix.T.ravel()  # GLSL mat4 from four columns
+        rows[i, 16:19] = p.colour
+        rows[i, 19] = p.material
+        rows[i, 20] = p.label
+    return rows
+
+
+@dataclass
+class FrameSet:
+    """One frame of every camera.
+
+    images: per camera (H, W, 3) uint8 BGR, noisy as the camera would deliver it.
+    intensity: (M,) float64 true intensity per camera (mean noise-free V before clipping, 1 = white).
+    labels: per camera (H, W) uint8, 1 + target index where a target is seen, else 0 (if asked).
+    depth: per camera (H, W) float64 camera-frame z in metres (if asked).
+    """
+
+    frame: int
+    images: list
+    intensity: np.ndarray
+    labels: list | None = None
+    depth: list | None = None
+
+
+class _View:
+    """Render targets and matrices of one camera."""
+
+    def __init__(self, ctx, cam: Camera):
+        self.camera = cam
+        size = (cam.width, cam.height)
+        self.mvp = projection_matrix(cam).T.astype("f4").tobytes()
+        self.radiance = ctx.texture(size, 4, dtype="f2")
+        self.label = ctx.texture(size, 1, dtype="f1")
+        self.depth = ctx.depth_texture(size)
+        self.scene_fbo = ctx.framebuffer([self.radiance, self.label], self.depth)
+        self.image = ctx.texture(size, 4, dtype="f1")
+        self.value = ctx.texture(size, 1, dtype="f4")
+        self.post_fbo = ctx.framebuffer([self.image, self.value])
+        self.bgr = np.empty((cam.height, cam.width, 3), np.uint8)
+        self.values = np.empty((cam.height, cam.width), np.float32)
+
+    def release(self):
+        for obj in (self.scene_fbo, self.post_fbo, self.radiance, self.label, self.depth, self.image,
+                    self.value):
+            obj.release()
+
+
+class Renderer:
+    """Renders the frames of a scenario from all of its cameras.
+
+    ``cameras`` replaces the scenario's (the lighting-image generator places its own); their
+    gains are then 1 unless :meth:`render` is given ``gains``.
+    """
+
+    def __init__(self, scenario: Scenario, cameras: list[Camera] | None = None, ctx=None):
+        self.scenario = scenario
+        self.cameras = cameras if cameras is not None else scenario.calibrated_cameras()
+        self.gains = [c.gain for c in scenario.cameras] if cameras is None else [1.0] * len(self.cameras)
+        if len(scenario.lights) > MAX_LIGHTS:
+            raise SimulatorError(f"at most {MAX_LIGHTS} lights can be rendered, got {len(scenario.lights)}")
+        self.ctx = ctx or create_context()
+        self._own_ctx = ctx is None
+        ctx = self.ctx
+        self.scene_prog = ctx.program(
+            vertex_shader=_SCENE_VS,
+            fragment_shader=_source({"N_LIGHTS": len(scenario.lights)}, _SCENE_FS_HEAD, _HASH, _SCENE_FS_MAIN))
+        self.scene_prog["light_power"].value = LIGHT_POWER
+        self.scene_prog["light_falloff"].value = LIGHT_FALLOFF_M
+        self.scene_prog["texture_seed"].value = int(scenario.scenario.seed) & 0xFFFFFFFF
+        self._post = {}  # (noise, blur radius) -> (program, vertex array)
+        table = poisson_table()
+        self._poisson = ctx.texture((POISSON_COLUMNS, POISSON_ROWS), 1, table.tobytes(), dtype="f4")
+        self._poisson.filter = (ctx.NEAREST, ctx.NEAREST)
+        self.static = room_parts(scenario)
+        capacity = {m: sum(p.mesh == m for p in self.static) + len(scenario.lights) for m in MESHES}
+        for t in scenario.targets:
+            for p in figure_parts(t, t.path[0][0], scenario.scenario.fps):
+                capacity[p.mesh] += 1
+        self._meshes = {}
+        for name in MESHES:
+            verts, idx = MESH_BUILDERS[name]()
+            vbo, ibo = ctx.buffer(verts.tobytes()), ctx.buffer(idx.tobytes())
+            inst = ctx.buffer(reserve=max(1, capacity[name]) * 21 * 4, dynamic=True)
+            vao = ctx.vertex_array(self.scene_prog, [
+                (vbo, "3f 3f", "in_pos", "in_normal"),
+                (inst, "4f 4f 4f 4f 3f 1f 1f/i", "m0", "m1", "m2", "m3", "in_colour", "in_material", "in_label"),
+            ], ibo)
+            self._meshes[name] = (vao, inst, [vbo, ibo, inst])
+        self._views = [_View(ctx, c) for c in self.cameras]
+
+    def _post_program(self, noise: bool, blur_radius: int):
+        key = (noise, blur_radius)
+        if key not in self._post:
+            defines = {"NOISE": int(noise), "BLUR_RADIUS": blur_radius, "POISSON_STEPS": POISSON_STEPS,
+                       "POISSON_ROWS": POISSON_ROWS, "POISSON_COLUMNS": POISSON_COLUMNS}
+            prog = self.ctx.program(vertex_shader=_POST_VS,
+                                    fragment_shader=_source(defines, _POST_FS_HEAD, _HASH, _POST_MAIN))
+            for name, unit in (("radiance", 0), ("poisson_table", 1)):
+                if name in prog:
+                    prog[name].value = unit
+            self._post[key] = (prog, self.ctx.vertex_array(prog, []))
+        return self._post[key]
+
+    def close(self):
+        for v in self._views:
+            v.release()
+        for vao, _, buffers in self._meshes.values():
+            vao.release()
+            for b in buffers:
+                b.release()
+        for prog, vao in self._post.values():
+            vao.release()
+            prog.release()
+        self._poisson.release()
+        self.scene_prog.release()
+        if self._own_ctx:
+            self.ctx.release()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    def _upload(self, parts: list[Part]) -> dict[str, int]:
+        counts = {}
+        for name, (_, inst, _) in self._meshes.items():
+            rows = _instance_rows([p for p in parts if p.mesh == name])
+            if rows.nbytes > inst.size:
+                inst.orphan(rows.nbytes)
+            if len(rows):
+                inst.write(rows.tobytes())
+            counts[name] = len(rows)
+        return counts
+
+    def _set_lights(self, frame: float, light_scale: float, ambient: float):
+        prog, lights = self.scene_prog, self.scenario.lights
+        if lights:
+            pos = np.array([light.position for light in lights], np.float32)
+            inten = np.array([light.intensity(frame) * light_scale for light in lights], np.float32)
+            prog["light_pos"].write(pos.tobytes())
+            prog["light_intensity"].write(inten.tobytes())
+        prog["ambient"].value = ambient
+
+    def render(self, frame: int, *, labels: bool = False, depth: bool = False, light_scale: float = 1.0,
+               ambient: float | None = None, gains: list[float] | None = None, noise_gain: float | None = None,
+               extra_parts: list[Part] | None = None) -> FrameSet:
+        """Render ``frame`` from every camera.
+
+        ``light_scale`` multiplies every scheduled light intensity, ``ambient`` replaces the
+        room's ambient, ``gains`` the cameras' gains and ``noise_gain`` the scenario's;
+        ``extra_parts`` are drawn too. ``labels`` and ``depth`` also read back the target-label
+        and depth images.
+        """
+        ctx, sc = self.ctx, self.scenario.scenario
+        parts = self.static + dynamic_parts(self.scenario, frame, light_scale) + list(extra_parts or [])
+        counts = self._upload(parts)
+        self._set_lights(frame, light_scale, self.scenario.room.ambient if ambient is None else ambient)
+        gains = self.gains if gains is None else gains
+        noise = sc.noise_gain if noise_gain is None else noise_gain
+        sigma = sc.blur_sigma_px
+        post, post_vao = self._post_program(noise > 0, int(math.ceil(3 * sigma)) if sigma > 0 else 0)
+        if "dn_per_electron" in post:
+            post["dn_per_electron"].value = NOISE_DN_PER_ELECTRON * noise
+        if "blur_sigma" in post:
+            post["blur_sigma"].value = sigma
+        ctx.enable(ctx.DEPTH_TEST)
+        for view in self._views:
+            view.scene_fbo.use()
+            view.scene_fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
+            self.scene_prog["mvp"].write(view.mvp)
+            self.scene_prog["eye"].value = tuple(view.camera.centre)
+            for name, (vao, _, _) in self._meshes.items():
+                if counts[name]:
+                    vao.render(instances=counts[name])
+        ctx.disable(ctx.DEPTH_TEST)
+        self._poisson.use(1)
+        for m, view in enumerate(self._views):
+            view.post_fbo.use()
+            view.radiance.use(0)
+            post["gain"].value = float(gains[m])
+            if "noise_seed" in post:
+                post["noise_seed"].value = _noise_seed(sc.seed, frame, m)
+            post_vao.render(vertices=3)
+        images, intensity, label_images, depths = [], np.zeros(len(self._views)), [], []
+        for m, view in enumerate(self._views):
+            view.post_fbo.read_into(view.bgr, components=3, alignment=1)
+            view.post_fbo.read_into(view.values, components=1, attachment=1, alignment=1, dtype="f4")
+            images.append(view.bgr.copy())
+            intensity[m] = float(view.values.mean(dtype=np.float64))
+            if labels:
+                img = np.empty((view.camera.height, view.camera.width), np.uint8)
+                view.scene_fbo.read_into(img, components=1, attachment=1, alignment=1)
+                label_images.append(img)
+            if depth:
+                d = np.empty((view.camera.height, view.camera.width), np.float32)
+                view.scene_fbo.read_into(d, components=1, attachment=-1, alignment=1, dtype="f4")
+                depths.append(depth_to_z(d))
+        return FrameSet(frame, images, intensity, label_images if labels else None, depths if depth else None)
+
+
+def _noise_seed(seed: int, frame: int, camera: int) -> int:
+    """A 32-bit noise seed per (scenario seed, frame, camera): noise never repeats between them."""
+    ss = np.random.SeedSequence([int(seed), int(frame), int(camera)])
+    return int(ss.generate_state(1, dtype=np.uint32)[0])
