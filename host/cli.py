@@ -36,6 +36,21 @@ def _evaluate(args) -> int:
     return 0
 
 
+def _track(args) -> int:
+    from mhtrack import config, track
+    from mhtrack.snapshot import SourceError
+    cfg = config.load_config(args.config)
+    try:
+        medians = track.run(args.input, cfg, args.out, frames=args.frames, video=args.video or None,
+                            progress=not args.quiet, overwrite=args.overwrite)
+    except (SourceError, FileExistsError) as exc:
+        print(f"mhtrack track: {exc}", file=sys.stderr)
+        return 2
+    print(f"wrote {args.out}: tracks.csv, events.jsonl, timings.json; median ms per frame: "
+          + ", ".join(f"{k} {v:.1f}" for k, v in medians.items()))
+    return 0
+
+
 def _live(args, engine, cfg, record) -> int:
     from mhtrack.server import LiveServer, serve
     recorder = None
@@ -194,6 +209,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, required=True, help="folder for metrics.json and target_<id>.png")
     p.add_argument("--gate", type=float, default=0.5, help="largest matching distance on the floor (m)")
     p.set_defaults(handler=_evaluate)
+
+    p = sub.add_parser("track", help="track the people of a source folder and record the run")
+    p.add_argument("--input", type=Path, required=True, metavar="DIR",
+                   help="simulator output or any folder of per-camera videos/image sequences with calibration/")
+    p.add_argument("--config", type=Path, metavar="CFG", help="TOML configuration (default: built-in)")
+    p.add_argument("--out", type=Path, required=True, metavar="RUN", help="run folder to write")
+    p.add_argument("--frames", type=int, help="stop after this many frame sets")
+    p.add_argument("--video", action="store_true", help="also write RUN/annotated.mkv")
+    p.add_argument("--overwrite", action="store_true", help="replace an earlier run in RUN")
+    p.add_argument("--quiet", action="store_true", help="no progress line")
+    p.set_defaults(handler=_track)
 
     p = sub.add_parser("serve", help="run the tracker live on a source and serve its targets (TCP + dashboard)")
     p.add_argument("--input", required=True, metavar="SOURCE",

@@ -101,7 +101,9 @@ class FlowConfig:
 @dataclass(frozen=True)
 class DetectorConfig:
     enabled: bool = opt(True, "scan the floor for new targets")
-    occupancy_threshold: float = opt(0.7, "foreground fraction of a projected box that marks a target",
+    occupancy_threshold: float = opt(0.4, "foreground fraction of the box's projected silhouette that marks "
+                                     "a target in every view that sees it whole (the thesis's 0.7 is for its "
+                                     "box regions; people with arms and legs fill about half of the silhouette)",
                                      lo=0.0, hi=1.0, lo_open=True)
     grid_step: float = opt(0.1, "spacing of the floor scan (m)", lo=0.01, hi=1.0)
     exclusion_radius: float = opt(0.5, "cells closer than this to a target are not scanned (m)", lo=0.0)

@@ -20,15 +20,12 @@ import cv2
 import numpy as np
 
 from mhtrack.camera import CalibrationError, Camera, load_calibration_dir
+from mhtrack.snapshot import SourceError
 
 IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".bmp")
 VIDEO_EXTENSIONS = (".mkv", ".mp4", ".avi")
 DEFAULT_FPS = 25.0
 STOPPED_AFTER = 5
-
-
-class SourceError(ValueError):
-    """A source folder that cannot be opened; the message names the path."""
 
 
 @dataclass

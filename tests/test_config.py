@@ -11,7 +11,7 @@ from mhtrack.config import (Config, ConfigError, describe_keys, documented_toml,
 
 def test_defaults_are_the_thesis_values():
     cfg = Config()
-    assert cfg.detector.occupancy_threshold == 0.7
+    assert cfg.detector.occupancy_threshold == 0.4  # tuned for silhouettes, see config.py
     assert cfg.occlusion.visibility_threshold == 0.7
     assert cfg.tracker.box_size == (0.2, 0.3, 1.8)
     assert cfg.background.hs_bins == (10, 10)

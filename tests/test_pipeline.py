@@ -1,0 +1,67 @@
+"""End to end on the simulator: render a small scene, track it on the device, evaluate against
+the exact ground truth."""
+
+import json
+
+import numpy as np
+import pytest
+
+from mhtrack.config import from_dict
+from mhtrack.evaluation import evaluate, read_positions
+
+
+EMPTY = 15  # frames of the empty room first, for the background model
+
+
+def _scenario(frames=75, res=(224, 144)):
+    cams = [{"name": f"cam{i}", "resolution": list(res), "position": p, "look_at": [3.0, 3.0, 0.8],
+             "hfov_deg": 80.0}
+            for i, p in enumerate([[0.1, 0.1, 2.9], [5.9, 0.1, 2.9], [5.9, 5.9, 2.9], [0.1, 5.9, 2.9]])]
+    return {
+        "scenario": {"name": "tiny", "frames": frames, "fps": 25, "seed": 3, "noise_gain": 1.0},
+        "room": {"size": [6.0, 6.0, 3.0], "tracking_area": [0.5, 0.5, 5.5, 5.5]},
+        "camera": cams,
+        "light": [{"position": [3.0, 3.0, 2.95], "schedule": [[0, 1.0]]}],
+        "target": [
+            {"id": 1, "shirt": [200, 40, 40], "trousers": [40, 40, 140], "height": 1.75,
+             "path": [[EMPTY, 1.8, 2.0], [frames - 1, 3.6, 2.8]]},
+            {"id": 2, "shirt": [40, 160, 60], "trousers": [60, 60, 60], "height": 1.7,
+             "path": [[EMPTY, 4.2, 4.0], [frames - 1, 2.6, 4.4]]},
+        ],
+    }
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    from mhtrack.simulator.scenario import from_dict as scenario_from_dict
+    from mhtrack.simulator.writer import simulate
+    from mhtrack.track import run
+    root = tmp_path_factory.mktemp("pipeline")
+    sim = simulate(scenario_from_dict(_scenario()), root / "sim", progress=False)
+    cfg = from_dict({"flow": {"enabled": False}, "lighting": {"enabled": False},
+                     "background": {"learning_rate": 0.002}, "tracker": {"particle_budget": 600}})
+    run(sim, cfg, root / "run", progress=False)
+    return sim, root / "run"
+
+
+def test_tracks_both_people_with_their_identities(tiny_run):
+    sim, run_dir = tiny_run
+    metrics, _ = evaluate(read_positions(sim / "gt.csv"), read_positions(run_dir / "tracks.csv"))
+    assert metrics["id_switches"] == 0
+    assert metrics["mota"] >= 0.9       # the first frames go to registration
+    for t in metrics["targets"]:
+        assert t["matched_frames"] >= 50
+        assert t["std_x_m"] < 0.08 and t["std_y_m"] < 0.08, t
+    events = [json.loads(line) for line in (run_dir / "events.jsonl").read_text().splitlines()]
+    assert sum(e["type"] == "target_registered" for e in events) == 2
+
+
+def test_run_folder_contents(tiny_run):
+    _, run_dir = tiny_run
+    timings = json.loads((run_dir / "timings.json").read_text())
+    assert {"preprocess", "integral", "tracker", "total"} <= set(timings["median_ms"])
+    assert len(timings["per_frame_ms"]) == 75
+    header = (run_dir / "tracks.csv").read_text().splitlines()[0]
+    assert header.startswith("frame,id,x,y,z,vx,vy,vz")
+    assert (run_dir / "top_view.png").stat().st_size > 1000
+    assert (run_dir / "config.toml").is_file()
