@@ -89,6 +89,11 @@ class TargetState:
     def __post_init__(self):
         if self.state not in TARGET_STATES:
             raise ValueError(f"target {self.id}: state must be one of {TARGET_STATES}, got {self.state!r}")
+        # a non-finite position would reach robots as invalid JSON: refuse it where it is made
+        for name in ("position", "velocity", "weights"):
+            value = getattr(self, name)
+            if not all(math.isfinite(v) for v in value):
+                raise ValueError(f"target {self.id}: {name} must be finite, got {tuple(value)}")
 
     def to_dict(self, fields=None) -> dict:
         """JSON-ready dict of the chosen ``fields`` (all of :data:`TARGET_FIELDS` by default)."""

@@ -127,3 +127,13 @@ def test_bad_events_file_is_named(tmp_path):
         ReplayEngine(tmp_path)
     with pytest.raises(SourceError, match="not a recording"):
         ReplayEngine(tmp_path / "missing")
+
+
+def test_non_finite_targets_are_refused_where_they_are_made():
+    nan, inf = float("nan"), float("inf")
+    for kwargs in ({"position": (nan, 0.0, 0.0)}, {"position": (0.0, 0.0, 0.0), "velocity": (0, inf, 0)},
+                   {"position": (0.0, 0.0, 0.0), "weights": (nan, 0.0)}):
+        with pytest.raises(ValueError, match="must be finite"):
+            TargetState(1, **kwargs)
+    with pytest.raises(ValueError, match="state must be one of"):
+        TargetState(1, (0.0, 0.0, 0.0), state="flying")

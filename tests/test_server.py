@@ -100,6 +100,7 @@ BAD = [
     (b'{"id": 32, "cmd": "get_events", "since": "yesterday"}\n', "bad_argument", 32),
     (b'{"id": 33, "cmd": "get_target", "target": 1e400}\n', "bad_argument", 33),
     (b'{"id": "s", "cmd": "subscribe", "every_ms": NaN}\n', "bad_argument", "s"),
+    (b"[" * 30000 + b"]" * 30000 + b"\n", "bad_json", None),
 ]
 
 
@@ -337,3 +338,13 @@ def test_an_engine_or_recording_failure_stops_visibly():
         assert state["reason"] == "engine error: RuntimeError: camera unplugged" and state["frame"] == 4
         assert c.request("get_targets")["targets"] == []
         assert c.request("ping")["pong"]
+
+
+def test_answers_reach_a_client_that_closes_its_sending_side():
+    with running(FakeEngine()) as st:
+        for _ in range(5):
+            raw = RawClient(_port(st))
+            raw.send(b"".join(b'{"id": %d, "cmd": "get_state"}\n' % i for i in range(50)))
+            raw.sock.shutdown(socket.SHUT_WR)  # like `nc -N`: send, then half-close
+            assert [raw.answer()["id"] for _ in range(50)] == list(range(50))
+            raw.close()

@@ -31,12 +31,15 @@ def _client(port, *args):
 
 
 def _interrupt(proc):
+    """Ctrl-C the server; returns its exit code and the rest of its stderr."""
     proc.send_signal(signal.SIGINT)
     try:
-        return proc.wait(15)
+        _, err = proc.communicate(timeout=15)
     except subprocess.TimeoutExpired:
         proc.kill()
+        proc.communicate()
         raise
+    return proc.returncode, err
 
 
 def test_replay_and_client_commands(tmp_path):
@@ -65,8 +68,8 @@ def test_replay_and_client_commands(tmp_path):
         bad = _client(port, "ping", "verbose=1")
         assert bad.returncode == 1 and "bad_argument" in bad.stderr
     finally:
-        code = _interrupt(proc)
-    assert code == 130 and "Traceback" not in proc.stderr.read()
+        code, err = _interrupt(proc)
+    assert code == 130 and "Traceback" not in err
 
 
 def test_serve_records_what_it_serves(tmp_path):

@@ -151,6 +151,8 @@ def parse_request(line: bytes) -> Request:
         raise ProtocolError(BAD_JSON, "the line is not UTF-8") from None
     except json.JSONDecodeError as exc:
         raise ProtocolError(BAD_JSON, f"not JSON: {exc.msg} at column {exc.colno}") from None
+    except RecursionError:
+        raise ProtocolError(BAD_JSON, "JSON nested too deeply") from None
     if not isinstance(data, dict):
         raise ProtocolError(BAD_REQUEST, f"a request must be a JSON object, got {type(data).__name__}")
     rid = data.get("id")

@@ -287,7 +287,8 @@ class Service:
     def state_dict(self, session: Session | None = None) -> dict:
         s = self.latest
         return {"state": self._state, "reason": self._reason, "frame": s.frame, "timestamp": s.timestamp,
-                "fps": round(self.measured_fps(), 3) if self._state == RUNNING else 0.0, "source_fps": float(getattr(self.engine, "fps", 0.0) or 0.0),
+                "fps": round(self.measured_fps(), 3) if self._state == RUNNING else 0.0,
+                "source_fps": float(getattr(self.engine, "fps", 0.0) or 0.0),
                 "cameras": list(self.engine.cameras), "lighting": dict(s.lighting),
                 "background_update": s.background_update, "timings_ms": dict(s.timings_ms),
                 "targets": len(s.targets), "clients": len(self.sessions),
@@ -309,7 +310,8 @@ class Service:
         t = self.latest.target(args["target"])
         if t is None:
             raise P.ProtocolError(P.NOT_FOUND, f"no target {args['target']} in frame {self.latest.frame}")
-        return {"frame": self.latest.frame, "timestamp": self.latest.timestamp, "target": t.to_dict(args.get("fields"))}
+        return {"frame": self.latest.frame, "timestamp": self.latest.timestamp,
+                "target": t.to_dict(args.get("fields"))}
 
     async def _cmd_subscribe(self, args, session):
         if session is None:

@@ -162,10 +162,10 @@ class TcpServer:
         if len(self.connections) >= self.max_clients:
             try:
                 writer.write(P.error(None, P.TOO_MANY_CLIENTS, f"the server takes {self.max_clients} clients"))
-                await asyncio.wait_for(writer.drain(), 1.0)
+                writer.close()  # a FIN after the answer, so that the client reads it
+                await asyncio.wait_for(writer.wait_closed(), 1.0)
             except (ConnectionError, OSError, asyncio.TimeoutError):
-                pass
-            writer.transport.abort()
+                writer.transport.abort()
             return
         conn = Connection(self.service, reader, writer, self.queue_length, self.max_line_bytes)
         self.connections.add(conn)
@@ -175,7 +175,7 @@ class TcpServer:
             await conn.read_loop()
             # the client closed its side: give the answers already queued up to a second to go out
             for _ in range(100):
-                if not conn.answers or conn.closed:
+                if conn.closed or not (conn.answers or writer.transport.get_write_buffer_size()):
                     break
                 await asyncio.sleep(0.01)
         finally:
