@@ -266,17 +266,20 @@ def _read_events(path: Path) -> dict[int, list[dict]]:
     events: dict[int, list[dict]] = collections.defaultdict(list)
     if not path.exists():
         return events
-    with path.open() as f:
-        for line, text in enumerate(f, start=1):
-            if not text.strip():
-                continue
-            try:
-                event = json.loads(text)
-            except json.JSONDecodeError as exc:
-                raise SourceError(f"{path}:{line}: not JSON ({exc.msg})") from None
-            if not isinstance(event, dict) or not isinstance(event.get("frame"), int) or "type" not in event:
-                raise SourceError(f"{path}:{line}: an event needs an integer 'frame' and a 'type'")
-            events[event["frame"]].append(event)
+    try:
+        text_lines = path.read_text().splitlines()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise SourceError(f"{path}: cannot read ({getattr(exc, 'strerror', None) or exc})") from None
+    for line, text in enumerate(text_lines, start=1):
+        if not text.strip():
+            continue
+        try:
+            event = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise SourceError(f"{path}:{line}: not JSON ({exc.msg})") from None
+        if not isinstance(event, dict) or not isinstance(event.get("frame"), int) or "type" not in event:
+            raise SourceError(f"{path}:{line}: an event needs an integer 'frame' and a 'type'")
+        events[event["frame"]].append(event)
     return events
 
 
@@ -285,9 +288,11 @@ def _source_fps(run_dir: Path, input_dir: Path | None) -> float | None:
     if meta.exists():
         try:
             fps = json.loads(meta.read_text()).get("fps")
-        except (json.JSONDecodeError, AttributeError):
-            raise SourceError(f"{meta}: not a JSON object") from None
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError, AttributeError):
+            raise SourceError(f"{meta}: not a readable JSON object") from None
         if fps is not None:
+            if not (isinstance(fps, (int, float)) and not isinstance(fps, bool) and 0 < fps < math.inf):
+                raise SourceError(f"{meta}: fps must be a positive number, got {fps!r}")
             return float(fps)
     if input_dir is not None:
         for scenario in sorted(input_dir.glob("*.toml")):
@@ -338,6 +343,8 @@ class ReplayEngine:
             raise SourceError(f"{tracks}: the recording holds no frame")
         self.first_frame, self.last_frame = min(frames), max(frames)
         self.cameras = tuple(c.name for c in self._cams)
+        if fps is not None and not 0 < fps < math.inf:
+            raise SourceError(f"{self.run_dir}: the frame rate must be positive, got {fps}")
         self.fps = float(fps or _source_fps(self.run_dir, self.input_dir) or 25.0)
         self.loop = loop
         self.trajectory_length = trajectory_length

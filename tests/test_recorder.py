@@ -137,3 +137,14 @@ def test_non_finite_targets_are_refused_where_they_are_made():
             TargetState(1, **kwargs)
     with pytest.raises(ValueError, match="state must be one of"):
         TargetState(1, (0.0, 0.0, 0.0), state="flying")
+
+
+def test_bad_frame_rates_are_named(tmp_path):
+    record_fake(tmp_path / "run", FakeEngine(), 2)
+    (tmp_path / "run" / "run.json").write_text('{"fps": "fast"}')
+    with pytest.raises(SourceError, match="fps must be a positive number"):
+        ReplayEngine(tmp_path / "run")
+    with pytest.raises(SourceError, match="frame rate must be positive"):
+        ReplayEngine(tmp_path / "run", fps=-1.0)
+    (tmp_path / "run" / "run.json").write_text('{"fps": 12}')
+    assert ReplayEngine(tmp_path / "run").fps == 12.0
