@@ -80,7 +80,7 @@ class Service:
         self.latest = Snapshot(frame=-1, timestamp=0.0)
         self.events = collections.deque(maxlen=EVENT_HISTORY)
         self.sessions: set[Session] = set()
-        self.frames_published = 0
+        self._engine_latest = self.latest  # the engine thread's own view of the last frame
         self.publish_times = collections.deque(maxlen=4096)
         self._state = state
         self._reason: str | None = None
@@ -164,12 +164,13 @@ class Service:
     def _one_frame(self) -> None:
         snapshot = self.engine.step()
         if snapshot is None:
-            self._emit({"type": "source_ended", "frame": self.latest.frame})
+            self._emit({"type": "source_ended", "frame": self._engine_latest.frame})
             self._change_state(STOPPED, "source ended")
             return
         snapshot = self.zones.process(snapshot)
         if self.recorder is not None:
             self.recorder.write(snapshot)
+        self._engine_latest = snapshot
         self._to_loop(self._publish, snapshot, time.monotonic())
 
     def _to_loop(self, fn, *args) -> None:
@@ -193,9 +194,10 @@ class Service:
             self._stopped_before = False
         if state == STOPPED and before != STOPPED:
             self._stopped_before = True
-            gone = self.zones.update(self.latest.frame, ())
-            empty = Snapshot(frame=self.latest.frame, timestamp=self.latest.timestamp,
-                             lighting=self.latest.lighting, background_update=self.latest.background_update)
+            last = self._engine_latest
+            gone = self.zones.update(last.frame, ())
+            empty = Snapshot(frame=last.frame, timestamp=last.timestamp, lighting=last.lighting,
+                             background_update=last.background_update)
             for e in gone:
                 self._emit(e)
             self._to_loop(self._publish, empty, None)
@@ -204,7 +206,7 @@ class Service:
             self._reason = reason
             self._cond.notify_all()
         if before != state:
-            self._emit({"type": "state", "frame": self.latest.frame, "state": state, "reason": reason})
+            self._emit({"type": "state", "frame": self._engine_latest.frame, "state": state, "reason": reason})
         return {"state": state, "previous": before}
 
     # loop thread --------------------------------------------------------------------------
@@ -212,7 +214,6 @@ class Service:
     def _publish(self, snapshot: Snapshot, published_at: float | None) -> None:
         self.latest = snapshot
         if published_at is not None:
-            self.frames_published += 1
             self.publish_times.append(published_at)
         now = time.monotonic()
         bodies: dict = {}
