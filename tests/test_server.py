@@ -348,3 +348,12 @@ def test_answers_reach_a_client_that_closes_its_sending_side():
             raw.sock.shutdown(socket.SHUT_WR)  # like `nc -N`: send, then half-close
             assert [raw.answer()["id"] for _ in range(50)] == list(range(50))
             raw.close()
+
+
+def test_a_server_can_begin_in_standby():
+    engine = FakeEngine(fps=50.0)
+    with running(engine, state="standby") as st, Client(port=_port(st)) as c:
+        time.sleep(0.2)
+        assert engine.steps == 0 and c.request("get_state")["frame"] == -1
+        c.request("start")
+        assert _frame_at_least(c, 2) and engine.resets == 0
