@@ -51,15 +51,18 @@ class Browser:
                                       "--remote-debugging-address=127.0.0.1", "--remote-debugging-port=0",
                                       f"--user-data-dir={profile}", "--window-size=1280,900", "about:blank"],
                                      stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        port = wait_for(lambda: _devtools_port(profile / "DevToolsActivePort"), timeout_s=30)
-        if not port:
-            self.close()
-            pytest.fail("Chromium did not open its DevTools port within 30 s")
-        pages = json.loads(urllib.request.urlopen(f"http://127.0.0.1:{port}/json/list", timeout=10).read())
-        page = next(p for p in pages if p["type"] == "page")
         self._stack = contextlib.ExitStack()
-        self.ws = self._stack.enter_context(websockets_sync.connect(page["webSocketDebuggerUrl"], max_size=None,
-                                                                    open_timeout=10))
+        try:
+            port = wait_for(lambda: _devtools_port(profile / "DevToolsActivePort"), timeout_s=30)
+            if not port:
+                pytest.fail("Chromium did not open its DevTools port within 30 s")
+            pages = json.loads(urllib.request.urlopen(f"http://127.0.0.1:{port}/json/list", timeout=10).read())
+            page = next(p for p in pages if p["type"] == "page")
+            self.ws = self._stack.enter_context(websockets_sync.connect(page["webSocketDebuggerUrl"],
+                                                                        max_size=None, open_timeout=10))
+        except BaseException:
+            self.close()  # never leave a browser behind
+            raise
         self.ids = itertools.count(1)
 
     def call(self, method, **params):
@@ -88,8 +91,7 @@ class Browser:
             self.call("Input.dispatchMouseEvent", type=kind, x=box[0], y=box[1], button="left", clickCount=1)
 
     def close(self):
-        if getattr(self, "_stack", None) is not None:
-            self._stack.close()
+        self._stack.close()
         self.proc.terminate()
         try:
             self.proc.wait(10)
