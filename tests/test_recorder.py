@@ -127,3 +127,24 @@ def test_bad_events_file_is_named(tmp_path):
         ReplayEngine(tmp_path)
     with pytest.raises(SourceError, match="not a recording"):
         ReplayEngine(tmp_path / "missing")
+
+
+def test_non_finite_targets_are_refused_where_they_are_made():
+    nan, inf = float("nan"), float("inf")
+    for kwargs in ({"position": (nan, 0.0, 0.0)}, {"position": (0.0, 0.0, 0.0), "velocity": (0, inf, 0)},
+                   {"position": (0.0, 0.0, 0.0), "weights": (nan, 0.0)}):
+        with pytest.raises(ValueError, match="must be finite"):
+            TargetState(1, **kwargs)
+    with pytest.raises(ValueError, match="state must be one of"):
+        TargetState(1, (0.0, 0.0, 0.0), state="flying")
+
+
+def test_bad_frame_rates_are_named(tmp_path):
+    record_fake(tmp_path / "run", FakeEngine(), 2)
+    (tmp_path / "run" / "run.json").write_text('{"fps": "fast"}')
+    with pytest.raises(SourceError, match="fps must be a positive number"):
+        ReplayEngine(tmp_path / "run")
+    with pytest.raises(SourceError, match="frame rate must be positive"):
+        ReplayEngine(tmp_path / "run", fps=-1.0)
+    (tmp_path / "run" / "run.json").write_text('{"fps": 12}')
+    assert ReplayEngine(tmp_path / "run").fps == 12.0
