@@ -310,13 +310,15 @@ def test_too_many_clients_and_abrupt_disconnects_are_handled():
         assert wait_for(lambda: len(service.sessions) == 0)
 
 
-def test_open_engine_replays_recordings_and_names_what_needs_the_tracker(tmp_path):
+def test_open_engine_replays_recordings_and_names_what_it_cannot_open(tmp_path):
     record_fake(tmp_path / "run", FakeEngine(), 5)
     engine = open_engine(tmp_path / "run", Config())
     assert engine.step().frame == 0
     (tmp_path / "scene" / "calibration").mkdir(parents=True)
-    for source in (tmp_path / "scene", "0", "rtsp://127.0.0.1/cam"):
-        with pytest.raises(SourceError, match=r"needs the tracker \(issue 7\)"):
+    with pytest.raises(SourceError, match="no .yml, .yaml or .xml calibration files"):
+        open_engine(tmp_path / "scene", Config())   # a source folder goes to the tracker
+    for source in ("0", "rtsp://127.0.0.1/cam"):
+        with pytest.raises(SourceError, match="not a source yet"):
             open_engine(source, Config())
     with pytest.raises(SourceError, match="not found"):
         open_engine(tmp_path / "nothing", Config())

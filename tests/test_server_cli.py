@@ -94,7 +94,7 @@ def test_serve_records_what_it_serves(tmp_path):
 @pytest.mark.parametrize("args, message", [
     (["serve", "--input", "/nonexistent/run"], "not found"),
     (["replay", "/nonexistent/run"], "not a recording"),
-    (["serve", "--input", "0"], "needs the tracker (issue 7)"),
+    (["serve", "--input", "0"], "not a source yet"),
     (["replay", "/nonexistent/run", "--token", "x", "--config", "/nonexistent.toml"], "cannot read the config"),
 ])
 def test_user_errors_are_one_line(args, message):

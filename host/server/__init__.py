@@ -17,16 +17,21 @@ from mhtrack.snapshot import ReplayEngine, SourceError
 
 def open_engine(source, config: Config, images=None, loop: bool = False):
     """The engine for ``source``: a recorded run folder (with ``tracks.csv``) is replayed with a
-    :class:`~mhtrack.snapshot.ReplayEngine` (``images``: the simulator folder it was made from);
-    simulator folders, video files and cameras go to the tracker's engine."""
+    :class:`~mhtrack.snapshot.ReplayEngine` (``images``: the simulator folder it was made from); a
+    source folder (``calibration/`` and per-camera videos or image sequences, as the simulator
+    writes) is tracked live by a :class:`~mhtrack.pipeline.TrackerEngine`."""
     path = Path(str(source))
     if path.is_dir() and (path / "tracks.csv").is_file():
         return ReplayEngine(path, images, config, loop=loop)
-    if path.is_dir() or path.is_file() or str(source).isdigit() or "://" in str(source):
-        raise SourceError(f"{source}: running the tracker live on a simulator folder, video files or cameras "
-                          "needs the tracker (issue 7); until then serve a recorded run (a folder with tracks.csv)")
-    raise SourceError(f"{source}: not found (expected a recorded run folder, a simulator output folder, "
-                      "a video file or a camera index)")
+    if path.is_dir():
+        from mhtrack.pipeline import TrackerEngine
+        from mhtrack.sources import FolderSource
+        return TrackerEngine(FolderSource(path, config.cameras.names, config.cameras.calibration or None), config)
+    if path.is_file() or str(source).isdigit() or "://" in str(source):
+        raise SourceError(f"{source}: a single video file or live camera is not a source yet; give a folder "
+                          "with calibration/ and one video or image sequence per camera")
+    raise SourceError(f"{source}: not found (expected a recorded run folder or a source folder with "
+                      "calibration/ and per-camera videos or image sequences)")
 
 
 class LiveServer:
