@@ -51,6 +51,29 @@ def _track(args) -> int:
     return 0
 
 
+def _train_light(args) -> int:
+    import tempfile
+    from mhtrack.robustness import lighting
+    data = args.data
+    with tempfile.TemporaryDirectory() as tmp:
+        if data is None:
+            from mhtrack.simulator.lighting import generate_lighting_images
+            data = generate_lighting_images(Path(tmp) / "images", args.count, args.seed, (188, 120),
+                                            progress=not args.quiet)
+        try:
+            x, y = lighting.read_training_set(data, args.bins, args.variant)
+            model, matrix, accuracy = lighting.train_and_evaluate(x, y, args.holdout, args.seed)
+        except lighting.LightingModelError as exc:
+            print(f"mhtrack train-light: {exc}", file=sys.stderr)
+            return 2
+    model.info.update(command=" ".join(["mhtrack train-light", *sys.argv[2:]]) if sys.argv[1:2] == ["train-light"]
+                      else "mhtrack train-light", variant=args.variant, count=int(len(y)))
+    model.save(args.out)
+    print(lighting.format_confusion(matrix, model.classes))
+    print(f"wrote {args.out}")
+    return 0
+
+
 def _live(args, engine, cfg, record) -> int:
     from mhtrack.server import LiveServer, serve
     recorder = None
@@ -220,6 +243,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--overwrite", action="store_true", help="replace an earlier run in RUN")
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.set_defaults(handler=_track)
+
+    p = sub.add_parser("train-light", help="train the lighting classifier on labelled images (simulated by default)")
+    p.add_argument("--out", type=Path, required=True, metavar="MODEL", help="model file to write (JSON)")
+    p.add_argument("--data", type=Path, metavar="DIR", help="folder with labels.csv and images "
+                   "(default: render --count images with the simulator)")
+    p.add_argument("--count", type=int, default=1500, help="images to render when no --data is given")
+    p.add_argument("--seed", type=int, default=0, help="seed of the rendering and of the held-out split")
+    p.add_argument("--bins", type=int, default=32, help="bins N of the V histogram (lighting.bins)")
+    p.add_argument("--variant", choices=("three", "bad-ok-good"), default="three",
+                   help="insufficient/good/saturated, or the bad/ok/good variant of thesis 4.5.3")
+    p.add_argument("--holdout", type=float, default=0.25, help="share of the images held out for the test")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(handler=_train_light)
 
     p = sub.add_parser("serve", help="run the tracker live on a source and serve its targets (TCP + dashboard)")
     p.add_argument("--input", required=True, metavar="SOURCE",

@@ -70,3 +70,25 @@ def test_flicker_shorter_than_the_window_is_no_change():
     seq = ["good"] * 6 + ["saturated", "good"] * 10 + ["saturated"] * 4 + ["good"] * 3
     assert [c for s in seq for c in det.update([s])] == []
     assert det.state == ["good"]
+
+
+def test_shipped_model_on_fresh_simulated_images(tmp_path):
+    """The shipped model (mhtrack train-light --count 3000 --seed 0) on 400 images of other scenes
+    (seed 99): at least 97 % right."""
+    from mhtrack.robustness.lighting import read_training_set
+    from mhtrack.simulator.lighting import generate_lighting_images
+    model = LightingClassifier.load()
+    data = generate_lighting_images(tmp_path / "imgs", 400, seed=99, resolution=(188, 120), progress=False)
+    x, y = read_training_set(data, model.bins)
+    m = confusion_matrix(y, model.predict(x), model.classes)
+    assert np.trace(m) / m.sum() >= 0.97, m
+
+
+def test_bad_ok_good_variant_trains(tmp_path):
+    from mhtrack.robustness.lighting import read_training_set, train_and_evaluate
+    from mhtrack.simulator.lighting import generate_lighting_images
+    data = generate_lighting_images(tmp_path / "imgs", 240, seed=5, resolution=(94, 60), progress=False)
+    x, y = read_training_set(data, 32, "bad-ok-good")
+    assert set(y) == {"bad", "ok", "good"}
+    model, m, accuracy = train_and_evaluate(x, y, 0.25, seed=0)
+    assert model.classes == ("bad", "ok", "good") and m.sum() == 60 and accuracy > 0.7

@@ -133,7 +133,9 @@ def train(features: np.ndarray, labels, seed: int = 0, c: float = 10.0) -> Light
     from sklearn.svm import LinearSVC
     x = np.asarray(features, dtype=np.float64)
     y = np.asarray(labels)
-    classes = tuple(sorted(set(y.tolist()), key=lambda k: (CLASSES_3 + CLASSES_BAD_OK_GOOD + (k,)).index(k)))
+    found = set(y.tolist())
+    known = next((c for c in (CLASSES_3, CLASSES_BAD_OK_GOOD) if found <= set(c)), tuple(sorted(found)))
+    classes = tuple(k for k in known if k in found)
     if len(classes) < 2:
         raise LightingModelError(f"training needs images of at least two classes, got {classes}")
     scaler = StandardScaler().fit(x)
@@ -147,27 +149,63 @@ def train(features: np.ndarray, labels, seed: int = 0, c: float = 10.0) -> Light
                               {"samples": int(len(y)), "seed": int(seed), "C": c, "sklearn": sklearn.__version__})
 
 
-def read_training_set(folder: str | Path, bins: int):
-    """Features (n, bins) and labels of a folder with ``labels.csv`` (``file,label,...``) and the
-    images it names (``mhtrack simulate-lighting`` writes such folders)."""
+def bad_ok_good(intensity: float, insufficient_below: float, saturated_above: float) -> str:
+    """The 3-class variant of §4.5.3 from the true intensity: ``bad`` where the view is too dark,
+    ``ok`` where it is dim (within the lowest 40 % of the good range) or saturated, ``good``
+    in between."""
+    if intensity < insufficient_below:
+        return "bad"
+    if intensity > saturated_above or intensity < insufficient_below + 0.4 * (saturated_above - insufficient_below):
+        return "ok"
+    return "good"
+
+
+def read_training_set(folder: str | Path, bins: int, variant: str = "three"):
+    """Features (n, bins) and labels of a folder with ``labels.csv`` (``file,label[,intensity]``)
+    and the images it names (``mhtrack simulate-lighting`` writes such folders). ``variant``:
+    ``three`` (insufficient / good / saturated, the ``label`` column) or ``bad-ok-good`` (from the
+    ``intensity`` column)."""
     import cv2
+    from mhtrack.simulator.render import INSUFFICIENT_BELOW, SATURATED_ABOVE
     folder = Path(folder)
+    path = folder / "labels.csv"
     try:
-        rows = list(csv.DictReader((folder / "labels.csv").open()))
+        rows = list(csv.DictReader(path.open()))
     except OSError as exc:
-        raise LightingModelError(f"{folder / 'labels.csv'}: cannot read ({exc.strerror})") from None
+        raise LightingModelError(f"{path}: cannot read ({exc.strerror})") from None
     feats, labels = [], []
     for i, row in enumerate(rows, start=2):
-        if "file" not in row or "label" not in row:
-            raise LightingModelError(f"{folder / 'labels.csv'}: needs columns file,label")
+        need = ("file", "label") if variant == "three" else ("file", "intensity")
+        if any(row.get(k) in (None, "") for k in need):
+            raise LightingModelError(f"{path}:{i}: needs columns {', '.join(need)}")
         img = cv2.imread(str(folder / row["file"]), cv2.IMREAD_COLOR)
         if img is None:
-            raise LightingModelError(f"{folder / 'labels.csv'}:{i}: cannot read image {row['file']}")
+            raise LightingModelError(f"{path}:{i}: cannot read image {row['file']}")
         feats.append(v_histogram(img, bins))
-        labels.append(row["label"])
+        if variant == "three":
+            labels.append(row["label"])
+        else:
+            try:
+                labels.append(bad_ok_good(float(row["intensity"]), INSUFFICIENT_BELOW, SATURATED_ABOVE))
+            except ValueError:
+                raise LightingModelError(f"{path}:{i}: intensity {row['intensity']!r} is not a number") from None
     if not feats:
-        raise LightingModelError(f"{folder / 'labels.csv'}: no images")
+        raise LightingModelError(f"{path}: no images")
     return np.array(feats), np.array(labels)
+
+
+def train_and_evaluate(features, labels, holdout: float = 0.25, seed: int = 0):
+    """Train on a random (1 - holdout) share and test on the rest; returns the model (refitted on
+    everything), the held-out confusion matrix and its accuracy."""
+    rng = np.random.default_rng(seed)
+    order = rng.permutation(len(labels))
+    n_test = max(1, int(round(holdout * len(labels))))
+    test, fit = order[:n_test], order[n_test:]
+    model = train(features[fit], labels[fit], seed)
+    m = confusion_matrix(labels[test], model.predict(features[test]), model.classes)
+    final = train(features, labels, seed)
+    final.info.update(holdout_accuracy=float(np.trace(m) / m.sum()), holdout_images=int(m.sum()))
+    return final, m, float(np.trace(m) / m.sum())
 
 
 def confusion_matrix(truth, predicted, classes) -> np.ndarray:
