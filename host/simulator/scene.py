@@ -200,7 +200,7 @@ def figure_parts(t: TargetSpec, frame: float, fps: float, label: int = 0) -> lis
     lat = np.array([-f[1], f[0], 0.0])
     up = np.array([0.0, 0.0, 1.0])
     stride = 1.5 * s  # one gait cycle = two steps
-    amplitude = 0.38 * min(1.0, speed * fps / 1.2)
+    amplitude = 0.33 * min(1.0, speed * fps / 1.3)
     swing = amplitude * math.sin(2 * math.pi * walked / stride)
     leg = 0.50 * h
     bob = leg * (1 - math.cos(swing))  # the stance foot stays on the floor
@@ -225,8 +225,8 @@ def figure_parts(t: TargetSpec, frame: float, fps: float, label: int = 0) -> lis
     parts = []
     for side, sign in ((1.0, 1.0), (-1.0, -1.0)):
         angle = sign * swing
-        hip = at(0, side * 0.085 * s, leg)
-        parts.append(limb(hip, angle, leg - 0.06 * s, 0.068 * s, trousers))
+        hip = at(0, side * 0.082 * s, leg)
+        parts.append(limb(hip, angle, leg - 0.06 * s, 0.076 * s, trousers))
         d = -math.cos(angle) * up + math.sin(angle) * f
         ankle = hip + (leg - 0.06 * s) * d
         centre = ankle + 0.035 * s * f - 0.03 * s * up
@@ -237,12 +237,12 @@ def figure_parts(t: TargetSpec, frame: float, fps: float, label: int = 0) -> lis
         parts.append(limb(shoulder, arm, 0.17 * h, 0.048 * s, shirt))
         dd = -math.cos(arm) * up + math.sin(arm) * f
         parts.append(limb(shoulder + 0.17 * h * dd, arm, 0.15 * h, 0.038 * s, skin))
-    parts.append(column(0.46 * h, 0.56 * h, 0.11 * s, 0.165 * s, trousers))
-    parts.append(column(0.55 * h, 0.815 * h, 0.12 * s, 0.18 * s, shirt))
-    parts.append(ellipsoid(at(0, 0, 0.815 * h), 0.11 * s, 0.2 * s, 0.04 * s, shirt))
-    parts.append(column(0.80 * h, 0.875 * h, 0.05 * s, 0.05 * s, skin))
-    parts.append(ellipsoid(at(0, 0, h - 0.115 * s), 0.095 * s, 0.085 * s, 0.115 * s, skin))
-    parts.append(ellipsoid(at(-0.012 * s, 0, h - 0.09 * s), 0.098 * s, 0.09 * s, 0.09 * s, hair))
+    parts.append(column(0.46 * h, 0.56 * h, 0.12 * s, 0.17 * s, trousers))
+    parts.append(column(0.55 * h, 0.815 * h, 0.13 * s, 0.185 * s, shirt))
+    parts.append(ellipsoid(at(0, 0, 0.815 * h), 0.12 * s, 0.2 * s, 0.04 * s, shirt))
+    parts.append(column(0.80 * h, 0.875 * h, 0.055 * s, 0.055 * s, skin))
+    parts.append(ellipsoid(at(0, 0, h - 0.12 * s), 0.1 * s, 0.09 * s, 0.12 * s, skin))
+    parts.append(ellipsoid(at(-0.012 * s, 0, h - 0.095 * s), 0.103 * s, 0.095 * s, 0.095 * s, hair))
     return parts
 
 
