@@ -51,7 +51,7 @@ def _video(rng, n):
 
 
 def bgsub_case(device, modes: int, shadows: bool, storage: str) -> Case:
-    cfg = BackgroundConfig(modes=modes, detect_shadows=shadows)
+    cfg = BackgroundConfig(modes=modes, detect_shadows=shadows, learning_rate=0.0)
 
     def setup(rng):
         cv2.setNumThreads(REFERENCE_THREADS)
@@ -93,7 +93,7 @@ def cdnet_scores(device, root: Path, frames: int = CDNET_SCORED[1], first_scored
     170 left out; a pixel is detected when the mask is 255 (shadows count as background)."""
     roi = cv2.imread(str(root / "ROI.bmp"), cv2.IMREAD_GRAYSCALE) != 0
     h, w = roi.shape
-    ours = {s: BackgroundSubtractor(device, 1, h, w, BackgroundConfig(detect_shadows=s)) for s in (True, False)}
+    ours = {s: BackgroundSubtractor(device, 1, h, w, BackgroundConfig(detect_shadows=s, learning_rate=0.0)) for s in (True, False)}
     methods = {
         "mhtrack bgsub (shadows on)": lambda f: (ours[True].apply(f[None]), ours[True].read_mask()[0])[1],
         "mhtrack bgsub (shadows off)": lambda f: (ours[False].apply(f[None]), ours[False].read_mask()[0])[1],

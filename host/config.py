@@ -54,16 +54,19 @@ class CamerasConfig:
 class AreasConfig:
     tracking_area: tuple[float, ...] = opt((0.5, 0.5, 5.5, 5.5), "xmin, ymin, xmax, ymax of the tracking "
                                            "area on the floor (m); a target leaving it is dropped", length=4)
-    detection_area: tuple[float, ...] = opt((0.5, 0.5, 5.5, 5.5), "xmin, ymin, xmax, ymax of the floor "
-                                            "area scanned for new targets (m), inside the tracking area",
-                                            length=4)
+    detection_area: tuple[float, ...] = opt((0.75, 0.75, 5.25, 5.25), "xmin, ymin, xmax, ymax of the floor "
+                                            "area scanned for new targets (m), inside the tracking area with "
+                                            "a margin, so that a person registered at the edge is not "
+                                            "dropped again at once", length=4)
 
 
 @dataclass(frozen=True)
 class BackgroundConfig:
     modes: int = opt(5, "Gaussian modes per pixel, K (MOG2's nmixtures)", lo=1, hi=8)
     history: int = opt(500, "frames of history; the automatic learning rate is 1/min(frame, history)", lo=1)
-    learning_rate: float = opt(0.0, "learning rate alpha; 0 = automatic from history", lo=0.0, hi=1.0)
+    learning_rate: float = opt(0.002, "learning rate alpha; 0 = OpenCV's automatic 1/min(2 n, history), "
+                               "which learns people who walk in during the first minutes into the background",
+                               lo=0.0, hi=1.0)
     var_threshold: float = opt(16.0, "squared Mahalanobis distance for foreground (MOG2's varThreshold)",
                                lo=0.0, lo_open=True)
     var_threshold_gen: float = opt(9.0, "squared distance to match an existing mode (MOG2's "

@@ -40,7 +40,7 @@ def assert_models_close(ours, ref, atol):
                                                     ("float16", 4, True)])
 def test_matches_numpy_reference_over_200_frames(device, rng, storage, modes, shadows):
     cams, h, w = 2, 27, 33
-    cfg = BackgroundConfig(modes=modes, detect_shadows=shadows, history=60)
+    cfg = BackgroundConfig(modes=modes, detect_shadows=shadows, history=60, learning_rate=0.0)
     ours = BackgroundSubtractor(device, cams, h, w, cfg, storage=storage)
     ref = Mog2Reference(cams * h * w, modes, shadows, storage=storage)
     agree = []
@@ -58,7 +58,7 @@ def test_matches_numpy_reference_over_200_frames(device, rng, storage, modes, sh
 @pytest.mark.parametrize("modes, shadows", [(3, False), (5, True)])
 def test_agrees_with_opencv_mog2(device, rng, modes, shadows):
     cams, h, w = 3, 31, 45
-    cfg = BackgroundConfig(modes=modes, detect_shadows=shadows, history=80)
+    cfg = BackgroundConfig(modes=modes, detect_shadows=shadows, history=80, learning_rate=0.0)
     ours = BackgroundSubtractor(device, cams, h, w, cfg)
     cv = []
     for _ in range(cams):
@@ -190,7 +190,7 @@ def test_agrees_with_opencv_mog2_on_cdnet_highway(device, shared_data):
     for t in range(1, 121):
         frame = cv2.imread(str(root / "input" / f"in{t:06d}.jpg"), cv2.IMREAD_COLOR)
         if ours is None:
-            ours = BackgroundSubtractor(device, 1, *frame.shape[:2], BackgroundConfig())
+            ours = BackgroundSubtractor(device, 1, *frame.shape[:2], BackgroundConfig(learning_rate=0.0))
         ours.apply(frame[None])
         expected = cv.apply(frame)
         if t > 10:

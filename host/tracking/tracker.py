@@ -208,15 +208,22 @@ class Tracker:
         return probes[int(np.argmax(score))]
 
     def _register(self, frame, position, observer, ev) -> None:
-        """Occlusion test at the new position, appearance from the un-occluded views only, at least
-        ``min_views`` of them (§3.5.3)."""
+        """Occlusion test at the new position, appearance from the clean views only, at least
+        ``min_views`` of them (§3.5.3). A view is clean where the new box is visible and hides no
+        existing target: a "phantom" where the view cones of people already tracked cross fills
+        its box in every view with their pixels, but in no view without overlapping them."""
         position = self._refine(position, observer)
         if any(np.linalg.norm(t.position[:2] - position[:2]) < self.cfg.detector.exclusion_radius
                for t in self.targets.values()):
             return
-        others = [t.position for t in self.targets.values()]
-        vis = observer.visible_fraction(np.array(others + [position]))[-1]
-        visible = vis >= self.cfg.occlusion.visibility_threshold
+        thr = self.cfg.occlusion.visibility_threshold
+        others = np.array([t.position for t in self.targets.values()]).reshape(-1, 3)
+        vis = observer.visible_fraction(np.vstack([others, position[None]]))
+        visible = vis[-1] >= thr
+        if len(others):
+            alone = observer.visible_fraction(others)
+            visible &= ~np.any(alone - vis[:-1] > 1 - thr, axis=0)
+        vis = vis[-1]
         if visible.sum() < self.cfg.detector.min_views:
             return
         hist, counts = observer.histograms(position[None])
