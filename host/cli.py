@@ -28,8 +28,12 @@ def _config(args) -> int:
 
 def _evaluate(args) -> int:
     from mhtrack import evaluation
-    metrics, per_target = evaluation.evaluate(evaluation.read_positions(args.gt),
-                                              evaluation.read_positions(args.tracks), args.gate)
+    gt, tracks = evaluation.read_positions(args.gt), evaluation.read_positions(args.tracks)
+    if args.area:
+        gt, tracks = evaluation.within_area(gt, args.area), evaluation.within_area(tracks, args.area)
+    metrics, per_target = evaluation.evaluate(gt, tracks, args.gate)
+    if args.area:
+        metrics["area"] = list(args.area)
     path = evaluation.write_report(metrics, per_target, args.out)
     print(evaluation.format_summary(metrics))
     print(f"wrote {path} and {len(per_target)} target plots")
@@ -231,6 +235,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--tracks", type=Path, required=True, help="tracks CSV (frame,id,x,y,z,...)")
     p.add_argument("--out", type=Path, required=True, help="folder for metrics.json and target_<id>.png")
     p.add_argument("--gate", type=float, default=0.5, help="largest matching distance on the floor (m)")
+    p.add_argument("--area", type=float, nargs=4, metavar=("XMIN", "YMIN", "XMAX", "YMAX"),
+                   help="count only positions inside this floor area (m), e.g. the tracking area")
     p.set_defaults(handler=_evaluate)
 
     p = sub.add_parser("track", help="track the people of a source folder and record the run")

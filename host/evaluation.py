@@ -53,6 +53,14 @@ def read_positions(path: str | Path) -> np.ndarray:
     return data[np.lexsort((data[:, 1], data[:, 0]))]
 
 
+def within_area(rows: np.ndarray, area) -> np.ndarray:
+    """The rows (frame, id, x, y, z) whose floor position lies in ``area`` (xmin, ymin, xmax, ymax):
+    people outside the tracking area are neither to be tracked nor counted."""
+    x0, y0, x1, y1 = area
+    keep = (rows[:, 2] >= x0) & (rows[:, 2] <= x1) & (rows[:, 3] >= y0) & (rows[:, 3] <= y1)
+    return rows[keep]
+
+
 def floor_distances(gt_xy: np.ndarray, track_xy: np.ndarray, gate_m: float) -> np.ndarray:
     """(G, T) Euclidean floor distances in metres; NaN where beyond the gate (no match allowed)."""
     d = np.linalg.norm(np.asarray(gt_xy)[:, None, :2] - np.asarray(track_xy)[None, :, :2], axis=2)

@@ -132,3 +132,9 @@ def test_cli_evaluate(tmp_path, rng):
                           "--tracks", str(tmp_path / "tracks.csv"), "--out", str(tmp_path / "ev")],
                          capture_output=True, text=True)
     assert bad.returncode == 2 and "cannot read" in bad.stderr and "Traceback" not in bad.stderr
+
+
+def test_area_restricts_both_sides():
+    from mhtrack.evaluation import within_area
+    rows = np.array([[0, 1, 0.3, 1.0, 0], [0, 2, 1.0, 1.0, 0], [1, 1, 5.6, 5.4, 0], [1, 2, 5.5, 5.5, 0]])
+    np.testing.assert_array_equal(within_area(rows, (0.5, 0.5, 5.5, 5.5))[:, :2], [[0, 2], [1, 2]])
