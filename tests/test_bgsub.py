@@ -36,12 +36,15 @@ def assert_models_close(ours, ref, atol):
     np.testing.assert_allclose(ours["mean"][used], ref["mean"][used], rtol=0, atol=atol, err_msg="mean")
 
 
-@pytest.mark.parametrize("storage, modes, shadows", [("float32", 5, True), ("float32", 3, False),
-                                                    ("float16", 4, True)])
-def test_matches_numpy_reference_over_200_frames(device, rng, storage, modes, shadows):
+@pytest.mark.parametrize("storage, modes, shadows, per_item", [
+    ("float32", 5, True, 8), ("float32", 3, False, 8), ("float16", 4, True, 8), ("float32", 5, True, 1),
+    ("float16", 2, False, 1)])
+def test_matches_numpy_reference_over_200_frames(device, rng, storage, modes, shadows, per_item):
+    """Both code paths (8 pixels per work-item for CPUs, 1 for GPUs; whole work-groups and the
+    tail launch: 891 pixels a camera) and both storage precisions."""
     cams, h, w = 2, 27, 33
     cfg = BackgroundConfig(modes=modes, detect_shadows=shadows, history=60)
-    ours = BackgroundSubtractor(device, cams, h, w, cfg, storage=storage)
+    ours = BackgroundSubtractor(device, cams, h, w, cfg, storage=storage, pixels_per_item=per_item)
     ref = Mog2Reference(cams * h * w, modes, shadows, storage=storage)
     agree = []
     for frame in scene_video(rng, cams, h, w, 200):
@@ -109,7 +112,7 @@ def test_hsv_of_every_colour_class(device, rng):
     np.testing.assert_array_equal(ours.read_hs_bin()[0], hs_bin_of(hsv, 18, 16))
     hist = ours.read_v_histogram()
     other = BackgroundSubtractor(device, 1, frame.shape[1], w, cfg, v_bins=256,
-                                 fused_histogram=not ours.fused_histogram)
+                                 fused_histogram=not ours.fused_histogram, pixels_per_item=1)
     other.apply(frame)
     np.testing.assert_array_equal(other.read_v_histogram(), hist)
     np.testing.assert_array_equal(hist[0], v_histogram(frame[0], 256))

@@ -104,7 +104,7 @@ class BackgroundSubtractor:
 
     def __init__(self, device: Device, cameras: int, height: int, width: int,
                  cfg: BackgroundConfig | None = None, v_bins: int = 32, storage: str = "auto",
-                 fused_histogram: bool | None = None):
+                 fused_histogram: bool | None = None, pixels_per_item: int | None = None):
         for name, value in (("cameras", cameras), ("height", height), ("width", width)):
             if int(value) < 1:
                 raise ValueError(f"BackgroundSubtractor: {name} must be >= 1, got {value}")
@@ -122,23 +122,30 @@ class BackgroundSubtractor:
         self.h_bins, self.s_bins = self.cfg.hs_bins
         self.v_bins = int(v_bins)
         self.storage = choose_storage(device, storage)
-        # GPUs count the V histogram inside bgsub_apply with local atomics; on CPUs (PoCL) that
-        # stops the vectorisation, and a separate kernel that re-reads the frame is faster.
-        self.fused_histogram = device.is_gpu if fused_histogram is None else bool(fused_histogram)
+        # GPUs take one pixel per work-item and count the V histogram inside bgsub_apply with
+        # local atomics; CPUs take 8 pixels per work-item (float8, branches that skip unused
+        # modes) and count the histogram in a separate kernel (measured faster on PoCL).
+        self.pixels_per_item = (1 if device.is_gpu else 8) if pixels_per_item is None else int(pixels_per_item)
+        if self.pixels_per_item not in (1, 8):
+            raise ValueError(f"pixels_per_item must be 1 or 8, got {pixels_per_item}")
+        self.fused_histogram = (device.is_gpu if fused_histogram is None else bool(fused_histogram))
+        if self.fused_histogram and self.pixels_per_item != 1:
+            raise ValueError("the fused V histogram needs pixels_per_item = 1")
         defines = {"MODES": self.modes, "DETECT_SHADOWS": self.cfg.detect_shadows,
                    "MODEL_HALF": self.storage == "float16", "H_BINS": self.h_bins,
                    "S_BINS": self.s_bins, "V_BINS": self.v_bins, "FUSED_HISTOGRAM": self.fused_histogram}
-        self._apply = device.kernel("bgsub", "bgsub_apply", {**defines, "TAIL": 0})
-        self._apply_tail = device.kernel("bgsub", "bgsub_apply", {**defines, "TAIL": 1})
+        self._apply = device.kernel("bgsub", "bgsub_apply", {**defines, "TAIL": 0, "VEC": self.pixels_per_item})
+        self._apply_tail = device.kernel("bgsub", "bgsub_apply", {**defines, "TAIL": 1, "VEC": 1})
         self._reinit = device.kernel("bgsub", "bgsub_reinitialise", defines)
         self._histogram = device.kernel("bgsub", "bgsub_v_histogram", defines)
-        self._local = device.local_size_1d(self._apply, 256)
+        self._local = device.local_size_1d(self._apply, 256 if self.pixels_per_item == 1 else 64)
         self._local_tail = device.local_size_1d(self._apply_tail, 64)
         self._local_reinit = device.local_size_1d(self._reinit, 256)
         self._local_histogram = device.local_size_1d(self._histogram, 16)
         self._scratch = cl.LocalMemory(4 * self.v_bins)
         # Whole work-groups of each camera run without a bounds test; the rest in a tail launch.
-        self._full_pixels = (self.camera_pixels // self._local) * self._local
+        per_group = self._local * self.pixels_per_item
+        self._full_pixels = (self.camera_pixels // per_group) * per_group
         self._tail_pixels = self.camera_pixels - self._full_pixels
 
         P = self.pixels
@@ -197,7 +204,8 @@ class BackgroundSubtractor:
                 prm.var_init, prm.var_min, prm.var_max, prm.shadow_tau, self._scratch]
         if self._full_pixels:
             self._apply.set_args(*args)
-            cl.enqueue_nd_range_kernel(queue, self._apply, (self._full_pixels, self.cameras), (self._local, 1))
+            cl.enqueue_nd_range_kernel(queue, self._apply, (self._full_pixels // self.pixels_per_item, self.cameras),
+                                       (self._local, 1))
         if self._tail_pixels:
             args[10] = np.int32(self._full_pixels)
             self._apply_tail.set_args(*args)
