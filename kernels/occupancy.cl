@@ -4,12 +4,16 @@
  * The mask is bgsub's: 255 is foreground; shadows (127) and background (0) are not.
  * integral[c][y][x] (M planes of (H + 1) x (W + 1) int32) is the number of foreground pixels
  * (x', y') of camera c with x' < x and y' < y: row 0 and column 0 are zero, as cv2.integral.
- * Two passes: prefix sums along each row, then down each column (each work-item walks one line;
- * a frame holds a few thousand lines, enough work-items for a CPU or a GPU).
+ * Two passes: prefix sums along each row, then down each column, each work-item walking its
+ * line(s) with 8-wide vector loads (PoCL does not vectorise a loop inside a work-item across
+ * work-items; explicit vectors do the job on CPUs and are plain wide loads on GPUs).
  */
 
 #define FOREGROUND_VALUE 255
+#define CHUNK 8
 
+/* Row prefix sums: one work-item per (row, camera), 8 mask bytes per load. Row 0 and column 0
+ * of the integral are written as zero here. */
 __kernel void integral_rows(__global const uchar *mask,   /* M * H * W */
                             __global int *integral,       /* M * (H + 1) * (W + 1) */
                             const int width, const int height)
@@ -28,24 +32,47 @@ __kernel void integral_rows(__global const uchar *mask,   /* M * H * W */
     }
     __global const uchar *row = mask + ((size_t)cam * height + (y - 1)) * width;
     int sum = 0;
-    for (int x = 0; x < width; ++x) {
+    int x = 0;
+    for (; x + CHUNK <= width; x += CHUNK) {
+        int8 prefix = convert_int8(vload8(0, row + x) == (uchar8)(FOREGROUND_VALUE)) & 1;
+        /* inclusive scan of 8 lanes in three shifted adds */
+        prefix += (int8)(0, prefix.s0, prefix.s1, prefix.s2, prefix.s3, prefix.s4, prefix.s5, prefix.s6);
+        prefix += (int8)(0, 0, prefix.s0, prefix.s1, prefix.s2, prefix.s3, prefix.s4, prefix.s5);
+        prefix += (int8)(0, 0, 0, 0, prefix.s0, prefix.s1, prefix.s2, prefix.s3);
+        prefix += sum;
+        sum = prefix.s7;
+        vstore8(prefix, 0, out + 1 + x);
+    }
+    for (; x < width; ++x) {
         sum += row[x] == FOREGROUND_VALUE;
         out[x + 1] = sum;
     }
 }
 
+/* Column prefix sums of the row sums: one work-item per 8 adjacent columns (1..W) of a camera,
+ * walking down the rows with vector loads. */
 __kernel void integral_columns(__global int *integral, const int width, const int height)
 {
-    const int x = get_global_id(0);
+    const int x = 1 + CHUNK * get_global_id(0);
     const int cam = get_global_id(1);
     if (x > width)
         return;
     const int stride = width + 1;
-    __global int *column = integral + (size_t)cam * (height + 1) * stride + x;
-    int sum = 0;
-    for (int y = 1; y <= height; ++y) {
-        sum += column[(size_t)y * stride];
-        column[(size_t)y * stride] = sum;
+    __global int *plane = integral + (size_t)cam * (height + 1) * stride;
+    if (x + CHUNK - 1 <= width) {
+        int8 sum = (int8)(0);
+        for (int y = 1; y <= height; ++y) {
+            sum += vload8(0, plane + (size_t)y * stride + x);
+            vstore8(sum, 0, plane + (size_t)y * stride + x);
+        }
+    } else {
+        for (int c = x; c <= width; ++c) {
+            int sum = 0;
+            for (int y = 1; y <= height; ++y) {
+                sum += plane[(size_t)y * stride + c];
+                plane[(size_t)y * stride + c] = sum;
+            }
+        }
     }
 }
 

@@ -30,8 +30,8 @@ class Occupancy:
         self._rows = device.kernel("occupancy", "integral_rows")
         self._columns = device.kernel("occupancy", "integral_columns")
         self._rects = device.kernel("occupancy", "rect_occupancy")
-        self._local_rows = device.local_size_1d(self._rows, 64)
-        self._local_columns = device.local_size_1d(self._columns, 64)
+        self._local_rows = device.local_size_1d(self._rows, 16)
+        self._local_columns = device.local_size_1d(self._columns, 8)
         self._local_rects = device.local_size_1d(self._rects, 256)
         self.integral = device.empty(4 * self.cameras * (self.height + 1) * (self.width + 1))
         self._capacity = 0
@@ -57,7 +57,8 @@ class Occupancy:
         cl.enqueue_nd_range_kernel(q, self._rows, (self.device.round_up(self.height + 1, self._local_rows),
                                                    self.cameras), (self._local_rows, 1))
         self._columns.set_args(self.integral, w, h)
-        cl.enqueue_nd_range_kernel(q, self._columns, (self.device.round_up(self.width + 1, self._local_columns),
+        column_items = (self.width + 7) // 8  # 8 columns per work-item (kernels/occupancy.cl CHUNK)
+        cl.enqueue_nd_range_kernel(q, self._columns, (self.device.round_up(column_items, self._local_columns),
                                                       self.cameras), (self._local_columns, 1))
 
     def read_integral(self) -> np.ndarray:
