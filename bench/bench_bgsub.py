@@ -50,8 +50,18 @@ def _video(rng, n):
         yield np.clip(frame, 0, 255).astype(np.uint8)
 
 
-def bgsub_case(device, modes: int, shadows: bool, storage: str) -> Case:
+def _highway(rng, n, root: Path):
+    """n frame sets of CDnet highway resized to 752 x 480, each camera from another start frame:
+    real noise, moving cars and several modes in use per pixel."""
+    starts = rng.integers(1, 800 - n, CAMERAS)
+    for t in range(n):
+        yield np.stack([cv2.resize(cv2.imread(str(root / "input" / f"in{s + t:06d}.jpg")), (WIDTH, HEIGHT))
+                        for s in starts])
+
+
+def bgsub_case(device, modes: int, shadows: bool, storage: str, highway: Path | None = None) -> Case:
     cfg = BackgroundConfig(modes=modes, detect_shadows=shadows)
+    warm = 30 if highway is not None else 8
 
     def setup(rng):
         cv2.setNumThreads(REFERENCE_THREADS)
@@ -62,14 +72,14 @@ def bgsub_case(device, modes: int, shadows: bool, storage: str) -> Case:
                                                    detectShadows=shadows)
             s.setNMixtures(modes)
             subs.append(s)
-        frames = list(_video(rng, 12))
+        frames = list(_video(rng, warm + 4) if highway is None else _highway(rng, warm + 4, highway))
         chain = opencv_chain(subs, *cfg.hs_bins)
-        # the same history on both sides before timing: several modes in use per pixel
-        for f in frames[:8]:
+        # the same history on both sides before timing
+        for f in frames[:warm]:
             ours.apply(f)
             chain(f)
         device.queue.finish()
-        return {"ours": ours, "chain": chain, "frames": frames[8:], "t": 0}
+        return {"ours": ours, "chain": chain, "frames": frames[warm:], "t": 0}
 
     def run_ours(s):
         s["t"] += 1
@@ -80,7 +90,8 @@ def bgsub_case(device, modes: int, shadows: bool, storage: str) -> Case:
         s["chain"](s["frames"][s["t"] % 4])
 
     probe = BackgroundSubtractor(device, CAMERAS, HEIGHT, WIDTH, cfg, storage=storage)
-    return Case(name=f"bgsub K={modes} shadows={'on' if shadows else 'off'} {probe.storage}",
+    scene = "synthetic" if highway is None else "CDnet highway"
+    return Case(name=f"bgsub K={modes} shadows={'on' if shadows else 'off'} {probe.storage}, {scene}",
                 size=f"{CAMERAS}x{WIDTH}x{HEIGHT}", setup=setup, ours=run_ours, reference=run_reference,
                 reference_name=f"OpenCV MOG2+HSV+bins+grey, {REFERENCE_THREADS} threads",
                 bytes_moved=probe.bytes_per_frame, repeats=15, warmup=2)
@@ -137,10 +148,12 @@ def cdnet_table(scores: dict) -> str:
 
 def register(suite) -> None:
     device = suite.device
+    root = shared_data_dir() / CDNET
     for modes, shadows in ((3, False), (5, True)):
         for storage in ("float32", "float16"):
             suite.add(bgsub_case(device, modes, shadows, storage))
-    root = shared_data_dir() / CDNET
+        if root.is_dir():
+            suite.add(bgsub_case(device, modes, shadows, "float32", highway=root))
     if root.is_dir():
         def run_scores(s):
             s["scores"] = cdnet_scores(device, root)

@@ -40,8 +40,9 @@ def opt(default, doc: str, *, lo=None, hi=None, lo_open=False, choices=None, len
 class DeviceConfig:
     name: str = opt("auto", "OpenCL device: 'auto' (a GPU, else PoCL's CPU device) or a substring of "
                     "'<platform> / <device>'; the MHTRACK_DEVICE variable overrides it")
-    model_storage: str = opt("auto", "precision of the background model on the device",
-                             choices=("auto", "float32", "float16"))
+    model_storage: str = opt("auto", "precision of the background model on the device; auto = float32 "
+                             "(float16 halves its memory traffic but cannot hold the small mean steps "
+                             "of a slow learning rate)", choices=("auto", "float32", "float16"))
 
 
 @dataclass(frozen=True)
@@ -62,7 +63,8 @@ class AreasConfig:
 @dataclass(frozen=True)
 class BackgroundConfig:
     modes: int = opt(5, "Gaussian modes per pixel, K (MOG2's nmixtures)", lo=1, hi=8)
-    history: int = opt(500, "frames of history; the automatic learning rate is 1/min(frame, history)", lo=1)
+    history: int = opt(500, "frames of history; the automatic learning rate is 1/min(2 * frame, history) "
+                       "(as OpenCV's MOG2)", lo=1)
     learning_rate: float = opt(0.0, "learning rate alpha; 0 = automatic from history", lo=0.0, hi=1.0)
     var_threshold: float = opt(16.0, "squared Mahalanobis distance for foreground (MOG2's varThreshold)",
                                lo=0.0, lo_open=True)

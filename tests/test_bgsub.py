@@ -200,3 +200,24 @@ def test_agrees_with_opencv_mog2_on_cdnet_highway(device, shared_data):
             agree.append(np.mean(ours.read_mask()[0] == expected))
     assert min(agree) >= 0.97, f"worst frame agreement {min(agree):.4f}"
     assert np.any(expected == 255) and np.any(expected == 127)
+
+
+def test_frames_from_device_buffers_give_the_same_result(device, rng):
+    """Host arrays, a device buffer of M*H*W*3 bytes, and frames written straight into
+    ``frames`` (apply(None)) are the same input; from_config takes the config's sections."""
+    import pyopencl as cl
+
+    from mhtrack.config import Config, with_value
+    cfg = with_value(with_value(Config(), "background.modes", 3), "lighting.bins", 16)
+    cams, h, w = 2, 9, 14
+    subs = [BackgroundSubtractor.from_config(device, cfg, cams, h, w) for _ in range(3)]
+    assert subs[0].modes == 3 and subs[0].v_bins == 16
+    for frame in scene_video(rng, cams, h, w, 5):
+        subs[0].apply(frame)
+        subs[1].apply(device.to_device(frame))
+        cl.enqueue_copy(device.queue, subs[2].frames, frame)
+        subs[2].apply(None)
+    for other in subs[1:]:
+        np.testing.assert_array_equal(other.read_mask(), subs[0].read_mask())
+        np.testing.assert_array_equal(other.read_model()["mean"], subs[0].read_model()["mean"])
+        np.testing.assert_array_equal(other.read_v_histogram(), subs[0].read_v_histogram())

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 import pyopencl as cl
 
-from mhtrack.config import BackgroundConfig
+from mhtrack.config import BackgroundConfig, Config
 from mhtrack.device import Device
 
 PLANES_PER_MODE = 5
@@ -169,7 +169,17 @@ class BackgroundSubtractor:
         cl.enqueue_fill_buffer(self.device.queue, self.model, np.uint8(0), 0, self.model.size)
         self.frame_number = 0
 
+    @classmethod
+    def from_config(cls, device: Device, config: Config, cameras: int, height: int, width: int
+                    ) -> "BackgroundSubtractor":
+        """A subtractor with the config's ``background`` section, ``lighting.bins`` and
+        ``device.model_storage``."""
+        return cls(device, cameras, height, width, config.background, v_bins=config.lighting.bins,
+                   storage=config.device.model_storage)
+
     def _upload(self, frames) -> None:
+        if frames is None:  # already written into self.frames by the caller
+            return
         if isinstance(frames, cl.Buffer):
             if frames.size < 3 * self.pixels:
                 raise ValueError(f"frames buffer holds {frames.size} bytes, needs {3 * self.pixels}")
@@ -184,7 +194,8 @@ class BackgroundSubtractor:
 
     def apply(self, frames, learning_rate_override: float | None = None) -> float:
         """Queue one frame set: upload ``frames`` ((M, H, W, 3) uint8 BGR, or a device buffer of
-        M*H*W*3 bytes in that layout), update the model and write ``mask``, ``hs_bin``, ``grey``
+        M*H*W*3 bytes in that layout, or None when the caller has already written them into
+        ``self.frames``), update the model and write ``mask``, ``hs_bin``, ``grey``
         and ``v_hist``. Returns the learning rate used. Does not wait for the device.
 
         ``learning_rate_override`` replaces the config's ``learning_rate`` for this frame (0 keeps
@@ -279,7 +290,9 @@ class BackgroundSubtractor:
 
     @property
     def bytes_per_frame(self) -> int:
-        """Bytes one :meth:`apply` must move on the device: frames read, model and mode counts
-        read and written, mask, bins and grey written (the upload is not counted)."""
+        """Bytes one :meth:`apply` moves on the device when every pixel uses all K modes: frames
+        read, model and mode counts read and written, mask, bins and grey written (the upload is
+        not counted). Modes that no pixel of a work-item uses are neither read nor written, so
+        scenes with fewer modes in use move less."""
         P = self.pixels
         return P * (3 + 2 * PLANES_PER_MODE * self.modes * self.value_bytes + 2 + 1 + 2 + 1)
