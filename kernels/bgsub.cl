@@ -15,9 +15,11 @@
  *   - the camera's V-channel histogram (FUSED_HISTOGRAM; else bgsub_v_histogram counts it).
  *
  * Layout (P = M * H * W pixels, camera-major then row-major): frames are interleaved BGR bytes;
- * the model is planar: plane 5k+0 weight, 5k+1..5k+3 mean B, G, R, 5k+4 variance of mode k, each
- * plane P values (float, or half through vload_half/vstore_half with MODEL_HALF), so that
- * neighbouring pixels are neighbouring addresses (coalesced on GPUs, vector loads on CPUs).
+ * the model is planar: plane 5k+0 weight, 5k+1..5k+3 mean B, G, R, 5k+4 variance of mode k (float,
+ * or half through vload_half/vstore_half with MODEL_HALF), so that neighbouring pixels are
+ * neighbouring addresses (coalesced on GPUs, vector loads on CPUs). In the model and modes_used,
+ * camera c starts at c * model_camera_stride (H * W rounded up to 8, so that 8-pixel work-items
+ * are aligned) and a plane holds model_plane = M * model_camera_stride values.
  *
  * Build defines: MODES (K), DETECT_SHADOWS (0/1), MODEL_HALF (0/1), H_BINS, S_BINS, V_BINS,
  * VEC (pixels per work-item: 1 for GPUs; 8 for CPUs, where each work-item works on float8 and
@@ -86,9 +88,10 @@ typedef int intv;
 #define ANY(m) (m)
 #define LOAD_FLOAT(ptr, i) ((ptr)[i])
 #define STORE_FLOAT(ptr, i, v) ((ptr)[i] = (v))
+#define LOAD_MODES(ptr, i) ((int)(ptr)[i])
+#define STORE_MODES(ptr, i, v) ((ptr)[i] = (uchar)(v))
 #define LOAD_HALF(ptr, i) vload_half((i), (ptr))
 #define STORE_HALF(ptr, i, v) vstore_half((v), (i), (ptr))
-#define LOAD_UCHAR(ptr, i) ((int)(ptr)[i])
 #define STORE_UCHAR(ptr, i, v) ((ptr)[i] = (uchar)(v))
 #define STORE_SHORT(ptr, i, v) ((ptr)[i] = (short)(v))
 #define TO_FLOAT(x) ((float)(x))
@@ -97,12 +100,15 @@ typedef int intv;
 typedef float8 floatv;
 typedef int8 intv;
 #define ANY(m) ((m).s0 | (m).s1 | (m).s2 | (m).s3 | (m).s4 | (m).s5 | (m).s6 | (m).s7)
-#define LOAD_FLOAT(ptr, i) vload8(0, (ptr) + (i))
-#define STORE_FLOAT(ptr, i, v) vstore8((v), 0, (ptr) + (i))
+/* The model is laid out so that each work-item's 8 values are 8-aligned: plain vector accesses
+ * (PoCL compiles vload8/vstore8 as calls). */
+#define LOAD_FLOAT(ptr, i) (*(__global const float8 *)((ptr) + (i)))
+#define STORE_FLOAT(ptr, i, v) (*(__global float8 *)((ptr) + (i)) = (v))
+#define LOAD_MODES(ptr, i) convert_int8(*(__global const uchar8 *)((ptr) + (i)))
+#define STORE_MODES(ptr, i, v) (*(__global uchar8 *)((ptr) + (i)) = convert_uchar8(v))
 #define HALF_AT(ptr, i) ((__global half *)((__global ushort *)(ptr) + (i)))
 #define LOAD_HALF(ptr, i) vload_half8(0, HALF_AT(ptr, i))
 #define STORE_HALF(ptr, i, v) vstore_half8((v), 0, HALF_AT(ptr, i))
-#define LOAD_UCHAR(ptr, i) convert_int8(vload8(0, (ptr) + (i)))
 #define STORE_UCHAR(ptr, i, v) vstore8(convert_uchar8(v), 0, (ptr) + (i))
 #define STORE_SHORT(ptr, i, v) vstore8(convert_short8(v), 0, (ptr) + (i))
 #define TO_FLOAT(x) convert_float8(x)
@@ -113,24 +119,12 @@ typedef int8 intv;
 #endif
 
 #if MODEL_HALF
-#define LOAD_PLANE(plane, p) LOAD_HALF(model, (size_t)(plane) * P + (p))
-#define STORE_PLANE(plane, p, v) STORE_HALF(model, (size_t)(plane) * P + (p), (v))
+#define LOAD_PLANE(plane, q) LOAD_HALF(model, (size_t)(plane) * model_plane + (q))
+#define STORE_PLANE(plane, q, v) STORE_HALF(model, (size_t)(plane) * model_plane + (q), (v))
 #else
-#define LOAD_PLANE(plane, p) LOAD_FLOAT(model, (size_t)(plane) * P + (p))
-#define STORE_PLANE(plane, p, v) STORE_FLOAT(model, (size_t)(plane) * P + (p), (v))
+#define LOAD_PLANE(plane, q) LOAD_FLOAT(model, (size_t)(plane) * model_plane + (q))
+#define STORE_PLANE(plane, q, v) STORE_FLOAT(model, (size_t)(plane) * model_plane + (q), (v))
 #endif
-
-/* Swap mode i with mode i-1 where cond holds (all five parameters). */
-#define SWAP_DOWN(cond, i)                                                         \
-    do {                                                                           \
-        const intv c_ = (cond);                                                    \
-        floatv t_;                                                                 \
-        t_ = w[i]; w[i] = c_ ? w[i - 1] : w[i]; w[i - 1] = c_ ? t_ : w[i - 1];     \
-        t_ = mb[i]; mb[i] = c_ ? mb[i - 1] : mb[i]; mb[i - 1] = c_ ? t_ : mb[i - 1]; \
-        t_ = mg[i]; mg[i] = c_ ? mg[i - 1] : mg[i]; mg[i - 1] = c_ ? t_ : mg[i - 1]; \
-        t_ = mr[i]; mr[i] = c_ ? mr[i - 1] : mr[i]; mr[i - 1] = c_ ? t_ : mr[i - 1]; \
-        t_ = var[i]; var[i] = c_ ? var[i - 1] : var[i]; var[i - 1] = c_ ? t_ : var[i - 1]; \
-    } while (0)
 
 /* hsv_div: 256 entries round((255 << 12) / v), then 256 entries round((180 << 12) / (6 d)), both
  * 0 at index 0 (OpenCV's fixed-point HSV tables; made by mhtrack.ops.bgsub.hsv_tables). */
@@ -143,7 +137,8 @@ __kernel void bgsub_apply(__global const uchar *frames,   /* P * 3 bytes, BGR */
                           __global int *v_hist,           /* M * V_BINS counts, zeroed by the host */
                           __constant int *hsv_div,        /* 512 */
                           const int camera_pixels,        /* H * W */
-                          const int total_pixels,         /* P */
+                          const int model_camera_stride,  /* H * W rounded up to a multiple of 8 */
+                          const int model_plane,          /* M * model_camera_stride */
                           const int first_pixel,          /* of this launch, in each camera */
                           const float alpha,              /* learning rate of this frame */
                           const float prune,              /* -alpha * c_T */
@@ -165,8 +160,9 @@ __kernel void bgsub_apply(__global const uchar *frames,   /* P * 3 bytes, BGR */
 #else
     const int inside = 1;
 #endif
-    const int p = cam * camera_pixels + (inside ? i : camera_pixels - 1);
-    const int P = total_pixels;
+    const int i_clamped = inside ? i : camera_pixels - 1;
+    const int p = cam * camera_pixels + i_clamped;        /* frames and outputs */
+    const int q = cam * model_camera_stride + i_clamped;  /* model and modes_used */
 
 #if VEC == 1
     const int bi = frames[3 * p], gi = frames[3 * p + 1], ri = frames[3 * p + 2];
@@ -180,47 +176,54 @@ __kernel void bgsub_apply(__global const uchar *frames,   /* P * 3 bytes, BGR */
     const floatv b = TO_FLOAT(bi), g = TO_FLOAT(gi), r = TO_FLOAT(ri);
     const floatv zero = (floatv)(0.0f);
 
-    intv n = LOAD_UCHAR(modes_used, p);
-    floatv w[MODES], mb[MODES], mg[MODES], mr[MODES], var[MODES];
+    /* Only the weights live in registers; means and variances are read from the model where a
+     * pixel still looks for its mode, and written back only where they change: the matched (or
+     * new) mode, and the modes it passes on its way up the sorted list. */
+    intv n = LOAD_MODES(modes_used, q);
+    floatv w[MODES];
 #pragma unroll
     for (int k = 0; k < MODES; ++k) {
-        w[k] = mb[k] = mg[k] = mr[k] = var[k] = zero;
-        if (ANY(k < n)) {
-            w[k] = LOAD_PLANE(PLANES_PER_MODE * k + 0, p);
-            mb[k] = LOAD_PLANE(PLANES_PER_MODE * k + 1, p);
-            mg[k] = LOAD_PLANE(PLANES_PER_MODE * k + 2, p);
-            mr[k] = LOAD_PLANE(PLANES_PER_MODE * k + 3, p);
-            var[k] = LOAD_PLANE(PLANES_PER_MODE * k + 4, p);
-        }
+        w[k] = zero;
+        if (ANY(k < n))
+            w[k] = LOAD_PLANE(PLANES_PER_MODE * k, q);
     }
 
     const float alpha1 = 1.0f - alpha;
     intv background = (intv)(0), fits = (intv)(0), matched = (intv)(0);
     floatv total_weight = zero;
+    /* the mean and variance of the matched mode (below: of the new mode) and its distances */
+    floatv xb = zero, xg = zero, xr = zero, xvar = zero;
+    floatv xdb = zero, xdg = zero, xdr = zero, xdist2 = zero;
     /* Modes are visited in order while k < n; a pruned mode shortens n at once (as OpenCV). */
 #pragma unroll
     for (int k = 0; k < MODES; ++k) {
         const intv visit = k < n;
         if (ANY(visit)) {
-            const intv test = visit && !fits;
             floatv weight = alpha1 * w[k] + prune;
-            const floatv db = mb[k] - b, dg = mg[k] - g, dr = mr[k] - r;
-            const floatv dist2 = db * db + dg * dg + dr * dr;
-            background = background || (test && total_weight < background_ratio
-                                        && dist2 < var_threshold * var[k]);
-            const intv match = test && dist2 < var_threshold_gen * var[k];
-            const floatv weight_matched = weight + alpha;
-            const floatv gain = alpha / weight_matched;
-            floatv var_new = var[k] + gain * (dist2 - var[k]);
-            var_new = var_new > var_min ? var_new : (floatv)(var_min);
-            var_new = var_new < var_max ? var_new : (floatv)(var_max);
-            mb[k] = match ? mb[k] - gain * db : mb[k];
-            mg[k] = match ? mg[k] - gain * dg : mg[k];
-            mr[k] = match ? mr[k] - gain * dr : mr[k];
-            var[k] = match ? var_new : var[k];
-            weight = match ? weight_matched : weight;
-            matched = match ? (intv)(k) : matched;
-            fits = fits || match;
+            const intv test = visit && !fits;
+            if (ANY(test)) {
+                const floatv mbk = LOAD_PLANE(PLANES_PER_MODE * k + 1, q);
+                const floatv mgk = LOAD_PLANE(PLANES_PER_MODE * k + 2, q);
+                const floatv mrk = LOAD_PLANE(PLANES_PER_MODE * k + 3, q);
+                const floatv vark = LOAD_PLANE(PLANES_PER_MODE * k + 4, q);
+                const floatv db = mbk - b, dg = mgk - g, dr = mrk - r;
+                const floatv dist2 = db * db + dg * dg + dr * dr;
+                background = background || (test && total_weight < background_ratio
+                                            && dist2 < var_threshold * vark);
+                const intv match = test && dist2 < var_threshold_gen * vark;
+                /* keep what the update of the matched mode needs; it is done once, below */
+                xb = match ? mbk : xb;
+                xg = match ? mgk : xg;
+                xr = match ? mrk : xr;
+                xvar = match ? vark : xvar;
+                xdb = match ? db : xdb;
+                xdg = match ? dg : xdg;
+                xdr = match ? dr : xdr;
+                xdist2 = match ? dist2 : xdist2;
+                weight = match ? weight + alpha : weight;
+                matched = match ? (intv)(k) : matched;
+                fits = fits || match;
+            }
             const intv pruned = visit && weight < -prune;
             weight = pruned ? zero : weight;
             n = pruned ? n - 1 : n;
@@ -228,7 +231,22 @@ __kernel void bgsub_apply(__global const uchar *frames,   /* P * 3 bytes, BGR */
             total_weight = visit ? total_weight + weight : total_weight;
         }
     }
-    /* The matched mode moves up past every lighter mode (ties move it too). */
+    if (ANY(fits)) {
+        floatv weight_matched = zero;
+#pragma unroll
+        for (int k = 0; k < MODES; ++k)
+            weight_matched = matched == k ? w[k] : weight_matched;
+        const floatv gain = alpha / (fits ? weight_matched : (floatv)(1.0f));
+        floatv var_new = xvar + gain * (xdist2 - xvar);
+        var_new = var_new > var_min ? var_new : (floatv)(var_min);
+        var_new = var_new < var_max ? var_new : (floatv)(var_max);
+        xb = xb - gain * xdb;
+        xg = xg - gain * xdg;
+        xr = xr - gain * xdr;
+        xvar = var_new;
+    }
+    /* The matched mode moves up past every lighter mode (ties move it too), to position dst. */
+    intv src = matched, dst = matched;
     {
         intv moving = fits;
 #pragma unroll
@@ -236,7 +254,10 @@ __kernel void bgsub_apply(__global const uchar *frames,   /* P * 3 bytes, BGR */
             const intv here = moving && k <= matched;
             if (ANY(here)) {
                 const intv swap = here && !(w[k] < w[k - 1]);
-                SWAP_DOWN(swap, k);
+                const floatv t = w[k];
+                w[k] = swap ? w[k - 1] : w[k];
+                w[k - 1] = swap ? t : w[k - 1];
+                dst = swap ? (intv)(k - 1) : dst;
                 moving = here ? swap : moving;
             }
         }
@@ -257,26 +278,71 @@ __kernel void bgsub_apply(__global const uchar *frames,   /* P * 3 bytes, BGR */
             const intv is_slot = add && slot == k;
             const floatv scaled = add && k < n_new - 1 ? w[k] * alpha1 : w[k];
             w[k] = is_slot ? (n_new == 1 ? (floatv)(1.0f) : (floatv)(alpha)) : scaled;
-            mb[k] = is_slot ? b : mb[k];
-            mg[k] = is_slot ? g : mg[k];
-            mr[k] = is_slot ? r : mr[k];
-            var[k] = is_slot ? (floatv)(var_init) : var[k];
         }
-        intv moving = add;
+        intv moving = add, new_dst = slot;
 #pragma unroll
         for (int k = MODES - 1; k > 0; --k) {
             const intv here = moving && k <= slot;
             if (ANY(here)) {
                 const intv swap = here && !(alpha < w[k - 1]);
-                SWAP_DOWN(swap, k);
+                const floatv t = w[k];
+                w[k] = swap ? w[k - 1] : w[k];
+                w[k - 1] = swap ? t : w[k - 1];
+                new_dst = swap ? (intv)(k - 1) : new_dst;
                 moving = here ? swap : moving;
             }
         }
+        src = add ? slot : src;
+        dst = add ? new_dst : dst;
+        xb = add ? b : xb;
+        xg = add ? g : xg;
+        xr = add ? r : xr;
+        xvar = add ? (floatv)(var_init) : xvar;
         n = add ? n_new : n;
+    }
+    const intv moved = fits || add;
+
+    /* Write the model: modes dst+1..src take the means and variances of dst..src-1, mode dst
+     * takes the matched or new one (top down, so that each old value is read before it is
+     * overwritten); then the weights of the modes in use. */
+#if TAIL
+    if (inside)
+#endif
+    {
+#pragma unroll
+        for (int j = MODES - 1; j >= 0; --j) {
+            const intv in_range = moved && j >= dst && j <= src;
+            if (ANY(in_range)) {
+                floatv ob = LOAD_PLANE(PLANES_PER_MODE * j + 1, q);
+                floatv og = LOAD_PLANE(PLANES_PER_MODE * j + 2, q);
+                floatv orr = LOAD_PLANE(PLANES_PER_MODE * j + 3, q);
+                floatv ov = LOAD_PLANE(PLANES_PER_MODE * j + 4, q);
+                if (j > 0) {
+                    const intv from_below = in_range && j > dst;
+                    if (ANY(from_below)) {
+                        const int i0 = j > 0 ? j - 1 : 0;
+                        ob = from_below ? LOAD_PLANE(PLANES_PER_MODE * i0 + 1, q) : ob;
+                        og = from_below ? LOAD_PLANE(PLANES_PER_MODE * i0 + 2, q) : og;
+                        orr = from_below ? LOAD_PLANE(PLANES_PER_MODE * i0 + 3, q) : orr;
+                        ov = from_below ? LOAD_PLANE(PLANES_PER_MODE * i0 + 4, q) : ov;
+                    }
+                }
+                const intv is_dst = in_range && j == dst;
+                STORE_PLANE(PLANES_PER_MODE * j + 1, q, is_dst ? xb : ob);
+                STORE_PLANE(PLANES_PER_MODE * j + 2, q, is_dst ? xg : og);
+                STORE_PLANE(PLANES_PER_MODE * j + 3, q, is_dst ? xr : orr);
+                STORE_PLANE(PLANES_PER_MODE * j + 4, q, is_dst ? xvar : ov);
+            }
+        }
+#pragma unroll
+        for (int k = 0; k < MODES; ++k)
+            if (ANY(k < n))
+                STORE_PLANE(PLANES_PER_MODE * k, q, w[k]);
     }
 
     intv shadow = (intv)(0);
 #if DETECT_SHADOWS
+    /* On the updated model (read back: this work-item's own writes). */
     if (ANY(!background)) {
         intv done = background;
         floatv weight_sum = zero;
@@ -284,14 +350,18 @@ __kernel void bgsub_apply(__global const uchar *frames,   /* P * 3 bytes, BGR */
         for (int k = 0; k < MODES; ++k) {
             const intv active = !done && k < n;
             if (ANY(active)) {
-                const floatv num = b * mb[k] + g * mg[k] + r * mr[k];
-                const floatv den = mb[k] * mb[k] + mg[k] * mg[k] + mr[k] * mr[k];
+                const floatv mbk = LOAD_PLANE(PLANES_PER_MODE * k + 1, q);
+                const floatv mgk = LOAD_PLANE(PLANES_PER_MODE * k + 2, q);
+                const floatv mrk = LOAD_PLANE(PLANES_PER_MODE * k + 3, q);
+                const floatv vark = LOAD_PLANE(PLANES_PER_MODE * k + 4, q);
+                const floatv num = b * mbk + g * mgk + r * mrk;
+                const floatv den = mbk * mbk + mgk * mgk + mrk * mrk;
                 const intv degenerate = den == 0.0f;
                 const floatv a = num / (degenerate ? (floatv)(1.0f) : den);
-                const floatv eb = a * mb[k] - b, eg = a * mg[k] - g, er = a * mr[k] - r;
+                const floatv eb = a * mbk - b, eg = a * mgk - g, er = a * mrk - r;
                 const floatv dist2a = eb * eb + eg * eg + er * er;
                 const intv hit = active && !degenerate && num <= den && num >= shadow_tau * den
-                                 && dist2a < var_threshold * var[k] * a * a;
+                                 && dist2a < var_threshold * vark * a * a;
                 shadow = shadow || hit;
                 weight_sum = active ? weight_sum + w[k] : weight_sum;
                 done = done || (active && (degenerate || hit || weight_sum > background_ratio));
@@ -318,17 +388,7 @@ __kernel void bgsub_apply(__global const uchar *frames,   /* P * 3 bytes, BGR */
     if (inside)
 #endif
     {
-#pragma unroll
-        for (int k = 0; k < MODES; ++k) {
-            if (ANY(k < n)) {
-                STORE_PLANE(PLANES_PER_MODE * k + 0, p, w[k]);
-                STORE_PLANE(PLANES_PER_MODE * k + 1, p, mb[k]);
-                STORE_PLANE(PLANES_PER_MODE * k + 2, p, mg[k]);
-                STORE_PLANE(PLANES_PER_MODE * k + 3, p, mr[k]);
-                STORE_PLANE(PLANES_PER_MODE * k + 4, p, var[k]);
-            }
-        }
-        STORE_UCHAR(modes_used, p, n);
+        STORE_MODES(modes_used, q, n);
         STORE_UCHAR(mask, p, mask_value);
         STORE_SHORT(hs_bin, p, mask_value == FOREGROUND_VALUE ? bin : (intv)(-1));
         /* cv2's BGR2GRAY for 8 bits: 15 fractional bits, rounded. */
@@ -382,17 +442,23 @@ __kernel void bgsub_reinitialise(__global const uchar *frames,
                                  __global model_t *model,
                                  __global uchar *modes_used,
                                  __global const uchar *reinit,
-                                 const int total_pixels,
+                                 const int camera_pixels,
+                                 const int model_camera_stride,
+                                 const int model_plane,
                                  const float var_init)
 {
-    const int p = get_global_id(0);
-    if (p >= total_pixels || !reinit[p])
+    const int i = get_global_id(0);
+    const int cam = get_global_id(1);
+    if (i >= camera_pixels)
         return;
-    const int P = total_pixels;
+    const int p = cam * camera_pixels + i;
+    if (!reinit[p])
+        return;
+    const int q = cam * model_camera_stride + i;
 #if MODEL_HALF
-#define STORE_ONE(plane, v) vstore_half((v), (size_t)(plane) * P + p, model)
+#define STORE_ONE(plane, v) vstore_half((v), (size_t)(plane) * model_plane + q, model)
 #else
-#define STORE_ONE(plane, v) (model[(size_t)(plane) * P + p] = (v))
+#define STORE_ONE(plane, v) (model[(size_t)(plane) * model_plane + q] = (v))
 #endif
     STORE_ONE(0, 1.0f);
     STORE_ONE(1, (float)frames[3 * p]);
@@ -401,5 +467,5 @@ __kernel void bgsub_reinitialise(__global const uchar *frames,
     STORE_ONE(4, var_init);
     for (int plane = PLANES_PER_MODE; plane < PLANES_PER_MODE * MODES; ++plane)
         STORE_ONE(plane, 0.0f);
-    modes_used[p] = 1;
+    modes_used[q] = 1;
 }

@@ -13,8 +13,10 @@ camera-major then row-major, so pixel (c, y, x) is at index ``(c * H + y) * W + 
 - ``grey``: P uint8, exactly ``cv2.cvtColor(BGR2GRAY)`` (the flow's input).
 - ``v_hist``: M * v_bins int32, per camera the counts of ``v * v_bins // 256`` over all pixels
   (V = max(B, G, R)); small, read with :meth:`read_v_histogram`.
-- ``model``: the Gaussian mixture, 5 * K planes of P values (float32, or float16 storage): plane
-  5k weight, 5k+1..5k+3 mean B, G, R, 5k+4 variance of mode k; ``modes_used``: P uint8.
+- ``model``: the Gaussian mixture, 5 * K planes (float32, or float16 storage): plane 5k weight,
+  5k+1..5k+3 mean B, G, R, 5k+4 variance of mode k; ``modes_used``: uint8. In these two, camera c
+  starts at ``c * model_camera_stride`` (H * W rounded up to 8) and a plane holds
+  ``model_plane = M * model_camera_stride`` values; :meth:`read_model` gives them as arrays.
 
 The model stays on the device between frames. :meth:`apply` only queues work on the device's
 in-order queue: kernels queued after it (occupancy, hypotheses) see its outputs without a host
@@ -150,9 +152,13 @@ class BackgroundSubtractor:
 
         P = self.pixels
         self.value_bytes = 2 if self.storage == "float16" else 4
+        # The model's planes hold each camera at a multiple of 8 pixels, so that 8-pixel work-items
+        # make aligned vector accesses; pixel (c, i) of a camera is at c * model_camera_stride + i.
+        self.model_camera_stride = device.round_up(self.camera_pixels, 8)
+        self.model_plane = self.cameras * self.model_camera_stride
         self.frames = device.empty(3 * P)
-        self.model = device.empty(PLANES_PER_MODE * self.modes * P * self.value_bytes)
-        self.modes_used = device.empty(P)
+        self.model = device.empty(PLANES_PER_MODE * self.modes * self.model_plane * self.value_bytes)
+        self.modes_used = device.empty(self.model_plane)
         self.mask = device.empty(P)
         self.hs_bin = device.empty(2 * P)
         self.grey = device.empty(P)
@@ -165,7 +171,7 @@ class BackgroundSubtractor:
 
     def reset(self) -> None:
         """Forget the model (no modes anywhere); the next frame restarts the learning-rate schedule."""
-        cl.enqueue_fill_buffer(self.device.queue, self.modes_used, np.uint8(0), 0, self.pixels)
+        cl.enqueue_fill_buffer(self.device.queue, self.modes_used, np.uint8(0), 0, self.model_plane)
         cl.enqueue_fill_buffer(self.device.queue, self.model, np.uint8(0), 0, self.model.size)
         self.frame_number = 0
 
@@ -210,7 +216,8 @@ class BackgroundSubtractor:
         queue = self.device.queue
         cl.enqueue_fill_buffer(queue, self.v_hist, np.int32(0), 0, self.v_hist.size)
         args = [self.frames, self.model, self.modes_used, self.mask, self.hs_bin, self.grey, self.v_hist,
-                self._tables, np.int32(self.camera_pixels), np.int32(self.pixels), np.int32(0),
+                self._tables, np.int32(self.camera_pixels), np.int32(self.model_camera_stride),
+                np.int32(self.model_plane), np.int32(0),
                 prm.alpha, prm.prune, prm.var_threshold, prm.background_ratio, prm.var_threshold_gen,
                 prm.var_init, prm.var_min, prm.var_max, prm.shadow_tau, self._scratch]
         if self._full_pixels:
@@ -218,7 +225,7 @@ class BackgroundSubtractor:
             cl.enqueue_nd_range_kernel(queue, self._apply, (self._full_pixels // self.pixels_per_item, self.cameras),
                                        (self._local, 1))
         if self._tail_pixels:
-            args[10] = np.int32(self._full_pixels)
+            args[11] = np.int32(self._full_pixels)
             self._apply_tail.set_args(*args)
             cl.enqueue_nd_range_kernel(queue, self._apply_tail,
                                        (self.device.round_up(self._tail_pixels, self._local_tail), self.cameras),
@@ -248,10 +255,11 @@ class BackgroundSubtractor:
             cl.enqueue_copy(self.device.queue, self._reinit_mask, np.ascontiguousarray(m != 0, dtype=np.uint8))
             mask_buffer = self._reinit_mask
         self._reinit.set_args(self.frames, self.model, self.modes_used, mask_buffer,
-                              np.int32(self.pixels), np.float32(self.cfg.var_init))
+                              np.int32(self.camera_pixels), np.int32(self.model_camera_stride),
+                              np.int32(self.model_plane), np.float32(self.cfg.var_init))
         cl.enqueue_nd_range_kernel(self.device.queue, self._reinit,
-                                   (self.device.round_up(self.pixels, self._local_reinit),),
-                                   (self._local_reinit,))
+                                   (self.device.round_up(self.camera_pixels, self._local_reinit), self.cameras),
+                                   (self._local_reinit, 1))
 
     # -- reading back (tests, tools; the pipeline keeps these on the device) --------------------
 
@@ -281,12 +289,14 @@ class BackgroundSubtractor:
         (M, H, W, K, 3) BGR, ``modes_used`` (M, H, W) uint8. Entries of modes >= modes_used are
         unused."""
         dtype = np.float16 if self.storage == "float16" else np.float32
-        planes = self._read(self.model, dtype, (self.modes, PLANES_PER_MODE, self.pixels)).astype(np.float32)
+        M, S, HW = self.cameras, self.model_camera_stride, self.camera_pixels
+        planes = self._read(self.model, dtype, (self.modes, PLANES_PER_MODE, M, S))[..., :HW]
+        planes = planes.astype(np.float32).reshape(self.modes, PLANES_PER_MODE, M * HW)
         shape = (self.cameras, self.height, self.width)
         return {"weight": np.moveaxis(planes[:, 0], 0, -1).reshape(*shape, self.modes),
                 "mean": np.moveaxis(planes[:, 1:4], (0, 1), (-2, -1)).reshape(*shape, self.modes, 3),
                 "variance": np.moveaxis(planes[:, 4], 0, -1).reshape(*shape, self.modes),
-                "modes_used": self._read(self.modes_used, np.uint8, shape)}
+                "modes_used": self._read(self.modes_used, np.uint8, (M, S))[:, :HW].reshape(shape)}
 
     @property
     def bytes_per_frame(self) -> int:
