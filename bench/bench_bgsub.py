@@ -79,6 +79,8 @@ def bgsub_case(device, modes: int, shadows: bool, storage: str, highway: Path | 
             ours.apply(f)
             chain(f)
         device.queue.finish()
+        # what a kernel touching exactly the modes in use must move, for the bandwidth fraction
+        case.bytes_moved = ours.frame_bytes(ours.read_model()["modes_used"])
         return {"ours": ours, "chain": chain, "frames": frames[warm:], "t": 0}
 
     def run_ours(s):
@@ -89,12 +91,12 @@ def bgsub_case(device, modes: int, shadows: bool, storage: str, highway: Path | 
     def run_reference(s):
         s["chain"](s["frames"][s["t"] % 4])
 
-    probe = BackgroundSubtractor(device, CAMERAS, HEIGHT, WIDTH, cfg, storage=storage)
     scene = "synthetic" if highway is None else "CDnet highway"
-    return Case(name=f"bgsub K={modes} shadows={'on' if shadows else 'off'} {probe.storage}, {scene}",
+    case = Case(name=f"bgsub K={modes} shadows={'on' if shadows else 'off'} {storage}, {scene}",
                 size=f"{CAMERAS}x{WIDTH}x{HEIGHT}", setup=setup, ours=run_ours, reference=run_reference,
                 reference_name=f"OpenCV MOG2+HSV+bins+grey, {REFERENCE_THREADS} threads",
-                bytes_moved=probe.bytes_per_frame, repeats=15, warmup=2)
+                bytes_moved=0, repeats=15, warmup=2)
+    return case
 
 
 def cdnet_scores(device, root: Path, frames: int = CDNET_SCORED[1], first_scored: int = CDNET_SCORED[0]):

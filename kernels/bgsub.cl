@@ -25,7 +25,8 @@
  * VEC (pixels per work-item: 1 for GPUs; 8 for CPUs, where each work-item works on float8 and
  * skips, with a branch, the modes that none of its 8 pixels uses and the shadow test when all 8
  * are background: PoCL's implicit vectorisation across work-items executes every select of
- * every mode instead, measured 2x slower at K = 5), TAIL (1: the last partial work-group of each
+ * every mode instead, measured about 3x slower at K = 5 with shadows), TAIL (1: the last partial
+ * work-group of each
  * camera, one pixel per work-item with a bounds test; 0: whole work-groups, no test),
  * FUSED_HISTOGRAM (1: count the V histogram here with local atomics, for GPUs; VEC = 1 only).
  */
@@ -125,6 +126,9 @@ typedef int8 intv;
 #define LOAD_PLANE(plane, q) LOAD_FLOAT(model, (size_t)(plane) * model_plane + (q))
 #define STORE_PLANE(plane, q, v) STORE_FLOAT(model, (size_t)(plane) * model_plane + (q), (v))
 #endif
+
+/* Floating-point operations follow OpenCV's order and contraction is off, so that the masks and
+ * the model match OpenCV and the numpy reference (tests/mog2_reference.py) bit for bit on CPUs. */
 
 /* hsv_div: 256 entries round((255 << 12) / v), then 256 entries round((180 << 12) / (6 d)), both
  * 0 at index 0 (OpenCV's fixed-point HSV tables; made by mhtrack.ops.bgsub.hsv_tables). */

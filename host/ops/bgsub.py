@@ -298,11 +298,10 @@ class BackgroundSubtractor:
                 "variance": np.moveaxis(planes[:, 4], 0, -1).reshape(*shape, self.modes),
                 "modes_used": self._read(self.modes_used, np.uint8, (M, S))[:, :HW].reshape(shape)}
 
-    @property
-    def bytes_per_frame(self) -> int:
-        """Bytes one :meth:`apply` moves on the device when every pixel uses all K modes: frames
-        read, model and mode counts read and written, mask, bins and grey written (the upload is
-        not counted). Modes that no pixel of a work-item uses are neither read nor written, so
-        scenes with fewer modes in use move less."""
-        P = self.pixels
-        return P * (3 + 2 * PLANES_PER_MODE * self.modes * self.value_bytes + 2 + 1 + 2 + 1)
+    def frame_bytes(self, modes_used: np.ndarray | None = None) -> int:
+        """Bytes one :meth:`apply` must move on the device (the upload not counted): frames
+        read; mask, bins and grey written; mode counts read and written; and the weight, mean and
+        variance of every mode in use read and written. ``modes_used`` ((M, H, W), as
+        :meth:`read_model` gives) says how many modes each pixel uses; None counts all K."""
+        in_use = self.pixels * self.modes if modes_used is None else int(np.asarray(modes_used, np.int64).sum())
+        return self.pixels * (3 + 1 + 2 + 1 + 2) + 2 * PLANES_PER_MODE * self.value_bytes * in_use
