@@ -26,8 +26,8 @@
  * skips, with a branch, the modes that none of its 8 pixels uses and the shadow test when all 8
  * are background: PoCL's implicit vectorisation across work-items executes every select of
  * every mode instead, measured about 3x slower at K = 5 with shadows), TAIL (1: the last partial
- * work-group of each
- * camera, one pixel per work-item with a bounds test; 0: whole work-groups, no test),
+ * work-group of each camera, one pixel per work-item with a bounds test; 0: whole work-groups,
+ * no test),
  * FUSED_HISTOGRAM (1: count the V histogram here with local atomics, for GPUs; VEC = 1 only).
  */
 #pragma OPENCL FP_CONTRACT OFF
