@@ -78,6 +78,18 @@ def test_agrees_with_opencv_mog2(device, rng, modes, shadows):
     assert np.mean(agree) >= 0.97 and min(agree) >= 0.97, f"mean {np.mean(agree):.4f}, worst {min(agree):.4f}"
 
 
+@pytest.mark.parametrize("cams, h, w, per_item", [(1, 41, 53, 8), (8, 23, 29, 8), (8, 5, 7, 1), (1, 41, 53, 1)])
+def test_one_and_eight_cameras_match_reference(device, rng, cams, h, w, per_item):
+    cfg = BackgroundConfig(modes=4, detect_shadows=True, history=40)
+    ours = BackgroundSubtractor(device, cams, h, w, cfg, pixels_per_item=per_item)
+    ref = Mog2Reference(cams * h * w, cfg.modes, True)
+    for frame in scene_video(rng, cams, h, w, 40):
+        alpha = ours.apply(frame)
+        expected = ref.apply(frame.reshape(-1, 3), BgsubParams.make(cfg, alpha)).reshape(cams, h, w)
+        assert np.mean(ours.read_mask() == expected) >= 0.999
+    assert_models_close(ours.read_model(), model_of(ref, (cams, h, w)), atol=1e-4)
+
+
 @pytest.mark.parametrize("cams, h, w", [(1, 37, 53), (8, 5, 7), (2, 1, 1)])
 def test_hsv_bins_grey_and_histogram(device, rng, cams, h, w):
     cfg = BackgroundConfig(hs_bins=(10, 7), detect_shadows=False)
@@ -100,9 +112,9 @@ def test_hsv_of_every_colour_class(device, rng):
     special = [np.stack([values, values, values], -1), np.stack([values, 0 * values, 0 * values], -1),
                np.stack([0 * values, values, 0 * values], -1), np.stack([0 * values, 0 * values, values], -1),
                np.stack([values, values, 255 - values], -1), np.stack([255 - values, values, values], -1),
-               np.stack([values, 255 - values, values], -1), rng.integers(0, 256, (4 * 256, 3))]
+               np.stack([values, 255 - values, values], -1), rng.integers(0, 256, (4 * 256 + 51, 3))]
     pixels = np.concatenate(special).astype(np.uint8)
-    w = 64
+    w = 61  # 47 x 61 pixels: whole work-groups and a tail, in both code paths
     frame = pixels.reshape(1, -1, w, 3)
     cfg = BackgroundConfig(hs_bins=(18, 16), detect_shadows=False)
     ours = BackgroundSubtractor(device, 1, frame.shape[1], w, cfg, v_bins=256)
