@@ -192,6 +192,10 @@ def test_bad_input_is_a_clear_error(device):
         ours.reinitialise(np.zeros((2, 4, 5, 3), np.uint8), np.zeros((4, 5), bool))
     with pytest.raises(ValueError, match="width"):
         BackgroundSubtractor(device, 1, 4, 0)
+    with pytest.raises(ValueError, match="model_storage"):
+        BackgroundSubtractor(device, 1, 4, 4, storage="float8")
+    with pytest.raises(ValueError, match="lighting.bins"):
+        BackgroundSubtractor(device, 1, 4, 4, v_bins=0)
 
 
 def test_agrees_with_opencv_mog2_on_cdnet_highway(device, shared_data):

@@ -4,7 +4,8 @@ and V histogram, for M cameras in one launch (thesis §3.5.2, Eq. 3.1-3.3).
 Device buffers (attributes of :class:`BackgroundSubtractor`, ``cl.Buffer``; P = M * H * W pixels,
 camera-major then row-major, so pixel (c, y, x) is at index ``(c * H + y) * W + x``):
 
-- ``frames``: P * 3 uint8, the BGR frames of the current frame set (uploaded by :meth:`apply`).
+- ``frames``: P * 3 uint8, the BGR frames of the current frame set (uploaded by :meth:`apply`, or
+  written here by the caller before ``apply(None)``).
 - ``mask``: P uint8, 255 foreground, 127 shadow (only with ``detect_shadows``), 0 background.
   Shadows count as background for occupancy.
 - ``hs_bin``: P int16, ``h_bin * s_bins + s_bin`` of foreground (255) pixels, -1 elsewhere;
@@ -83,12 +84,13 @@ class BgsubParams:
                    shadow_tau=f(cfg.shadow_threshold))
 
 
-def choose_storage(device: Device, storage: str) -> str:
-    """``float32`` or ``float16`` for the model on ``device``; ``auto`` picks float32.
+def choose_storage(storage: str) -> str:
+    """``float32`` or ``float16`` for the model; ``auto`` is float32 on every device.
 
-    Measured (bench/RESULTS.md): float16 storage halves the model traffic, but its 11-bit mantissa
-    cannot hold the small mean and variance steps of a slow learning rate (a mean near 200 moves in
-    steps of 0.125), so it is chosen only on request.
+    Measured (bench/RESULTS.md): on PoCL float16 storage is no faster (the kernel is bound by its
+    arithmetic there, not by memory), and everywhere its 11-bit mantissa cannot hold the small
+    mean steps of a slow learning rate (a mean near 200 moves in steps of 0.125, so it stays where
+    the first frames put it); it is used only on request.
     """
     if storage not in ("auto", "float32", "float16"):
         raise ValueError(f"device.model_storage: must be auto, float32 or float16, got {storage!r}")
@@ -123,7 +125,7 @@ class BackgroundSubtractor:
         self.modes = self.cfg.modes
         self.h_bins, self.s_bins = self.cfg.hs_bins
         self.v_bins = int(v_bins)
-        self.storage = choose_storage(device, storage)
+        self.storage = choose_storage(storage)
         # GPUs take one pixel per work-item and count the V histogram inside bgsub_apply with
         # local atomics; CPUs take 8 pixels per work-item (float8, branches that skip unused
         # modes) and count the histogram in a separate kernel (measured faster on PoCL).
