@@ -131,21 +131,24 @@ def test_hsv_of_every_colour_class(device, rng):
 
 
 def test_hsv_tables_reproduce_cv2_on_all_colours():
-    """The fixed-point formula the kernel uses, over all 2^24 colours, against cv2."""
-    v = np.arange(1 << 24, dtype=np.uint32)
-    img = np.stack([(v >> 16) & 255, (v >> 8) & 255, v & 255], -1).astype(np.uint8).reshape(4096, 4096, 3)
-    expected = cv2.cvtColor(img, cv2.COLOR_BGR2HSV)
-    t = hsv_tables().astype(np.int64)
-    b, g, r = (img[..., c].astype(np.int64) for c in range(3))
-    vmax = np.maximum(np.maximum(b, g), r)
-    diff = vmax - np.minimum(np.minimum(b, g), r)
-    vr, vg = np.where(vmax == r, -1, 0), np.where(vmax == g, -1, 0)
-    s = (diff * t[vmax] + 2048) >> 12
-    h = (vr & (g - b)) + (~vr & ((vg & (b - r + 2 * diff)) + (~vg & (r - g + 4 * diff))))
-    h = (h * t[256 + diff] + 2048) >> 12
-    h = np.where(h < 0, h + 180, h)
-    np.testing.assert_array_equal(h, expected[..., 0])
-    np.testing.assert_array_equal(s, expected[..., 1])
+    """The fixed-point formula the kernel uses, over all 2^24 colours (in slices of 2^20), against
+    cv2."""
+    t = hsv_tables()
+    rest = np.arange(1 << 16, dtype=np.int32)
+    for b0 in range(0, 256, 16):
+        b = np.repeat(np.arange(b0, b0 + 16, dtype=np.int32), 1 << 16)
+        g, r = np.tile(rest >> 8, 16), np.tile(rest & 255, 16)
+        img = np.stack([b, g, r], -1).astype(np.uint8).reshape(1024, 1024, 3)
+        expected = cv2.cvtColor(img, cv2.COLOR_BGR2HSV).reshape(-1, 3)
+        vmax = np.maximum(np.maximum(b, g), r)
+        diff = vmax - np.minimum(np.minimum(b, g), r)
+        vr, vg = np.where(vmax == r, -1, 0), np.where(vmax == g, -1, 0)
+        s = (diff * t[vmax] + 2048) >> 12
+        h = (vr & (g - b)) + (~vr & ((vg & (b - r + 2 * diff)) + (~vg & (r - g + 4 * diff))))
+        h = (h * t[256 + diff] + 2048) >> 12
+        h = np.where(h < 0, h + 180, h)
+        np.testing.assert_array_equal(h, expected[:, 0])
+        np.testing.assert_array_equal(s, expected[:, 1])
 
 
 def test_reinitialise_changes_exactly_the_masked_pixels(device, rng):
