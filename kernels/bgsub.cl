@@ -28,7 +28,9 @@
  * every mode instead, measured about 3x slower at K = 5 with shadows), TAIL (1: the last partial
  * work-group of each camera, one pixel per work-item with a bounds test; 0: whole work-groups,
  * no test),
- * FUSED_HISTOGRAM (1: count the V histogram here with local atomics, for GPUs; VEC = 1 only).
+ * FUSED_HISTOGRAM (1: count the V histogram here with local atomics, for GPUs; VEC = 1 only),
+ * CAMERA_PIXELS_ALIGNED (1 when H * W is a multiple of 8: aligned vector accesses to the frames
+ * and outputs with VEC = 8; else byte by byte, since PoCL compiles vloadn/vstoren as calls).
  */
 #pragma OPENCL FP_CONTRACT OFF
 
@@ -58,6 +60,9 @@
 #endif
 #ifndef FUSED_HISTOGRAM
 #define FUSED_HISTOGRAM 0
+#endif
+#ifndef CAMERA_PIXELS_ALIGNED
+#define CAMERA_PIXELS_ALIGNED 0
 #endif
 
 #if TAIL && VEC != 1
@@ -110,8 +115,38 @@ typedef int8 intv;
 #define HALF_AT(ptr, i) ((__global half *)((__global ushort *)(ptr) + (i)))
 #define LOAD_HALF(ptr, i) vload_half8(0, HALF_AT(ptr, i))
 #define STORE_HALF(ptr, i, v) vstore_half8((v), 0, HALF_AT(ptr, i))
-#define STORE_UCHAR(ptr, i, v) vstore8(convert_uchar8(v), 0, (ptr) + (i))
-#define STORE_SHORT(ptr, i, v) vstore8(convert_short8(v), 0, (ptr) + (i))
+#if CAMERA_PIXELS_ALIGNED
+/* H * W is a multiple of 8: each work-item's 8 pixels start 8-aligned in the dense outputs, and
+ * its 24 frame bytes 8-aligned too. */
+#define STORE_UCHAR(ptr, i, v) (*(__global uchar8 *)((ptr) + (i)) = convert_uchar8(v))
+#define STORE_SHORT(ptr, i, v) (*(__global short8 *)((ptr) + (i)) = convert_short8(v))
+#define LOAD_FRAME_BYTES(ptr, i, c0, c1, c2)                  \
+    const uchar8 c0 = *(__global const uchar8 *)((ptr) + (i));      \
+    const uchar8 c1 = *(__global const uchar8 *)((ptr) + (i) + 8);  \
+    const uchar8 c2 = *(__global const uchar8 *)((ptr) + (i) + 16)
+#else
+#define STORE_UCHAR(ptr, i, v)                                                   \
+    do {                                                                         \
+        const uchar8 u_ = convert_uchar8(v);                                     \
+        __global uchar *d_ = (ptr) + (i);                                        \
+        d_[0] = u_.s0; d_[1] = u_.s1; d_[2] = u_.s2; d_[3] = u_.s3;             \
+        d_[4] = u_.s4; d_[5] = u_.s5; d_[6] = u_.s6; d_[7] = u_.s7;             \
+    } while (0)
+#define STORE_SHORT(ptr, i, v)                                                   \
+    do {                                                                         \
+        const short8 u_ = convert_short8(v);                                     \
+        __global short *d_ = (ptr) + (i);                                        \
+        d_[0] = u_.s0; d_[1] = u_.s1; d_[2] = u_.s2; d_[3] = u_.s3;             \
+        d_[4] = u_.s4; d_[5] = u_.s5; d_[6] = u_.s6; d_[7] = u_.s7;             \
+    } while (0)
+#define BYTES8(s_, o)                                                            \
+    ((uchar8)((s_)[(o)], (s_)[(o) + 1], (s_)[(o) + 2], (s_)[(o) + 3],            \
+              (s_)[(o) + 4], (s_)[(o) + 5], (s_)[(o) + 6], (s_)[(o) + 7]))
+#define LOAD_FRAME_BYTES(ptr, i, c0, c1, c2)                                     \
+    const uchar8 c0 = BYTES8((ptr) + (i), 0);                                    \
+    const uchar8 c1 = BYTES8((ptr) + (i), 8);                                    \
+    const uchar8 c2 = BYTES8((ptr) + (i), 16)
+#endif
 #define TO_FLOAT(x) convert_float8(x)
 #define TABLE(t, i) ((int8)((t)[(i).s0], (t)[(i).s1], (t)[(i).s2], (t)[(i).s3], \
                             (t)[(i).s4], (t)[(i).s5], (t)[(i).s6], (t)[(i).s7]))
@@ -171,11 +206,10 @@ __kernel void bgsub_apply(__global const uchar *frames,   /* P * 3 bytes, BGR */
 #if VEC == 1
     const int bi = frames[3 * p], gi = frames[3 * p + 1], ri = frames[3 * p + 2];
 #else
-    const uchar16 lo = vload16(0, frames + 3 * p);
-    const uchar8 hi = vload8(0, frames + 3 * p + 16);
-    const intv bi = convert_int8((uchar8)(lo.s0, lo.s3, lo.s6, lo.s9, lo.sc, lo.sf, hi.s2, hi.s5));
-    const intv gi = convert_int8((uchar8)(lo.s1, lo.s4, lo.s7, lo.sa, lo.sd, hi.s0, hi.s3, hi.s6));
-    const intv ri = convert_int8((uchar8)(lo.s2, lo.s5, lo.s8, lo.sb, lo.se, hi.s1, hi.s4, hi.s7));
+    LOAD_FRAME_BYTES(frames, 3 * p, c0, c1, c2);
+    const intv bi = convert_int8((uchar8)(c0.s0, c0.s3, c0.s6, c1.s1, c1.s4, c1.s7, c2.s2, c2.s5));
+    const intv gi = convert_int8((uchar8)(c0.s1, c0.s4, c0.s7, c1.s2, c1.s5, c2.s0, c2.s3, c2.s6));
+    const intv ri = convert_int8((uchar8)(c0.s2, c0.s5, c1.s0, c1.s3, c1.s6, c2.s1, c2.s4, c2.s7));
 #endif
     const floatv b = TO_FLOAT(bi), g = TO_FLOAT(gi), r = TO_FLOAT(ri);
     const floatv zero = (floatv)(0.0f);

@@ -78,7 +78,8 @@ def test_agrees_with_opencv_mog2(device, rng, modes, shadows):
     assert np.mean(agree) >= 0.97 and min(agree) >= 0.97, f"mean {np.mean(agree):.4f}, worst {min(agree):.4f}"
 
 
-@pytest.mark.parametrize("cams, h, w, per_item", [(1, 41, 53, 8), (8, 23, 29, 8), (8, 5, 7, 1), (1, 41, 53, 1)])
+@pytest.mark.parametrize("cams, h, w, per_item", [(1, 41, 53, 8), (8, 23, 29, 8), (8, 5, 7, 1), (1, 41, 53, 1),
+                                                   (2, 24, 32, 8)])
 def test_one_and_eight_cameras_match_reference(device, rng, cams, h, w, per_item):
     cfg = BackgroundConfig(modes=4, detect_shadows=True, history=40)
     ours = BackgroundSubtractor(device, cams, h, w, cfg, pixels_per_item=per_item)
@@ -90,7 +91,7 @@ def test_one_and_eight_cameras_match_reference(device, rng, cams, h, w, per_item
     assert_models_close(ours.read_model(), model_of(ref, (cams, h, w)), atol=1e-4)
 
 
-@pytest.mark.parametrize("cams, h, w", [(1, 37, 53), (8, 5, 7), (2, 1, 1)])
+@pytest.mark.parametrize("cams, h, w", [(1, 37, 53), (8, 5, 7), (2, 1, 1), (3, 32, 40)])
 def test_hsv_bins_grey_and_histogram(device, rng, cams, h, w):
     cfg = BackgroundConfig(hs_bins=(10, 7), detect_shadows=False)
     v_bins = 13

@@ -137,7 +137,8 @@ class BackgroundSubtractor:
             raise ValueError("the fused V histogram needs pixels_per_item = 1")
         defines = {"MODES": self.modes, "DETECT_SHADOWS": self.cfg.detect_shadows,
                    "MODEL_HALF": self.storage == "float16", "H_BINS": self.h_bins,
-                   "S_BINS": self.s_bins, "V_BINS": self.v_bins, "FUSED_HISTOGRAM": self.fused_histogram}
+                   "S_BINS": self.s_bins, "V_BINS": self.v_bins, "FUSED_HISTOGRAM": self.fused_histogram,
+                   "CAMERA_PIXELS_ALIGNED": self.camera_pixels % 8 == 0}
         self._apply = device.kernel("bgsub", "bgsub_apply", {**defines, "TAIL": 0, "VEC": self.pixels_per_item})
         self._apply_tail = device.kernel("bgsub", "bgsub_apply", {**defines, "TAIL": 1, "VEC": 1})
         self._reinit = device.kernel("bgsub", "bgsub_reinitialise", defines)
