@@ -36,12 +36,15 @@ def assert_models_close(ours, ref, atol):
     np.testing.assert_allclose(ours["mean"][used], ref["mean"][used], rtol=0, atol=atol, err_msg="mean")
 
 
-@pytest.mark.parametrize("storage, modes, shadows", [("float32", 5, True), ("float32", 3, False),
-                                                    ("float16", 4, True)])
-def test_matches_numpy_reference_over_200_frames(device, rng, storage, modes, shadows):
+@pytest.mark.parametrize("storage, modes, shadows, per_item", [
+    ("float32", 5, True, 8), ("float32", 3, False, 8), ("float16", 4, True, 8), ("float32", 5, True, 1),
+    ("float16", 2, False, 1)])
+def test_matches_numpy_reference_over_200_frames(device, rng, storage, modes, shadows, per_item):
+    """Both code paths (8 pixels per work-item for CPUs, 1 for GPUs; whole work-groups and the
+    tail launch: 891 pixels a camera) and both storage precisions."""
     cams, h, w = 2, 27, 33
     cfg = BackgroundConfig(modes=modes, detect_shadows=shadows, history=60, learning_rate=0.0)
-    ours = BackgroundSubtractor(device, cams, h, w, cfg, storage=storage)
+    ours = BackgroundSubtractor(device, cams, h, w, cfg, storage=storage, pixels_per_item=per_item)
     ref = Mog2Reference(cams * h * w, modes, shadows, storage=storage)
     agree = []
     for frame in scene_video(rng, cams, h, w, 200):
@@ -75,7 +78,20 @@ def test_agrees_with_opencv_mog2(device, rng, modes, shadows):
     assert np.mean(agree) >= 0.97 and min(agree) >= 0.97, f"mean {np.mean(agree):.4f}, worst {min(agree):.4f}"
 
 
-@pytest.mark.parametrize("cams, h, w", [(1, 37, 53), (8, 5, 7), (2, 1, 1)])
+@pytest.mark.parametrize("cams, h, w, per_item", [(1, 41, 53, 8), (8, 23, 29, 8), (8, 5, 7, 1), (1, 41, 53, 1),
+                                                   (2, 24, 32, 8)])
+def test_one_and_eight_cameras_match_reference(device, rng, cams, h, w, per_item):
+    cfg = BackgroundConfig(modes=4, detect_shadows=True, history=40)
+    ours = BackgroundSubtractor(device, cams, h, w, cfg, pixels_per_item=per_item)
+    ref = Mog2Reference(cams * h * w, cfg.modes, True)
+    for frame in scene_video(rng, cams, h, w, 40):
+        alpha = ours.apply(frame)
+        expected = ref.apply(frame.reshape(-1, 3), BgsubParams.make(cfg, alpha)).reshape(cams, h, w)
+        assert np.mean(ours.read_mask() == expected) >= 0.999
+    assert_models_close(ours.read_model(), model_of(ref, (cams, h, w)), atol=1e-4)
+
+
+@pytest.mark.parametrize("cams, h, w", [(1, 37, 53), (8, 5, 7), (2, 1, 1), (3, 32, 40)])
 def test_hsv_bins_grey_and_histogram(device, rng, cams, h, w):
     cfg = BackgroundConfig(hs_bins=(10, 7), detect_shadows=False)
     v_bins = 13
@@ -97,9 +113,9 @@ def test_hsv_of_every_colour_class(device, rng):
     special = [np.stack([values, values, values], -1), np.stack([values, 0 * values, 0 * values], -1),
                np.stack([0 * values, values, 0 * values], -1), np.stack([0 * values, 0 * values, values], -1),
                np.stack([values, values, 255 - values], -1), np.stack([255 - values, values, values], -1),
-               np.stack([values, 255 - values, values], -1), rng.integers(0, 256, (4 * 256, 3))]
+               np.stack([values, 255 - values, values], -1), rng.integers(0, 256, (4 * 256 + 51, 3))]
     pixels = np.concatenate(special).astype(np.uint8)
-    w = 64
+    w = 61  # 47 x 61 pixels: whole work-groups and a tail, in both code paths
     frame = pixels.reshape(1, -1, w, 3)
     cfg = BackgroundConfig(hs_bins=(18, 16), detect_shadows=False)
     ours = BackgroundSubtractor(device, 1, frame.shape[1], w, cfg, v_bins=256)
@@ -109,28 +125,31 @@ def test_hsv_of_every_colour_class(device, rng):
     np.testing.assert_array_equal(ours.read_hs_bin()[0], hs_bin_of(hsv, 18, 16))
     hist = ours.read_v_histogram()
     other = BackgroundSubtractor(device, 1, frame.shape[1], w, cfg, v_bins=256,
-                                 fused_histogram=not ours.fused_histogram)
+                                 fused_histogram=not ours.fused_histogram, pixels_per_item=1)
     other.apply(frame)
     np.testing.assert_array_equal(other.read_v_histogram(), hist)
     np.testing.assert_array_equal(hist[0], v_histogram(frame[0], 256))
 
 
 def test_hsv_tables_reproduce_cv2_on_all_colours():
-    """The fixed-point formula the kernel uses, over all 2^24 colours, against cv2."""
-    v = np.arange(1 << 24, dtype=np.uint32)
-    img = np.stack([(v >> 16) & 255, (v >> 8) & 255, v & 255], -1).astype(np.uint8).reshape(4096, 4096, 3)
-    expected = cv2.cvtColor(img, cv2.COLOR_BGR2HSV)
-    t = hsv_tables().astype(np.int64)
-    b, g, r = (img[..., c].astype(np.int64) for c in range(3))
-    vmax = np.maximum(np.maximum(b, g), r)
-    diff = vmax - np.minimum(np.minimum(b, g), r)
-    vr, vg = np.where(vmax == r, -1, 0), np.where(vmax == g, -1, 0)
-    s = (diff * t[vmax] + 2048) >> 12
-    h = (vr & (g - b)) + (~vr & ((vg & (b - r + 2 * diff)) + (~vg & (r - g + 4 * diff))))
-    h = (h * t[256 + diff] + 2048) >> 12
-    h = np.where(h < 0, h + 180, h)
-    np.testing.assert_array_equal(h, expected[..., 0])
-    np.testing.assert_array_equal(s, expected[..., 1])
+    """The fixed-point formula the kernel uses, over all 2^24 colours (in slices of 2^20), against
+    cv2."""
+    t = hsv_tables()
+    rest = np.arange(1 << 16, dtype=np.int32)
+    for b0 in range(0, 256, 16):
+        b = np.repeat(np.arange(b0, b0 + 16, dtype=np.int32), 1 << 16)
+        g, r = np.tile(rest >> 8, 16), np.tile(rest & 255, 16)
+        img = np.stack([b, g, r], -1).astype(np.uint8).reshape(1024, 1024, 3)
+        expected = cv2.cvtColor(img, cv2.COLOR_BGR2HSV).reshape(-1, 3)
+        vmax = np.maximum(np.maximum(b, g), r)
+        diff = vmax - np.minimum(np.minimum(b, g), r)
+        vr, vg = np.where(vmax == r, -1, 0), np.where(vmax == g, -1, 0)
+        s = (diff * t[vmax] + 2048) >> 12
+        h = (vr & (g - b)) + (~vr & ((vg & (b - r + 2 * diff)) + (~vg & (r - g + 4 * diff))))
+        h = (h * t[256 + diff] + 2048) >> 12
+        h = np.where(h < 0, h + 180, h)
+        np.testing.assert_array_equal(h, expected[:, 0])
+        np.testing.assert_array_equal(s, expected[:, 1])
 
 
 def test_reinitialise_changes_exactly_the_masked_pixels(device, rng):
@@ -177,6 +196,10 @@ def test_bad_input_is_a_clear_error(device):
         ours.reinitialise(np.zeros((2, 4, 5, 3), np.uint8), np.zeros((4, 5), bool))
     with pytest.raises(ValueError, match="width"):
         BackgroundSubtractor(device, 1, 4, 0)
+    with pytest.raises(ValueError, match="model_storage"):
+        BackgroundSubtractor(device, 1, 4, 4, storage="float8")
+    with pytest.raises(ValueError, match="lighting.bins"):
+        BackgroundSubtractor(device, 1, 4, 4, v_bins=0)
 
 
 def test_agrees_with_opencv_mog2_on_cdnet_highway(device, shared_data):
@@ -197,3 +220,24 @@ def test_agrees_with_opencv_mog2_on_cdnet_highway(device, shared_data):
             agree.append(np.mean(ours.read_mask()[0] == expected))
     assert min(agree) >= 0.97, f"worst frame agreement {min(agree):.4f}"
     assert np.any(expected == 255) and np.any(expected == 127)
+
+
+def test_frames_from_device_buffers_give_the_same_result(device, rng):
+    """Host arrays, a device buffer of M*H*W*3 bytes, and frames written straight into
+    ``frames`` (apply(None)) are the same input; from_config takes the config's sections."""
+    import pyopencl as cl
+
+    from mhtrack.config import Config, with_value
+    cfg = with_value(with_value(Config(), "background.modes", 3), "lighting.bins", 16)
+    cams, h, w = 2, 9, 14
+    subs = [BackgroundSubtractor.from_config(device, cfg, cams, h, w) for _ in range(3)]
+    assert subs[0].modes == 3 and subs[0].v_bins == 16
+    for frame in scene_video(rng, cams, h, w, 5):
+        subs[0].apply(frame)
+        subs[1].apply(device.to_device(frame))
+        cl.enqueue_copy(device.queue, subs[2].frames, frame)
+        subs[2].apply(None)
+    for other in subs[1:]:
+        np.testing.assert_array_equal(other.read_mask(), subs[0].read_mask())
+        np.testing.assert_array_equal(other.read_model()["mean"], subs[0].read_model()["mean"])
+        np.testing.assert_array_equal(other.read_v_histogram(), subs[0].read_v_histogram())

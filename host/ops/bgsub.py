@@ -4,7 +4,8 @@ and V histogram, for M cameras in one launch (thesis §3.5.2, Eq. 3.1-3.3).
 Device buffers (attributes of :class:`BackgroundSubtractor`, ``cl.Buffer``; P = M * H * W pixels,
 camera-major then row-major, so pixel (c, y, x) is at index ``(c * H + y) * W + x``):
 
-- ``frames``: P * 3 uint8, the BGR frames of the current frame set (uploaded by :meth:`apply`).
+- ``frames``: P * 3 uint8, the BGR frames of the current frame set (uploaded by :meth:`apply`, or
+  written here by the caller before ``apply(None)``).
 - ``mask``: P uint8, 255 foreground, 127 shadow (only with ``detect_shadows``), 0 background.
   Shadows count as background for occupancy.
 - ``hs_bin``: P int16, ``h_bin * s_bins + s_bin`` of foreground (255) pixels, -1 elsewhere;
@@ -13,8 +14,10 @@ camera-major then row-major, so pixel (c, y, x) is at index ``(c * H + y) * W + 
 - ``grey``: P uint8, exactly ``cv2.cvtColor(BGR2GRAY)`` (the flow's input).
 - ``v_hist``: M * v_bins int32, per camera the counts of ``v * v_bins // 256`` over all pixels
   (V = max(B, G, R)); small, read with :meth:`read_v_histogram`.
-- ``model``: the Gaussian mixture, 5 * K planes of P values (float32, or float16 storage): plane
-  5k weight, 5k+1..5k+3 mean B, G, R, 5k+4 variance of mode k; ``modes_used``: P uint8.
+- ``model``: the Gaussian mixture, 5 * K planes (float32, or float16 storage): plane 5k weight,
+  5k+1..5k+3 mean B, G, R, 5k+4 variance of mode k; ``modes_used``: uint8. In these two, camera c
+  starts at ``c * model_camera_stride`` (H * W rounded up to 8) and a plane holds
+  ``model_plane = M * model_camera_stride`` values; :meth:`read_model` gives them as arrays.
 
 The model stays on the device between frames. :meth:`apply` only queues work on the device's
 in-order queue: kernels queued after it (occupancy, hypotheses) see its outputs without a host
@@ -28,7 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 import pyopencl as cl
 
-from mhtrack.config import BackgroundConfig
+from mhtrack.config import BackgroundConfig, Config
 from mhtrack.device import Device
 
 PLANES_PER_MODE = 5
@@ -81,12 +84,13 @@ class BgsubParams:
                    shadow_tau=f(cfg.shadow_threshold))
 
 
-def choose_storage(device: Device, storage: str) -> str:
-    """``float32`` or ``float16`` for the model on ``device``; ``auto`` picks float32.
+def choose_storage(storage: str) -> str:
+    """``float32`` or ``float16`` for the model; ``auto`` is float32 on every device.
 
-    Measured (bench/RESULTS.md): float16 storage halves the model traffic, but its 11-bit mantissa
-    cannot hold the small mean and variance steps of a slow learning rate (a mean near 200 moves in
-    steps of 0.125), so it is chosen only on request.
+    Measured (bench/RESULTS.md): on PoCL float16 storage is no faster (the kernel is bound by its
+    arithmetic there, not by memory), and everywhere its 11-bit mantissa cannot hold the small
+    mean steps of a slow learning rate (a mean near 200 moves in steps of 0.125, so it stays where
+    the first frames put it); it is used only on request.
     """
     if storage not in ("auto", "float32", "float16"):
         raise ValueError(f"device.model_storage: must be auto, float32 or float16, got {storage!r}")
@@ -104,7 +108,7 @@ class BackgroundSubtractor:
 
     def __init__(self, device: Device, cameras: int, height: int, width: int,
                  cfg: BackgroundConfig | None = None, v_bins: int = 32, storage: str = "auto",
-                 fused_histogram: bool | None = None):
+                 fused_histogram: bool | None = None, pixels_per_item: int | None = None):
         for name, value in (("cameras", cameras), ("height", height), ("width", width)):
             if int(value) < 1:
                 raise ValueError(f"BackgroundSubtractor: {name} must be >= 1, got {value}")
@@ -121,31 +125,43 @@ class BackgroundSubtractor:
         self.modes = self.cfg.modes
         self.h_bins, self.s_bins = self.cfg.hs_bins
         self.v_bins = int(v_bins)
-        self.storage = choose_storage(device, storage)
-        # GPUs count the V histogram inside bgsub_apply with local atomics; on CPUs (PoCL) that
-        # stops the vectorisation, and a separate kernel that re-reads the frame is faster.
-        self.fused_histogram = device.is_gpu if fused_histogram is None else bool(fused_histogram)
+        self.storage = choose_storage(storage)
+        # GPUs take one pixel per work-item and count the V histogram inside bgsub_apply with
+        # local atomics; CPUs take 8 pixels per work-item (float8, branches that skip unused
+        # modes) and count the histogram in a separate kernel (measured faster on PoCL).
+        self.pixels_per_item = (1 if device.is_gpu else 8) if pixels_per_item is None else int(pixels_per_item)
+        if self.pixels_per_item not in (1, 8):
+            raise ValueError(f"pixels_per_item must be 1 or 8, got {pixels_per_item}")
+        self.fused_histogram = (device.is_gpu if fused_histogram is None else bool(fused_histogram))
+        if self.fused_histogram and self.pixels_per_item != 1:
+            raise ValueError("the fused V histogram needs pixels_per_item = 1")
         defines = {"MODES": self.modes, "DETECT_SHADOWS": self.cfg.detect_shadows,
                    "MODEL_HALF": self.storage == "float16", "H_BINS": self.h_bins,
-                   "S_BINS": self.s_bins, "V_BINS": self.v_bins, "FUSED_HISTOGRAM": self.fused_histogram}
-        self._apply = device.kernel("bgsub", "bgsub_apply", {**defines, "TAIL": 0})
-        self._apply_tail = device.kernel("bgsub", "bgsub_apply", {**defines, "TAIL": 1})
+                   "S_BINS": self.s_bins, "V_BINS": self.v_bins, "FUSED_HISTOGRAM": self.fused_histogram,
+                   "CAMERA_PIXELS_ALIGNED": self.camera_pixels % 8 == 0}
+        self._apply = device.kernel("bgsub", "bgsub_apply", {**defines, "TAIL": 0, "VEC": self.pixels_per_item})
+        self._apply_tail = device.kernel("bgsub", "bgsub_apply", {**defines, "TAIL": 1, "VEC": 1})
         self._reinit = device.kernel("bgsub", "bgsub_reinitialise", defines)
         self._histogram = device.kernel("bgsub", "bgsub_v_histogram", defines)
-        self._local = device.local_size_1d(self._apply, 256)
+        self._local = device.local_size_1d(self._apply, 256 if self.pixels_per_item == 1 else 64)
         self._local_tail = device.local_size_1d(self._apply_tail, 64)
         self._local_reinit = device.local_size_1d(self._reinit, 256)
         self._local_histogram = device.local_size_1d(self._histogram, 16)
         self._scratch = cl.LocalMemory(4 * self.v_bins)
         # Whole work-groups of each camera run without a bounds test; the rest in a tail launch.
-        self._full_pixels = (self.camera_pixels // self._local) * self._local
+        per_group = self._local * self.pixels_per_item
+        self._full_pixels = (self.camera_pixels // per_group) * per_group
         self._tail_pixels = self.camera_pixels - self._full_pixels
 
         P = self.pixels
         self.value_bytes = 2 if self.storage == "float16" else 4
+        # The model's planes hold each camera at a multiple of 8 pixels, so that 8-pixel work-items
+        # make aligned vector accesses; pixel (c, i) of a camera is at c * model_camera_stride + i.
+        self.model_camera_stride = device.round_up(self.camera_pixels, 8)
+        self.model_plane = self.cameras * self.model_camera_stride
         self.frames = device.empty(3 * P)
-        self.model = device.empty(PLANES_PER_MODE * self.modes * P * self.value_bytes)
-        self.modes_used = device.empty(P)
+        self.model = device.empty(PLANES_PER_MODE * self.modes * self.model_plane * self.value_bytes)
+        self.modes_used = device.empty(self.model_plane)
         self.mask = device.empty(P)
         self.hs_bin = device.empty(2 * P)
         self.grey = device.empty(P)
@@ -158,11 +174,21 @@ class BackgroundSubtractor:
 
     def reset(self) -> None:
         """Forget the model (no modes anywhere); the next frame restarts the learning-rate schedule."""
-        cl.enqueue_fill_buffer(self.device.queue, self.modes_used, np.uint8(0), 0, self.pixels)
+        cl.enqueue_fill_buffer(self.device.queue, self.modes_used, np.uint8(0), 0, self.model_plane)
         cl.enqueue_fill_buffer(self.device.queue, self.model, np.uint8(0), 0, self.model.size)
         self.frame_number = 0
 
+    @classmethod
+    def from_config(cls, device: Device, config: Config, cameras: int, height: int, width: int
+                    ) -> "BackgroundSubtractor":
+        """A subtractor with the config's ``background`` section, ``lighting.bins`` and
+        ``device.model_storage``."""
+        return cls(device, cameras, height, width, config.background, v_bins=config.lighting.bins,
+                   storage=config.device.model_storage)
+
     def _upload(self, frames) -> None:
+        if frames is None:  # already written into self.frames by the caller
+            return
         if isinstance(frames, cl.Buffer):
             if frames.size < 3 * self.pixels:
                 raise ValueError(f"frames buffer holds {frames.size} bytes, needs {3 * self.pixels}")
@@ -177,7 +203,8 @@ class BackgroundSubtractor:
 
     def apply(self, frames, learning_rate_override: float | None = None) -> float:
         """Queue one frame set: upload ``frames`` ((M, H, W, 3) uint8 BGR, or a device buffer of
-        M*H*W*3 bytes in that layout), update the model and write ``mask``, ``hs_bin``, ``grey``
+        M*H*W*3 bytes in that layout, or None when the caller has already written them into
+        ``self.frames``), update the model and write ``mask``, ``hs_bin``, ``grey``
         and ``v_hist``. Returns the learning rate used. Does not wait for the device.
 
         ``learning_rate_override`` replaces the config's ``learning_rate`` for this frame (0 keeps
@@ -192,14 +219,16 @@ class BackgroundSubtractor:
         queue = self.device.queue
         cl.enqueue_fill_buffer(queue, self.v_hist, np.int32(0), 0, self.v_hist.size)
         args = [self.frames, self.model, self.modes_used, self.mask, self.hs_bin, self.grey, self.v_hist,
-                self._tables, np.int32(self.camera_pixels), np.int32(self.pixels), np.int32(0),
+                self._tables, np.int32(self.camera_pixels), np.int32(self.model_camera_stride),
+                np.int32(self.model_plane), np.int32(0),
                 prm.alpha, prm.prune, prm.var_threshold, prm.background_ratio, prm.var_threshold_gen,
                 prm.var_init, prm.var_min, prm.var_max, prm.shadow_tau, self._scratch]
         if self._full_pixels:
             self._apply.set_args(*args)
-            cl.enqueue_nd_range_kernel(queue, self._apply, (self._full_pixels, self.cameras), (self._local, 1))
+            cl.enqueue_nd_range_kernel(queue, self._apply, (self._full_pixels // self.pixels_per_item, self.cameras),
+                                       (self._local, 1))
         if self._tail_pixels:
-            args[10] = np.int32(self._full_pixels)
+            args[11] = np.int32(self._full_pixels)
             self._apply_tail.set_args(*args)
             cl.enqueue_nd_range_kernel(queue, self._apply_tail,
                                        (self.device.round_up(self._tail_pixels, self._local_tail), self.cameras),
@@ -229,10 +258,11 @@ class BackgroundSubtractor:
             cl.enqueue_copy(self.device.queue, self._reinit_mask, np.ascontiguousarray(m != 0, dtype=np.uint8))
             mask_buffer = self._reinit_mask
         self._reinit.set_args(self.frames, self.model, self.modes_used, mask_buffer,
-                              np.int32(self.pixels), np.float32(self.cfg.var_init))
+                              np.int32(self.camera_pixels), np.int32(self.model_camera_stride),
+                              np.int32(self.model_plane), np.float32(self.cfg.var_init))
         cl.enqueue_nd_range_kernel(self.device.queue, self._reinit,
-                                   (self.device.round_up(self.pixels, self._local_reinit),),
-                                   (self._local_reinit,))
+                                   (self.device.round_up(self.camera_pixels, self._local_reinit), self.cameras),
+                                   (self._local_reinit, 1))
 
     # -- reading back (tests, tools; the pipeline keeps these on the device) --------------------
 
@@ -262,16 +292,19 @@ class BackgroundSubtractor:
         (M, H, W, K, 3) BGR, ``modes_used`` (M, H, W) uint8. Entries of modes >= modes_used are
         unused."""
         dtype = np.float16 if self.storage == "float16" else np.float32
-        planes = self._read(self.model, dtype, (self.modes, PLANES_PER_MODE, self.pixels)).astype(np.float32)
+        M, S, HW = self.cameras, self.model_camera_stride, self.camera_pixels
+        planes = self._read(self.model, dtype, (self.modes, PLANES_PER_MODE, M, S))[..., :HW]
+        planes = planes.astype(np.float32).reshape(self.modes, PLANES_PER_MODE, M * HW)
         shape = (self.cameras, self.height, self.width)
         return {"weight": np.moveaxis(planes[:, 0], 0, -1).reshape(*shape, self.modes),
                 "mean": np.moveaxis(planes[:, 1:4], (0, 1), (-2, -1)).reshape(*shape, self.modes, 3),
                 "variance": np.moveaxis(planes[:, 4], 0, -1).reshape(*shape, self.modes),
-                "modes_used": self._read(self.modes_used, np.uint8, shape)}
+                "modes_used": self._read(self.modes_used, np.uint8, (M, S))[:, :HW].reshape(shape)}
 
-    @property
-    def bytes_per_frame(self) -> int:
-        """Bytes one :meth:`apply` must move on the device: frames read, model and mode counts
-        read and written, mask, bins and grey written (the upload is not counted)."""
-        P = self.pixels
-        return P * (3 + 2 * PLANES_PER_MODE * self.modes * self.value_bytes + 2 + 1 + 2 + 1)
+    def frame_bytes(self, modes_used: np.ndarray | None = None) -> int:
+        """Bytes one :meth:`apply` must move on the device (the upload not counted): frames
+        read; mask, bins and grey written; mode counts read and written; and the weight, mean and
+        variance of every mode in use read and written. ``modes_used`` ((M, H, W), as
+        :meth:`read_model` gives) says how many modes each pixel uses; None counts all K."""
+        in_use = self.pixels * self.modes if modes_used is None else int(np.asarray(modes_used, np.int64).sum())
+        return self.pixels * (3 + 1 + 2 + 1 + 2) + 2 * PLANES_PER_MODE * self.value_bytes * in_use
