@@ -15,6 +15,9 @@
  * the tile's total in the subtraction, and the square roots of Eq. 3.10-3.11 turn such an error in a
  * bin that should be empty into ~1e-3 of distance. Flow magnitudes are fixed point (1/65536 pixel,
  * clamped at 1e6 pixels) in 64-bit sums.
+ * Colour counts are stored as COLOUR_T: uint, or ushort when the host knows that every region of the
+ * launch has fewer than 65536 grid cells: the prefix sums then wrap modulo 65536, but a region's
+ * count (< 65536) is still exact modulo 65536, and the integral moves half the bytes.
  * Colour grid: pixel (gx * stride, gy * stride) of the image (the subsampling is anchored at the image
  * origin, so overlapping regions share their samples); region [x0, x1) -> [ceil(x0/s), ceil(x1/s)).
  * Flow grid: pixel (fx, fy) of the flow field at scale fs; region [x0, x1) -> [floor(x0 fs), ceil(x1 fs))
@@ -26,7 +29,8 @@
  * cancellation that 1 - sum loses in float32 when the histograms are close. An empty region (no
  * foreground pixel, no flow vector over the minimum, no reference, no reference direction) gives 1.
  *
- * Defines: NB (colour bins), COLOUR_CHANNELS (padded), BIN_T (uchar or ushort), NBF (flow direction
+ * Defines: NB (colour bins), COLOUR_CHANNELS (padded), BIN_T (uchar or ushort), COLOUR_T (ushort or
+ * uint) and COLOUR_WRAP (1 for ushort), NBF (flow direction
  * bins), FLOW_CHANNELS (padded), CHUNK (channels per work-item of the integral kernels).
  */
 #include "mhtrack.h"
@@ -40,7 +44,7 @@
 
 __kernel void colour_integral(__global const BIN_T *bins, const int width, const int height,
                               const int stride, const int no_bin,
-                              __global const int *tiles, const int n_tiles, __global int *integral)
+                              __global const int *tiles, const int n_tiles, __global COLOUR_T *integral)
 {
     const int chunk = get_global_id(0), t = get_global_id(1);
     if (chunk * CHUNK >= COLOUR_CHANNELS || t >= n_tiles)
@@ -48,7 +52,7 @@ __kernel void colour_integral(__global const BIN_T *bins, const int width, const
     __global const int *tile = tiles + t * TILE_INTS;
     const int cam = tile[0], gx0 = tile[1], gy0 = tile[2], gw = tile[3], gh = tile[4];
     const int c0 = chunk * CHUNK;
-    __global int *out = integral + tile[5] + c0;
+    __global COLOUR_T *out = integral + tile[5] + c0;
     const int row = (gw + 1) * COLOUR_CHANNELS;
     for (int x = 0; x <= gw; ++x)
         for (int k = 0; k < CHUNK; ++k)
@@ -56,9 +60,9 @@ __kernel void colour_integral(__global const BIN_T *bins, const int width, const
     __global const BIN_T *image = bins + (size_t)cam * width * height;
     for (int y = 0; y < gh; ++y) {
         __global const BIN_T *src = image + (size_t)(gy0 + y) * stride * width + (size_t)gx0 * stride;
-        __global const int *prev = out + y * row;
-        __global int *cur = out + (y + 1) * row;
-        int acc[CHUNK];
+        __global const COLOUR_T *prev = out + y * row;
+        __global COLOUR_T *cur = out + (y + 1) * row;
+        uint acc[CHUNK];
         for (int k = 0; k < CHUNK; ++k) {
             acc[k] = 0;
             cur[k] = 0;
@@ -69,7 +73,7 @@ __kernel void colour_integral(__global const BIN_T *bins, const int width, const
             const int cell = (x + 1) * COLOUR_CHANNELS;
             for (int k = 0; k < CHUNK; ++k) {
                 acc[k] += valid & ((c0 + k == b) | (c0 + k == NB));
-                cur[cell + k] = prev[cell + k] + acc[k];
+                cur[cell + k] = (COLOUR_T)(prev[cell + k] + acc[k]);  /* wraps for ushort */
             }
         }
     }
@@ -77,8 +81,11 @@ __kernel void colour_integral(__global const BIN_T *bins, const int width, const
 
 #define FLOW_UNIT 65536.0f
 
+/* Direction bin k is centred on the image direction k * 2 pi / NBF (u right, v down); a vector goes
+ * to the bin whose centre direction (cos, sin in `directions`, 2 x NBF) has the largest dot product
+ * with it: the nearest centre, without a call to atan2 per vector. */
 __kernel void flow_integral(__global const float *flow, const int flow_width, const int flow_height,
-                            const float min_magnitude,
+                            const float min_magnitude, __global const float *directions,
                             __global const int *tiles, const int n_tiles, __global long *integral)
 {
     const int chunk = get_global_id(0), t = get_global_id(1);
@@ -89,7 +96,11 @@ __kernel void flow_integral(__global const float *flow, const int flow_width, co
     const int c0 = chunk * CHUNK;
     __global long *out = integral + tile[5] + c0;
     const int row = (gw + 1) * FLOW_CHANNELS;
-    const float bins_per_radian = NBF / (2.0f * M_PI_F);
+    float dir_u[NBF], dir_v[NBF];
+    for (int k = 0; k < NBF; ++k) {
+        dir_u[k] = directions[k];
+        dir_v[k] = directions[NBF + k];
+    }
     for (int x = 0; x <= gw; ++x)
         for (int k = 0; k < CHUNK; ++k)
             out[x * FLOW_CHANNELS + k] = 0;
@@ -104,17 +115,22 @@ __kernel void flow_integral(__global const float *flow, const int flow_width, co
             cur[k] = 0;
         }
         for (int x = 0; x < gw; ++x) {
-            const float2 f = vload2(x, src);
-            const float magnitude = length(f);
+            const float u = src[2 * x], v = src[2 * x + 1];
+            const float magnitude = sqrt(u * u + v * v);
             const int valid = magnitude >= min_magnitude;  /* also false for NaN */
-            const long weight = (long)rint(fmin(magnitude, 1e6f) * FLOW_UNIT);
-            /* bin k is centred on the direction k * 2 pi / NBF (image axes: u right, v down) */
-            int bin = (int)floor(atan2(f.y, f.x) * bins_per_radian + 0.5f);
-            bin = bin < 0 ? bin + NBF : (bin >= NBF ? bin - NBF : bin);
+            int bin = 0;
+            float best = dir_u[0] * u + dir_v[0] * v;
+            for (int k = 1; k < NBF; ++k) {
+                const float dot = dir_u[k] * u + dir_v[k] * v;
+                bin = dot > best ? k : bin;
+                best = dot > best ? dot : best;
+            }
+            bin = valid ? bin : -1;
+            const long weight = (long)(fmin(magnitude, 1e6f) * FLOW_UNIT + 0.5f);
+            const long one = valid;
             const int cell = (x + 1) * FLOW_CHANNELS;
             for (int k = 0; k < CHUNK; ++k) {
-                const int c = c0 + k;
-                acc[k] += valid ? (c == bin ? weight : (c == NBF ? 1 : 0)) : 0;
+                acc[k] += (c0 + k == bin ? weight : 0) + (c0 + k == NBF ? one : 0);
                 cur[cell + k] = prev[cell + k] + acc[k];
             }
         }
@@ -145,7 +161,7 @@ inline int tile_corners(__global const int *tile, int gx0, int gy0, int gx1, int
 __kernel void colour_distance(__global const int *regions, const int n_hypotheses, const int n_cameras,
                               __global const int *target_of, const int stride,
                               __global const int *tile_of_window, __global const int *tiles,
-                              __global const int *integral,
+                              __global const COLOUR_T *integral,
                               __global const float *sqrt_reference, /* T x M x NB, sqrt of normalised */
                               __global const int *reference_valid,  /* T x M */
                               const int first, const int last,
@@ -165,8 +181,17 @@ __kernel void colour_distance(__global const int *regions, const int n_hypothese
     const int inside = t >= 0 && tile_corners(tiles + t * TILE_INTS, gx0, gy0, gx1, gy1, COLOUR_CHANNELS,
                                               &i11, &i01, &i10, &i00);
     __global int *acc = accumulator + (size_t)gid * COLOUR_CHANNELS;
-#define COUNT(n) ((inside ? integral[i11 + (n)] - integral[i01 + (n)] - integral[i10 + (n)] \
-                   + integral[i00 + (n)] : 0) + (first ? 0 : acc[n]))
+    /* Where the region holds no cell of this launch's tile, all four corners are one cell: the lookups
+     * give 0 and the loops below need no branch. */
+    if (!inside)
+        i11 = i01 = i10 = i00 = 0;
+#if COLOUR_WRAP
+#define WRAP(c) ((c) & 0xFFFF)
+#else
+#define WRAP(c) (c)
+#endif
+#define COUNT(n) (WRAP((int)integral[i11 + (n)] - (int)integral[i01 + (n)] - (int)integral[i10 + (n)] \
+                       + (int)integral[i00 + (n)]) + (first ? 0 : acc[n]))
     if (!last) {
         for (int n = 0; n <= NB; ++n)
             acc[n] = COUNT(n);
@@ -180,12 +205,24 @@ __kernel void colour_distance(__global const int *regions, const int n_hypothese
     }
     const float inv_total = 1.0f / (float)total;
     __global const float *q = sqrt_reference + (size_t)window * NB;
-    float sum = 0.0f;
-    for (int n = 0; n < NB; ++n) {
+    /* 4 bins at a time: the four corner rows are contiguous, so these are plain vector loads. */
+    float4 sum4 = (float4)(0.0f);
+    int n = 0;
+    for (; n + 4 <= NB; n += 4) {
+        int4 c = WRAP(convert_int4(vload4(0, integral + i11 + n)) - convert_int4(vload4(0, integral + i01 + n))
+                      - convert_int4(vload4(0, integral + i10 + n)) + convert_int4(vload4(0, integral + i00 + n)));
+        if (!first)
+            c += vload4(0, acc + n);
+        const float4 d = sqrt(convert_float4(c) * inv_total) - vload4(0, q + n);
+        sum4 += d * d;
+    }
+    float sum = sum4.x + sum4.y + sum4.z + sum4.w;
+    for (; n < NB; ++n) {
         const float d = sqrt((float)COUNT(n) * inv_total) - q[n];
         sum += d * d;
     }
 #undef COUNT
+#undef WRAP
     distance[gid] = sqrt(0.5f * sum);
 }
 
@@ -214,8 +251,10 @@ __kernel void flow_distance(__global const int *regions, const int n_hypotheses,
     const int inside = r.x < r.z && r.y < r.w && t >= 0
         && tile_corners(tiles + t * TILE_INTS, fx0, fy0, fx1, fy1, FLOW_CHANNELS, &i11, &i01, &i10, &i00);
     __global long *acc = accumulator + (size_t)gid * FLOW_CHANNELS;
-#define SUM(n) ((inside ? integral[i11 + (n)] - integral[i01 + (n)] - integral[i10 + (n)] \
-                 + integral[i00 + (n)] : 0) + (first ? 0 : acc[n]))
+    if (!inside)
+        i11 = i01 = i10 = i00 = 0;
+#define SUM(n) (integral[i11 + (n)] - integral[i01 + (n)] - integral[i10 + (n)] + integral[i00 + (n)] \
+                + (first ? 0 : acc[n]))
     if (!last) {
         for (int n = 0; n <= NBF; ++n)
             acc[n] = SUM(n);

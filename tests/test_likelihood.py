@@ -268,3 +268,24 @@ def test_bad_inputs_raise_clear_errors(device, rng):
         lik.compute(boxes, [3], device.to_device(np.zeros(10, np.uint8)), np.ones((1, 2, 100)))
     with pytest.raises(ValueError, match="do not fit uint8"):
         HypothesisLikelihood(device, 1, 10, 10, hs_bins=(16, 16))
+
+
+def test_counts_stay_exact_past_16_bits(device, rng):
+    """Windows over 65536 cells (16-bit prefix sums wrap) and a region over 65536 cells (32-bit
+    counts): both must agree with OpenCV."""
+    M, width, height = 1, 401, 301
+    hsv, mask, bins = random_frames(rng, M, width, height, (10, 10))
+    mask[:] = 255  # every pixel foreground: the largest counts
+    hl, sl = opencv_bin_lut(10, H_RANGE), opencv_bin_lut(10, S_RANGE)
+    bins = (hl[hsv[..., 0]] * 10 + sl[hsv[..., 1]]).astype(np.uint8)
+    lik = HypothesisLikelihood(device, M, width, height, pixel_stride=1)
+    halves = np.array([[[0, 0, 200, 300]], [[200, 0, 401, 301]]])
+    whole = np.array([[[0, 0, 401, 301]]])
+    for regions, counts, wrap in ((halves, [2], 1), (np.concatenate([halves, whole]), [2, 1], 0)):
+        refs = rng.random((len(counts), M, 100))
+        got = lik.compute(synthetic_boxes(device, regions, np.zeros(regions.shape[:2] + (2,))), counts,
+                          device.to_device(bins), refs)
+        assert lik._wrap == wrap
+        ref_c, ref_px = reference_colour(hsv, mask, regions, refs, counts, (10, 10), 1)
+        np.testing.assert_array_equal(got.colour_pixels, ref_px)
+        np.testing.assert_allclose(got.colour, ref_c, atol=1e-4, rtol=0)

@@ -170,16 +170,20 @@ class HypothesisLikelihood:
         self.workspace_bytes = int(workspace_bytes)
         self.colour_channels = _padded(self.n_bins + 1)
         self.flow_channels = _padded(self.flow_direction_bins + 1)
-        defines = {"NB": self.n_bins, "COLOUR_CHANNELS": self.colour_channels,
-                   "BIN_T": "uchar" if self.bin_dtype == np.uint8 else "ushort",
-                   "NBF": self.flow_direction_bins, "FLOW_CHANNELS": self.flow_channels, "CHUNK": CHUNK}
-        program = device.program("likelihood", defines)
-        self._k = {name: device.kernel_from(program, name)
-                   for name in ("colour_integral", "flow_integral", "colour_distance", "flow_distance")}
+        base = {"NB": self.n_bins, "COLOUR_CHANNELS": self.colour_channels,
+                "BIN_T": "uchar" if self.bin_dtype == np.uint8 else "ushort",
+                "NBF": self.flow_direction_bins, "FLOW_CHANNELS": self.flow_channels, "CHUNK": CHUNK}
+        # Two builds: 16-bit colour counts where all regions of a frame are small enough, else 32-bit.
+        self._k = {}
+        for wrap, ctype in ((1, "ushort"), (0, "uint")):
+            program = device.program("likelihood", {**base, "COLOUR_T": ctype, "COLOUR_WRAP": wrap})
+            for name in ("colour_integral", "flow_integral", "colour_distance", "flow_distance"):
+                self._k[name, wrap] = device.kernel_from(program, name)
         # An integral work-item is one long sequential job (a tile's rows depend on each other): groups
         # of one let the device spread the tiles of different sizes over all its compute units.
-        self._integral_local = {n: device.local_size_2d(self._k[n], (1, 1)) for n in ("colour_integral", "flow_integral")}
-        self._lookup_local = {n: device.local_size_1d(self._k[n], 64) for n in ("colour_distance", "flow_distance")}
+        self._integral_local = {n: device.local_size_2d(self._k[n, 0], (1, 1)) for n in ("colour_integral", "flow_integral")}
+        self._lookup_local = {n: device.local_size_1d(self._k[n, 0], 64) for n in ("colour_distance", "flow_distance")}
+        self._wrap = 0
         self._pool = BufferPool(device)
 
     # helpers ----------------------------------------------------------------------------------
@@ -193,13 +197,13 @@ class HypothesisLikelihood:
     def _launch_integral(self, name: str, args, n_tiles: int, channels: int) -> None:
         lx, ly = self._integral_local[name]
         global_size = (self.device.round_up(channels // CHUNK, lx), self.device.round_up(n_tiles, ly))
-        k = self._k[name]
+        k = self._k[name, self._wrap]
         k.set_args(*args)
         cl.enqueue_nd_range_kernel(self.device.queue, k, global_size, (lx, ly))
 
     def _launch_lookup(self, name: str, args, n: int) -> None:
         local = self._lookup_local[name]
-        k = self._k[name]
+        k = self._k[name, self._wrap]
         k.set_args(*args)
         cl.enqueue_nd_range_kernel(self.device.queue, k, (self.device.round_up(n, local),), (local,))
 
@@ -253,7 +257,9 @@ class HypothesisLikelihood:
         out = {name: pool.get(name, P * M * 4) for name in ("colour", "colour_pixels", "flow", "flow_vectors")}
         s = self.pixel_stride
         colour_grid = (regions.astype(np.int64) + s - 1) // s
-        self._run("colour", _windows(colour_grid, counts), self.colour_channels, 4, P * M, batch_args=lambda tiles, n_tiles, tow, integral, first, last, acc: (
+        cells = (colour_grid[..., 2] - colour_grid[..., 0]) * (colour_grid[..., 3] - colour_grid[..., 1])
+        self._wrap = int(cells.max() < 1 << 16)
+        self._run("colour", _windows(colour_grid, counts), self.colour_channels, 2 if self._wrap else 4, 4, P * M, batch_args=lambda tiles, n_tiles, tow, integral, first, last, acc: (
             (bins, np.int32(self.width), np.int32(self.height), np.int32(s), np.int32(self.no_bin),
              tiles, np.int32(n_tiles), integral),
             (boxes.regions, np.int32(P), np.int32(M), target_of, np.int32(s), tow, tiles, integral,
@@ -267,8 +273,10 @@ class HypothesisLikelihood:
             flow_grid = np.clip(flow_grid, 0, size).astype(np.int64)
             flow_grid[(regions[..., 0] >= regions[..., 2]) | (regions[..., 1] >= regions[..., 3])] = 0
             min_mag = np.float32(self.flow_min_magnitude_px * self.flow_scale)
-            self._run("flow", _windows(flow_grid, counts), self.flow_channels, 8, P * M, batch_args=lambda tiles, n_tiles, tow, integral, first, last, acc: (
-                (flow, np.int32(self.flow_width), np.int32(self.flow_height), min_mag,
+            centre = 2 * np.pi * np.arange(self.flow_direction_bins) / self.flow_direction_bins
+            directions = pool.upload("flow_directions", np.concatenate([np.cos(centre), np.sin(centre)]).astype(np.float32))
+            self._run("flow", _windows(flow_grid, counts), self.flow_channels, 8, 8, P * M, batch_args=lambda tiles, n_tiles, tow, integral, first, last, acc: (
+                (flow, np.int32(self.flow_width), np.int32(self.flow_height), min_mag, directions,
                  tiles, np.int32(n_tiles), integral),
                 (boxes.regions, np.int32(P), np.int32(M), target_of, fs, np.int32(self.flow_width),
                  np.int32(self.flow_height), tow, tiles, integral, boxes.motion_px, np.int32(first),
@@ -282,14 +290,17 @@ class HypothesisLikelihood:
         queue.finish()
         return result
 
-    def _run(self, kind: str, windows: np.ndarray, channels: int, itemsize: int, n: int, batch_args) -> None:
-        """Enqueue integral + lookup launches for every batch of tiles of one modality."""
+    def _run(self, kind: str, windows: np.ndarray, channels: int, itemsize: int, acc_itemsize: int, n: int,
+             batch_args) -> None:
+        """Enqueue integral + lookup launches for every batch of tiles of one modality (integral values
+        of ``itemsize`` bytes, accumulated counts of ``acc_itemsize``)."""
         plans = _plan(windows, channels, itemsize, self.workspace_bytes)
         pool = self._pool
         if not plans:  # every region is empty: the lookups still write distance 1 and count 0
             plans = [(np.zeros((1, TILE_INTS), np.int32), np.full(windows.shape[0] * windows.shape[1], -1, np.int32), 1)]
-        workspace = pool.get(f"{kind}_integral", max(p[2] for p in plans) * itemsize)
-        acc = pool.get(f"{kind}_accumulator", n * channels * itemsize if len(plans) > 1 else 8)
+        # at least one cell, which the lookups of regions outside a launch's tiles read
+        workspace = pool.get(f"{kind}_integral", max(channels, max(p[2] for p in plans)) * itemsize)
+        acc = pool.get(f"{kind}_accumulator", n * channels * acc_itemsize if len(plans) > 1 else 8)
         for i, (records, tile_of_window, _) in enumerate(plans):
             # In-order queue: a later upload into the same buffer runs after this batch's launches.
             tiles = pool.upload(f"{kind}_tiles", records)
