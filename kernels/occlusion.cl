@@ -2,9 +2,9 @@
  * raster per camera from the farthest target to the nearest, each overwriting what lies behind it;
  * a target's visible fraction is the share of its region's cells that still carry its label.
  *
- * Painting far-to-near leaves in each cell the nearest target whose region covers it, so each cell
- * is computed independently: the covering target of smallest camera distance; on equal distances
- * the higher target index (it is painted later in a stable far-to-near order).
+ * Painting far-to-near leaves in each cell the nearest target whose region covers it: the covering
+ * target of smallest camera distance; on equal distances the higher target index (it is painted
+ * later in a stable far-to-near order).
  * The raster has ceil(W / downscale) x ceil(H / downscale) cells; a region [x0, x1) x [y0, y1) covers
  * the cells it touches: [floor(x0 / ds), ceil(x1 / ds)) x [floor(y0 / ds), ceil(y1 / ds)).
  * Regions come from kernels/project.cl (targets x cameras); flagged targets have empty regions: they
@@ -18,28 +18,33 @@ inline int4 cell_rect(__global const int *regions, int i, int ds)
     return (int4)(x0 / ds, y0 / ds, (x1 + ds - 1) / ds, (y1 + ds - 1) / ds);
 }
 
+/* One work-item per raster row (dimension 1 is the camera) paints the targets' spans in that row in
+ * target order, keeping in each cell the nearer target (z-buffer on the painted target's distance):
+ * the cost is the painted area, not cells x targets, and every row belongs to one work-item. */
 __kernel void label_raster(__global const int *regions,    /* T x M x 4 */
                            __global const float *distance,  /* T x M, metres */
                            const int n_targets, const int n_cameras,
                            const int cells_x, const int cells_y, const int downscale,
                            __global int *labels)            /* M x cells_y x cells_x, -1 = none */
 {
-    const int cx = get_global_id(0), row = get_global_id(1);
-    if (cx >= cells_x || row >= n_cameras * cells_y)
+    const int cy = get_global_id(0), m = get_global_id(1);
+    if (cy >= cells_y || m >= n_cameras)
         return;
-    const int m = row / cells_y, cy = row - m * cells_y;
-    int best = -1;
-    float best_distance = INFINITY;
+    __global int *row = labels + (m * cells_y + cy) * cells_x;
+    for (int x = 0; x < cells_x; ++x)
+        row[x] = -1;
     for (int t = 0; t < n_targets; ++t) {
         const int i = t * n_cameras + m;
         const int4 r = cell_rect(regions, i, downscale);
+        if (cy < r.y || cy >= r.w)
+            continue;
         const float d = distance[i];
-        if (cx >= r.x && cx < r.z && cy >= r.y && cy < r.w && d <= best_distance) {
-            best = t;
-            best_distance = d;
+        for (int x = r.x; x < r.z; ++x) {
+            const int shown = row[x];
+            if (shown < 0 || d <= distance[shown * n_cameras + m])
+                row[x] = t;
         }
     }
-    labels[row * cells_x + cx] = best;
 }
 
 /* One work-group per (target, camera): its cells that show its label, over all its cells. */
@@ -69,19 +74,21 @@ __kernel void visible_fraction(__global const int *labels, __global const int *r
     }
 }
 
-/* The union of all targets' regions per camera at full resolution (255 inside, 0 outside): where the
- * background update must not learn (thesis §4.5.4). */
+/* The union of all targets' regions per camera at full resolution (255 inside; the host clears the
+ * mask to 0 first): where the background update must not learn (thesis §4.5.4). One work-item per
+ * (target, camera, image row) writes the row's span of the region, so the cost is the regions' area.
+ * Overlapping regions write the same value. */
 __kernel void union_mask(__global const int *regions, const int n_targets, const int n_cameras,
                          const int width, const int height, __global uchar *mask)  /* M x H x W */
 {
-    const int x = get_global_id(0), row = get_global_id(1);
-    if (x >= width || row >= n_cameras * height)
+    const int y = get_global_id(0), i = get_global_id(1);
+    if (y >= height || i >= n_targets * n_cameras)
         return;
-    const int m = row / height, y = row - m * height;
-    int inside = 0;
-    for (int t = 0; t < n_targets; ++t) {
-        __global const int *r = regions + 4 * (t * n_cameras + m);
-        inside |= x >= r[0] && x < r[2] && y >= r[1] && y < r[3];
-    }
-    mask[row * width + x] = inside ? 255 : 0;
+    const int m = i % n_cameras;
+    __global const int *r = regions + 4 * i;
+    if (y < r[1] || y >= r[3])
+        return;
+    __global uchar *row = mask + ((size_t)m * height + y) * width;
+    for (int x = r[0]; x < r[2]; ++x)
+        row[x] = 255;
 }

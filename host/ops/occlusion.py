@@ -52,16 +52,11 @@ class OcclusionTest:
         self.cells_y = -(-self.height // self.downscale)
         program = device.program("occlusion")
         self._k = {n: device.kernel_from(program, n) for n in ("label_raster", "visible_fraction", "union_mask")}
-        self._local2 = {n: device.local_size_2d(self._k[n], (32, 4)) for n in ("label_raster", "union_mask")}
+        self._local_raster = device.local_size_2d(self._k["label_raster"], (16, 1))
+        self._local_union = device.local_size_2d(self._k["union_mask"], (64, 1))
         self._local_fraction = device.local_size_1d(self._k["visible_fraction"], 64)
         self._pool = BufferPool(device)
 
-    def _launch_2d(self, name: str, args, nx: int, ny: int) -> None:
-        lx, ly = self._local2[name]
-        k = self._k[name]
-        k.set_args(*args)
-        cl.enqueue_nd_range_kernel(self.device.queue, k, (self.device.round_up(nx, lx), self.device.round_up(ny, ly)),
-                                   (lx, ly))
 
     def compute(self, positions: np.ndarray) -> OcclusionResult:
         """Visible fraction of the targets at ``positions`` (T, 3) metres (T may be 0)."""
@@ -73,11 +68,18 @@ class OcclusionTest:
         mask = pool.get("union_mask", M * self.height * self.width)
         regions = boxes.regions if T else pool.get("no_regions", 16)
         distance = boxes.distance if T else pool.get("no_distance", 4)
-        self._launch_2d("label_raster", (regions, distance, np.int32(T), np.int32(M), np.int32(self.cells_x),
-                                         np.int32(self.cells_y), np.int32(self.downscale), labels),
-                        self.cells_x, M * self.cells_y)
-        self._launch_2d("union_mask", (regions, np.int32(T), np.int32(M), np.int32(self.width),
-                                       np.int32(self.height), mask), self.width, M * self.height)
+        queue, r = self.device.queue, self.device.round_up
+        k = self._k["label_raster"]
+        k.set_args(regions, distance, np.int32(T), np.int32(M), np.int32(self.cells_x), np.int32(self.cells_y),
+                   np.int32(self.downscale), labels)
+        lx, ly = self._local_raster
+        cl.enqueue_nd_range_kernel(queue, k, (r(self.cells_y, lx), r(M, ly)), (lx, ly))
+        cl.enqueue_fill_buffer(queue, mask, np.uint8(0), 0, M * self.height * self.width)
+        if T:
+            k = self._k["union_mask"]
+            k.set_args(regions, np.int32(T), np.int32(M), np.int32(self.width), np.int32(self.height), mask)
+            lx, ly = self._local_union
+            cl.enqueue_nd_range_kernel(queue, k, (r(self.height, lx), r(T * M, ly)), (lx, ly))
         fraction = np.zeros((T, M), np.float32)
         if T:
             out = pool.get("fraction", T * M * 4)
