@@ -44,7 +44,8 @@ class FrameBuffers:
     flow: (M, H', W', 2) float32 flow field (u, v) in flow-field pixels per frame at ``flow.image_scale``,
         or None when the flow modality is off (flow distances are then 1);
     dt: seconds between this frame and the previous one (the flow's time step);
-    flow_size: (W', H') of the flow field; None = the image size times ``flow.image_scale``, rounded.
+    flow_size: (W', H') of the flow field; None = the image size times ``flow.image_scale``, rounded;
+    no_bin, bin_dtype: the bin image's background value and storage (uint16 beyond 255 bins).
     """
 
     bins: cl.Buffer
@@ -52,6 +53,7 @@ class FrameBuffers:
     dt: float = 0.04
     flow_size: tuple[int, int] | None = None
     no_bin: int = 255
+    bin_dtype: type = np.uint8
 
 
 class HypothesisKernels:
@@ -59,7 +61,7 @@ class HypothesisKernels:
     frames."""
 
     def __init__(self, device, cameras: Sequence[Camera], config: Config | None = None,
-                 flow_size: tuple[int, int] | None = None, no_bin: int = 255):
+                 flow_size: tuple[int, int] | None = None, no_bin: int = 255, bin_dtype=np.uint8):
         config = config or Config()
         sizes = {(c.width, c.height) for c in cameras}
         if len(sizes) != 1:
@@ -70,7 +72,7 @@ class HypothesisKernels:
         self.likelihood = HypothesisLikelihood(
             device, len(cameras), width, height, hs_bins=config.background.hs_bins,
             pixel_stride=tr.pixel_stride, flow_direction_bins=tr.flow_direction_bins,
-            flow_min_magnitude_px=tr.flow_min_magnitude_px, no_bin=no_bin,
+            flow_min_magnitude_px=tr.flow_min_magnitude_px, no_bin=no_bin, bin_dtype=bin_dtype,
             flow_scale=config.flow.image_scale, flow_size=flow_size)
 
     def evaluate(self, particles: np.ndarray, targets: Sequence[HypothesisTarget], dt: float,
@@ -120,10 +122,11 @@ def hypothesis_distances(particles: np.ndarray, targets: Sequence[HypothesisTarg
         device = default_device()
     config = config or Config()
     key = (id(device), tuple(c.packed().tobytes() for c in cameras), config.tracker, config.background.hs_bins,
-           config.flow.image_scale, frame_buffers.flow_size, frame_buffers.no_bin)
+           config.flow.image_scale, frame_buffers.flow_size, frame_buffers.no_bin,
+           np.dtype(frame_buffers.bin_dtype))
     kernels = _cache.get(key)
     if kernels is None:
         kernels = _cache[key] = HypothesisKernels(device, cameras, config, frame_buffers.flow_size,
-                                                  frame_buffers.no_bin)
+                                                  frame_buffers.no_bin, frame_buffers.bin_dtype)
     result = kernels.evaluate(particles, targets, frame_buffers.dt, frame_buffers.bins, frame_buffers.flow)
     return result.colour, result.flow

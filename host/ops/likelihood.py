@@ -165,9 +165,12 @@ class HypothesisLikelihood:
         if not 0 < self.flow_scale <= 1:
             raise ValueError(f"flow_scale must be in (0, 1], got {flow_scale}")
         if flow_size is None:
-            flow_size = (max(1, round(self.width * self.flow_scale)), max(1, round(self.height * self.flow_scale)))
+            flow_size = (max(1, round(self.width * self.flow_scale)),
+                         max(1, round(self.height * self.flow_scale)))
         self.flow_width, self.flow_height = (int(s) for s in flow_size)
         self.workspace_bytes = int(workspace_bytes)
+        if not 1 << 16 <= self.workspace_bytes < 1 << 32:  # element offsets in the kernels are 32-bit
+            raise ValueError(f"workspace_bytes must be in [64 KiB, 4 GiB), got {workspace_bytes}")
         self.colour_channels = _padded(self.n_bins + 1)
         self.flow_channels = _padded(self.flow_direction_bins + 1)
         base = {"NB": self.n_bins, "COLOUR_CHANNELS": self.colour_channels,
@@ -181,8 +184,10 @@ class HypothesisLikelihood:
                 self._k[name, wrap] = device.kernel_from(program, name)
         # An integral work-item is one long sequential job (a tile's rows depend on each other): groups
         # of one let the device spread the tiles of different sizes over all its compute units.
-        self._integral_local = {n: device.local_size_2d(self._k[n, 0], (1, 1)) for n in ("colour_integral", "flow_integral")}
-        self._lookup_local = {n: device.local_size_1d(self._k[n, 0], 64) for n in ("colour_distance", "flow_distance")}
+        self._integral_local = {n: device.local_size_2d(self._k[n, 0], (1, 1))
+                                for n in ("colour_integral", "flow_integral")}
+        self._lookup_local = {n: device.local_size_1d(self._k[n, 0], 64)
+                              for n in ("colour_distance", "flow_distance")}
         self._wrap = 0
         self._pool = BufferPool(device)
 
@@ -259,28 +264,37 @@ class HypothesisLikelihood:
         colour_grid = (regions.astype(np.int64) + s - 1) // s
         cells = (colour_grid[..., 2] - colour_grid[..., 0]) * (colour_grid[..., 3] - colour_grid[..., 1])
         self._wrap = int(cells.max() < 1 << 16)
-        self._run("colour", _windows(colour_grid, counts), self.colour_channels, 2 if self._wrap else 4, 4, P * M, batch_args=lambda tiles, n_tiles, tow, integral, first, last, acc: (
-            (bins, np.int32(self.width), np.int32(self.height), np.int32(s), np.int32(self.no_bin),
-             tiles, np.int32(n_tiles), integral),
-            (boxes.regions, np.int32(P), np.int32(M), target_of, np.int32(s), tow, tiles, integral,
-             ref_buf, valid_buf, np.int32(first), np.int32(last), acc, out["colour"], out["colour_pixels"])))
+
+        def colour_args(tiles, n_tiles, tile_of_window, integral, first, last, acc):
+            return ((bins, np.int32(self.width), np.int32(self.height), np.int32(s), np.int32(self.no_bin),
+                     tiles, np.int32(n_tiles), integral),
+                    (boxes.regions, np.int32(P), np.int32(M), target_of, np.int32(s), tile_of_window, tiles,
+                     integral, ref_buf, valid_buf, np.int32(first), np.int32(last), acc, out["colour"],
+                     out["colour_pixels"]))
+
+        self._run("colour", _windows(colour_grid, counts), self.colour_channels, 2 if self._wrap else 4, 4,
+                  P * M, colour_args)
 
         if flow is not None:
             fs = np.float32(self.flow_scale)
-            r = regions.astype(np.float32)
+            r = regions.astype(np.float32)  # float32 products, exactly as the kernel rounds them
             size = np.array([self.flow_width, self.flow_height] * 2, np.float32)
             flow_grid = np.concatenate([np.floor(r[..., :2] * fs), np.ceil(r[..., 2:] * fs)], axis=-1)
             flow_grid = np.clip(flow_grid, 0, size).astype(np.int64)
             flow_grid[(regions[..., 0] >= regions[..., 2]) | (regions[..., 1] >= regions[..., 3])] = 0
             min_mag = np.float32(self.flow_min_magnitude_px * self.flow_scale)
             centre = 2 * np.pi * np.arange(self.flow_direction_bins) / self.flow_direction_bins
-            directions = pool.upload("flow_directions", np.concatenate([np.cos(centre), np.sin(centre)]).astype(np.float32))
-            self._run("flow", _windows(flow_grid, counts), self.flow_channels, 8, 8, P * M, batch_args=lambda tiles, n_tiles, tow, integral, first, last, acc: (
-                (flow, np.int32(self.flow_width), np.int32(self.flow_height), min_mag, directions,
-                 tiles, np.int32(n_tiles), integral),
-                (boxes.regions, np.int32(P), np.int32(M), target_of, fs, np.int32(self.flow_width),
-                 np.int32(self.flow_height), tow, tiles, integral, boxes.motion_px, np.int32(first),
-                 np.int32(last), acc, out["flow"], out["flow_vectors"])))
+            directions = pool.upload("flow_directions",
+                                     np.concatenate([np.cos(centre), np.sin(centre)]).astype(np.float32))
+
+            def flow_args(tiles, n_tiles, tile_of_window, integral, first, last, acc):
+                return ((flow, np.int32(self.flow_width), np.int32(self.flow_height), min_mag, directions,
+                         tiles, np.int32(n_tiles), integral),
+                        (boxes.regions, np.int32(P), np.int32(M), target_of, fs, np.int32(self.flow_width),
+                         np.int32(self.flow_height), tile_of_window, tiles, integral, boxes.motion_px,
+                         np.int32(first), np.int32(last), acc, out["flow"], out["flow_vectors"]))
+
+            self._run("flow", _windows(flow_grid, counts), self.flow_channels, 8, 8, P * M, flow_args)
 
         cl.enqueue_copy(queue, result.colour, out["colour"], is_blocking=False)
         cl.enqueue_copy(queue, result.colour_pixels, out["colour_pixels"], is_blocking=False)
@@ -291,13 +305,15 @@ class HypothesisLikelihood:
         return result
 
     def _run(self, kind: str, windows: np.ndarray, channels: int, itemsize: int, acc_itemsize: int, n: int,
-             batch_args) -> None:
+             kernel_args) -> None:
         """Enqueue integral + lookup launches for every batch of tiles of one modality (integral values
-        of ``itemsize`` bytes, accumulated counts of ``acc_itemsize``)."""
+        of ``itemsize`` bytes, accumulated counts of ``acc_itemsize``); ``kernel_args(tiles, n_tiles,
+        tile_of_window, integral, first, last, accumulator)`` gives both kernels' arguments."""
         plans = _plan(windows, channels, itemsize, self.workspace_bytes)
         pool = self._pool
         if not plans:  # every region is empty: the lookups still write distance 1 and count 0
-            plans = [(np.zeros((1, TILE_INTS), np.int32), np.full(windows.shape[0] * windows.shape[1], -1, np.int32), 1)]
+            plans = [(np.zeros((1, TILE_INTS), np.int32),
+                      np.full(windows.shape[0] * windows.shape[1], -1, np.int32), 1)]
         # at least one cell, which the lookups of regions outside a launch's tiles read
         workspace = pool.get(f"{kind}_integral", max(channels, max(p[2] for p in plans)) * itemsize)
         acc = pool.get(f"{kind}_accumulator", n * channels * acc_itemsize if len(plans) > 1 else 8)
@@ -306,7 +322,8 @@ class HypothesisLikelihood:
             tiles = pool.upload(f"{kind}_tiles", records)
             tow = pool.upload(f"{kind}_tile_of_window", tile_of_window)
             n_tiles = len(records) if tile_of_window.max(initial=-1) >= 0 else 0
-            integral_args, lookup_args = batch_args(tiles, n_tiles, tow, workspace, i == 0, i == len(plans) - 1, acc)
+            integral_args, lookup_args = kernel_args(tiles, n_tiles, tow, workspace, i == 0,
+                                                     i == len(plans) - 1, acc)
             if n_tiles:
                 self._launch_integral(f"{kind}_integral", integral_args, n_tiles, channels)
             self._launch_lookup(f"{kind}_distance", lookup_args, n)
