@@ -85,6 +85,37 @@ def opencv_colour_distances(hsv, mask, regions, references, target_of, hs_bins=(
     return out
 
 
+def numpy_flow_distances(flow, regions, motion, scale=0.5, n_dir=8, min_mag=0.3):
+    """Flow distances by numpy: direction bins and magnitudes of the whole field once, then a weighted
+    bincount per region against the soft-assigned reference direction."""
+    P, Mc = regions.shape[:2]
+    fh, fw = flow.shape[1:3]
+    mag = np.hypot(flow[..., 0], flow[..., 1])
+    width = 2 * np.pi / n_dir
+    k = np.round(np.arctan2(flow[..., 1], flow[..., 0]) / width).astype(np.int64) % n_dir
+    weight = np.where(mag >= min_mag * scale, mag, 0.0)
+    a = np.arctan2(motion[..., 1], motion[..., 0]) / width
+    k0 = np.floor(a).astype(np.int64) % n_dir
+    frac = a - np.floor(a)
+    out = np.ones((P, Mc), np.float32)
+    fx0 = np.clip(np.floor(regions[..., 0] * scale), 0, fw).astype(int)
+    fy0 = np.clip(np.floor(regions[..., 1] * scale), 0, fh).astype(int)
+    fx1 = np.clip(np.ceil(regions[..., 2] * scale), 0, fw).astype(int)
+    fy1 = np.clip(np.ceil(regions[..., 3] * scale), 0, fh).astype(int)
+    for m in range(Mc):
+        for p in range(P):
+            if fx0[p, m] >= fx1[p, m] or fy0[p, m] >= fy1[p, m] or not (motion[p, m] != 0).any():
+                continue
+            w = weight[m, fy0[p, m]:fy1[p, m], fx0[p, m]:fx1[p, m]].ravel()
+            hist = np.bincount(k[m, fy0[p, m]:fy1[p, m], fx0[p, m]:fx1[p, m]].ravel(), w, n_dir)
+            total = hist.sum()
+            if total > 0:
+                bc = np.sqrt(hist[k0[p, m]] / total * (1 - frac[p, m])) \
+                    + np.sqrt(hist[(k0[p, m] + 1) % n_dir] / total * frac[p, m])
+                out[p, m] = np.sqrt(max(0.0, 1 - bc))
+    return out
+
+
 def numpy_projection(cameras, positions):
     """Vectorised numpy projection of the 8 corners of every box into every camera (same model)."""
     from mhtrack.ops.project import box_corners
@@ -105,7 +136,8 @@ def _likelihood_state(device, rng, n_targets, stride):
     hsv, mask, bins, flow = frames(rng, cameras, targets)
     projector = BoxProjector(device, cameras, BOX)
     boxes = projector.project(particles, rng.normal(0, 1, particles.shape), 0.04)
-    regions = boxes.read(device.queue)["regions"]
+    host = boxes.read(device.queue)
+    regions = host["regions"]
     target_of = np.repeat(np.arange(n_targets), counts)
     # references: each target's histogram at its own position in every view
     ref_boxes = projector.project(targets, prefix="ref").read(device.queue)["regions"]
@@ -119,6 +151,7 @@ def _likelihood_state(device, rng, n_targets, stride):
     lik = {s: HypothesisLikelihood(device, M, WIDTH, HEIGHT, pixel_stride=s, flow_scale=0.5,
                                    flow_size=(WIDTH // 2, HEIGHT // 2)) for s in (1, stride)}
     return {"hsv": hsv, "mask": mask, "regions": regions, "refs": refs, "target_of": target_of,
+            "flow_host": flow, "motion": host["motion_px"],
             "counts": counts, "boxes": boxes, "bins": device.to_device(bins), "flow": device.to_device(flow),
             "lik": lik, "stride": stride, "area": float(np.mean((regions[..., 2] - regions[..., 0])
                                                                 * (regions[..., 3] - regions[..., 1])))}
@@ -126,7 +159,6 @@ def _likelihood_state(device, rng, n_targets, stride):
 
 def register(suite) -> None:
     device = suite.device
-    rng = suite.rng
 
     def proj_setup(rng):
         from mhtrack.ops.project import BoxProjector
@@ -173,9 +205,17 @@ def register(suite) -> None:
         return _likelihood_state(device, rng, 4, 2)
 
     def both_ours(s):
-        s["lik"][2].compute(s["boxes"], s["counts"], s["bins"], s["refs"].reshape(4, M, -1), s["flow"])
+        s["result"] = s["lik"][2].compute(s["boxes"], s["counts"], s["bins"], s["refs"].reshape(4, M, -1),
+                                          s["flow"])
+
+    def both_reference(s):
+        opencv_colour_distances(s["hsv"], s["mask"], s["regions"], s["refs"], s["target_of"])
+        numpy_flow_distances(s["flow_host"], s["regions"], s["motion"])
+
+    def both_extra(s):
+        ref = numpy_flow_distances(s["flow_host"], s["regions"], s["motion"])
+        return {"flow max err vs numpy": float(np.abs(s["result"].flow - ref).max())}
 
     suite.add(Case("colour+flow distance stride 2", "4 targets, 2000 hyp x 4 cams", both_setup, both_ours,
-                   lambda s: opencv_colour_distances(s["hsv"], s["mask"], s["regions"], s["refs"], s["target_of"]),
-                   "cv2 colour loop only", bytes_moved=M * WIDTH * HEIGHT * 5, repeats=10, warmup=2))
-    del rng
+                   both_reference, "cv2 colour loop + numpy flow loop", bytes_moved=M * WIDTH * HEIGHT * 3,
+                   repeats=10, warmup=2, extra=both_extra))
