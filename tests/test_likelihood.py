@@ -198,6 +198,10 @@ def test_subsampled_histograms_match_opencv_on_the_same_samples(device, rng, str
     run_case(device, rng, counts=[30, 30], M=2, width=153, height=101, stride=stride, flow_scale=0.3)
 
 
+def test_many_targets_with_few_hypotheses_each(device, rng):
+    run_case(device, rng, counts=[3] * 40, M=2, width=91, height=67, stride=1)
+
+
 def test_tiles_split_over_several_launches_give_the_same_result(device, rng):
     # a workspace of a few rows forces row bands and batches, exercising the accumulation path
     run_case(device, rng, counts=[30, 20], M=2, width=97, height=83, stride=1, workspace_bytes=150_000)

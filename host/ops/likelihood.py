@@ -23,6 +23,9 @@ Inputs on the device, all M cameras in one buffer, camera-major:
 
 The colour histogram samples every ``pixel_stride``-th pixel in x and y, on a grid anchored at the
 image origin; the flow histogram uses every vector of the (already scaled) flow field.
+
+Each call synchronises once: the regions (P x M x 16 bytes) are read back to plan the integral
+histograms' windows; no image leaves the device.
 """
 
 from __future__ import annotations
