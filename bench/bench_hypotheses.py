@@ -117,14 +117,27 @@ def numpy_flow_distances(flow, regions, motion, scale=0.5, n_dir=8, min_mag=0.3)
 
 
 def numpy_projection(cameras, positions):
-    """Vectorised numpy projection of the 8 corners of every box into every camera (same model)."""
+    """Vectorised float32 numpy projection of the 8 corners of every box into every camera (the same
+    model, full distortion), reduced to the bounding rectangles and an all-corners-in-front flag."""
     from mhtrack.ops.project import box_corners
-    corners = box_corners(positions, BOX).reshape(-1, 3)
+    corners = box_corners(positions, BOX).reshape(-1, 3).astype(np.float32)
     out = []
     for cam in cameras:
-        uv, front = cam.project(corners)
-        uv = uv.reshape(-1, 8, 2)
-        out.append((uv.min(axis=1), uv.max(axis=1), front.reshape(-1, 8).all(axis=1)))
+        pc = corners @ cam.R.T.astype(np.float32) + cam.t.astype(np.float32)
+        z = pc[:, 2]
+        inv_z = 1.0 / np.maximum(z, np.float32(0.01))
+        x, y = pc[:, 0] * inv_z, pc[:, 1] * inv_z
+        k1, k2, p1, p2, k3, k4, k5, k6, s1, s2, s3, s4 = cam.dist.astype(np.float32)
+        r2 = x * x + y * y
+        r4 = r2 * r2
+        radial = (1 + k1 * r2 + k2 * r4 + k3 * r4 * r2) / (1 + k4 * r2 + k5 * r4 + k6 * r4 * r2)
+        xy2 = 2 * x * y
+        fx, fy, cx, cy = cam.K[[0, 1, 0, 1], [0, 1, 2, 2]].astype(np.float32)
+        u = fx * (x * radial + p1 * xy2 + p2 * (r2 + 2 * x * x) + s1 * r2 + s2 * r4) + cx
+        v = fy * (y * radial + p1 * (r2 + 2 * y * y) + p2 * xy2 + s3 * r2 + s4 * r4) + cy
+        u, v = u.reshape(-1, 8), v.reshape(-1, 8)
+        out.append((u.min(axis=1), v.min(axis=1), u.max(axis=1), v.max(axis=1),
+                    (z.reshape(-1, 8) >= 0.01).all(axis=1)))
     return out
 
 

@@ -30,12 +30,12 @@
  * foreground pixel, no flow vector over the minimum, no reference, no reference direction) gives 1.
  *
  * Defines: NB (colour bins), COLOUR_CHANNELS (padded), BIN_T (uchar or ushort), COLOUR_T (ushort or
- * uint) and COLOUR_WRAP (1 for ushort), NBF (flow direction
- * bins), FLOW_CHANNELS (padded), CHUNK (channels per work-item of the integral kernels).
+ * uint) and COLOUR_WRAP (1 for ushort), NBF (flow direction bins), FLOW_CHANNELS (padded), CHUNK
+ * (channels per work-item of the integral kernels).
  */
 #include "mhtrack.h"
 
-#define TILE_INTS 8 /* camera, gx0, gy0, gw, gh, offset, -, - */
+#define TILE_INTS 8 /* camera, gx0, gy0, gw, gh (grid cells), offset (elements), 2 unused */
 
 /* ---------------------------------------------------------------------------------------------- */
 /* Integral histograms. Work-item (chunk, tile) builds channels [chunk * CHUNK, +CHUNK) of one tile in
