@@ -206,8 +206,10 @@ def register(suite) -> None:
                                            s["refs"].reshape(len(s["counts"]), M, -1)).colour
                 ref = opencv_colour_distances(s["hsv"], s["mask"], s["regions"], s["refs"], s["target_of"])
                 got = s["result"].colour
+                near = ref < 0.5  # the hypotheses that carry the weight
                 return {"mean region px": s["area"], "max err vs OpenCV": float(np.abs(got - ref).max()),
                         "mean err vs OpenCV": float(np.abs(got - ref).mean()),
+                        "mean err where B<0.5": float(np.abs(got - ref)[near].mean()) if near.any() else 0.0,
                         "max err stride 1": float(np.abs(full - ref).max())}
 
             suite.add(Case(f"colour_distance stride {stride}", f"{n_targets} targets, 2000 hyp x 4 cams",

@@ -11,13 +11,15 @@ class BufferPool:
 
     def __init__(self, device):
         self.device = device
-        self._buffers: dict[str, cl.Buffer] = {}
+        # sizes kept here: asking OpenCL for a buffer's size can wait for the kernels that use it (PoCL)
+        self._buffers: dict[str, tuple[cl.Buffer, int]] = {}
 
     def get(self, name: str, nbytes: int) -> cl.Buffer:
         nbytes = max(4, int(nbytes))
-        buf = self._buffers.get(name)
-        if buf is None or buf.size < nbytes:
-            buf = self._buffers[name] = self.device.empty(nbytes)
+        buf, size = self._buffers.get(name, (None, 0))
+        if buf is None or size < nbytes:
+            buf = self.device.empty(nbytes)
+            self._buffers[name] = (buf, nbytes)
         return buf
 
     def upload(self, name: str, array: np.ndarray) -> cl.Buffer:
