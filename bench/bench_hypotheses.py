@@ -47,8 +47,13 @@ def frames(rng, cameras, targets, hs_bins=(10, 10)):
     """HSV images, foreground masks and bin images: noise foreground plus each target's box filled with
     a few colours, as the pre-processing would produce; and a flow field at half scale."""
     from mhtrack.ops.project import box_corners
+    # a background of 40 x 40 px patches in 10 colours with some noise (floors, walls, furniture)
+    palette = np.column_stack([rng.uniform(0, 180, 10), rng.uniform(0, 255, 10)])
+    patch = rng.integers(0, 10, (M, -(-HEIGHT // 40), -(-WIDTH // 40)))
+    colour = palette[np.repeat(np.repeat(patch, 40, axis=1), 40, axis=2)[:, :HEIGHT, :WIDTH]]
     hsv = rng.integers(0, 256, (M, HEIGHT, WIDTH, 3), dtype=np.uint8)
-    hsv[..., 0] %= 180
+    hsv[..., 0] = np.clip(colour[..., 0] + rng.normal(0, 4, (M, HEIGHT, WIDTH)), 0, 179)
+    hsv[..., 1] = np.clip(colour[..., 1] + rng.normal(0, 10, (M, HEIGHT, WIDTH)), 0, 255)
     mask = ((rng.random((M, HEIGHT, WIDTH)) < 0.03) * 255).astype(np.uint8)
     corners = box_corners(targets, BOX)
     for m, cam in enumerate(cameras):
@@ -57,10 +62,17 @@ def frames(rng, cameras, targets, hs_bins=(10, 10)):
             x0, y0 = np.clip(np.floor(uv[t].min(axis=0)).astype(int), 0, [WIDTH, HEIGHT])
             x1, y1 = np.clip(np.ceil(uv[t].max(axis=0)).astype(int), 0, [WIDTH, HEIGHT])
             mask[m, y0:y1, x0:x1] = np.where(rng.random((y1 - y0, x1 - x0)) < 0.85, 255, 0)
+            # clothing: three bands of spread colours; 15 % clutter keeps random colours, so that the
+            # appearance models use ~40 of the 100 bins, as real person boxes do (TUD-Campus: 36-46)
             for band in np.array_split(np.arange(y0, y1), 3):
                 if band.size:
-                    hsv[m, band[0]:band[-1] + 1, x0:x1, 0] = rng.integers(0, 180)
-                    hsv[m, band[0]:band[-1] + 1, x0:x1, 1] = rng.integers(60, 256)
+                    shape = (band.size, x1 - x0)
+                    keep = rng.random(shape) < 0.15
+                    h = np.clip(rng.normal(rng.uniform(0, 180), 10, shape), 0, 179)
+                    sat = np.clip(rng.normal(rng.uniform(60, 230), 35, shape), 0, 255)
+                    rows = hsv[m, band[0]:band[-1] + 1, x0:x1]
+                    rows[..., 0] = np.where(keep, rows[..., 0], h)
+                    rows[..., 1] = np.where(keep, rows[..., 1], sat)
     hb, sb = hs_bins
     h_bin = np.minimum(hsv[..., 0].astype(np.int32) * hb // 180, hb - 1)
     s_bin = np.minimum(hsv[..., 1].astype(np.int32) * sb // 256, sb - 1)

@@ -6,11 +6,14 @@
  * ("tiles") so that the integrals fit a bounded workspace; a region's counts are then accumulated
  * over several launches (first / last flags).
  *
- * Integral layout of a tile of gw x gh grid cells: (gh + 1) x (gw + 1) cells of CHANNELS values,
+ * Integral layout of a tile of gw x gh grid cells: (gh + 1) x (gw + 1) cells of `channels` values,
  * row 0 and column 0 zero, cell (y, x) = sums over the grid cells [0, x) x [0, y) of the tile.
- *   colour: channel n < NB counts foreground pixels of bin n, channel NB counts all foreground pixels;
+ *   colour: only the K bins where the window's reference histogram is non-zero get a channel (the
+ *           other bins enter the distance only through their sum, below): channel j < K counts the
+ *           foreground pixels of bin channel_bins[j], channel K counts all foreground pixels;
+ *           channels = K + 1 rounded up to CHUNK (real appearance models use ~40 of 100 bins);
  *   flow:   channel k < NBF sums the magnitudes of flow vectors in direction bin k, channel NBF counts
- *           the vectors; channels up to the padded CHANNELS are zero.
+ *           the vectors; channels = FLOW_CHANNELS. Padding channels are zero.
  * Both integrals are integers, so that a region's sums are exact: float prefix sums lose ~1e-7 of
  * the tile's total in the subtraction, and the square roots of Eq. 3.10-3.11 turn such an error in a
  * bin that should be empty into ~1e-3 of distance. Flow magnitudes are fixed point (1/65536 pixel,
@@ -26,7 +29,8 @@
  * Distances: with c the region's histogram and q the reference, both normalised, the Bhattacharyya
  * distance sqrt(1 - sum sqrt(c_n q_n)) (Eq. 3.10, = cv2.compareHist HISTCMP_BHATTACHARYYA) is computed
  * as sqrt(0.5 sum (sqrt(c_n) - sqrt(q_n))^2), equal for normalised histograms, and free of the
- * cancellation that 1 - sum loses in float32 when the histograms are close. An empty region (no
+ * cancellation that 1 - sum loses in float32 when the histograms are close. The bins where q is 0
+ * add sum c_n = (C - counted) / C over them, from exact integer counts. An empty region (no
  * foreground pixel, no flow vector over the minimum, no reference, no reference direction) gives 1.
  *
  * Defines: NB (colour bins), COLOUR_CHANNELS (padded), BIN_T (uchar or ushort), COLOUR_T (ushort or
@@ -35,7 +39,8 @@
  */
 #include "mhtrack.h"
 
-#define TILE_INTS 8 /* camera, gx0, gy0, gw, gh (grid cells), offset (elements), 2 unused */
+#define TILE_INTS 8 /* camera, gx0, gy0, gw, gh (grid cells), offset (elements), channel list, K */
+#define COLOUR_STRIDE(K) (((K) + CHUNK) / CHUNK * CHUNK) /* K + 1 channels rounded up to CHUNK */
 
 /* ---------------------------------------------------------------------------------------------- */
 /* Integral histograms. Work-item (chunk, tile) builds channels [chunk * CHUNK, +CHUNK) of one tile in
@@ -44,19 +49,28 @@
 
 __kernel void colour_integral(__global const BIN_T *bins, const int width, const int height,
                               const int stride, const int no_bin,
-                              __global const int *tiles, const int n_tiles, __global COLOUR_T *integral)
+                              __global const int *tiles, const int n_tiles,
+                              __global const int *channel_bins, __global COLOUR_T *integral)
 {
     const int chunk = get_global_id(0), t = get_global_id(1);
-    if (chunk * CHUNK >= COLOUR_CHANNELS || t >= n_tiles)
+    if (t >= n_tiles)
         return;
     __global const int *tile = tiles + t * TILE_INTS;
-    const int cam = tile[0], gx0 = tile[1], gy0 = tile[2], gw = tile[3], gh = tile[4];
-    const int c0 = chunk * CHUNK;
+    const int cam = tile[0], gx0 = tile[1], gy0 = tile[2], gw = tile[3], gh = tile[4], K = tile[7];
+    const int channels = COLOUR_STRIDE(K), c0 = chunk * CHUNK;
+    if (c0 >= channels)
+        return;
+    /* the bin each channel counts: a reference bin, NB for the total, -1 (nothing) for padding */
+    int counts_bin[CHUNK];
+    for (int k = 0; k < CHUNK; ++k) {
+        const int c = c0 + k;
+        counts_bin[k] = c < K ? channel_bins[tile[6] + c] : (c == K ? NB : -1);
+    }
     __global COLOUR_T *out = integral + tile[5] + c0;
-    const int row = (gw + 1) * COLOUR_CHANNELS;
+    const int row = (gw + 1) * channels;
     for (int x = 0; x <= gw; ++x)
         for (int k = 0; k < CHUNK; ++k)
-            out[x * COLOUR_CHANNELS + k] = 0;
+            out[x * channels + k] = 0;
     __global const BIN_T *image = bins + (size_t)cam * width * height;
     for (int y = 0; y < gh; ++y) {
         __global const BIN_T *src = image + (size_t)(gy0 + y) * stride * width + (size_t)gx0 * stride;
@@ -70,9 +84,9 @@ __kernel void colour_integral(__global const BIN_T *bins, const int width, const
         for (int x = 0; x < gw; ++x) {
             const int b = src[x * stride];
             const int valid = b < NB && b != no_bin;
-            const int cell = (x + 1) * COLOUR_CHANNELS;
+            const int cell = (x + 1) * channels;
             for (int k = 0; k < CHUNK; ++k) {
-                acc[k] += valid & ((c0 + k == b) | (c0 + k == NB));
+                acc[k] += valid & ((counts_bin[k] == b) | (counts_bin[k] == NB));
                 cur[cell + k] = (COLOUR_T)(prev[cell + k] + acc[k]);  /* wraps for ushort */
             }
         }
@@ -164,6 +178,8 @@ __kernel void colour_distance(__global const int *regions, const int n_hypothese
                               __global const COLOUR_T *integral,
                               __global const float *sqrt_reference, /* T x M x NB, sqrt of normalised */
                               __global const int *reference_valid,  /* T x M */
+                              __global const int *window_channels,  /* T x M x 2: list offset, K */
+                              __global const int *channel_bins,
                               const int first, const int last,
                               __global int *accumulator,            /* P x M x COLOUR_CHANNELS */
                               __global float *distance, __global int *pixels)
@@ -177,8 +193,10 @@ __kernel void colour_distance(__global const int *regions, const int n_hypothese
     const int gx0 = (r.x + stride - 1) / stride, gx1 = (r.z + stride - 1) / stride;
     const int gy0 = (r.y + stride - 1) / stride, gy1 = (r.w + stride - 1) / stride;
     const int t = tile_of_window[window];
+    const int K = window_channels[2 * window + 1];
+    __global const int *bin_of = channel_bins + window_channels[2 * window];
     int i11 = 0, i01 = 0, i10 = 0, i00 = 0;
-    const int inside = t >= 0 && tile_corners(tiles + t * TILE_INTS, gx0, gy0, gx1, gy1, COLOUR_CHANNELS,
+    const int inside = t >= 0 && tile_corners(tiles + t * TILE_INTS, gx0, gy0, gx1, gy1, COLOUR_STRIDE(K),
                                               &i11, &i01, &i10, &i00);
     __global int *acc = accumulator + (size_t)gid * COLOUR_CHANNELS;
     /* Where the region holds no cell of this launch's tile, all four corners are one cell: the lookups
@@ -193,11 +211,11 @@ __kernel void colour_distance(__global const int *regions, const int n_hypothese
 #define COUNT(n) (WRAP((int)integral[i11 + (n)] - (int)integral[i01 + (n)] - (int)integral[i10 + (n)] \
                        + (int)integral[i00 + (n)]) + (first ? 0 : acc[n]))
     if (!last) {
-        for (int n = 0; n <= NB; ++n)
-            acc[n] = COUNT(n);
+        for (int j = 0; j <= K; ++j)
+            acc[j] = COUNT(j);
         return;
     }
-    const int total = COUNT(NB);
+    const int total = COUNT(K);
     pixels[gid] = total;
     if (total == 0 || !reference_valid[window]) {
         distance[gid] = 1.0f;
@@ -205,24 +223,31 @@ __kernel void colour_distance(__global const int *regions, const int n_hypothese
     }
     const float inv_total = 1.0f / (float)total;
     __global const float *q = sqrt_reference + (size_t)window * NB;
-    /* 4 bins at a time: the four corner rows are contiguous, so these are plain vector loads. */
+    /* 4 channels at a time: the four corner rows are contiguous, so these are plain vector loads. */
     float4 sum4 = (float4)(0.0f);
-    int n = 0;
-    for (; n + 4 <= NB; n += 4) {
-        int4 c = WRAP(convert_int4(vload4(0, integral + i11 + n)) - convert_int4(vload4(0, integral + i01 + n))
-                      - convert_int4(vload4(0, integral + i10 + n)) + convert_int4(vload4(0, integral + i00 + n)));
+    int4 counted4 = (int4)(0);
+    int j = 0;
+    for (; j + 4 <= K; j += 4) {
+        int4 c = WRAP(convert_int4(vload4(0, integral + i11 + j)) - convert_int4(vload4(0, integral + i01 + j))
+                      - convert_int4(vload4(0, integral + i10 + j)) + convert_int4(vload4(0, integral + i00 + j)));
         if (!first)
-            c += vload4(0, acc + n);
-        const float4 d = sqrt(convert_float4(c) * inv_total) - vload4(0, q + n);
+            c += vload4(0, acc + j);
+        counted4 += c;
+        const float4 qj = (float4)(q[bin_of[j]], q[bin_of[j + 1]], q[bin_of[j + 2]], q[bin_of[j + 3]]);
+        const float4 d = sqrt(convert_float4(c) * inv_total) - qj;
         sum4 += d * d;
     }
     float sum = sum4.x + sum4.y + sum4.z + sum4.w;
-    for (; n < NB; ++n) {
-        const float d = sqrt((float)COUNT(n) * inv_total) - q[n];
+    int counted = counted4.x + counted4.y + counted4.z + counted4.w;
+    for (; j < K; ++j) {
+        const int c = COUNT(j);
+        counted += c;
+        const float d = sqrt((float)c * inv_total) - q[bin_of[j]];
         sum += d * d;
     }
 #undef COUNT
 #undef WRAP
+    sum += (float)(total - counted) * inv_total;  /* the bins outside the reference's support */
     distance[gid] = sqrt(0.5f * sum);
 }
 

@@ -26,6 +26,7 @@ def scene(rng, width, height, M, counts, velocities_per_particle):
     if velocities_per_particle:
         velocity = velocity + rng.normal(0, 0.3, (P, 3))
     refs = rng.random((len(counts), M, 100)) ** 3
+    refs[rng.random(refs.shape) < 0.5] = 0.0  # models use part of the bins
     targets = [HypothesisTarget(n, refs[t], target_velocity[t]) for t, n in enumerate(counts)]
     particles = np.column_stack([positions, velocity]) if velocities_per_particle else positions
     return cameras, particles, positions, velocity, targets, refs

@@ -165,6 +165,8 @@ def run_case(device, rng, *, counts, M, width, height, stride, hs_bins=(10, 10),
     motion[rng.random((P, M)) < 0.05] = 0.0
     NB = hs_bins[0] * hs_bins[1]
     refs = rng.random((len(counts), M, NB)) ** 4
+    # appearance models use part of the bins (the integrals count only those): 0-90 % of bins empty
+    refs[rng.random(refs.shape) < rng.uniform(0, 0.9, (len(counts), M, 1))] = 0.0
     if len(counts):
         refs[0, 0] = 0.0  # no appearance model yet in this view
     kwargs = {} if workspace_bytes is None else {"workspace_bytes": workspace_bytes}

@@ -78,10 +78,17 @@ def _windows(grid: np.ndarray, counts: np.ndarray) -> np.ndarray:
     return out
 
 
-def _plan(windows: np.ndarray, channels: int, itemsize: int, workspace_bytes: int):
+def _plan(windows: np.ndarray, channels: np.ndarray, extra: np.ndarray, itemsize: int, workspace_bytes: int):
     """Split windows into row-band tiles and the tiles into batches that fit the workspace, with at
-    most one tile of a window per batch. Returns a list of (tile records (n, 8) int32,
-    tile_of_window (T*M,) int32, elements used)."""
+    most one tile of a window per batch.
+
+    Args:
+        windows: (T, M, 4) grid rectangles; channels: (T*M,) values per integral cell of each window;
+        extra: (T*M, 2) ints copied into the tile records' last two fields.
+    Returns:
+        a list of (tile records (n, 8) int32, tile_of_window (T*M,) int32, elements used, most
+        channels of a tile).
+    """
     T, M = windows.shape[:2]
     budget = workspace_bytes // itemsize
     tiles = []  # (band index, window index, record)
@@ -89,7 +96,7 @@ def _plan(windows: np.ndarray, channels: int, itemsize: int, workspace_bytes: in
         gw, gh = int(x1 - x0), int(y1 - y0)
         if gw <= 0 or gh <= 0:
             continue
-        row = (gw + 1) * channels
+        row = (gw + 1) * int(channels[w])
         rows = budget // row - 1
         if rows < 1:
             raise ValueError(f"likelihood workspace of {workspace_bytes} bytes cannot hold one row of a "
@@ -116,12 +123,12 @@ def _plan(windows: np.ndarray, channels: int, itemsize: int, workspace_bytes: in
         tile_of_window = np.full(T * M, -1, np.int32)
         offset = 0
         for i, (w, rec) in enumerate(batch):
-            size = rec[5]
             records[i, :5] = rec[:5]
             records[i, 5] = offset
+            records[i, 6:8] = extra[w]
             tile_of_window[w] = i
-            offset += size
-        plans.append((records, tile_of_window, used))
+            offset += rec[5]
+        plans.append((records, tile_of_window, used, int(max(channels[w] for w, _ in batch))))
     return plans
 
 
@@ -261,6 +268,13 @@ class HypothesisLikelihood:
         sqrt_ref = np.sqrt(refs / np.where(valid, mass, 1.0)[..., None]).astype(np.float32)
         ref_buf = pool.upload("sqrt_reference", sqrt_ref)
         valid_buf = pool.upload("reference_valid", valid.astype(np.int32))
+        # Each window's integral counts only the bins of its reference's support (plus the total).
+        support = (sqrt_ref > 0).reshape(T * M, self.n_bins)
+        n_support = support.sum(axis=1)
+        channel_bins = pool.upload("channel_bins", np.nonzero(support)[1].astype(np.int32))
+        window_channels = np.stack([np.cumsum(n_support) - n_support, n_support], axis=1).astype(np.int32)
+        window_channels_buf = pool.upload("window_channels", window_channels)
+        colour_channels = (n_support + CHUNK) // CHUNK * CHUNK
 
         out = {name: pool.get(name, P * M * 4) for name in ("colour", "colour_pixels", "flow", "flow_vectors")}
         s = self.pixel_stride
@@ -270,13 +284,13 @@ class HypothesisLikelihood:
 
         def colour_args(tiles, n_tiles, tile_of_window, integral, first, last, acc):
             return ((bins, np.int32(self.width), np.int32(self.height), np.int32(s), np.int32(self.no_bin),
-                     tiles, np.int32(n_tiles), integral),
+                     tiles, np.int32(n_tiles), channel_bins, integral),
                     (boxes.regions, np.int32(P), np.int32(M), target_of, np.int32(s), tile_of_window, tiles,
-                     integral, ref_buf, valid_buf, np.int32(first), np.int32(last), acc, out["colour"],
-                     out["colour_pixels"]))
+                     integral, ref_buf, valid_buf, window_channels_buf, channel_bins, np.int32(first),
+                     np.int32(last), acc, out["colour"], out["colour_pixels"]))
 
-        self._run("colour", _windows(colour_grid, counts), self.colour_channels, 2 if self._wrap else 4, 4,
-                  P * M, colour_args)
+        self._run("colour", _windows(colour_grid, counts), colour_channels, window_channels,
+                  2 if self._wrap else 4, 4, self.colour_channels, P * M, colour_args)
 
         if flow is not None:
             fs = np.float32(self.flow_scale)
@@ -297,7 +311,8 @@ class HypothesisLikelihood:
                          np.int32(self.flow_height), tile_of_window, tiles, integral, boxes.motion_px,
                          np.int32(first), np.int32(last), acc, out["flow"], out["flow_vectors"]))
 
-            self._run("flow", _windows(flow_grid, counts), self.flow_channels, 8, 8, P * M, flow_args)
+            self._run("flow", _windows(flow_grid, counts), np.full(T * M, self.flow_channels),
+                      np.zeros((T * M, 2), np.int32), 8, 8, self.flow_channels, P * M, flow_args)
 
         cl.enqueue_copy(queue, result.colour, out["colour"], is_blocking=False)
         cl.enqueue_copy(queue, result.colour_pixels, out["colour_pixels"], is_blocking=False)
@@ -307,20 +322,21 @@ class HypothesisLikelihood:
         queue.finish()
         return result
 
-    def _run(self, kind: str, windows: np.ndarray, channels: int, itemsize: int, acc_itemsize: int, n: int,
-             kernel_args) -> None:
-        """Enqueue integral + lookup launches for every batch of tiles of one modality (integral values
-        of ``itemsize`` bytes, accumulated counts of ``acc_itemsize``); ``kernel_args(tiles, n_tiles,
-        tile_of_window, integral, first, last, accumulator)`` gives both kernels' arguments."""
-        plans = _plan(windows, channels, itemsize, self.workspace_bytes)
+    def _run(self, kind: str, windows: np.ndarray, channels: np.ndarray, extra: np.ndarray, itemsize: int,
+             acc_itemsize: int, acc_channels: int, n: int, kernel_args) -> None:
+        """Enqueue integral + lookup launches for every batch of tiles of one modality: ``channels``
+        (T*M,) per window, integral values of ``itemsize`` bytes, ``acc_channels`` accumulated counts
+        of ``acc_itemsize`` per region; ``kernel_args(tiles, n_tiles, tile_of_window, integral, first,
+        last, accumulator)`` gives both kernels' arguments."""
+        plans = _plan(windows, channels, extra, itemsize, self.workspace_bytes)
         pool = self._pool
         if not plans:  # every region is empty: the lookups still write distance 1 and count 0
             plans = [(np.zeros((1, TILE_INTS), np.int32),
-                      np.full(windows.shape[0] * windows.shape[1], -1, np.int32), 1)]
+                      np.full(windows.shape[0] * windows.shape[1], -1, np.int32), 1, CHUNK)]
         # at least one cell, which the lookups of regions outside a launch's tiles read
-        workspace = pool.get(f"{kind}_integral", max(channels, max(p[2] for p in plans)) * itemsize)
-        acc = pool.get(f"{kind}_accumulator", n * channels * acc_itemsize if len(plans) > 1 else 8)
-        for i, (records, tile_of_window, _) in enumerate(plans):
+        workspace = pool.get(f"{kind}_integral", max(acc_channels, max(p[2] for p in plans)) * itemsize)
+        acc = pool.get(f"{kind}_accumulator", n * acc_channels * acc_itemsize if len(plans) > 1 else 8)
+        for i, (records, tile_of_window, _, most_channels) in enumerate(plans):
             # In-order queue: a later upload into the same buffer runs after this batch's launches.
             tiles = pool.upload(f"{kind}_tiles", records)
             tow = pool.upload(f"{kind}_tile_of_window", tile_of_window)
@@ -328,5 +344,5 @@ class HypothesisLikelihood:
             integral_args, lookup_args = kernel_args(tiles, n_tiles, tow, workspace, i == 0,
                                                      i == len(plans) - 1, acc)
             if n_tiles:
-                self._launch_integral(f"{kind}_integral", integral_args, n_tiles, channels)
+                self._launch_integral(f"{kind}_integral", integral_args, n_tiles, most_channels)
             self._launch_lookup(f"{kind}_distance", lookup_args, n)
