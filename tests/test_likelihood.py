@@ -295,3 +295,25 @@ def test_counts_stay_exact_past_16_bits(device, rng):
         ref_c, ref_px = reference_colour(hsv, mask, regions, refs, counts, (10, 10), 1)
         np.testing.assert_array_equal(got.colour_pixels, ref_px)
         np.testing.assert_allclose(got.colour, ref_c, atol=1e-4, rtol=0)
+
+
+@pytest.mark.parametrize("stride, workspace", [(1, None), (2, 150_000)])
+def test_region_histograms_match_calchist(device, rng, stride, workspace):
+    M, width, height, counts = 2, 113, 87, [20, 15]
+    hsv, mask, bins = random_frames(rng, M, width, height, (10, 10))
+    regions = random_regions(rng, counts, M, width, height)
+    kwargs = {} if workspace is None else {"workspace_bytes": workspace}
+    lik = HypothesisLikelihood(device, M, width, height, pixel_stride=stride, **kwargs)
+    got = lik.region_histograms(synthetic_boxes(device, regions, np.zeros(regions.shape[:2] + (2,))), counts,
+                                device.to_device(bins))
+    for p in range(len(regions)):
+        for m in range(M):
+            x0, y0, x1, y1 = regions[p, m]
+            gx0, gy0 = -(-x0 // stride) * stride, -(-y0 // stride) * stride
+            crop = np.ascontiguousarray(hsv[m, gy0:y1:stride, gx0:x1:stride])
+            if crop.size == 0:
+                assert not got[p, m].any()
+                continue
+            hist = cv2.calcHist([crop], [0, 1], np.ascontiguousarray(mask[m, gy0:y1:stride, gx0:x1:stride]),
+                                [10, 10], [0, 180, 0, 256])
+            np.testing.assert_array_equal(got[p, m], hist.ravel().astype(np.int32))

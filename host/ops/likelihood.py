@@ -263,34 +263,8 @@ class HypothesisLikelihood:
         cl.enqueue_copy(queue, regions, boxes.regions, is_blocking=True)
         target_of = pool.upload("target_of", np.repeat(np.arange(T, dtype=np.int32), counts))
 
-        mass = refs.sum(axis=2)
-        valid = mass > 0
-        sqrt_ref = np.sqrt(refs / np.where(valid, mass, 1.0)[..., None]).astype(np.float32)
-        ref_buf = pool.upload("sqrt_reference", sqrt_ref)
-        valid_buf = pool.upload("reference_valid", valid.astype(np.int32))
-        # Each window's integral counts only the bins of its reference's support (plus the total).
-        support = (sqrt_ref > 0).reshape(T * M, self.n_bins)
-        n_support = support.sum(axis=1)
-        channel_bins = pool.upload("channel_bins", np.nonzero(support)[1].astype(np.int32))
-        window_channels = np.stack([np.cumsum(n_support) - n_support, n_support], axis=1).astype(np.int32)
-        window_channels_buf = pool.upload("window_channels", window_channels)
-        colour_channels = (n_support + CHUNK) // CHUNK * CHUNK
-
         out = {name: pool.get(name, P * M * 4) for name in ("colour", "colour_pixels", "flow", "flow_vectors")}
-        s = self.pixel_stride
-        colour_grid = (regions.astype(np.int64) + s - 1) // s
-        cells = (colour_grid[..., 2] - colour_grid[..., 0]) * (colour_grid[..., 3] - colour_grid[..., 1])
-        self._wrap = int(cells.max() < 1 << 16)
-
-        def colour_args(tiles, n_tiles, tile_of_window, integral, first, last, acc):
-            return ((bins, np.int32(self.width), np.int32(self.height), np.int32(s), np.int32(self.no_bin),
-                     tiles, np.int32(n_tiles), channel_bins, integral),
-                    (boxes.regions, np.int32(P), np.int32(M), target_of, np.int32(s), tile_of_window, tiles,
-                     integral, ref_buf, valid_buf, window_channels_buf, channel_bins, np.int32(first),
-                     np.int32(last), acc, out["colour"], out["colour_pixels"]))
-
-        self._run("colour", _windows(colour_grid, counts), colour_channels, window_channels,
-                  2 if self._wrap else 4, 4, self.colour_channels, P * M, colour_args)
+        self._colour(boxes, regions, counts, refs, bins, target_of, out["colour"], out["colour_pixels"])
 
         if flow is not None:
             fs = np.float32(self.flow_scale)
@@ -322,12 +296,70 @@ class HypothesisLikelihood:
         queue.finish()
         return result
 
+    def region_histograms(self, boxes: ProjectedBoxes, particle_counts, bins: cl.Buffer) -> np.ndarray:
+        """(P, M, n_bins) int32 H-S histograms of the regions' sampled foreground pixels (the counts
+        that ``cv2.calcHist`` gives on the same samples), e.g. for building appearance models."""
+        P, M = boxes.n_boxes, self.n_cameras
+        counts = np.asarray(particle_counts, dtype=np.int64).reshape(-1)
+        if boxes.n_cameras != M or (counts < 0).any() or counts.sum() != P:
+            raise ValueError(f"particle_counts must be non-negative and sum to the {P} regions, and the "
+                             f"boxes must be projected into {M} cameras")
+        self._check_buffer("bins", bins, M * self.height * self.width * self.bin_dtype.itemsize)
+        out = np.zeros((P, M, self.n_bins), np.int32)
+        if P == 0:
+            return out
+        queue, pool = self.device.queue, self._pool
+        regions = np.empty((P, M, 4), np.int32)
+        cl.enqueue_copy(queue, regions, boxes.regions, is_blocking=True)
+        target_of = pool.upload("target_of", np.repeat(np.arange(counts.size, dtype=np.int32), counts))
+        dense = np.ones((counts.size, M, self.n_bins))  # every bin gets a channel, in bin order
+        acc = self._colour(boxes, regions, counts, dense, bins, target_of, pool.get("colour", P * M * 4),
+                           pool.get("colour_pixels", P * M * 4), finalise=False)
+        full = np.empty((P, M, self.colour_channels), np.int32)
+        cl.enqueue_copy(queue, full, acc, is_blocking=True)
+        out[:] = full[..., :self.n_bins]
+        return out
+
+    def _colour(self, boxes, regions, counts, refs, bins, target_of, distance, pixels, finalise=True):
+        """Enqueue the colour launches; with ``finalise`` False the counts of every bin stay in the
+        returned accumulator (P x M x COLOUR_CHANNELS int32, the support being given by ``refs``)."""
+        P, M, T = boxes.n_boxes, self.n_cameras, len(counts)
+        pool = self._pool
+        mass = refs.sum(axis=2)
+        valid = mass > 0
+        sqrt_ref = np.sqrt(refs / np.where(valid, mass, 1.0)[..., None]).astype(np.float32)
+        ref_buf = pool.upload("sqrt_reference", sqrt_ref)
+        valid_buf = pool.upload("reference_valid", valid.astype(np.int32))
+        # Each window's integral counts only the bins of its reference's support (plus the total).
+        support = (sqrt_ref > 0).reshape(T * M, self.n_bins)
+        n_support = support.sum(axis=1)
+        channel_bins = pool.upload("channel_bins", np.nonzero(support)[1].astype(np.int32))
+        window_channels = np.stack([np.cumsum(n_support) - n_support, n_support], axis=1).astype(np.int32)
+        window_channels_buf = pool.upload("window_channels", window_channels)
+        colour_channels = (n_support + CHUNK) // CHUNK * CHUNK
+
+        s = self.pixel_stride
+        colour_grid = (regions.astype(np.int64) + s - 1) // s
+        cells = (colour_grid[..., 2] - colour_grid[..., 0]) * (colour_grid[..., 3] - colour_grid[..., 1])
+        self._wrap = int(cells.max() < 1 << 16)
+
+        def colour_args(tiles, n_tiles, tile_of_window, integral, first, last, acc):
+            return ((bins, np.int32(self.width), np.int32(self.height), np.int32(s), np.int32(self.no_bin),
+                     tiles, np.int32(n_tiles), channel_bins, integral),
+                    (boxes.regions, np.int32(P), np.int32(M), target_of, np.int32(s), tile_of_window, tiles,
+                     integral, ref_buf, valid_buf, window_channels_buf, channel_bins, np.int32(first),
+                     np.int32(last), acc, distance, pixels))
+
+        return self._run("colour", _windows(colour_grid, counts), colour_channels, window_channels,
+                         2 if self._wrap else 4, 4, self.colour_channels, P * M, colour_args, finalise)
+
     def _run(self, kind: str, windows: np.ndarray, channels: np.ndarray, extra: np.ndarray, itemsize: int,
-             acc_itemsize: int, acc_channels: int, n: int, kernel_args) -> None:
+             acc_itemsize: int, acc_channels: int, n: int, kernel_args, finalise: bool = True) -> cl.Buffer:
         """Enqueue integral + lookup launches for every batch of tiles of one modality: ``channels``
         (T*M,) per window, integral values of ``itemsize`` bytes, ``acc_channels`` accumulated counts
         of ``acc_itemsize`` per region; ``kernel_args(tiles, n_tiles, tile_of_window, integral, first,
-        last, accumulator)`` gives both kernels' arguments."""
+        last, accumulator)`` gives both kernels' arguments. Without ``finalise`` no launch computes
+        distances: the accumulator (returned) keeps the counts."""
         plans = _plan(windows, channels, extra, itemsize, self.workspace_bytes)
         pool = self._pool
         if not plans:  # every region is empty: the lookups still write distance 1 and count 0
@@ -335,14 +367,16 @@ class HypothesisLikelihood:
                       np.full(windows.shape[0] * windows.shape[1], -1, np.int32), 1, CHUNK)]
         # at least one cell, which the lookups of regions outside a launch's tiles read
         workspace = pool.get(f"{kind}_integral", max(acc_channels, max(p[2] for p in plans)) * itemsize)
-        acc = pool.get(f"{kind}_accumulator", n * acc_channels * acc_itemsize if len(plans) > 1 else 8)
+        accumulate = len(plans) > 1 or not finalise
+        acc = pool.get(f"{kind}_accumulator", n * acc_channels * acc_itemsize if accumulate else 8)
         for i, (records, tile_of_window, _, most_channels) in enumerate(plans):
             # In-order queue: a later upload into the same buffer runs after this batch's launches.
             tiles = pool.upload(f"{kind}_tiles", records)
             tow = pool.upload(f"{kind}_tile_of_window", tile_of_window)
             n_tiles = len(records) if tile_of_window.max(initial=-1) >= 0 else 0
             integral_args, lookup_args = kernel_args(tiles, n_tiles, tow, workspace, i == 0,
-                                                     i == len(plans) - 1, acc)
+                                                     finalise and i == len(plans) - 1, acc)
             if n_tiles:
                 self._launch_integral(f"{kind}_integral", integral_args, n_tiles, most_channels)
             self._launch_lookup(f"{kind}_distance", lookup_args, n)
+        return acc
