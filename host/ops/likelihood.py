@@ -12,8 +12,8 @@ For P hypotheses (particles) of T targets in M cameras, given their projected re
   linearly between the two nearest of ``flow_direction_bins`` bin centres (bin k centred on the image
   direction k * 360° / bins, u right, v down); and the number of flow vectors used.
 
-Empty regions (no foreground pixel, no flow vector over the minimum), a missing reference histogram
-and a zero reference motion give distance 1 (maximal) and count 0.
+Empty regions (no foreground pixel, no flow vector over the minimum: count 0), a missing reference
+histogram and a zero reference motion give distance 1 (maximal).
 
 Inputs on the device, all M cameras in one buffer, camera-major:
 * ``bins``: (M, H, W) uint8 (or uint16) H-S bin index ``h * s_bins + s`` of each foreground pixel
