@@ -54,6 +54,23 @@ def test_distances_match_opencv_end_to_end(device, rng, per_particle, stride):
     assert (colour < 0.999).sum() > 50 and (flow_d < 0.999).sum() > 50
 
 
+def test_skipped_views_cost_nothing_and_give_one(device, rng):
+    width, height, M, counts = 121, 91, 3, [25, 20]
+    cameras, particles, _, _, targets, _ = scene(rng, width, height, M, counts, False)
+    _, _, bins = random_frames(rng, M, width, height, (10, 10))
+    flow = random_flow(rng, M, 61, 46, 8, 0.3)
+    buffers = FrameBuffers(device.to_device(bins), device.to_device(flow), flow_size=(61, 46))
+    views = np.array([[True, False, True], [False, True, True]])
+    all_c, all_f = hypothesis_distances(particles, targets, cameras, buffers, device=device)
+    some_c, some_f = hypothesis_distances(particles, targets, cameras, buffers, views=views, device=device)
+    used = np.repeat(views, counts, axis=0)
+    np.testing.assert_array_equal(some_c[used], all_c[used])
+    np.testing.assert_array_equal(some_f[used], all_f[used])
+    np.testing.assert_array_equal(some_c[~used], 1.0)
+    np.testing.assert_array_equal(some_f[~used], 1.0)
+    assert (all_c[~used] < 0.999).any()
+
+
 def test_no_targets_and_no_flow(device, rng):
     cameras = [random_camera(rng, 5, 64, 48)]
     bins = device.to_device(np.full((1, 48, 64), 255, np.uint8))

@@ -76,7 +76,7 @@ class HypothesisKernels:
             flow_scale=config.flow.image_scale, flow_size=flow_size)
 
     def evaluate(self, particles: np.ndarray, targets: Sequence[HypothesisTarget], dt: float,
-                 bins: cl.Buffer, flow: cl.Buffer | None) -> LikelihoodResult:
+                 bins: cl.Buffer, flow: cl.Buffer | None, views: np.ndarray | None = None) -> LikelihoodResult:
         parts = np.asarray(particles, dtype=np.float64)
         if parts.ndim != 2 or parts.shape[1] not in (3, 6):
             raise ValueError(f"particles must be (P, 3) positions or (P, 6) positions and velocities, "
@@ -94,7 +94,7 @@ class HypothesisKernels:
         refs = np.array([np.asarray(t.reference_histograms, dtype=np.float64) for t in targets])
         refs = refs.reshape(len(targets), M, -1) if len(targets) else np.zeros((0, M, self.likelihood.n_bins))
         boxes = self.projector.project(parts[:, :3], velocities, dt)
-        return self.likelihood.compute(boxes, counts, bins, refs, flow)
+        return self.likelihood.compute(boxes, counts, bins, refs, flow, views)
 
 
 _cache: dict[tuple, HypothesisKernels] = {}
@@ -102,7 +102,8 @@ _cache: dict[tuple, HypothesisKernels] = {}
 
 def hypothesis_distances(particles: np.ndarray, targets: Sequence[HypothesisTarget],
                          cameras: Sequence[Camera], frame_buffers: FrameBuffers, *,
-                         config: Config | None = None, device=None) -> tuple[np.ndarray, np.ndarray]:
+                         views: np.ndarray | None = None, config: Config | None = None,
+                         device=None) -> tuple[np.ndarray, np.ndarray]:
     """Colour and flow distances of all particles in all cameras.
 
     Args:
@@ -112,6 +113,8 @@ def hypothesis_distances(particles: np.ndarray, targets: Sequence[HypothesisTarg
         targets: per target its particle count, reference histograms and velocity.
         cameras: the M cameras, in the order of the frame buffers.
         frame_buffers: the frame's device images.
+        views: (T, M) bool, the views to evaluate, e.g. ``visible_fraction >= occlusion.visibility_threshold``
+            (the others get distance 1 at no cost); None = all.
         config: the configuration (default: built-in defaults); device: default ``mhtrack.device``'s.
     Returns:
         (colour, flow): float32 (P, M) Bhattacharyya distances B (Eq. 3.10) and F (Eq. 3.11), 1 where
@@ -128,5 +131,5 @@ def hypothesis_distances(particles: np.ndarray, targets: Sequence[HypothesisTarg
     if kernels is None:
         kernels = _cache[key] = HypothesisKernels(device, cameras, config, frame_buffers.flow_size,
                                                   frame_buffers.no_bin, frame_buffers.bin_dtype)
-    result = kernels.evaluate(particles, targets, frame_buffers.dt, frame_buffers.bins, frame_buffers.flow)
+    result = kernels.evaluate(particles, targets, frame_buffers.dt, frame_buffers.bins, frame_buffers.flow, views)
     return result.colour, result.flow

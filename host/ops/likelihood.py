@@ -225,7 +225,7 @@ class HypothesisLikelihood:
     # the job ----------------------------------------------------------------------------------
 
     def compute(self, boxes: ProjectedBoxes, particle_counts, bins: cl.Buffer, references: np.ndarray,
-                flow: cl.Buffer | None = None) -> LikelihoodResult:
+                flow: cl.Buffer | None = None, views: np.ndarray | None = None) -> LikelihoodResult:
         """Distances of every hypothesis in every camera.
 
         Args:
@@ -235,6 +235,8 @@ class HypothesisLikelihood:
             references: (T, M, n_bins) reference H-S histograms (any non-negative scale; all zeros =
                 no reference, distance 1).
             flow: device buffer (M, H', W', 2) float32, or None (flow distances 1, counts 0).
+            views: (T, M) bool, the views to evaluate (e.g. where the target is visible enough); the
+                others get distance 1 and count 0 and cost nothing. None = all.
         Returns:
             :class:`LikelihoodResult` on the host.
         """
@@ -251,6 +253,10 @@ class HypothesisLikelihood:
             raise ValueError(f"references must be (T, M, bins) = ({T}, {M}, {self.n_bins}), got {refs.shape}")
         if not np.all(np.isfinite(refs)) or (refs < 0).any():
             raise ValueError("references must be finite and non-negative")
+        if views is not None:
+            views = np.asarray(views, dtype=bool)
+            if views.shape != (T, M):
+                raise ValueError(f"views must be (T, M) = ({T}, {M}) booleans, got shape {views.shape}")
         self._check_buffer("bins", bins, M * self.height * self.width * self.bin_dtype.itemsize)
         if flow is not None:
             self._check_buffer("flow", flow, M * self.flow_height * self.flow_width * 8)
@@ -261,7 +267,12 @@ class HypothesisLikelihood:
         queue, pool = self.device.queue, self._pool
         regions = np.empty((P, M, 4), np.int32)
         cl.enqueue_copy(queue, regions, boxes.regions, is_blocking=True)
-        target_of = pool.upload("target_of", np.repeat(np.arange(T, dtype=np.int32), counts))
+        target_index = np.repeat(np.arange(T, dtype=np.int32), counts)
+        target_of = pool.upload("target_of", target_index)
+        if views is not None:
+            # windows are planned from this copy: a skipped view gets no integral, and its regions,
+            # outside every tile, count nothing
+            regions[~views[target_index]] = 0
 
         out = {name: pool.get(name, P * M * 4) for name in ("colour", "colour_pixels", "flow", "flow_vectors")}
         self._colour(boxes, regions, counts, refs, bins, target_of, out["colour"], out["colour_pixels"])
