@@ -97,6 +97,22 @@ def opencv_colour_distances(hsv, mask, regions, references, target_of, hs_bins=(
     return out
 
 
+def estimate_shift_mm(particles, counts, colour_a, colour_b, lam=0.08):
+    """Largest distance (mm) between the targets' weighted-mean positions (Eq. 3.16) under the
+    likelihood exp(-sum_m B_m^2 / lambda) (Eq. 3.13, colour only) from two sets of distances."""
+    shift, start = 0.0, 0
+    for n in counts:
+        sl = slice(start, start + n)
+        means = []
+        for colour in (colour_a, colour_b):
+            e = (colour[sl].astype(np.float64) ** 2).sum(axis=1) / lam
+            w = np.exp(-(e - e.min()))
+            means.append((w[:, None] * particles[sl]).sum(axis=0) / w.sum())
+        shift = max(shift, float(np.linalg.norm(means[0] - means[1])) * 1e3)
+        start += n
+    return shift
+
+
 def numpy_flow_distances(flow, regions, motion, scale=0.5, n_dir=8, min_mag=0.3):
     """Flow distances by numpy: direction bins and magnitudes of the whole field once, then a weighted
     bincount per region against the soft-assigned reference direction."""
@@ -178,7 +194,7 @@ def _likelihood_state(device, rng, n_targets, stride):
     return {"hsv": hsv, "mask": mask, "regions": regions, "refs": refs, "target_of": target_of,
             "flow_host": flow, "motion": host["motion_px"],
             "counts": counts, "boxes": boxes, "bins": device.to_device(bins), "flow": device.to_device(flow),
-            "lik": lik, "stride": stride, "area": float(np.mean((regions[..., 2] - regions[..., 0])
+            "particles": particles, "lik": lik, "stride": stride, "area": float(np.mean((regions[..., 2] - regions[..., 0])
                                                                 * (regions[..., 3] - regions[..., 1])))}
 
 
@@ -218,11 +234,10 @@ def register(suite) -> None:
                                            s["refs"].reshape(len(s["counts"]), M, -1)).colour
                 ref = opencv_colour_distances(s["hsv"], s["mask"], s["regions"], s["refs"], s["target_of"])
                 got = s["result"].colour
-                near = ref < 0.5  # the hypotheses that carry the weight
                 return {"mean region px": s["area"], "max err vs OpenCV": float(np.abs(got - ref).max()),
                         "mean err vs OpenCV": float(np.abs(got - ref).mean()),
-                        "mean err where B<0.5": float(np.abs(got - ref)[near].mean()) if near.any() else 0.0,
-                        "max err stride 1": float(np.abs(full - ref).max())}
+                        "max err stride 1": float(np.abs(full - ref).max()),
+                        "estimate shift mm": estimate_shift_mm(s["particles"], s["counts"], got, ref)}
 
             suite.add(Case(f"colour_distance stride {stride}", f"{n_targets} targets, 2000 hyp x 4 cams",
                            setup, ours, reference, "cv2.calcHist+compareHist loop, every pixel",
