@@ -20,12 +20,16 @@ inline int4 cell_rect(__global const int *regions, int i, int ds)
 
 /* One work-item per raster row (dimension 1 is the camera) paints the targets' spans in that row in
  * target order, keeping in each cell the nearer target (z-buffer on the painted target's distance):
- * the cost is the painted area, not cells x targets, and every row belongs to one work-item. */
+ * the cost is the painted area, not cells x targets, and every row belongs to one work-item.
+ * The same work-item writes the union mask of the image rows its raster row covers (255 inside any
+ * target's region): where the background update must not learn (thesis §4.5.4). */
 __kernel void label_raster(__global const int *regions,    /* T x M x 4 */
                            __global const float *distance,  /* T x M, metres */
                            const int n_targets, const int n_cameras,
                            const int cells_x, const int cells_y, const int downscale,
-                           __global int *labels)            /* M x cells_y x cells_x, -1 = none */
+                           const int width, const int height,
+                           __global int *labels,            /* M x cells_y x cells_x, -1 = none */
+                           __global uchar *union_mask)      /* M x H x W */
 {
     const int cy = get_global_id(0), m = get_global_id(1);
     if (cy >= cells_y || m >= n_cameras)
@@ -43,6 +47,18 @@ __kernel void label_raster(__global const int *regions,    /* T x M x 4 */
             const int shown = row[x];
             if (shown < 0 || d <= distance[shown * n_cameras + m])
                 row[x] = t;
+        }
+    }
+    const int y_end = min((cy + 1) * downscale, height);
+    for (int y = cy * downscale; y < y_end; ++y) {
+        __global uchar *mask = union_mask + ((size_t)m * height + y) * width;
+        for (int x = 0; x < width; ++x)
+            mask[x] = 0;
+        for (int t = 0; t < n_targets; ++t) {
+            __global const int *r = regions + 4 * (t * n_cameras + m);
+            if (y >= r[1] && y < r[3])
+                for (int x = r[0]; x < r[2]; ++x)
+                    mask[x] = 255;
         }
     }
 }
@@ -72,23 +88,4 @@ __kernel void visible_fraction(__global const int *labels, __global const int *r
             total += partial[k];
         fraction[i] = w * h > 0 ? (float)total / (float)(w * h) : 0.0f;
     }
-}
-
-/* The union of all targets' regions per camera at full resolution (255 inside; the host clears the
- * mask to 0 first): where the background update must not learn (thesis §4.5.4). One work-item per
- * (target, camera, image row) writes the row's span of the region, so the cost is the regions' area.
- * Overlapping regions write the same value. */
-__kernel void union_mask(__global const int *regions, const int n_targets, const int n_cameras,
-                         const int width, const int height, __global uchar *mask)  /* M x H x W */
-{
-    const int y = get_global_id(0), i = get_global_id(1);
-    if (y >= height || i >= n_targets * n_cameras)
-        return;
-    const int m = i % n_cameras;
-    __global const int *r = regions + 4 * i;
-    if (y < r[1] || y >= r[3])
-        return;
-    __global uchar *row = mask + ((size_t)m * height + y) * width;
-    for (int x = r[0]; x < r[2]; ++x)
-        row[x] = 255;
 }

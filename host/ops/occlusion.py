@@ -4,7 +4,7 @@ The targets' boxes are projected (``kernels/project.cl``), their regions painted
 label raster per camera at ``downscale``, and each target's ``visible_fraction`` in each camera is
 the share of its region's raster cells that show it. A target behind a camera or outside its image
 has visible fraction 0. The union mask of all regions per camera is built on the device for the
-background update.
+background update, in the same launch as the label raster.
 """
 
 from __future__ import annotations
@@ -51,9 +51,8 @@ class OcclusionTest:
         self.cells_x = -(-self.width // self.downscale)
         self.cells_y = -(-self.height // self.downscale)
         program = device.program("occlusion")
-        self._k = {n: device.kernel_from(program, n) for n in ("label_raster", "visible_fraction", "union_mask")}
+        self._k = {n: device.kernel_from(program, n) for n in ("label_raster", "visible_fraction")}
         self._local_raster = device.local_size_2d(self._k["label_raster"], (16, 1))
-        self._local_union = device.local_size_2d(self._k["union_mask"], (64, 1))
         self._local_fraction = device.local_size_1d(self._k["visible_fraction"], 64)
         self._pool = BufferPool(device)
 
@@ -71,15 +70,9 @@ class OcclusionTest:
         queue, r = self.device.queue, self.device.round_up
         k = self._k["label_raster"]
         k.set_args(regions, distance, np.int32(T), np.int32(M), np.int32(self.cells_x), np.int32(self.cells_y),
-                   np.int32(self.downscale), labels)
+                   np.int32(self.downscale), np.int32(self.width), np.int32(self.height), labels, mask)
         lx, ly = self._local_raster
         cl.enqueue_nd_range_kernel(queue, k, (r(self.cells_y, lx), r(M, ly)), (lx, ly))
-        cl.enqueue_fill_buffer(queue, mask, np.uint8(0), 0, M * self.height * self.width)
-        if T:
-            k = self._k["union_mask"]
-            k.set_args(regions, np.int32(T), np.int32(M), np.int32(self.width), np.int32(self.height), mask)
-            lx, ly = self._local_union
-            cl.enqueue_nd_range_kernel(queue, k, (r(self.height, lx), r(T * M, ly)), (lx, ly))
         fraction = np.zeros((T, M), np.float32)
         if T:
             out = pool.get("fraction", T * M * 4)

@@ -79,6 +79,7 @@ class BoxProjector:
         self.kernel = device.kernel("project", "project_boxes")
         self.local = device.local_size_1d(self.kernel, 256)
         self._pool = BufferPool(device)
+        self._zero_velocities = 0  # bytes of the zero-velocity buffer already cleared
 
     @property
     def n_cameras(self) -> int:
@@ -94,12 +95,12 @@ class BoxProjector:
             raise ValueError(f"positions must be (P, 3), got shape {pos.shape}")
         P, M = pos.shape[0], self.n_cameras
         if velocities is None:
-            vel = np.zeros_like(pos)
+            vel = None
         else:
             vel = np.ascontiguousarray(velocities, dtype=np.float32)
             if vel.shape != pos.shape:
                 raise ValueError(f"velocities must have the shape of positions {pos.shape}, got {vel.shape}")
-        if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(vel)) and np.isfinite(dt)):
+        if not (np.all(np.isfinite(pos)) and (vel is None or np.all(np.isfinite(vel))) and np.isfinite(dt)):
             raise ValueError("positions, velocities and dt must be finite")
         pool = self._pool
         result = ProjectedBoxes(pool.get(prefix + "regions", P * M * 16), pool.get(prefix + "flags", P * M * 4),
@@ -108,7 +109,14 @@ class BoxProjector:
         if P == 0:
             return result
         pos_buf = pool.upload(prefix + "positions", pos)
-        vel_buf = pool.upload(prefix + "velocities", vel)
+        if vel is None:  # zeros kept on the device: one transfer less per call
+            if self._zero_velocities < pos.nbytes:
+                cl.enqueue_fill_buffer(self.device.queue, pool.get("zero_velocities", pos.nbytes), np.float32(0),
+                                       0, pos.nbytes)
+                self._zero_velocities = pos.nbytes
+            vel_buf = pool.get("zero_velocities", pos.nbytes)
+        else:
+            vel_buf = pool.upload(prefix + "velocities", vel)
         w, d, h = self.box_size
         k = self.kernel
         k.set_args(pos_buf, vel_buf, self.cameras_buffer, np.int32(P), np.int32(M),
