@@ -56,7 +56,6 @@ class OcclusionTest:
         self._local_fraction = device.local_size_1d(self._k["visible_fraction"], 64)
         self._pool = BufferPool(device)
 
-
     def compute(self, positions: np.ndarray) -> OcclusionResult:
         """Visible fraction of the targets at ``positions`` (T, 3) metres (T may be 0)."""
         pos = np.asarray(positions, dtype=np.float32).reshape(-1, 3)
