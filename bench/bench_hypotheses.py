@@ -239,7 +239,8 @@ def register(suite) -> None:
                         "max err stride 1": float(np.abs(full - ref).max()),
                         "estimate shift mm": estimate_shift_mm(s["particles"], s["counts"], got, ref)}
 
-            suite.add(Case(f"colour_distance stride {stride}", f"{n_targets} target{'s' if n_targets > 1 else ''}, 2000 hyp x 4 cams",
+            size = f"{n_targets} target{'s' if n_targets > 1 else ''}, 2000 hyp x 4 cams"
+            suite.add(Case(f"colour_distance stride {stride}", size,
                            setup, ours, reference, "cv2.calcHist+compareHist loop, every pixel",
                            bytes_moved=M * WIDTH * HEIGHT, repeats=10, warmup=2, extra=extra))
 
