@@ -191,11 +191,11 @@ def _likelihood_state(device, rng, n_targets, stride):
                                           [0, 180, 0, 256])
     lik = {s: HypothesisLikelihood(device, M, WIDTH, HEIGHT, pixel_stride=s, flow_scale=0.5,
                                    flow_size=(WIDTH // 2, HEIGHT // 2)) for s in (1, stride)}
+    area = (regions[..., 2] - regions[..., 0]) * (regions[..., 3] - regions[..., 1])
     return {"hsv": hsv, "mask": mask, "regions": regions, "refs": refs, "target_of": target_of,
-            "flow_host": flow, "motion": host["motion_px"],
-            "counts": counts, "boxes": boxes, "bins": device.to_device(bins), "flow": device.to_device(flow),
-            "particles": particles, "lik": lik, "stride": stride, "area": float(np.mean((regions[..., 2] - regions[..., 0])
-                                                                * (regions[..., 3] - regions[..., 1])))}
+            "flow_host": flow, "motion": host["motion_px"], "counts": counts, "boxes": boxes,
+            "bins": device.to_device(bins), "flow": device.to_device(flow), "particles": particles,
+            "lik": lik, "stride": stride, "area": float(area.mean())}
 
 
 def register(suite) -> None:
