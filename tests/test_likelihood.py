@@ -204,9 +204,10 @@ def test_many_targets_with_few_hypotheses_each(device, rng):
     run_case(device, rng, counts=[3] * 40, M=2, width=91, height=67, stride=1)
 
 
-def test_tiles_split_over_several_launches_give_the_same_result(device, rng):
+@pytest.mark.parametrize("stride", [1, 3])
+def test_tiles_split_over_several_launches_give_the_same_result(device, rng, stride):
     # a workspace of a few rows forces row bands and batches, exercising the accumulation path
-    run_case(device, rng, counts=[30, 20], M=2, width=97, height=83, stride=1, workspace_bytes=150_000)
+    run_case(device, rng, counts=[30, 20], M=2, width=97, height=83, stride=stride, workspace_bytes=70_000)
 
 
 def test_uint16_bins_many_bins_custom_no_bin_and_flow_at_full_scale(device, rng):
