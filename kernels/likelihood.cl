@@ -6,15 +6,21 @@
  * ("tiles") so that the integrals fit a bounded workspace; a region's counts are then accumulated
  * over several launches (first / last flags).
  *
- * Integral layout of a tile of gw x gh grid cells: (gh + 1) x (gw + 1) cells of CHANNELS values,
+ * Integral layout of a tile of gw x gh grid cells: (gh + 1) x (gw + 1) cells of `channels` values,
  * row 0 and column 0 zero, cell (y, x) = sums over the grid cells [0, x) x [0, y) of the tile.
- *   colour: channel n < NB counts foreground pixels of bin n, channel NB counts all foreground pixels;
+ *   colour: only the K bins where the window's reference histogram is non-zero get a channel (the
+ *           other bins enter the distance only through their sum, below): channel j < K counts the
+ *           foreground pixels of bin channel_bins[j], channel K counts all foreground pixels;
+ *           channels = K + 1 rounded up to CHUNK (real appearance models use ~40 of 100 bins);
  *   flow:   channel k < NBF sums the magnitudes of flow vectors in direction bin k, channel NBF counts
- *           the vectors; channels up to the padded CHANNELS are zero.
+ *           the vectors; channels = FLOW_CHANNELS. Padding channels are zero.
  * Both integrals are integers, so that a region's sums are exact: float prefix sums lose ~1e-7 of
  * the tile's total in the subtraction, and the square roots of Eq. 3.10-3.11 turn such an error in a
  * bin that should be empty into ~1e-3 of distance. Flow magnitudes are fixed point (1/65536 pixel,
  * clamped at 1e6 pixels) in 64-bit sums.
+ * Colour counts are stored as COLOUR_T: uint, or ushort when the host knows that every region of the
+ * launch has fewer than 65536 grid cells: the prefix sums then wrap modulo 65536, but a region's
+ * count (< 65536) is still exact modulo 65536, and the integral moves half the bytes.
  * Colour grid: pixel (gx * stride, gy * stride) of the image (the subsampling is anchored at the image
  * origin, so overlapping regions share their samples); region [x0, x1) -> [ceil(x0/s), ceil(x1/s)).
  * Flow grid: pixel (fx, fy) of the flow field at scale fs; region [x0, x1) -> [floor(x0 fs), ceil(x1 fs))
@@ -23,15 +29,18 @@
  * Distances: with c the region's histogram and q the reference, both normalised, the Bhattacharyya
  * distance sqrt(1 - sum sqrt(c_n q_n)) (Eq. 3.10, = cv2.compareHist HISTCMP_BHATTACHARYYA) is computed
  * as sqrt(0.5 sum (sqrt(c_n) - sqrt(q_n))^2), equal for normalised histograms, and free of the
- * cancellation that 1 - sum loses in float32 when the histograms are close. An empty region (no
+ * cancellation that 1 - sum loses in float32 when the histograms are close. The bins where q is 0
+ * add sum c_n = (C - counted) / C over them, from exact integer counts. An empty region (no
  * foreground pixel, no flow vector over the minimum, no reference, no reference direction) gives 1.
  *
- * Defines: NB (colour bins), COLOUR_CHANNELS (padded), BIN_T (uchar or ushort), NBF (flow direction
- * bins), FLOW_CHANNELS (padded), CHUNK (channels per work-item of the integral kernels).
+ * Defines: NB (colour bins), COLOUR_CHANNELS (padded), BIN_T (uchar or ushort), COLOUR_T (ushort or
+ * uint) and COLOUR_WRAP (1 for ushort), NBF (flow direction bins), FLOW_CHANNELS (padded), CHUNK
+ * (channels per work-item of the integral kernels).
  */
 #include "mhtrack.h"
 
-#define TILE_INTS 8 /* camera, gx0, gy0, gw, gh, offset, -, - */
+#define TILE_INTS 8 /* camera, gx0, gy0, gw, gh (grid cells), offset (elements), channel list, K */
+#define COLOUR_STRIDE(K) (((K) + CHUNK) / CHUNK * CHUNK) /* K + 1 channels rounded up to CHUNK */
 
 /* ---------------------------------------------------------------------------------------------- */
 /* Integral histograms. Work-item (chunk, tile) builds channels [chunk * CHUNK, +CHUNK) of one tile in
@@ -40,25 +49,34 @@
 
 __kernel void colour_integral(__global const BIN_T *bins, const int width, const int height,
                               const int stride, const int no_bin,
-                              __global const int *tiles, const int n_tiles, __global int *integral)
+                              __global const int *tiles, const int n_tiles,
+                              __global const int *channel_bins, __global COLOUR_T *integral)
 {
     const int chunk = get_global_id(0), t = get_global_id(1);
-    if (chunk * CHUNK >= COLOUR_CHANNELS || t >= n_tiles)
+    if (t >= n_tiles)
         return;
     __global const int *tile = tiles + t * TILE_INTS;
-    const int cam = tile[0], gx0 = tile[1], gy0 = tile[2], gw = tile[3], gh = tile[4];
-    const int c0 = chunk * CHUNK;
-    __global int *out = integral + tile[5] + c0;
-    const int row = (gw + 1) * COLOUR_CHANNELS;
+    const int cam = tile[0], gx0 = tile[1], gy0 = tile[2], gw = tile[3], gh = tile[4], K = tile[7];
+    const int channels = COLOUR_STRIDE(K), c0 = chunk * CHUNK;
+    if (c0 >= channels)
+        return;
+    /* the bin each channel counts: a reference bin, NB for the total, -1 (nothing) for padding */
+    int counts_bin[CHUNK];
+    for (int k = 0; k < CHUNK; ++k) {
+        const int c = c0 + k;
+        counts_bin[k] = c < K ? channel_bins[tile[6] + c] : (c == K ? NB : -1);
+    }
+    __global COLOUR_T *out = integral + tile[5] + c0;
+    const int row = (gw + 1) * channels;
     for (int x = 0; x <= gw; ++x)
         for (int k = 0; k < CHUNK; ++k)
-            out[x * COLOUR_CHANNELS + k] = 0;
+            out[x * channels + k] = 0;
     __global const BIN_T *image = bins + (size_t)cam * width * height;
     for (int y = 0; y < gh; ++y) {
         __global const BIN_T *src = image + (size_t)(gy0 + y) * stride * width + (size_t)gx0 * stride;
-        __global const int *prev = out + y * row;
-        __global int *cur = out + (y + 1) * row;
-        int acc[CHUNK];
+        __global const COLOUR_T *prev = out + y * row;
+        __global COLOUR_T *cur = out + (y + 1) * row;
+        uint acc[CHUNK];
         for (int k = 0; k < CHUNK; ++k) {
             acc[k] = 0;
             cur[k] = 0;
@@ -66,10 +84,10 @@ __kernel void colour_integral(__global const BIN_T *bins, const int width, const
         for (int x = 0; x < gw; ++x) {
             const int b = src[x * stride];
             const int valid = b < NB && b != no_bin;
-            const int cell = (x + 1) * COLOUR_CHANNELS;
+            const int cell = (x + 1) * channels;
             for (int k = 0; k < CHUNK; ++k) {
-                acc[k] += valid & ((c0 + k == b) | (c0 + k == NB));
-                cur[cell + k] = prev[cell + k] + acc[k];
+                acc[k] += valid & ((counts_bin[k] == b) | (counts_bin[k] == NB));
+                cur[cell + k] = (COLOUR_T)(prev[cell + k] + acc[k]);  /* wraps for ushort */
             }
         }
     }
@@ -77,8 +95,11 @@ __kernel void colour_integral(__global const BIN_T *bins, const int width, const
 
 #define FLOW_UNIT 65536.0f
 
+/* Direction bin k is centred on the image direction k * 2 pi / NBF (u right, v down); a vector goes
+ * to the bin whose centre direction (cos, sin in `directions`, 2 x NBF) has the largest dot product
+ * with it: the nearest centre, without a call to atan2 per vector. */
 __kernel void flow_integral(__global const float *flow, const int flow_width, const int flow_height,
-                            const float min_magnitude,
+                            const float min_magnitude, __global const float *directions,
                             __global const int *tiles, const int n_tiles, __global long *integral)
 {
     const int chunk = get_global_id(0), t = get_global_id(1);
@@ -89,7 +110,11 @@ __kernel void flow_integral(__global const float *flow, const int flow_width, co
     const int c0 = chunk * CHUNK;
     __global long *out = integral + tile[5] + c0;
     const int row = (gw + 1) * FLOW_CHANNELS;
-    const float bins_per_radian = NBF / (2.0f * M_PI_F);
+    float dir_u[NBF], dir_v[NBF];
+    for (int k = 0; k < NBF; ++k) {
+        dir_u[k] = directions[k];
+        dir_v[k] = directions[NBF + k];
+    }
     for (int x = 0; x <= gw; ++x)
         for (int k = 0; k < CHUNK; ++k)
             out[x * FLOW_CHANNELS + k] = 0;
@@ -104,17 +129,22 @@ __kernel void flow_integral(__global const float *flow, const int flow_width, co
             cur[k] = 0;
         }
         for (int x = 0; x < gw; ++x) {
-            const float2 f = vload2(x, src);
-            const float magnitude = length(f);
+            const float u = src[2 * x], v = src[2 * x + 1];
+            const float magnitude = sqrt(u * u + v * v);
             const int valid = magnitude >= min_magnitude;  /* also false for NaN */
-            const long weight = (long)rint(fmin(magnitude, 1e6f) * FLOW_UNIT);
-            /* bin k is centred on the direction k * 2 pi / NBF (image axes: u right, v down) */
-            int bin = (int)floor(atan2(f.y, f.x) * bins_per_radian + 0.5f);
-            bin = bin < 0 ? bin + NBF : (bin >= NBF ? bin - NBF : bin);
+            int bin = 0;
+            float best = dir_u[0] * u + dir_v[0] * v;
+            for (int k = 1; k < NBF; ++k) {
+                const float dot = dir_u[k] * u + dir_v[k] * v;
+                bin = dot > best ? k : bin;
+                best = dot > best ? dot : best;
+            }
+            bin = valid ? bin : -1;
+            const long weight = (long)(fmin(magnitude, 1e6f) * FLOW_UNIT + 0.5f);
+            const long one = valid;
             const int cell = (x + 1) * FLOW_CHANNELS;
             for (int k = 0; k < CHUNK; ++k) {
-                const int c = c0 + k;
-                acc[k] += valid ? (c == bin ? weight : (c == NBF ? 1 : 0)) : 0;
+                acc[k] += (c0 + k == bin ? weight : 0) + (c0 + k == NBF ? one : 0);
                 cur[cell + k] = prev[cell + k] + acc[k];
             }
         }
@@ -145,9 +175,11 @@ inline int tile_corners(__global const int *tile, int gx0, int gy0, int gx1, int
 __kernel void colour_distance(__global const int *regions, const int n_hypotheses, const int n_cameras,
                               __global const int *target_of, const int stride,
                               __global const int *tile_of_window, __global const int *tiles,
-                              __global const int *integral,
+                              __global const COLOUR_T *integral,
                               __global const float *sqrt_reference, /* T x M x NB, sqrt of normalised */
                               __global const int *reference_valid,  /* T x M */
+                              __global const int *window_channels,  /* T x M x 2: list offset, K */
+                              __global const int *channel_bins,
                               const int first, const int last,
                               __global int *accumulator,            /* P x M x COLOUR_CHANNELS */
                               __global float *distance, __global int *pixels)
@@ -161,18 +193,29 @@ __kernel void colour_distance(__global const int *regions, const int n_hypothese
     const int gx0 = (r.x + stride - 1) / stride, gx1 = (r.z + stride - 1) / stride;
     const int gy0 = (r.y + stride - 1) / stride, gy1 = (r.w + stride - 1) / stride;
     const int t = tile_of_window[window];
+    const int K = window_channels[2 * window + 1];
+    __global const int *bin_of = channel_bins + window_channels[2 * window];
     int i11 = 0, i01 = 0, i10 = 0, i00 = 0;
-    const int inside = t >= 0 && tile_corners(tiles + t * TILE_INTS, gx0, gy0, gx1, gy1, COLOUR_CHANNELS,
+    const int inside = t >= 0 && tile_corners(tiles + t * TILE_INTS, gx0, gy0, gx1, gy1, COLOUR_STRIDE(K),
                                               &i11, &i01, &i10, &i00);
     __global int *acc = accumulator + (size_t)gid * COLOUR_CHANNELS;
-#define COUNT(n) ((inside ? integral[i11 + (n)] - integral[i01 + (n)] - integral[i10 + (n)] \
-                   + integral[i00 + (n)] : 0) + (first ? 0 : acc[n]))
+    /* Where the region holds no cell of this launch's tile, all four corners are one cell: the lookups
+     * give 0 and the loops below need no branch. */
+    if (!inside)
+        i11 = i01 = i10 = i00 = 0;
+#if COLOUR_WRAP
+#define WRAP(c) ((c) & 0xFFFF)
+#else
+#define WRAP(c) (c)
+#endif
+#define COUNT(n) (WRAP((int)integral[i11 + (n)] - (int)integral[i01 + (n)] - (int)integral[i10 + (n)] \
+                       + (int)integral[i00 + (n)]) + (first ? 0 : acc[n]))
     if (!last) {
-        for (int n = 0; n <= NB; ++n)
-            acc[n] = COUNT(n);
+        for (int j = 0; j <= K; ++j)
+            acc[j] = COUNT(j);
         return;
     }
-    const int total = COUNT(NB);
+    const int total = COUNT(K);
     pixels[gid] = total;
     if (total == 0 || !reference_valid[window]) {
         distance[gid] = 1.0f;
@@ -180,12 +223,31 @@ __kernel void colour_distance(__global const int *regions, const int n_hypothese
     }
     const float inv_total = 1.0f / (float)total;
     __global const float *q = sqrt_reference + (size_t)window * NB;
-    float sum = 0.0f;
-    for (int n = 0; n < NB; ++n) {
-        const float d = sqrt((float)COUNT(n) * inv_total) - q[n];
+    /* 4 channels at a time: the four corner rows are contiguous, so these are plain vector loads. */
+    float4 sum4 = (float4)(0.0f);
+    int4 counted4 = (int4)(0);
+    int j = 0;
+    for (; j + 4 <= K; j += 4) {
+        int4 c = WRAP(convert_int4(vload4(0, integral + i11 + j)) - convert_int4(vload4(0, integral + i01 + j))
+                      - convert_int4(vload4(0, integral + i10 + j)) + convert_int4(vload4(0, integral + i00 + j)));
+        if (!first)
+            c += vload4(0, acc + j);
+        counted4 += c;
+        const float4 qj = (float4)(q[bin_of[j]], q[bin_of[j + 1]], q[bin_of[j + 2]], q[bin_of[j + 3]]);
+        const float4 d = sqrt(convert_float4(c) * inv_total) - qj;
+        sum4 += d * d;
+    }
+    float sum = sum4.x + sum4.y + sum4.z + sum4.w;
+    int counted = counted4.x + counted4.y + counted4.z + counted4.w;
+    for (; j < K; ++j) {
+        const int c = COUNT(j);
+        counted += c;
+        const float d = sqrt((float)c * inv_total) - q[bin_of[j]];
         sum += d * d;
     }
 #undef COUNT
+#undef WRAP
+    sum += (float)(total - counted) * inv_total;  /* the bins outside the reference's support */
     distance[gid] = sqrt(0.5f * sum);
 }
 
@@ -214,8 +276,10 @@ __kernel void flow_distance(__global const int *regions, const int n_hypotheses,
     const int inside = r.x < r.z && r.y < r.w && t >= 0
         && tile_corners(tiles + t * TILE_INTS, fx0, fy0, fx1, fy1, FLOW_CHANNELS, &i11, &i01, &i10, &i00);
     __global long *acc = accumulator + (size_t)gid * FLOW_CHANNELS;
-#define SUM(n) ((inside ? integral[i11 + (n)] - integral[i01 + (n)] - integral[i10 + (n)] \
-                 + integral[i00 + (n)] : 0) + (first ? 0 : acc[n]))
+    if (!inside)
+        i11 = i01 = i10 = i00 = 0;
+#define SUM(n) (integral[i11 + (n)] - integral[i01 + (n)] - integral[i10 + (n)] + integral[i00 + (n)] \
+                + (first ? 0 : acc[n]))
     if (!last) {
         for (int n = 0; n <= NBF; ++n)
             acc[n] = SUM(n);

@@ -165,6 +165,8 @@ def run_case(device, rng, *, counts, M, width, height, stride, hs_bins=(10, 10),
     motion[rng.random((P, M)) < 0.05] = 0.0
     NB = hs_bins[0] * hs_bins[1]
     refs = rng.random((len(counts), M, NB)) ** 4
+    # appearance models use part of the bins (the integrals count only those): 0-90 % of bins empty
+    refs[rng.random(refs.shape) < rng.uniform(0, 0.9, (len(counts), M, 1))] = 0.0
     if len(counts):
         refs[0, 0] = 0.0  # no appearance model yet in this view
     kwargs = {} if workspace_bytes is None else {"workspace_bytes": workspace_bytes}
@@ -198,9 +200,14 @@ def test_subsampled_histograms_match_opencv_on_the_same_samples(device, rng, str
     run_case(device, rng, counts=[30, 30], M=2, width=153, height=101, stride=stride, flow_scale=0.3)
 
 
-def test_tiles_split_over_several_launches_give_the_same_result(device, rng):
+def test_many_targets_with_few_hypotheses_each(device, rng):
+    run_case(device, rng, counts=[3] * 40, M=2, width=91, height=67, stride=1)
+
+
+@pytest.mark.parametrize("stride", [1, 3])
+def test_tiles_split_over_several_launches_give_the_same_result(device, rng, stride):
     # a workspace of a few rows forces row bands and batches, exercising the accumulation path
-    run_case(device, rng, counts=[30, 20], M=2, width=97, height=83, stride=1, workspace_bytes=150_000)
+    run_case(device, rng, counts=[30, 20], M=2, width=97, height=83, stride=stride, workspace_bytes=70_000)
 
 
 def test_uint16_bins_many_bins_custom_no_bin_and_flow_at_full_scale(device, rng):
@@ -268,3 +275,46 @@ def test_bad_inputs_raise_clear_errors(device, rng):
         lik.compute(boxes, [3], device.to_device(np.zeros(10, np.uint8)), np.ones((1, 2, 100)))
     with pytest.raises(ValueError, match="do not fit uint8"):
         HypothesisLikelihood(device, 1, 10, 10, hs_bins=(16, 16))
+
+
+def test_counts_stay_exact_past_16_bits(device, rng):
+    """Windows over 65536 cells (16-bit prefix sums wrap) and a region over 65536 cells (32-bit
+    counts): both must agree with OpenCV."""
+    M, width, height = 1, 401, 301
+    hsv, mask, bins = random_frames(rng, M, width, height, (10, 10))
+    mask[:] = 255  # every pixel foreground: the largest counts
+    hl, sl = opencv_bin_lut(10, H_RANGE), opencv_bin_lut(10, S_RANGE)
+    bins = (hl[hsv[..., 0]] * 10 + sl[hsv[..., 1]]).astype(np.uint8)
+    lik = HypothesisLikelihood(device, M, width, height, pixel_stride=1)
+    halves = np.array([[[0, 0, 200, 300]], [[200, 0, 401, 301]]])
+    whole = np.array([[[0, 0, 401, 301]]])
+    for regions, counts, wrap in ((halves, [2], 1), (np.concatenate([halves, whole]), [2, 1], 0)):
+        refs = rng.random((len(counts), M, 100))
+        got = lik.compute(synthetic_boxes(device, regions, np.zeros(regions.shape[:2] + (2,))), counts,
+                          device.to_device(bins), refs)
+        assert lik._wrap == wrap
+        ref_c, ref_px = reference_colour(hsv, mask, regions, refs, counts, (10, 10), 1)
+        np.testing.assert_array_equal(got.colour_pixels, ref_px)
+        np.testing.assert_allclose(got.colour, ref_c, atol=1e-4, rtol=0)
+
+
+@pytest.mark.parametrize("stride, workspace", [(1, None), (2, 150_000)])
+def test_region_histograms_match_calchist(device, rng, stride, workspace):
+    M, width, height, counts = 2, 113, 87, [20, 15]
+    hsv, mask, bins = random_frames(rng, M, width, height, (10, 10))
+    regions = random_regions(rng, counts, M, width, height)
+    kwargs = {} if workspace is None else {"workspace_bytes": workspace}
+    lik = HypothesisLikelihood(device, M, width, height, pixel_stride=stride, **kwargs)
+    got = lik.region_histograms(synthetic_boxes(device, regions, np.zeros(regions.shape[:2] + (2,))), counts,
+                                device.to_device(bins))
+    for p in range(len(regions)):
+        for m in range(M):
+            x0, y0, x1, y1 = regions[p, m]
+            gx0, gy0 = -(-x0 // stride) * stride, -(-y0 // stride) * stride
+            crop = np.ascontiguousarray(hsv[m, gy0:y1:stride, gx0:x1:stride])
+            if crop.size == 0:
+                assert not got[p, m].any()
+                continue
+            hist = cv2.calcHist([crop], [0, 1], np.ascontiguousarray(mask[m, gy0:y1:stride, gx0:x1:stride]),
+                                [10, 10], [0, 180, 0, 256])
+            np.testing.assert_array_equal(got[p, m], hist.ravel().astype(np.int32))

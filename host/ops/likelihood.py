@@ -12,8 +12,8 @@ For P hypotheses (particles) of T targets in M cameras, given their projected re
   linearly between the two nearest of ``flow_direction_bins`` bin centres (bin k centred on the image
   direction k * 360° / bins, u right, v down); and the number of flow vectors used.
 
-Empty regions (no foreground pixel, no flow vector over the minimum), a missing reference histogram
-and a zero reference motion give distance 1 (maximal) and count 0.
+Empty regions (no foreground pixel, no flow vector over the minimum: count 0), a missing reference
+histogram and a zero reference motion give distance 1 (maximal).
 
 Inputs on the device, all M cameras in one buffer, camera-major:
 * ``bins``: (M, H, W) uint8 (or uint16) H-S bin index ``h * s_bins + s`` of each foreground pixel
@@ -23,6 +23,9 @@ Inputs on the device, all M cameras in one buffer, camera-major:
 
 The colour histogram samples every ``pixel_stride``-th pixel in x and y, on a grid anchored at the
 image origin; the flow histogram uses every vector of the (already scaled) flow field.
+
+Each call synchronises once: the regions (P x M x 16 bytes) are read back to plan the integral
+histograms' windows; no image leaves the device.
 """
 
 from __future__ import annotations
@@ -75,10 +78,17 @@ def _windows(grid: np.ndarray, counts: np.ndarray) -> np.ndarray:
     return out
 
 
-def _plan(windows: np.ndarray, channels: int, itemsize: int, workspace_bytes: int):
+def _plan(windows: np.ndarray, channels: np.ndarray, extra: np.ndarray, itemsize: int, workspace_bytes: int):
     """Split windows into row-band tiles and the tiles into batches that fit the workspace, with at
-    most one tile of a window per batch. Returns a list of (tile records (n, 8) int32,
-    tile_of_window (T*M,) int32, elements used)."""
+    most one tile of a window per batch.
+
+    Args:
+        windows: (T, M, 4) grid rectangles; channels: (T*M,) values per integral cell of each window;
+        extra: (T*M, 2) ints copied into the tile records' last two fields.
+    Returns:
+        a list of (tile records (n, 8) int32, tile_of_window (T*M,) int32, elements used, most
+        channels of a tile).
+    """
     T, M = windows.shape[:2]
     budget = workspace_bytes // itemsize
     tiles = []  # (band index, window index, record)
@@ -86,7 +96,7 @@ def _plan(windows: np.ndarray, channels: int, itemsize: int, workspace_bytes: in
         gw, gh = int(x1 - x0), int(y1 - y0)
         if gw <= 0 or gh <= 0:
             continue
-        row = (gw + 1) * channels
+        row = (gw + 1) * int(channels[w])
         rows = budget // row - 1
         if rows < 1:
             raise ValueError(f"likelihood workspace of {workspace_bytes} bytes cannot hold one row of a "
@@ -113,12 +123,12 @@ def _plan(windows: np.ndarray, channels: int, itemsize: int, workspace_bytes: in
         tile_of_window = np.full(T * M, -1, np.int32)
         offset = 0
         for i, (w, rec) in enumerate(batch):
-            size = rec[5]
             records[i, :5] = rec[:5]
             records[i, 5] = offset
+            records[i, 6:8] = extra[w]
             tile_of_window[w] = i
-            offset += size
-        plans.append((records, tile_of_window, used))
+            offset += rec[5]
+        plans.append((records, tile_of_window, used, int(max(channels[w] for w, _ in batch))))
     return plans
 
 
@@ -165,21 +175,30 @@ class HypothesisLikelihood:
         if not 0 < self.flow_scale <= 1:
             raise ValueError(f"flow_scale must be in (0, 1], got {flow_scale}")
         if flow_size is None:
-            flow_size = (max(1, round(self.width * self.flow_scale)), max(1, round(self.height * self.flow_scale)))
+            flow_size = (max(1, round(self.width * self.flow_scale)),
+                         max(1, round(self.height * self.flow_scale)))
         self.flow_width, self.flow_height = (int(s) for s in flow_size)
         self.workspace_bytes = int(workspace_bytes)
+        if not 1 << 16 <= self.workspace_bytes < 1 << 32:  # element offsets in the kernels are 32-bit
+            raise ValueError(f"workspace_bytes must be in [64 KiB, 4 GiB), got {workspace_bytes}")
         self.colour_channels = _padded(self.n_bins + 1)
         self.flow_channels = _padded(self.flow_direction_bins + 1)
-        defines = {"NB": self.n_bins, "COLOUR_CHANNELS": self.colour_channels,
-                   "BIN_T": "uchar" if self.bin_dtype == np.uint8 else "ushort",
-                   "NBF": self.flow_direction_bins, "FLOW_CHANNELS": self.flow_channels, "CHUNK": CHUNK}
-        program = device.program("likelihood", defines)
-        self._k = {name: device.kernel_from(program, name)
-                   for name in ("colour_integral", "flow_integral", "colour_distance", "flow_distance")}
+        base = {"NB": self.n_bins, "COLOUR_CHANNELS": self.colour_channels,
+                "BIN_T": "uchar" if self.bin_dtype == np.uint8 else "ushort",
+                "NBF": self.flow_direction_bins, "FLOW_CHANNELS": self.flow_channels, "CHUNK": CHUNK}
+        # Two builds: 16-bit colour counts where all regions of a frame are small enough, else 32-bit.
+        self._k = {}
+        for wrap, ctype in ((1, "ushort"), (0, "uint")):
+            program = device.program("likelihood", {**base, "COLOUR_T": ctype, "COLOUR_WRAP": wrap})
+            for name in ("colour_integral", "flow_integral", "colour_distance", "flow_distance"):
+                self._k[name, wrap] = device.kernel_from(program, name)
         # An integral work-item is one long sequential job (a tile's rows depend on each other): groups
         # of one let the device spread the tiles of different sizes over all its compute units.
-        self._integral_local = {n: device.local_size_2d(self._k[n], (1, 1)) for n in ("colour_integral", "flow_integral")}
-        self._lookup_local = {n: device.local_size_1d(self._k[n], 64) for n in ("colour_distance", "flow_distance")}
+        self._integral_local = {n: device.local_size_2d(self._k[n, 0], (1, 1))
+                                for n in ("colour_integral", "flow_integral")}
+        self._lookup_local = {n: device.local_size_1d(self._k[n, 0], 64)
+                              for n in ("colour_distance", "flow_distance")}
+        self._wrap = 0
         self._pool = BufferPool(device)
 
     # helpers ----------------------------------------------------------------------------------
@@ -193,20 +212,20 @@ class HypothesisLikelihood:
     def _launch_integral(self, name: str, args, n_tiles: int, channels: int) -> None:
         lx, ly = self._integral_local[name]
         global_size = (self.device.round_up(channels // CHUNK, lx), self.device.round_up(n_tiles, ly))
-        k = self._k[name]
+        k = self._k[name, self._wrap]
         k.set_args(*args)
         cl.enqueue_nd_range_kernel(self.device.queue, k, global_size, (lx, ly))
 
     def _launch_lookup(self, name: str, args, n: int) -> None:
         local = self._lookup_local[name]
-        k = self._k[name]
+        k = self._k[name, self._wrap]
         k.set_args(*args)
         cl.enqueue_nd_range_kernel(self.device.queue, k, (self.device.round_up(n, local),), (local,))
 
     # the job ----------------------------------------------------------------------------------
 
     def compute(self, boxes: ProjectedBoxes, particle_counts, bins: cl.Buffer, references: np.ndarray,
-                flow: cl.Buffer | None = None) -> LikelihoodResult:
+                flow: cl.Buffer | None = None, views: np.ndarray | None = None) -> LikelihoodResult:
         """Distances of every hypothesis in every camera.
 
         Args:
@@ -216,6 +235,8 @@ class HypothesisLikelihood:
             references: (T, M, n_bins) reference H-S histograms (any non-negative scale; all zeros =
                 no reference, distance 1).
             flow: device buffer (M, H', W', 2) float32, or None (flow distances 1, counts 0).
+            views: (T, M) bool, the views to evaluate (e.g. where the target is visible enough); the
+                others get distance 1 and count 0 and cost nothing. None = all.
         Returns:
             :class:`LikelihoodResult` on the host.
         """
@@ -232,6 +253,10 @@ class HypothesisLikelihood:
             raise ValueError(f"references must be (T, M, bins) = ({T}, {M}, {self.n_bins}), got {refs.shape}")
         if not np.all(np.isfinite(refs)) or (refs < 0).any():
             raise ValueError("references must be finite and non-negative")
+        if views is not None:
+            views = np.asarray(views, dtype=bool)
+            if views.shape != (T, M):
+                raise ValueError(f"views must be (T, M) = ({T}, {M}) booleans, got shape {views.shape}")
         self._check_buffer("bins", bins, M * self.height * self.width * self.bin_dtype.itemsize)
         if flow is not None:
             self._check_buffer("flow", flow, M * self.flow_height * self.flow_width * 8)
@@ -242,37 +267,37 @@ class HypothesisLikelihood:
         queue, pool = self.device.queue, self._pool
         regions = np.empty((P, M, 4), np.int32)
         cl.enqueue_copy(queue, regions, boxes.regions, is_blocking=True)
-        target_of = pool.upload("target_of", np.repeat(np.arange(T, dtype=np.int32), counts))
-
-        mass = refs.sum(axis=2)
-        valid = mass > 0
-        sqrt_ref = np.sqrt(refs / np.where(valid, mass, 1.0)[..., None]).astype(np.float32)
-        ref_buf = pool.upload("sqrt_reference", sqrt_ref)
-        valid_buf = pool.upload("reference_valid", valid.astype(np.int32))
+        target_index = np.repeat(np.arange(T, dtype=np.int32), counts)
+        target_of = pool.upload("target_of", target_index)
+        if views is not None:
+            # windows are planned from this copy: a skipped view gets no integral, and its regions,
+            # outside every tile, count nothing
+            regions[~views[target_index]] = 0
 
         out = {name: pool.get(name, P * M * 4) for name in ("colour", "colour_pixels", "flow", "flow_vectors")}
-        s = self.pixel_stride
-        colour_grid = (regions.astype(np.int64) + s - 1) // s
-        self._run("colour", _windows(colour_grid, counts), self.colour_channels, 4, P * M, batch_args=lambda tiles, n_tiles, tow, integral, first, last, acc: (
-            (bins, np.int32(self.width), np.int32(self.height), np.int32(s), np.int32(self.no_bin),
-             tiles, np.int32(n_tiles), integral),
-            (boxes.regions, np.int32(P), np.int32(M), target_of, np.int32(s), tow, tiles, integral,
-             ref_buf, valid_buf, np.int32(first), np.int32(last), acc, out["colour"], out["colour_pixels"])))
+        self._colour(boxes, regions, counts, refs, bins, target_of, out["colour"], out["colour_pixels"])
 
         if flow is not None:
             fs = np.float32(self.flow_scale)
-            r = regions.astype(np.float32)
+            r = regions.astype(np.float32)  # float32 products, exactly as the kernel rounds them
             size = np.array([self.flow_width, self.flow_height] * 2, np.float32)
             flow_grid = np.concatenate([np.floor(r[..., :2] * fs), np.ceil(r[..., 2:] * fs)], axis=-1)
             flow_grid = np.clip(flow_grid, 0, size).astype(np.int64)
             flow_grid[(regions[..., 0] >= regions[..., 2]) | (regions[..., 1] >= regions[..., 3])] = 0
             min_mag = np.float32(self.flow_min_magnitude_px * self.flow_scale)
-            self._run("flow", _windows(flow_grid, counts), self.flow_channels, 8, P * M, batch_args=lambda tiles, n_tiles, tow, integral, first, last, acc: (
-                (flow, np.int32(self.flow_width), np.int32(self.flow_height), min_mag,
-                 tiles, np.int32(n_tiles), integral),
-                (boxes.regions, np.int32(P), np.int32(M), target_of, fs, np.int32(self.flow_width),
-                 np.int32(self.flow_height), tow, tiles, integral, boxes.motion_px, np.int32(first),
-                 np.int32(last), acc, out["flow"], out["flow_vectors"])))
+            centre = 2 * np.pi * np.arange(self.flow_direction_bins) / self.flow_direction_bins
+            directions = pool.upload("flow_directions",
+                                     np.concatenate([np.cos(centre), np.sin(centre)]).astype(np.float32))
+
+            def flow_args(tiles, n_tiles, tile_of_window, integral, first, last, acc):
+                return ((flow, np.int32(self.flow_width), np.int32(self.flow_height), min_mag, directions,
+                         tiles, np.int32(n_tiles), integral),
+                        (boxes.regions, np.int32(P), np.int32(M), target_of, fs, np.int32(self.flow_width),
+                         np.int32(self.flow_height), tile_of_window, tiles, integral, boxes.motion_px,
+                         np.int32(first), np.int32(last), acc, out["flow"], out["flow_vectors"]))
+
+            self._run("flow", _windows(flow_grid, counts), np.full(T * M, self.flow_channels),
+                      np.zeros((T * M, 2), np.int32), 8, 8, self.flow_channels, P * M, flow_args)
 
         cl.enqueue_copy(queue, result.colour, out["colour"], is_blocking=False)
         cl.enqueue_copy(queue, result.colour_pixels, out["colour_pixels"], is_blocking=False)
@@ -282,20 +307,87 @@ class HypothesisLikelihood:
         queue.finish()
         return result
 
-    def _run(self, kind: str, windows: np.ndarray, channels: int, itemsize: int, n: int, batch_args) -> None:
-        """Enqueue integral + lookup launches for every batch of tiles of one modality."""
-        plans = _plan(windows, channels, itemsize, self.workspace_bytes)
+    def region_histograms(self, boxes: ProjectedBoxes, particle_counts, bins: cl.Buffer) -> np.ndarray:
+        """(P, M, n_bins) int32 H-S histograms of the regions' sampled foreground pixels (the counts
+        that ``cv2.calcHist`` gives on the same samples), e.g. for building appearance models."""
+        P, M = boxes.n_boxes, self.n_cameras
+        counts = np.asarray(particle_counts, dtype=np.int64).reshape(-1)
+        if boxes.n_cameras != M or (counts < 0).any() or counts.sum() != P:
+            raise ValueError(f"particle_counts must be non-negative and sum to the {P} regions, and the "
+                             f"boxes must be projected into {M} cameras")
+        self._check_buffer("bins", bins, M * self.height * self.width * self.bin_dtype.itemsize)
+        out = np.zeros((P, M, self.n_bins), np.int32)
+        if P == 0:
+            return out
+        queue, pool = self.device.queue, self._pool
+        regions = np.empty((P, M, 4), np.int32)
+        cl.enqueue_copy(queue, regions, boxes.regions, is_blocking=True)
+        target_of = pool.upload("target_of", np.repeat(np.arange(counts.size, dtype=np.int32), counts))
+        dense = np.ones((counts.size, M, self.n_bins))  # every bin gets a channel, in bin order
+        acc = self._colour(boxes, regions, counts, dense, bins, target_of, pool.get("colour", P * M * 4),
+                           pool.get("colour_pixels", P * M * 4), finalise=False)
+        full = np.empty((P, M, self.colour_channels), np.int32)
+        cl.enqueue_copy(queue, full, acc, is_blocking=True)
+        out[:] = full[..., :self.n_bins]
+        return out
+
+    def _colour(self, boxes, regions, counts, refs, bins, target_of, distance, pixels, finalise=True):
+        """Enqueue the colour launches; with ``finalise`` False the counts of every bin stay in the
+        returned accumulator (P x M x COLOUR_CHANNELS int32, the support being given by ``refs``)."""
+        P, M, T = boxes.n_boxes, self.n_cameras, len(counts)
+        pool = self._pool
+        mass = refs.sum(axis=2)
+        valid = mass > 0
+        sqrt_ref = np.sqrt(refs / np.where(valid, mass, 1.0)[..., None]).astype(np.float32)
+        ref_buf = pool.upload("sqrt_reference", sqrt_ref)
+        valid_buf = pool.upload("reference_valid", valid.astype(np.int32))
+        # Each window's integral counts only the bins of its reference's support (plus the total).
+        support = (sqrt_ref > 0).reshape(T * M, self.n_bins)
+        n_support = support.sum(axis=1)
+        channel_bins = pool.upload("channel_bins", np.nonzero(support)[1].astype(np.int32))
+        window_channels = np.stack([np.cumsum(n_support) - n_support, n_support], axis=1).astype(np.int32)
+        window_channels_buf = pool.upload("window_channels", window_channels)
+        colour_channels = (n_support + CHUNK) // CHUNK * CHUNK
+
+        s = self.pixel_stride
+        colour_grid = (regions.astype(np.int64) + s - 1) // s
+        cells = (colour_grid[..., 2] - colour_grid[..., 0]) * (colour_grid[..., 3] - colour_grid[..., 1])
+        self._wrap = int(cells.max() < 1 << 16)
+
+        def colour_args(tiles, n_tiles, tile_of_window, integral, first, last, acc):
+            return ((bins, np.int32(self.width), np.int32(self.height), np.int32(s), np.int32(self.no_bin),
+                     tiles, np.int32(n_tiles), channel_bins, integral),
+                    (boxes.regions, np.int32(P), np.int32(M), target_of, np.int32(s), tile_of_window, tiles,
+                     integral, ref_buf, valid_buf, window_channels_buf, channel_bins, np.int32(first),
+                     np.int32(last), acc, distance, pixels))
+
+        return self._run("colour", _windows(colour_grid, counts), colour_channels, window_channels,
+                         2 if self._wrap else 4, 4, self.colour_channels, P * M, colour_args, finalise)
+
+    def _run(self, kind: str, windows: np.ndarray, channels: np.ndarray, extra: np.ndarray, itemsize: int,
+             acc_itemsize: int, acc_channels: int, n: int, kernel_args, finalise: bool = True) -> cl.Buffer:
+        """Enqueue integral + lookup launches for every batch of tiles of one modality: ``channels``
+        (T*M,) per window, integral values of ``itemsize`` bytes, ``acc_channels`` accumulated counts
+        of ``acc_itemsize`` per region; ``kernel_args(tiles, n_tiles, tile_of_window, integral, first,
+        last, accumulator)`` gives both kernels' arguments. Without ``finalise`` no launch computes
+        distances: the accumulator (returned) keeps the counts."""
+        plans = _plan(windows, channels, extra, itemsize, self.workspace_bytes)
         pool = self._pool
         if not plans:  # every region is empty: the lookups still write distance 1 and count 0
-            plans = [(np.zeros((1, TILE_INTS), np.int32), np.full(windows.shape[0] * windows.shape[1], -1, np.int32), 1)]
-        workspace = pool.get(f"{kind}_integral", max(p[2] for p in plans) * itemsize)
-        acc = pool.get(f"{kind}_accumulator", n * channels * itemsize if len(plans) > 1 else 8)
-        for i, (records, tile_of_window, _) in enumerate(plans):
+            plans = [(np.zeros((1, TILE_INTS), np.int32),
+                      np.full(windows.shape[0] * windows.shape[1], -1, np.int32), 1, CHUNK)]
+        # at least one cell, which the lookups of regions outside a launch's tiles read
+        workspace = pool.get(f"{kind}_integral", max(acc_channels, max(p[2] for p in plans)) * itemsize)
+        accumulate = len(plans) > 1 or not finalise
+        acc = pool.get(f"{kind}_accumulator", n * acc_channels * acc_itemsize if accumulate else 8)
+        for i, (records, tile_of_window, _, most_channels) in enumerate(plans):
             # In-order queue: a later upload into the same buffer runs after this batch's launches.
             tiles = pool.upload(f"{kind}_tiles", records)
             tow = pool.upload(f"{kind}_tile_of_window", tile_of_window)
             n_tiles = len(records) if tile_of_window.max(initial=-1) >= 0 else 0
-            integral_args, lookup_args = batch_args(tiles, n_tiles, tow, workspace, i == 0, i == len(plans) - 1, acc)
+            integral_args, lookup_args = kernel_args(tiles, n_tiles, tow, workspace, i == 0,
+                                                     finalise and i == len(plans) - 1, acc)
             if n_tiles:
-                self._launch_integral(f"{kind}_integral", integral_args, n_tiles, channels)
+                self._launch_integral(f"{kind}_integral", integral_args, n_tiles, most_channels)
             self._launch_lookup(f"{kind}_distance", lookup_args, n)
+        return acc
