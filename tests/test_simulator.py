@@ -308,6 +308,23 @@ def test_lighting_labels_follow_the_documented_thresholds():
         ["insufficient", "insufficient", "good", "good", "good", "saturated", "saturated"]
 
 
+def test_blur_is_a_gaussian_of_the_sharp_image():
+    dim = "schedule = [[0, 0.6]]"  # nothing clips: blur of the radiance = blur of the image
+    sharp_sc = loads_scenario(tiny(TWO_TARGETS).replace("schedule = [[0, 1.0]]", dim))
+    blur_sc = loads_scenario(tiny(TWO_TARGETS, scenario="blur_sigma_px = 1.2").replace("schedule = [[0, 1.0]]", dim))
+    with Renderer(sharp_sc) as r:
+        sharp = r.render(2)
+    with Renderer(blur_sc) as r:
+        blurred = r.render(2)
+    for a, b in zip(sharp.images, blurred.images):
+        assert a.max() < 255
+        reference = cv2.GaussianBlur(a.astype(np.float32), (9, 9), 1.2, borderType=cv2.BORDER_REPLICATE)
+        diff = np.abs(b.astype(np.float32) - reference)
+        assert np.percentile(diff, 99) <= 1.5 and diff.max() <= 3
+        assert np.abs(b.astype(np.float32) - a).mean() > 1.0  # it did blur
+    np.testing.assert_allclose(sharp.intensity, blurred.intensity, rtol=0.01)
+
+
 # camera noise -------------------------------------------------------------------------------
 
 def test_poisson_table_holds_the_inverse_cdf():
@@ -318,6 +335,10 @@ def test_poisson_table_holds_the_inverse_cdf():
         pmf = np.exp(k * math.log(lam) - lam - np.array([math.lgamma(v + 1) for v in k])) if lam else (k == 0) * 1.0
         counts = np.bincount(table[row].astype(int), minlength=80)[:80] / table.shape[1]
         assert np.abs(counts - pmf).max() <= 1.0 / table.shape[1] + 1e-12
+    normal = table[-1]  # standard normal quantiles for the means above the table
+    assert np.all(np.diff(normal) > 0) and np.allclose(normal, -normal[::-1], atol=1e-5)
+    assert abs(normal.mean()) < 1e-6 and normal.std() == pytest.approx(1.0, abs=0.01)
+    assert np.mean(np.abs(normal) < 1) == pytest.approx(0.6827, abs=0.002)
 
 
 def test_shot_noise_has_poisson_statistics_and_derives_from_the_seed():

@@ -9,7 +9,7 @@ the camera gain and Poisson shot noise, clips at the white point and quantises t
 Image values are linear: a surface of albedo a under irradiance E gives a * E * gain, and 1.0 is
 the white point (255). Shot noise: a pixel of pre-gain value v (0-255 scale) collects
 Poisson(v / k) electrons with k = NOISE_DN_PER_ELECTRON * noise_gain, and reads k * gain * that
-(exact Poisson sampling by inversion below 12 electrons, its normal approximation above).
+(sampled from a table of Poisson quantiles below 12 electrons, the normal approximation above).
 """
 
 from __future__ import annotations
@@ -110,13 +110,46 @@ uint mh_hash3(uint a, uint b, uint c) { return mh_hash(a ^ mh_hash(b ^ mh_hash(c
 float mh_unit(uint h) { return (float(h >> 8u) + 0.5) * (1.0 / 16777216.0); }
 """
 
+_CAMERA = """
+// The camera: gain, Poisson shot noise, clipping at the white point, 8-bit BGR.
+uniform float gain;
+uniform float dn_per_electron;
+uniform uint noise_seed;
+uniform sampler2D poisson_table;  // quantiles, see poisson_table()
+// One 32-bit hash per channel: its top bits pick a quantile column, the rest round the table row.
+// Below POISSON_ROWS / POISSON_STEPS electrons the table row holds Poisson quantiles (the row is
+// rounded up or down at random so that the mean stays lambda); above, the last row holds standard
+// normal quantiles for lambda + sqrt(lambda) z. No branch, no loop: llvmpipe runs both sides anyway.
+float shot(float lambda, uint h) {
+    int column = int(h >> (32u - POISSON_COLUMN_BITS));
+    float fraction = float(h & 0x3fffffu) * (1.0 / 4194304.0);
+    float scaled = lambda * float(POISSON_STEPS);
+    bool small = scaled < float(POISSON_ROWS - 2);
+    float row = floor(scaled) + ((fraction < scaled - floor(scaled)) ? 1.0 : 0.0);
+    float q = texelFetch(poisson_table, ivec2(column, small ? int(row) : POISSON_ROWS - 1), 0).r;
+    return small ? q : max(floor(lambda + sqrt(lambda) * q + 0.5), 0.0);
+}
+vec4 camera_bgr(vec3 e, ivec2 p) {
+    vec3 dn = e * 255.0;
+#if NOISE
+    uint h = mh_hash3(uint(p.x), uint(p.y), noise_seed);
+    uint h2 = mh_hash(h + 0x9e3779b9u), h3 = mh_hash(h2 + 0x9e3779b9u);
+    dn = vec3(shot(dn.r / dn_per_electron, h), shot(dn.g / dn_per_electron, h2),
+              shot(dn.b / dn_per_electron, h3)) * dn_per_electron;
+#endif
+    vec3 q = clamp(floor(dn * gain + 0.5), 0.0, 255.0) / 255.0;
+    return vec4(q.bgr, 1.0);
+}
+"""
+
 _SCENE_FS_HEAD = """
-// N_LIGHTS is a compile-time constant: llvmpipe runs a loop of uniform length much slower.
+// N_LIGHTS, DIRECT and NOISE are compile-time constants: llvmpipe pays for a loop of uniform
+// length, and for a branch that no pixel takes, much more than for straight code.
+// DIRECT: no blur, so the camera image is written here (one pass); else the radiance, for pass 2.
 uniform vec3 light_pos[N_LIGHTS + 1];
-uniform float light_intensity[N_LIGHTS + 1];
+uniform float light_strength[N_LIGHTS + 1];  // scheduled intensity x LIGHT_POWER
 uniform float ambient;
-uniform float light_power;
-uniform float light_falloff;
+uniform float inv_falloff2;
 uniform vec3 eye;
 uniform uint texture_seed;
 in vec3 v_world;
@@ -124,8 +157,11 @@ in vec3 v_normal;
 flat in vec3 v_colour;
 flat in int v_material;
 flat in float v_label;
-layout(location = 0) out vec4 out_radiance;
+layout(location = 0) out vec4 out_colour;
 layout(location = 1) out float out_label;
+#if DIRECT
+layout(location = 2) out float out_value;
+#endif
 """
 
 _SCENE_FS_MAIN = """
@@ -133,12 +169,8 @@ float cell_value(vec2 p, float size, uint salt) {
     ivec2 c = ivec2(floor(p / size));
     return mh_unit(mh_hash3(uint(c.x + 100000), uint(c.y + 100000), texture_seed ^ salt));
 }
-void main() {
-    out_label = v_label / 255.0;
-    if (v_material == 3) {  // emissive light panel
-        out_radiance = vec4(v_colour, 1.0);
-        return;
-    }
+vec3 radiance() {
+    if (v_material == 3) return v_colour;  // emissive light panel
     vec3 albedo = v_colour;
     if (v_material == 1) {  // floor tiles of 0.5 m, grout lines, speckle
         vec2 q = fract(v_world.xy / 0.5);
@@ -154,11 +186,21 @@ void main() {
     float e = ambient;
     for (int i = 0; i < N_LIGHTS; ++i) {
         vec3 d = light_pos[i] - v_world;
-        float dist = length(d);
-        float cosine = max(dot(n, d / max(dist, 1e-6)), 0.0);
-        e += light_intensity[i] * light_power * cosine / (1.0 + (dist * dist) / (light_falloff * light_falloff));
+        float dist2 = max(dot(d, d), 1e-12);
+        float cosine = max(dot(n, d) * inversesqrt(dist2), 0.0);
+        e += light_strength[i] * cosine / (1.0 + dist2 * inv_falloff2);
     }
-    out_radiance = vec4(albedo * e, 1.0);
+    return albedo * e;
+}
+void main() {
+    out_label = v_label / 255.0;
+    vec3 e = radiance();
+#if DIRECT
+    out_value = max(max(e.r, e.g), e.b) * gain;
+    out_colour = camera_bgr(e, ivec2(gl_FragCoord.xy));
+#else
+    out_colour = vec4(e, 1.0);
+#endif
 }
 """
 
@@ -171,36 +213,16 @@ void main() {
 """
 
 _POST_FS_HEAD = """
-// NOISE (0/1) and BLUR_RADIUS are compile-time constants: llvmpipe pays for a loop or branch
-// even where no pixel takes it.
+// Pass 2 (only with blur): Gaussian blur of the radiance, then the camera.
 uniform sampler2D radiance;
-uniform sampler2D poisson_table;  // (POISSON_COLUMNS x POISSON_ROWS) quantiles, rows lambda = j / POISSON_STEPS
-uniform float gain;
-uniform float dn_per_electron;
-uniform uint noise_seed;
 uniform float blur_sigma;
 layout(location = 0) out vec4 out_bgr;
 layout(location = 1) out float out_value;
 """
 
 _POST_MAIN = """
-uint rng_state;
-float uniform01() { rng_state = mh_hash(rng_state + 0x9e3779b9u); return mh_unit(rng_state); }
-float poisson(float lambda) {
-    float small_lambda = lambda * float(POISSON_STEPS);
-    if (small_lambda < float(POISSON_ROWS - 1)) {
-        // table of inverse CDFs; the row is rounded up or down at random so that the mean stays lambda
-        float row = floor(small_lambda);
-        row += (uniform01() < small_lambda - row) ? 1.0 : 0.0;
-        int column = min(int(uniform01() * float(POISSON_COLUMNS)), POISSON_COLUMNS - 1);
-        return texelFetch(poisson_table, ivec2(column, int(row)), 0).r;
-    }
-    float r = sqrt(-2.0 * log(uniform01())), a = 6.28318530718 * uniform01();
-    return max(floor(lambda + sqrt(lambda) * r * cos(a) + 0.5), 0.0);
-}
 void main() {
     ivec2 p = ivec2(gl_FragCoord.xy);
-#if BLUR_RADIUS > 0
     ivec2 size = textureSize(radiance, 0);
     vec3 acc = vec3(0.0);
     float wsum = 0.0;
@@ -211,39 +233,34 @@ void main() {
             wsum += w;
         }
     vec3 e = acc / wsum;
-#else
-    vec3 e = texelFetch(radiance, p, 0).rgb;
-#endif
     out_value = max(max(e.r, e.g), e.b) * gain;
-    vec3 dn = e * 255.0;
-#if NOISE
-    rng_state = mh_hash3(uint(p.x), uint(p.y), noise_seed);
-    dn = vec3(poisson(dn.r / dn_per_electron), poisson(dn.g / dn_per_electron),
-              poisson(dn.b / dn_per_electron)) * dn_per_electron;
-#endif
-    vec3 q = clamp(floor(dn * gain + 0.5), 0.0, 255.0) / 255.0;
-    out_bgr = vec4(q.bgr, 1.0);
+    out_bgr = camera_bgr(e, p);
 }
 """
 
-POISSON_STEPS = 32      # table rows per unit of lambda
-POISSON_ROWS = 12 * POISSON_STEPS + 1  # the table covers lambda < 12; the normal approximation above
-POISSON_COLUMNS = 1024  # quantiles per row
+POISSON_STEPS = 32       # table rows per electron of mean
+POISSON_ROWS = 12 * POISSON_STEPS + 2  # Poisson rows for means 0 .. 12, then one normal row
+POISSON_COLUMN_BITS = 10
+POISSON_COLUMNS = 1 << POISSON_COLUMN_BITS  # quantiles per row
 
 
 def poisson_table() -> np.ndarray:
-    """(POISSON_ROWS, POISSON_COLUMNS) float32: row j, column c holds the smallest k with
-    P(Poisson(j / POISSON_STEPS) <= k) > (c + 0.5) / POISSON_COLUMNS."""
-    lam = np.arange(POISSON_ROWS, dtype=np.float64)[:, None] / POISSON_STEPS
+    """(POISSON_ROWS, POISSON_COLUMNS) float32 quantile table. Row j < POISSON_ROWS - 1, column c:
+    the smallest k with P(Poisson(j / POISSON_STEPS) <= k) > (c + 0.5) / POISSON_COLUMNS; the last
+    row: the standard normal quantiles of the same probabilities."""
+    from statistics import NormalDist
+    lam = np.arange(POISSON_ROWS - 1, dtype=np.float64)[:, None] / POISSON_STEPS
     k = np.arange(64, dtype=np.float64)[None, :]
-    from math import lgamma
-    log_fact = np.array([lgamma(v + 1) for v in range(64)])[None, :]
+    log_fact = np.array([math.lgamma(v + 1) for v in range(64)])[None, :]
     with np.errstate(divide="ignore"):
         logp = np.where(lam > 0, k * np.log(np.maximum(lam, 1e-300)) - lam - log_fact,
                         np.where(k == 0, 0.0, -np.inf))
     cdf = np.cumsum(np.exp(logp), axis=1)
     q = (np.arange(POISSON_COLUMNS) + 0.5) / POISSON_COLUMNS
-    return np.stack([np.searchsorted(row, q, side="right") for row in cdf]).astype(np.float32)
+    rows = [np.searchsorted(row, q, side="right") for row in cdf]
+    normal = NormalDist()
+    rows.append(np.array([normal.inv_cdf(v) for v in q]))
+    return np.stack(rows).astype(np.float32)
 
 
 def _source(defines: dict, *pieces: str) -> str:
@@ -290,26 +307,36 @@ class FrameSet:
 
 
 class _View:
-    """Render targets and matrices of one camera."""
+    """Render targets and matrices of one camera. The direct pass writes the camera image, the
+    label and V (0, 1, 2); with blur, the scene pass writes radiance and label and the post pass
+    the camera image and V."""
 
     def __init__(self, ctx, cam: Camera):
         self.camera = cam
         size = (cam.width, cam.height)
         self.mvp = projection_matrix(cam).T.astype("f4").tobytes()
-        self.radiance = ctx.texture(size, 4, dtype="f2")
         self.label = ctx.texture(size, 1, dtype="f1")
         self.depth = ctx.depth_texture(size)
-        self.scene_fbo = ctx.framebuffer([self.radiance, self.label], self.depth)
         self.image = ctx.texture(size, 4, dtype="f1")
         self.value = ctx.texture(size, 1, dtype="f4")
-        self.post_fbo = ctx.framebuffer([self.image, self.value])
+        self.direct_fbo = ctx.framebuffer([self.image, self.label, self.value], self.depth)
+        self._ctx = ctx
+        self.radiance = self.scene_fbo = self.post_fbo = None
         self.bgr = np.empty((cam.height, cam.width, 3), np.uint8)
         self.values = np.empty((cam.height, cam.width), np.float32)
 
+    def two_pass_targets(self):
+        if self.radiance is None:
+            size = (self.camera.width, self.camera.height)
+            self.radiance = self._ctx.texture(size, 4, dtype="f2")
+            self.scene_fbo = self._ctx.framebuffer([self.radiance, self.label], self.depth)
+            self.post_fbo = self._ctx.framebuffer([self.image, self.value])
+
     def release(self):
-        for obj in (self.scene_fbo, self.post_fbo, self.radiance, self.label, self.depth, self.image,
-                    self.value):
-            obj.release()
+        for obj in (self.direct_fbo, self.scene_fbo, self.post_fbo, self.radiance, self.label, self.depth,
+                    self.image, self.value):
+            if obj is not None:
+                obj.release()
 
 
 class Renderer:
@@ -328,13 +355,8 @@ class Renderer:
         self.ctx = ctx or create_context()
         self._own_ctx = ctx is None
         ctx = self.ctx
-        self.scene_prog = ctx.program(
-            vertex_shader=_SCENE_VS,
-            fragment_shader=_source({"N_LIGHTS": len(scenario.lights)}, _SCENE_FS_HEAD, _HASH, _SCENE_FS_MAIN))
-        self.scene_prog["light_power"].value = LIGHT_POWER
-        self.scene_prog["light_falloff"].value = LIGHT_FALLOFF_M
-        self.scene_prog["texture_seed"].value = int(scenario.scenario.seed) & 0xFFFFFFFF
-        self._post = {}  # (noise, blur radius) -> (program, vertex array)
+        self._programs = {}  # (kind, noise) -> program; kind "direct", "scene" or "post"
+        self._vaos = {}      # (program key, mesh) -> vertex array
         table = poisson_table()
         self._poisson = ctx.texture((POISSON_COLUMNS, POISSON_ROWS), 1, table.tobytes(), dtype="f4")
         self._poisson.filter = (ctx.NEAREST, ctx.NEAREST)
@@ -346,40 +368,51 @@ class Renderer:
         self._meshes = {}
         for name in MESHES:
             verts, idx = MESH_BUILDERS[name]()
-            vbo, ibo = ctx.buffer(verts.tobytes()), ctx.buffer(idx.tobytes())
             inst = ctx.buffer(reserve=max(1, capacity[name]) * 21 * 4, dynamic=True)
-            vao = ctx.vertex_array(self.scene_prog, [
-                (vbo, "3f 3f", "in_pos", "in_normal"),
-                (inst, "4f 4f 4f 4f 3f 1f 1f/i", "m0", "m1", "m2", "m3", "in_colour", "in_material", "in_label"),
-            ], ibo)
-            self._meshes[name] = (vao, inst, [vbo, ibo, inst])
+            self._meshes[name] = (ctx.buffer(verts.tobytes()), ctx.buffer(idx.tobytes()), inst)
         self._views = [_View(ctx, c) for c in self.cameras]
 
-    def _post_program(self, noise: bool, blur_radius: int):
-        key = (noise, blur_radius)
-        if key not in self._post:
-            defines = {"NOISE": int(noise), "BLUR_RADIUS": blur_radius, "POISSON_STEPS": POISSON_STEPS,
-                       "POISSON_ROWS": POISSON_ROWS, "POISSON_COLUMNS": POISSON_COLUMNS}
-            prog = self.ctx.program(vertex_shader=_POST_VS,
-                                    fragment_shader=_source(defines, _POST_FS_HEAD, _HASH, _POST_MAIN))
+    def _program(self, kind: str, noise: bool, blur_radius: int = 0):
+        key = (kind, noise, blur_radius)
+        if key not in self._programs:
+            defines = {"N_LIGHTS": len(self.scenario.lights), "DIRECT": int(kind == "direct"),
+                       "NOISE": int(noise), "BLUR_RADIUS": blur_radius, "POISSON_STEPS": POISSON_STEPS,
+                       "POISSON_ROWS": POISSON_ROWS, "POISSON_COLUMN_BITS": f"{POISSON_COLUMN_BITS}u"}
+            if kind == "post":
+                prog = self.ctx.program(vertex_shader=_POST_VS, fragment_shader=_source(
+                    defines, _HASH, _CAMERA, _POST_FS_HEAD, _POST_MAIN))
+            else:
+                prog = self.ctx.program(vertex_shader=_SCENE_VS, fragment_shader=_source(
+                    defines, _HASH, _CAMERA, _SCENE_FS_HEAD, _SCENE_FS_MAIN))
+                prog["inv_falloff2"].value = 1.0 / LIGHT_FALLOFF_M ** 2
+                prog["texture_seed"].value = int(self.scenario.scenario.seed) & 0xFFFFFFFF
             for name, unit in (("radiance", 0), ("poisson_table", 1)):
                 if name in prog:
                     prog[name].value = unit
-            self._post[key] = (prog, self.ctx.vertex_array(prog, []))
-        return self._post[key]
+            self._programs[key] = prog
+        return self._programs[key]
+
+    def _vao(self, prog, mesh: str):
+        key = (id(prog), mesh)
+        if key not in self._vaos:
+            vbo, ibo, inst = self._meshes[mesh]
+            self._vaos[key] = self.ctx.vertex_array(prog, [
+                (vbo, "3f 3f", "in_pos", "in_normal"),
+                (inst, "4f 4f 4f 4f 3f 1f 1f/i", "m0", "m1", "m2", "m3", "in_colour", "in_material", "in_label"),
+            ], ibo)
+        return self._vaos[key]
 
     def close(self):
         for v in self._views:
             v.release()
-        for vao, _, buffers in self._meshes.values():
+        for vao in self._vaos.values():
             vao.release()
+        for buffers in self._meshes.values():
             for b in buffers:
                 b.release()
-        for prog, vao in self._post.values():
-            vao.release()
+        for prog in self._programs.values():
             prog.release()
         self._poisson.release()
-        self.scene_prog.release()
         if self._own_ctx:
             self.ctx.release()
 
@@ -391,7 +424,7 @@ class Renderer:
 
     def _upload(self, parts: list[Part]) -> dict[str, int]:
         counts = {}
-        for name, (_, inst, _) in self._meshes.items():
+        for name, (_, _, inst) in self._meshes.items():
             rows = _instance_rows([p for p in parts if p.mesh == name])
             if rows.nbytes > inst.size:
                 inst.orphan(rows.nbytes)
@@ -400,14 +433,12 @@ class Renderer:
             counts[name] = len(rows)
         return counts
 
-    def _set_lights(self, frame: float, light_scale: float, ambient: float):
-        prog, lights = self.scene_prog, self.scenario.lights
-        if lights:
-            pos = np.array([light.position for light in lights], np.float32)
-            inten = np.array([light.intensity(frame) * light_scale for light in lights], np.float32)
-            prog["light_pos"].write(pos.tobytes())
-            prog["light_intensity"].write(inten.tobytes())
-        prog["ambient"].value = ambient
+    @staticmethod
+    def _set_camera(prog, gain: float, noise: float, seed: int):
+        prog["gain"].value = float(gain)
+        if "dn_per_electron" in prog:
+            prog["dn_per_electron"].value = NOISE_DN_PER_ELECTRON * noise
+            prog["noise_seed"].value = seed
 
     def render(self, frame: int, *, labels: bool = False, depth: bool = False, light_scale: float = 1.0,
                ambient: float | None = None, gains: list[float] | None = None, noise_gain: float | None = None,
@@ -422,46 +453,61 @@ class Renderer:
         ctx, sc = self.ctx, self.scenario.scenario
         parts = self.static + dynamic_parts(self.scenario, frame, light_scale) + list(extra_parts or [])
         counts = self._upload(parts)
-        self._set_lights(frame, light_scale, self.scenario.room.ambient if ambient is None else ambient)
         gains = self.gains if gains is None else gains
         noise = sc.noise_gain if noise_gain is None else noise_gain
-        sigma = sc.blur_sigma_px
-        post, post_vao = self._post_program(noise > 0, int(math.ceil(3 * sigma)) if sigma > 0 else 0)
-        if "dn_per_electron" in post:
-            post["dn_per_electron"].value = NOISE_DN_PER_ELECTRON * noise
-        if "blur_sigma" in post:
-            post["blur_sigma"].value = sigma
-        ctx.enable(ctx.DEPTH_TEST)
-        for view in self._views:
-            view.scene_fbo.use()
-            view.scene_fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
-            self.scene_prog["mvp"].write(view.mvp)
-            self.scene_prog["eye"].value = tuple(view.camera.centre)
-            for name, (vao, _, _) in self._meshes.items():
-                if counts[name]:
-                    vao.render(instances=counts[name])
-        ctx.disable(ctx.DEPTH_TEST)
+        blur_radius = int(math.ceil(3 * sc.blur_sigma_px)) if sc.blur_sigma_px > 0 else 0
+        scene = self._program("scene" if blur_radius else "direct", noise > 0)
+        if self.scenario.lights:
+            lights = self.scenario.lights
+            scene["light_pos"].write(np.array([l.position for l in lights], np.float32).tobytes())
+            scene["light_strength"].write(np.array([l.intensity(frame) * light_scale * LIGHT_POWER
+                                                    for l in lights], np.float32).tobytes())
+        scene["ambient"].value = self.scenario.room.ambient if ambient is None else ambient
         self._poisson.use(1)
+        # The projection flips y (image rows run down), which turns counter-clockwise faces clockwise.
+        ctx.front_face = "cw"
+        ctx.enable(ctx.DEPTH_TEST | ctx.CULL_FACE)
         for m, view in enumerate(self._views):
-            view.post_fbo.use()
-            view.radiance.use(0)
-            post["gain"].value = float(gains[m])
-            if "noise_seed" in post:
-                post["noise_seed"].value = _noise_seed(sc.seed, frame, m)
-            post_vao.render(vertices=3)
+            if blur_radius:
+                view.two_pass_targets()
+            fbo = view.scene_fbo if blur_radius else view.direct_fbo
+            fbo.use()
+            fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
+            scene["mvp"].write(view.mvp)
+            scene["eye"].value = tuple(view.camera.centre)
+            if not blur_radius:
+                self._set_camera(scene, gains[m], noise, _noise_seed(sc.seed, frame, m))
+            for name in MESHES:
+                if counts[name]:
+                    self._vao(scene, name).render(instances=counts[name])
+        ctx.disable(ctx.DEPTH_TEST | ctx.CULL_FACE)
+        if blur_radius:
+            post = self._program("post", noise > 0, blur_radius)
+            post["blur_sigma"].value = sc.blur_sigma_px
+            key = (id(post), "fullscreen")
+            if key not in self._vaos:
+                self._vaos[key] = ctx.vertex_array(post, [])
+            vao = self._vaos[key]
+            for m, view in enumerate(self._views):
+                view.post_fbo.use()
+                view.radiance.use(0)
+                self._set_camera(post, gains[m], noise, _noise_seed(sc.seed, frame, m))
+                vao.render(vertices=3)
         images, intensity, label_images, depths = [], np.zeros(len(self._views)), [], []
         for m, view in enumerate(self._views):
-            view.post_fbo.read_into(view.bgr, components=3, alignment=1)
-            view.post_fbo.read_into(view.values, components=1, attachment=1, alignment=1, dtype="f4")
+            out, value_at = (view.post_fbo, 1) if blur_radius else (view.direct_fbo, 2)
+            out.read_into(view.bgr, components=3, alignment=1)
+            out.read_into(view.values, components=1, attachment=value_at, alignment=1, dtype="f4")
             images.append(view.bgr.copy())
             intensity[m] = float(view.values.mean(dtype=np.float64))
+            scene_fbo = view.scene_fbo if blur_radius else view.direct_fbo
             if labels:
                 img = np.empty((view.camera.height, view.camera.width), np.uint8)
-                view.scene_fbo.read_into(img, components=1, attachment=1, alignment=1)
+                scene_fbo.read_into(img, components=1, attachment=1, alignment=1)
                 label_images.append(img)
             if depth:
                 d = np.empty((view.camera.height, view.camera.width), np.float32)
-                view.scene_fbo.read_into(d, components=1, attachment=-1, alignment=1, dtype="f4")
+                scene_fbo.read_into(d, components=1, attachment=-1, alignment=1, dtype="f4")
                 depths.append(depth_to_z(d))
         return FrameSet(frame, images, intensity, label_images if labels else None, depths if depth else None)
 

@@ -42,12 +42,15 @@ def box_mesh() -> tuple[np.ndarray, np.ndarray]:
             base = len(verts)
             for a, b in ((-1, -1), (1, -1), (1, 1), (-1, 1)):
                 verts.append(np.concatenate([0.5 * (n + a * u + b * v), n]))
-            idx += [base, base + 1, base + 2, base, base + 2, base + 3]
+            # counter-clockwise seen from outside (u x v = +n), so that back faces can be culled
+            quad = [base, base + 1, base + 2, base, base + 2, base + 3]
+            idx += quad if sign > 0 else quad[::-1]
     return np.array(verts, np.float32), np.array(idx, np.uint32)
 
 
 def cylinder_mesh(segments: int = 14) -> tuple[np.ndarray, np.ndarray]:
-    """Radius 1 around z, z in [0, 1], with caps: (V, 6) float32 position+normal, indices."""
+    """Radius 1 around z, z in [0, 1], with caps: (V, 6) float32 position+normal, indices
+    (triangles counter-clockwise seen from outside, as for every mesh here)."""
     verts, idx = [], []
     ang = np.linspace(0, 2 * np.pi, segments, endpoint=False)
     for a in ang:
@@ -62,7 +65,8 @@ def cylinder_mesh(segments: int = 14) -> tuple[np.ndarray, np.ndarray]:
         for a in ang:
             verts.append([math.cos(a), math.sin(a), z, 0, 0, nz])
         for i in range(segments):
-            idx += [centre, centre + 1 + i, centre + 1 + (i + 1) % segments]
+            tri = [centre, centre + 1 + i, centre + 1 + (i + 1) % segments]
+            idx += tri if nz > 0 else tri[::-1]
     return np.array(verts, np.float32), np.array(idx, np.uint32)
 
 
@@ -104,6 +108,8 @@ def _affine(columns, origin) -> np.ndarray:
     m = np.eye(4)
     m[:3, :3] = np.stack(columns, axis=1)
     m[:3, 3] = origin
+    if np.linalg.det(m[:3, :3]) <= 0:  # a mirror would turn front faces into culled back faces
+        raise ValueError("part matrices must preserve orientation")
     return m
 
 
@@ -145,7 +151,7 @@ def room_parts(sc: Scenario) -> list[Part]:
         parts.append(Part("cylinder", _affine([(0.06, 0, 0), (0, 0.06, 0), (0.25, -0.1, 0.35)],
                                               base + (0, 0, 0.12)), orange))
         parts.append(Part("sphere", _affine(np.diag([0.07] * 3), base + (0.25, -0.1, 0.47)), (0.3, 0.3, 0.32)))
-        cw = min(0.7, 0.2 * sx)
+        cw = min(0.7, 0.12 * sx)
         parts.append(box((sx - cw - 0.05, sy - cw - 0.05, 0), (sx - 0.05, sy - 0.05, 1.1), (0.35, 0.38, 0.42)))
         parts.append(box((sx - cw - 0.05, sy - cw - 0.05, 1.1), (sx - 0.05, sy - 0.05, 1.14), (0.9, 0.8, 0.1)))
     return parts
@@ -214,7 +220,7 @@ def figure_parts(t: TargetSpec, frame: float, fps: float, label: int = 0) -> lis
         # Cylinder hanging from ``pivot``, swung forward by ``angle`` about the lateral axis.
         d = -math.cos(angle) * up + math.sin(angle) * f
         across = math.cos(angle) * f + math.sin(angle) * up
-        return Part("cylinder", _affine([radius * across, radius * lat, length * d], pivot), colour, PLAIN, label)
+        return Part("cylinder", _affine([radius * across, -radius * lat, length * d], pivot), colour, PLAIN, label)
 
     def ellipsoid(centre, rf, rl, rz, colour):
         return Part("sphere", _affine([rf * f, rl * lat, rz * up], centre), colour, PLAIN, label)
