@@ -325,6 +325,19 @@ def test_blur_is_a_gaussian_of_the_sharp_image():
     np.testing.assert_allclose(sharp.intensity, blurred.intensity, rtol=0.01)
 
 
+def test_one_pass_and_two_pass_rendering_give_the_same_images():
+    sc = loads_scenario(tiny(TWO_TARGETS).replace("noise_gain = 0.0", "noise_gain = 1.0"))
+    with Renderer(sc) as r:
+        one = r.render(3, labels=True)
+        two = r.render(3, labels=True, two_pass=True)
+    for a, b in zip(one.images, two.images):
+        # the same noise per pixel; float rounding between the passes may move a rare pixel a level
+        assert np.mean(a != b) < 0.002 and np.abs(a.astype(int) - b).max() <= 1
+    for a, b in zip(one.labels, two.labels):
+        assert np.array_equal(a, b)
+    np.testing.assert_allclose(one.intensity, two.intensity, rtol=2e-3)
+
+
 # camera noise -------------------------------------------------------------------------------
 
 def test_poisson_table_holds_the_inverse_cdf():

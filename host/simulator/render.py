@@ -328,7 +328,7 @@ class _View:
     def two_pass_targets(self):
         if self.radiance is None:
             size = (self.camera.width, self.camera.height)
-            self.radiance = self._ctx.texture(size, 4, dtype="f2")
+            self.radiance = self._ctx.texture(size, 4, dtype="f4")
             self.scene_fbo = self._ctx.framebuffer([self.radiance, self.label], self.depth)
             self.post_fbo = self._ctx.framebuffer([self.image, self.value])
 
@@ -440,23 +440,13 @@ class Renderer:
             prog["dn_per_electron"].value = NOISE_DN_PER_ELECTRON * noise
             prog["noise_seed"].value = seed
 
-    def render(self, frame: int, *, labels: bool = False, depth: bool = False, light_scale: float = 1.0,
-               ambient: float | None = None, gains: list[float] | None = None, noise_gain: float | None = None,
-               extra_parts: list[Part] | None = None) -> FrameSet:
-        """Render ``frame`` from every camera.
-
-        ``light_scale`` multiplies every scheduled light intensity, ``ambient`` replaces the
-        room's ambient, ``gains`` the cameras' gains and ``noise_gain`` the scenario's;
-        ``extra_parts`` are drawn too. ``labels`` and ``depth`` also read back the target-label
-        and depth images.
-        """
+    def _draw(self, frame: int, two_pass: bool, light_scale: float, ambient: float | None, gains, noise: float,
+              extra_parts) -> None:
+        """Pass 1 for every camera: the camera images directly, or (``two_pass``) the radiance."""
         ctx, sc = self.ctx, self.scenario.scenario
         parts = self.static + dynamic_parts(self.scenario, frame, light_scale) + list(extra_parts or [])
         counts = self._upload(parts)
-        gains = self.gains if gains is None else gains
-        noise = sc.noise_gain if noise_gain is None else noise_gain
-        blur_radius = int(math.ceil(3 * sc.blur_sigma_px)) if sc.blur_sigma_px > 0 else 0
-        scene = self._program("scene" if blur_radius else "direct", noise > 0)
+        scene = self._program("scene" if two_pass else "direct", noise > 0)
         if self.scenario.lights:
             lights = self.scenario.lights
             scene["light_pos"].write(np.array([l.position for l in lights], np.float32).tobytes())
@@ -468,39 +458,62 @@ class Renderer:
         ctx.front_face = "cw"
         ctx.enable(ctx.DEPTH_TEST | ctx.CULL_FACE)
         for m, view in enumerate(self._views):
-            if blur_radius:
+            if two_pass:
                 view.two_pass_targets()
-            fbo = view.scene_fbo if blur_radius else view.direct_fbo
+            fbo = view.scene_fbo if two_pass else view.direct_fbo
             fbo.use()
             fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
             scene["mvp"].write(view.mvp)
             scene["eye"].value = tuple(view.camera.centre)
-            if not blur_radius:
+            if not two_pass:
                 self._set_camera(scene, gains[m], noise, _noise_seed(sc.seed, frame, m))
             for name in MESHES:
                 if counts[name]:
                     self._vao(scene, name).render(instances=counts[name])
         ctx.disable(ctx.DEPTH_TEST | ctx.CULL_FACE)
-        if blur_radius:
-            post = self._program("post", noise > 0, blur_radius)
-            post["blur_sigma"].value = sc.blur_sigma_px
-            key = (id(post), "fullscreen")
-            if key not in self._vaos:
-                self._vaos[key] = ctx.vertex_array(post, [])
-            vao = self._vaos[key]
-            for m, view in enumerate(self._views):
-                view.post_fbo.use()
-                view.radiance.use(0)
-                self._set_camera(post, gains[m], noise, _noise_seed(sc.seed, frame, m))
-                vao.render(vertices=3)
+
+    def _camera_pass(self, frame: int, gains, noise: float, blur_radius: int) -> None:
+        """Pass 2 for every camera: blur (radius 0: none) of the radiance, then the camera."""
+        ctx, sc = self.ctx, self.scenario.scenario
+        post = self._program("post", noise > 0, blur_radius)
+        post["blur_sigma"].value = max(sc.blur_sigma_px, 1e-3)
+        key = (id(post), "fullscreen")
+        if key not in self._vaos:
+            self._vaos[key] = ctx.vertex_array(post, [])
+        self._poisson.use(1)
+        for m, view in enumerate(self._views):
+            view.post_fbo.use()
+            view.radiance.use(0)
+            self._set_camera(post, gains[m], noise, _noise_seed(sc.seed, frame, m))
+            self._vaos[key].render(vertices=3)
+
+    def render(self, frame: int, *, labels: bool = False, depth: bool = False, light_scale: float = 1.0,
+               ambient: float | None = None, gains: list[float] | None = None, noise_gain: float | None = None,
+               extra_parts: list[Part] | None = None, two_pass: bool = False) -> FrameSet:
+        """Render ``frame`` from every camera.
+
+        ``light_scale`` multiplies every scheduled light intensity, ``ambient`` replaces the
+        room's ambient, ``gains`` the cameras' gains and ``noise_gain`` the scenario's;
+        ``extra_parts`` are drawn too. ``labels`` and ``depth`` also read back the target-label
+        and depth images. Without blur one pass draws the camera images; ``two_pass`` forces the
+        path that blur takes (radiance first, then the camera), which gives the same images.
+        """
+        sc = self.scenario.scenario
+        gains = self.gains if gains is None else gains
+        noise = sc.noise_gain if noise_gain is None else noise_gain
+        blur_radius = int(math.ceil(3 * sc.blur_sigma_px)) if sc.blur_sigma_px > 0 else 0
+        two_pass = two_pass or blur_radius > 0
+        self._draw(frame, two_pass, light_scale, ambient, gains, noise, extra_parts)
+        if two_pass:
+            self._camera_pass(frame, gains, noise, blur_radius)
         images, intensity, label_images, depths = [], np.zeros(len(self._views)), [], []
         for m, view in enumerate(self._views):
-            out, value_at = (view.post_fbo, 1) if blur_radius else (view.direct_fbo, 2)
+            out, value_at = (view.post_fbo, 1) if two_pass else (view.direct_fbo, 2)
             out.read_into(view.bgr, components=3, alignment=1)
             out.read_into(view.values, components=1, attachment=value_at, alignment=1, dtype="f4")
             images.append(view.bgr.copy())
             intensity[m] = float(view.values.mean(dtype=np.float64))
-            scene_fbo = view.scene_fbo if blur_radius else view.direct_fbo
+            scene_fbo = view.scene_fbo if two_pass else view.direct_fbo
             if labels:
                 img = np.empty((view.camera.height, view.camera.width), np.uint8)
                 scene_fbo.read_into(img, components=1, attachment=1, alignment=1)
