@@ -302,6 +302,17 @@ schedule = [[0, 0.5], [2, 0.5], [3, 0.1], [5, 0.3]]
         assert lighting_label(true[0]) == "good" and lighting_label(true[3]) == "insufficient"
 
 
+def test_a_scene_without_lights_has_only_the_ambient_light():
+    sc = loads_scenario(tiny(TWO_TARGETS, lights="# no lights", room="ambient = 0.4"))
+    with Renderer(sc) as r:
+        fs = r.render(2, labels=True)
+    for img, label in zip(fs.images, fs.labels):
+        # Lambertian under uniform ambient light: the floor's mean albedo 0.55 (tiles vary around it)
+        floor = img[label == 0][:, 1].astype(np.float64) / 255
+        assert 0.4 * 0.3 < np.median(floor) < 0.4 * 0.75
+    assert np.all(fs.intensity < 0.4)
+
+
 def test_lighting_labels_follow_the_documented_thresholds():
     assert [lighting_label(v) for v in (0.0, INSUFFICIENT_BELOW - 1e-6, INSUFFICIENT_BELOW, 0.4,
                                         SATURATED_ABOVE, SATURATED_ABOVE + 1e-6, 3.0)] == \

@@ -384,11 +384,12 @@ class Renderer:
             else:
                 prog = self.ctx.program(vertex_shader=_SCENE_VS, fragment_shader=_source(
                     defines, _HASH, _CAMERA, _SCENE_FS_HEAD, _SCENE_FS_MAIN))
-                prog["inv_falloff2"].value = 1.0 / LIGHT_FALLOFF_M ** 2
-                prog["texture_seed"].value = int(self.scenario.scenario.seed) & 0xFFFFFFFF
-            for name, unit in (("radiance", 0), ("poisson_table", 1)):
+            # uniforms that a variant does not use are compiled away (no lights: no fall-off)
+            values = {"inv_falloff2": 1.0 / LIGHT_FALLOFF_M ** 2, "radiance": 0, "poisson_table": 1,
+                      "texture_seed": int(self.scenario.scenario.seed) & 0xFFFFFFFF}
+            for name, value in values.items():
                 if name in prog:
-                    prog[name].value = unit
+                    prog[name].value = value
             self._programs[key] = prog
         return self._programs[key]
 
@@ -399,7 +400,7 @@ class Renderer:
             self._vaos[key] = self.ctx.vertex_array(prog, [
                 (vbo, "3f 3f", "in_pos", "in_normal"),
                 (inst, "4f 4f 4f 4f 3f 1f 1f/i", "m0", "m1", "m2", "m3", "in_colour", "in_material", "in_label"),
-            ], ibo)
+            ], ibo, skip_errors=True)  # attributes a variant does not use are compiled away
         return self._vaos[key]
 
     def close(self):
@@ -464,7 +465,8 @@ class Renderer:
             fbo.use()
             fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
             scene["mvp"].write(view.mvp)
-            scene["eye"].value = tuple(view.camera.centre)
+            if "eye" in scene:  # compiled away where no light shades the normals
+                scene["eye"].value = tuple(view.camera.centre)
             if not two_pass:
                 self._set_camera(scene, gains[m], noise, _noise_seed(sc.seed, frame, m))
             for name in MESHES:
