@@ -302,6 +302,25 @@ schedule = [[0, 0.5], [2, 0.5], [3, 0.1], [5, 0.3]]
         assert lighting_label(true[0]) == "good" and lighting_label(true[3]) == "insufficient"
 
 
+def test_figures_cast_shadows_on_the_floor_only():
+    with Renderer(loads_scenario(tiny(TWO_TARGETS))) as r:
+        lit = r.render(3, labels=True, depth=True)
+    with Renderer(loads_scenario(tiny(TWO_TARGETS, room="shadows = false"))) as r:
+        unlit = r.render(3)
+    jj, ii = np.mgrid[0:H, 0:W]
+    for cam, a, b, z in zip(r.cameras, lit.images, unlit.images, lit.depth):
+        diff = a.astype(int) - b.astype(int)
+        assert diff.max() <= 0  # a shadow only takes light away
+        dark = (diff < -3).any(axis=2)
+        assert dark.sum() > 50
+        rays = cam.pixel_rays(np.stack([ii, jj], axis=-1).astype(np.float64))
+        world = cam.centre + (z / (rays @ cam.R.T)[..., 2])[..., None] * rays
+        assert np.abs(world[dark][:, 2]).max() < 0.01  # on the floor
+        feet = np.array([t.position(3) for t in r.scenario.targets])
+        near = np.linalg.norm(world[dark][:, None, :2] - feet[None], axis=2).min(axis=1)
+        assert near.max() < 3.0
+
+
 def test_a_scene_without_lights_has_only_the_ambient_light():
     sc = loads_scenario(tiny(TWO_TARGETS, lights="# no lights", room="ambient = 0.4"))
     with Renderer(sc) as r:

@@ -1,10 +1,12 @@
 """Rendering of a scenario with moderngl (headless EGL; Mesa's llvmpipe where there is no GPU).
 
-Two passes per camera. Pass 1 draws every part with Lambertian shading (ambient plus point lights
-with a soft inverse-square fall-off) into a float radiance image, an 8-bit target-label image and
-a depth buffer; its projection is the OpenCV camera exactly (x right, y down, z forward, pixel
-(i, j) centred on the continuous pixel coordinate (i, j)). Pass 2 applies optional Gaussian blur,
-the camera gain and Poisson shot noise, clips at the white point and quantises to 8 bits BGR.
+Every part is drawn with Lambertian shading (ambient plus point lights with a soft inverse-square
+fall-off, soft shadows of the figures on the floor) and a depth buffer; the projection is the
+OpenCV camera exactly (x right, y down, z forward, pixel (i, j) centred on the continuous pixel
+coordinate (i, j)). The same fragment shader applies the camera: gain, Poisson shot noise,
+clipping at the white point, 8 bits BGR; it also writes an 8-bit target-label image and the
+noise-free V. With optical blur a second pass is needed: pass 1 writes float radiance, pass 2
+blurs it and applies the camera.
 
 Image values are linear: a surface of albedo a under irradiance E gives a * E * gain, and 1.0 is
 the white point (255). Shot noise: a pixel of pre-gain value v (0-255 scale) collects
@@ -148,6 +150,9 @@ _SCENE_FS_HEAD = """
 // DIRECT: no blur, so the camera image is written here (one pass); else the radiance, for pass 2.
 uniform vec3 light_pos[N_LIGHTS + 1];
 uniform float light_strength[N_LIGHTS + 1];  // scheduled intensity x LIGHT_POWER
+// SHADOWS: the floor's light map holds, per light, the fraction of it that reaches each floor point
+uniform sampler2D light_map;
+uniform vec2 room_xy;
 uniform float ambient;
 uniform float inv_falloff2;
 uniform vec3 eye;
@@ -169,6 +174,15 @@ float cell_value(vec2 p, float size, uint salt) {
     ivec2 c = ivec2(floor(p / size));
     return mh_unit(mh_hash3(uint(c.x + 100000), uint(c.y + 100000), texture_seed ^ salt));
 }
+#if SHADOWS
+// BANDS = ceil(N_LIGHTS / 4) bands of rows, four lights per band in the RGBA channels
+vec4 floor_lit(int band) {
+    vec2 uv = clamp(v_world.xy / room_xy, vec2(0.0), vec2(1.0));
+    float rows = float(textureSize(light_map, 0).y) / float(BANDS);
+    float v = clamp(uv.y * rows, 0.5, rows - 0.5);  // stay inside this band of rows
+    return texture(light_map, vec2(uv.x, (float(band) * rows + v) / (rows * float(BANDS))));
+}
+#endif
 vec3 radiance() {
     if (v_material == 3) return v_colour;  // emissive light panel
     vec3 albedo = v_colour;
@@ -184,11 +198,20 @@ vec3 radiance() {
     vec3 n = normalize(v_normal);
     if (dot(n, eye - v_world) < 0.0) n = -n;
     float e = ambient;
+#if SHADOWS
+    vec4 lit_bands[BANDS];
+    for (int b = 0; b < BANDS; ++b)
+        lit_bands[b] = (v_material == 1) ? floor_lit(b) : vec4(1.0);
+#endif
     for (int i = 0; i < N_LIGHTS; ++i) {
         vec3 d = light_pos[i] - v_world;
         float dist2 = max(dot(d, d), 1e-12);
         float cosine = max(dot(n, d) * inversesqrt(dist2), 0.0);
-        e += light_strength[i] * cosine / (1.0 + dist2 * inv_falloff2);
+        float lit = 1.0;
+#if SHADOWS
+        lit = lit_bands[i / 4][i % 4];
+#endif
+        e += lit * light_strength[i] * cosine / (1.0 + dist2 * inv_falloff2);
     }
     return albedo * e;
 }
@@ -201,6 +224,44 @@ void main() {
 #else
     out_colour = vec4(e, 1.0);
 #endif
+}
+"""
+
+_LIGHT_MAP_FS = """
+// The floor's light map over [0, x] x [0, y]: BANDS bands of rows, four lights per band in RGBA,
+// each the fraction of that light reaching the floor point. A figure's shadow is the capsule from
+// its feet to the floor image of its head seen from the light, as wide as a body (0.17 m
+// half-width at the feet, widening with the light's magnification), with soft edges; it keeps
+// 15 % of the light.
+uniform vec3 light_pos[N_LIGHTS + 1];
+uniform vec4 shadow_caster[SHADOW_TARGETS + 1];  // x, y, height, height / 1.75; height 0 = absent
+uniform vec2 room_xy;
+uniform int band_rows;
+uniform int band_columns;
+out vec4 out_lit;
+float lit_by(vec3 l, vec2 p) {
+    float lit = 1.0;
+    for (int t = 0; t < SHADOW_TARGETS; ++t) {
+        vec4 c = shadow_caster[t];
+        float magnification = l.z / max(l.z - c.z, 0.05);
+        vec2 axis = (l.xy + (c.xy - l.xy) * magnification) - c.xy;
+        float s = clamp(dot(p - c.xy, axis) / max(dot(axis, axis), 1e-6), 0.0, 1.0);
+        float r = 0.17 * c.w * mix(1.0, 0.7 * magnification, s);
+        float d = length(p - c.xy - s * axis);
+        lit *= (c.z > 0.0) ? 1.0 - 0.85 * (1.0 - smoothstep(0.6 * r, r, d)) : 1.0;
+    }
+    return lit;
+}
+void main() {
+    int band = int(gl_FragCoord.y) / band_rows;
+    vec2 p = vec2(gl_FragCoord.x / float(band_columns), (gl_FragCoord.y - float(band * band_rows)) / float(band_rows))
+             * room_xy;
+    vec4 lit = vec4(1.0);
+    for (int k = 0; k < 4; ++k) {
+        int light = 4 * band + k;
+        if (light < N_LIGHTS) lit[k] = lit_by(light_pos[light], p);
+    }
+    out_lit = lit;
 }
 """
 
@@ -360,6 +421,13 @@ class Renderer:
         table = poisson_table()
         self._poisson = ctx.texture((POISSON_COLUMNS, POISSON_ROWS), 1, table.tobytes(), dtype="f4")
         self._poisson.filter = (ctx.NEAREST, ctx.NEAREST)
+        self._light_map = self._light_map_fbo = None
+        if scenario.room.shadows and scenario.lights and scenario.targets:
+            # 2.5 cm texels over the floor (at most 512 per side), one band of rows per four lights
+            cols, rows = (min(512, math.ceil(v / 0.025)) for v in scenario.room.size[:2])
+            self._light_map_rows = rows
+            self._light_map = ctx.texture((cols, rows * ((len(scenario.lights) + 3) // 4)), 4, dtype="f1")
+            self._light_map_fbo = ctx.framebuffer([self._light_map])
         self.static = room_parts(scenario)
         capacity = {m: sum(p.mesh == m for p in self.static) + len(scenario.lights) for m in MESHES}
         for t in scenario.targets:
@@ -375,10 +443,14 @@ class Renderer:
     def _program(self, kind: str, noise: bool, blur_radius: int = 0):
         key = (kind, noise, blur_radius)
         if key not in self._programs:
-            defines = {"N_LIGHTS": len(self.scenario.lights), "DIRECT": int(kind == "direct"),
+            defines = {"N_LIGHTS": len(self.scenario.lights), "SHADOWS": int(self._light_map is not None),
+                       "BANDS": (len(self.scenario.lights) + 3) // 4,
+                       "SHADOW_TARGETS": len(self.scenario.targets), "DIRECT": int(kind == "direct"),
                        "NOISE": int(noise), "BLUR_RADIUS": blur_radius, "POISSON_STEPS": POISSON_STEPS,
                        "POISSON_ROWS": POISSON_ROWS, "POISSON_COLUMN_BITS": f"{POISSON_COLUMN_BITS}u"}
-            if kind == "post":
+            if kind == "light_map":
+                prog = self.ctx.program(vertex_shader=_POST_VS, fragment_shader=_source(defines, _LIGHT_MAP_FS))
+            elif kind == "post":
                 prog = self.ctx.program(vertex_shader=_POST_VS, fragment_shader=_source(
                     defines, _HASH, _CAMERA, _POST_FS_HEAD, _POST_MAIN))
             else:
@@ -386,7 +458,10 @@ class Renderer:
                     defines, _HASH, _CAMERA, _SCENE_FS_HEAD, _SCENE_FS_MAIN))
             # uniforms that a variant does not use are compiled away (no lights: no fall-off)
             values = {"inv_falloff2": 1.0 / LIGHT_FALLOFF_M ** 2, "radiance": 0, "poisson_table": 1,
+                      "light_map": 2, "room_xy": tuple(self.scenario.room.size[:2]),
                       "texture_seed": int(self.scenario.scenario.seed) & 0xFFFFFFFF}
+            if self._light_map is not None:
+                values.update(band_rows=self._light_map_rows, band_columns=self._light_map.width)
             for name, value in values.items():
                 if name in prog:
                     prog[name].value = value
@@ -414,6 +489,9 @@ class Renderer:
         for prog in self._programs.values():
             prog.release()
         self._poisson.release()
+        if self._light_map is not None:
+            self._light_map_fbo.release()
+            self._light_map.release()
         if self._own_ctx:
             self.ctx.release()
 
@@ -450,10 +528,12 @@ class Renderer:
         scene = self._program("scene" if two_pass else "direct", noise > 0)
         if self.scenario.lights:
             lights = self.scenario.lights
-            scene["light_pos"].write(np.array([l.position for l in lights], np.float32).tobytes())
-            scene["light_strength"].write(np.array([l.intensity(frame) * light_scale * LIGHT_POWER
-                                                    for l in lights], np.float32).tobytes())
+            _write_array(scene, "light_pos", [l.position for l in lights])
+            _write_array(scene, "light_strength", [l.intensity(frame) * light_scale * LIGHT_POWER for l in lights])
         scene["ambient"].value = self.scenario.room.ambient if ambient is None else ambient
+        if self._light_map is not None:
+            self._draw_light_map(frame)
+            self._light_map.use(2)
         self._poisson.use(1)
         # The projection flips y (image rows run down), which turns counter-clockwise faces clockwise.
         ctx.front_face = "cw"
@@ -473,6 +553,21 @@ class Renderer:
                 if counts[name]:
                     self._vao(scene, name).render(instances=counts[name])
         ctx.disable(ctx.DEPTH_TEST | ctx.CULL_FACE)
+
+    def _draw_light_map(self, frame: int) -> None:
+        prog = self._program("light_map", False)
+        _write_array(prog, "light_pos", [l.position for l in self.scenario.lights])
+        casters = np.zeros((len(self.scenario.targets), 4), np.float32)
+        for i, t in enumerate(self.scenario.targets):
+            p = t.position(frame)
+            if p is not None:
+                casters[i] = (p[0], p[1], t.height, t.height / 1.75)
+        _write_array(prog, "shadow_caster", casters)
+        key = (id(prog), "fullscreen")
+        if key not in self._vaos:
+            self._vaos[key] = self.ctx.vertex_array(prog, [])
+        self._light_map_fbo.use()
+        self._vaos[key].render(vertices=3)
 
     def _camera_pass(self, frame: int, gains, noise: float, blur_radius: int) -> None:
         """Pass 2 for every camera: blur (radius 0: none) of the radiance, then the camera."""
@@ -525,6 +620,16 @@ class Renderer:
                 scene_fbo.read_into(d, components=1, attachment=-1, alignment=1, dtype="f4")
                 depths.append(depth_to_z(d))
         return FrameSet(frame, images, intensity, label_images if labels else None, depths if depth else None)
+
+
+def _write_array(prog, name: str, rows) -> None:
+    """Write a uniform array, padded with zeros to its declared length (the arrays carry one spare
+    element so that none has length zero)."""
+    uniform = prog[name]
+    rows = np.asarray(rows, np.float32).reshape(len(rows), -1)
+    out = np.zeros((uniform.array_length, rows.shape[1]), np.float32)
+    out[:len(rows)] = rows
+    uniform.write(out.tobytes())
 
 
 def _noise_seed(seed: int, frame: int, camera: int) -> int:

@@ -47,6 +47,7 @@ class RoomSection:
     tracking_area: tuple[float, ...] = opt((0.5, 0.5, 5.5, 5.5), "xmin, ymin, xmax, ymax (m)", length=4)
     ambient: float = opt(0.12, "ambient illumination, in units of the white point", lo=0.0)
     furniture: bool = opt(True, "place the table and the robot cell")
+    shadows: bool = opt(True, "soft shadows of the figures on the floor")
 
 
 @dataclass(frozen=True)
