@@ -150,7 +150,7 @@ _SCENE_FS_HEAD = """
 // DIRECT: no blur, so the camera image is written here (one pass); else the radiance, for pass 2.
 uniform vec3 light_pos[N_LIGHTS + 1];
 uniform float light_strength[N_LIGHTS + 1];  // scheduled intensity x LIGHT_POWER
-// SHADOWS: the floor's light map holds, per light, the fraction of it that reaches each floor point
+// FLOOR_MAP: the floor's irradiance, shadows included, comes from a map drawn once per frame
 uniform sampler2D light_map;
 uniform vec2 room_xy;
 uniform float ambient;
@@ -174,13 +174,9 @@ float cell_value(vec2 p, float size, uint salt) {
     ivec2 c = ivec2(floor(p / size));
     return mh_unit(mh_hash3(uint(c.x + 100000), uint(c.y + 100000), texture_seed ^ salt));
 }
-#if SHADOWS
-// BANDS = ceil(N_LIGHTS / 4) bands of rows, four lights per band in the RGBA channels
-vec4 floor_lit(int band) {
-    vec2 uv = clamp(v_world.xy / room_xy, vec2(0.0), vec2(1.0));
-    float rows = float(textureSize(light_map, 0).y) / float(BANDS);
-    float v = clamp(uv.y * rows, 0.5, rows - 0.5);  // stay inside this band of rows
-    return texture(light_map, vec2(uv.x, (float(band) * rows + v) / (rows * float(BANDS))));
+#if FLOOR_MAP
+float floor_irradiance() {
+    return texture(light_map, clamp(v_world.xy / room_xy, vec2(0.0), vec2(1.0))).r;
 }
 #endif
 vec3 radiance() {
@@ -195,23 +191,17 @@ vec3 radiance() {
         float panel = 0.93 + 0.14 * cell_value(vec2(v_world.x + v_world.y, 0.0), 1.0, 33u);
         albedo *= (v_world.z < 0.1) ? 0.45 : panel;
     }
+#if FLOOR_MAP
+    if (v_material == 1) return albedo * floor_irradiance();
+#endif
     vec3 n = normalize(v_normal);
     if (dot(n, eye - v_world) < 0.0) n = -n;
     float e = ambient;
-#if SHADOWS
-    vec4 lit_bands[BANDS];
-    for (int b = 0; b < BANDS; ++b)
-        lit_bands[b] = (v_material == 1) ? floor_lit(b) : vec4(1.0);
-#endif
     for (int i = 0; i < N_LIGHTS; ++i) {
         vec3 d = light_pos[i] - v_world;
         float dist2 = max(dot(d, d), 1e-12);
         float cosine = max(dot(n, d) * inversesqrt(dist2), 0.0);
-        float lit = 1.0;
-#if SHADOWS
-        lit = lit_bands[i / 4][i % 4];
-#endif
-        e += lit * light_strength[i] * cosine / (1.0 + dist2 * inv_falloff2);
+        e += light_strength[i] * cosine / (1.0 + dist2 * inv_falloff2);
     }
     return albedo * e;
 }
@@ -228,17 +218,19 @@ void main() {
 """
 
 _LIGHT_MAP_FS = """
-// The floor's light map over [0, x] x [0, y]: BANDS bands of rows, four lights per band in RGBA,
-// each the fraction of that light reaching the floor point. A figure's shadow is the capsule from
-// its feet to the floor image of its head seen from the light, as wide as a body (0.17 m
-// half-width at the feet, widening with the light's magnification), with soft edges; it keeps
-// 15 % of the light.
+// The floor's irradiance map over [0, x] x [0, y] (floor normal +z), the same sum over the lights
+// as the scene shader's, each light dimmed by the figures' shadows. A figure's shadow is the
+// capsule from its feet to the floor image of its head seen from the light, as wide as a body
+// (0.17 m half-width at the feet, widening with the light's magnification), with soft edges;
+// it keeps 15 % of the light.
 uniform vec3 light_pos[N_LIGHTS + 1];
+uniform float light_strength[N_LIGHTS + 1];
+uniform float ambient;
+uniform float inv_falloff2;
 uniform vec4 shadow_caster[SHADOW_TARGETS + 1];  // x, y, height, height / 1.75; height 0 = absent
 uniform vec2 room_xy;
-uniform int band_rows;
-uniform int band_columns;
-out vec4 out_lit;
+uniform vec2 map_size;
+out float out_irradiance;
 float lit_by(vec3 l, vec2 p) {
     float lit = 1.0;
     for (int t = 0; t < SHADOW_TARGETS; ++t) {
@@ -253,15 +245,15 @@ float lit_by(vec3 l, vec2 p) {
     return lit;
 }
 void main() {
-    int band = int(gl_FragCoord.y) / band_rows;
-    vec2 p = vec2(gl_FragCoord.x / float(band_columns), (gl_FragCoord.y - float(band * band_rows)) / float(band_rows))
-             * room_xy;
-    vec4 lit = vec4(1.0);
-    for (int k = 0; k < 4; ++k) {
-        int light = 4 * band + k;
-        if (light < N_LIGHTS) lit[k] = lit_by(light_pos[light], p);
+    vec2 p = (gl_FragCoord.xy - 0.5) / (map_size - 1.0) * room_xy;  // texel centres span the floor
+    float e = ambient;
+    for (int i = 0; i < N_LIGHTS; ++i) {
+        vec3 d = light_pos[i] - vec3(p, 0.0);
+        float dist2 = max(dot(d, d), 1e-12);
+        float cosine = max(d.z * inversesqrt(dist2), 0.0);
+        e += lit_by(light_pos[i], p) * light_strength[i] * cosine / (1.0 + dist2 * inv_falloff2);
     }
-    out_lit = lit;
+    out_irradiance = e;
 }
 """
 
@@ -422,11 +414,10 @@ class Renderer:
         self._poisson = ctx.texture((POISSON_COLUMNS, POISSON_ROWS), 1, table.tobytes(), dtype="f4")
         self._poisson.filter = (ctx.NEAREST, ctx.NEAREST)
         self._light_map = self._light_map_fbo = None
-        if scenario.room.shadows and scenario.lights and scenario.targets:
-            # 2.5 cm texels over the floor (at most 512 per side), one band of rows per four lights
-            cols, rows = (min(512, math.ceil(v / 0.025)) for v in scenario.room.size[:2])
-            self._light_map_rows = rows
-            self._light_map = ctx.texture((cols, rows * ((len(scenario.lights) + 3) // 4)), 4, dtype="f1")
+        if scenario.lights:
+            # 2.5 cm texels over the floor (at most 512 per side); texel centres on the floor's edges
+            size = tuple(min(512, math.ceil(v / 0.025)) + 1 for v in scenario.room.size[:2])
+            self._light_map = ctx.texture(size, 1, dtype="f4")
             self._light_map_fbo = ctx.framebuffer([self._light_map])
         self.static = room_parts(scenario)
         capacity = {m: sum(p.mesh == m for p in self.static) + len(scenario.lights) for m in MESHES}
@@ -443,8 +434,7 @@ class Renderer:
     def _program(self, kind: str, noise: bool, blur_radius: int = 0):
         key = (kind, noise, blur_radius)
         if key not in self._programs:
-            defines = {"N_LIGHTS": len(self.scenario.lights), "SHADOWS": int(self._light_map is not None),
-                       "BANDS": (len(self.scenario.lights) + 3) // 4,
+            defines = {"N_LIGHTS": len(self.scenario.lights), "FLOOR_MAP": int(self._light_map is not None),
                        "SHADOW_TARGETS": len(self.scenario.targets), "DIRECT": int(kind == "direct"),
                        "NOISE": int(noise), "BLUR_RADIUS": blur_radius, "POISSON_STEPS": POISSON_STEPS,
                        "POISSON_ROWS": POISSON_ROWS, "POISSON_COLUMN_BITS": f"{POISSON_COLUMN_BITS}u"}
@@ -461,7 +451,7 @@ class Renderer:
                       "light_map": 2, "room_xy": tuple(self.scenario.room.size[:2]),
                       "texture_seed": int(self.scenario.scenario.seed) & 0xFFFFFFFF}
             if self._light_map is not None:
-                values.update(band_rows=self._light_map_rows, band_columns=self._light_map.width)
+                values["map_size"] = tuple(float(v) for v in self._light_map.size)
             for name, value in values.items():
                 if name in prog:
                     prog[name].value = value
@@ -530,9 +520,10 @@ class Renderer:
             lights = self.scenario.lights
             _write_array(scene, "light_pos", [l.position for l in lights])
             _write_array(scene, "light_strength", [l.intensity(frame) * light_scale * LIGHT_POWER for l in lights])
-        scene["ambient"].value = self.scenario.room.ambient if ambient is None else ambient
+        ambient = self.scenario.room.ambient if ambient is None else ambient
+        scene["ambient"].value = ambient
         if self._light_map is not None:
-            self._draw_light_map(frame)
+            self._draw_light_map(frame, light_scale, ambient)
             self._light_map.use(2)
         self._poisson.use(1)
         # The projection flips y (image rows run down), which turns counter-clockwise faces clockwise.
@@ -554,14 +545,18 @@ class Renderer:
                     self._vao(scene, name).render(instances=counts[name])
         ctx.disable(ctx.DEPTH_TEST | ctx.CULL_FACE)
 
-    def _draw_light_map(self, frame: int) -> None:
+    def _draw_light_map(self, frame: int, light_scale: float, ambient: float) -> None:
         prog = self._program("light_map", False)
-        _write_array(prog, "light_pos", [l.position for l in self.scenario.lights])
+        lights = self.scenario.lights
+        _write_array(prog, "light_pos", [l.position for l in lights])
+        _write_array(prog, "light_strength", [l.intensity(frame) * light_scale * LIGHT_POWER for l in lights])
+        prog["ambient"].value = ambient
         casters = np.zeros((len(self.scenario.targets), 4), np.float32)
-        for i, t in enumerate(self.scenario.targets):
-            p = t.position(frame)
-            if p is not None:
-                casters[i] = (p[0], p[1], t.height, t.height / 1.75)
+        if self.scenario.room.shadows:
+            for i, t in enumerate(self.scenario.targets):
+                p = t.position(frame)
+                if p is not None:
+                    casters[i] = (p[0], p[1], t.height, t.height / 1.75)
         _write_array(prog, "shadow_caster", casters)
         key = (id(prog), "fullscreen")
         if key not in self._vaos:
@@ -625,6 +620,8 @@ class Renderer:
 def _write_array(prog, name: str, rows) -> None:
     """Write a uniform array, padded with zeros to its declared length (the arrays carry one spare
     element so that none has length zero)."""
+    if name not in prog:  # compiled away by this variant
+        return
     uniform = prog[name]
     rows = np.asarray(rows, np.float32).reshape(len(rows), -1)
     out = np.zeros((uniform.array_length, rows.shape[1]), np.float32)
