@@ -11,7 +11,7 @@ from conftest import REPO
 from mhtrack.camera import load_calibration
 from mhtrack.cli import main
 from mhtrack.simulator import scene
-from mhtrack.simulator.render import INSUFFICIENT_BELOW, SATURATED_ABOVE
+from mhtrack.simulator.render import INSUFFICIENT_BELOW, SATURATED_ABOVE, Renderer
 from mhtrack.simulator.scenario import load_scenario
 from test_simulator import TWO_TARGETS, tiny
 
@@ -43,6 +43,13 @@ def test_simulate_writes_calibrations_images_ground_truth_and_lighting(tmp_path,
         assert img.shape == (120, 160, 3) and img.dtype == np.uint8 and img.std() > 10
         mask = cv2.imread(str(out / "masks" / spec["name"] / "000001.png"), cv2.IMREAD_UNCHANGED)
         assert mask.shape == (120, 160) and set(np.unique(mask)) <= {0, 1, 2} and (mask > 0).any()
+    # lossless and reproducible: the files hold exactly what the renderer gives for the seed
+    with Renderer(load_scenario(tmp_path / "s.toml")) as r:
+        again = r.render(2, labels=True)
+    for m, spec in enumerate(data["camera"]):
+        assert np.array_equal(cv2.imread(str(out / spec["name"] / "000002.png")), again.images[m])
+        assert np.array_equal(cv2.imread(str(out / "masks" / spec["name"] / "000002.png"), cv2.IMREAD_UNCHANGED),
+                              again.labels[m])
     gt = _rows(out / "gt.csv")
     assert gt[0] == ["frame", "id", "x", "y", "z"]
     expected = []
