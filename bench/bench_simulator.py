@@ -4,7 +4,8 @@ No CPU library renders this scene, so the full render has no reference ('-'); it
 frame-set rate (the issue asks for >= 10 per second on the 2-core CI machine). The camera stage has
 one: our in-shader Poisson noise, gain, clipping and 8-bit quantisation of four float radiance
 images with the read-back, against numpy's Poisson sampler doing the same on the same images.
-The last case adds PNG writing (what ``mhtrack simulate`` does per frame).
+The last case adds PNG writing, overlapped with the next render as ``mhtrack simulate`` does it
+(its time per frame set is the steady-state throughput).
 """
 
 from __future__ import annotations
@@ -81,11 +82,12 @@ def _png_setup(rng) -> dict:
 
 
 def _png_ours(st):
+    # as mhtrack simulate does it: this frame set renders while the previous one is encoded
     fs = st["r"].render(st["frame"])
-    futures = [st["pool"].submit(cv2.imwrite, f"{st['dir'].name}/{m}.png", img, PNG_PARAMS)
-               for m, img in enumerate(fs.images)]
-    for f in futures:
+    for f in st.get("pending", []):
         f.result()
+    st["pending"] = [st["pool"].submit(cv2.imwrite, f"{st['dir'].name}/{m}.png", img, PNG_PARAMS)
+                     for m, img in enumerate(fs.images)]
 
 
 def register(suite) -> None:

@@ -302,6 +302,19 @@ schedule = [[0, 0.5], [2, 0.5], [3, 0.1], [5, 0.3]]
         assert lighting_label(true[0]) == "good" and lighting_label(true[3]) == "insufficient"
 
 
+def test_floor_irradiance_map_equals_per_pixel_shading():
+    sc = loads_scenario(tiny(TWO_TARGETS, room="shadows = false"))
+    with Renderer(sc) as r:
+        mapped = r.render(2).images
+        r._light_map = None  # programs built from now on shade the floor per pixel like the rest
+        r._programs.clear()
+        r._vaos.clear()
+        direct = r.render(2).images
+    for a, b in zip(mapped, direct):
+        diff = np.abs(a.astype(int) - b)
+        assert diff.max() <= 1 and np.mean(diff > 0) < 0.01
+
+
 def test_figures_cast_shadows_on_the_floor_only():
     with Renderer(loads_scenario(tiny(TWO_TARGETS))) as r:
         lit = r.render(3, labels=True, depth=True)

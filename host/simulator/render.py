@@ -176,7 +176,10 @@ float cell_value(vec2 p, float size, uint salt) {
 }
 #if FLOOR_MAP
 float floor_irradiance() {
-    return texture(light_map, clamp(v_world.xy / room_xy, vec2(0.0), vec2(1.0))).r;
+    // texel i holds the floor point i / (n - 1) of the way across (see _LIGHT_MAP_FS)
+    vec2 n = vec2(textureSize(light_map, 0));
+    vec2 uv = clamp(v_world.xy / room_xy, vec2(0.0), vec2(1.0));
+    return texture(light_map, (uv * (n - 1.0) + 0.5) / n).r;
 }
 #endif
 vec3 radiance() {
@@ -266,7 +269,8 @@ void main() {
 """
 
 _POST_FS_HEAD = """
-// Pass 2 (only with blur): Gaussian blur of the radiance, then the camera.
+// Pass 2 of the two-pass path (taken for blur): Gaussian blur of the radiance (radius 0: none),
+// then the camera.
 uniform sampler2D radiance;
 uniform float blur_sigma;
 layout(location = 0) out vec4 out_bgr;
