@@ -231,24 +231,24 @@ def figure_parts(t: TargetSpec, frame: float, fps: float, label: int = 0) -> lis
     parts = []
     for side, sign in ((1.0, 1.0), (-1.0, -1.0)):
         angle = sign * swing
-        hip = at(0, side * 0.082 * s, leg)
-        parts.append(limb(hip, angle, leg - 0.06 * s, 0.076 * s, trousers))
+        hip = at(0, side * 0.085 * s, leg)
+        parts.append(limb(hip, angle, leg - 0.06 * s, 0.085 * s, trousers))
         d = -math.cos(angle) * up + math.sin(angle) * f
         ankle = hip + (leg - 0.06 * s) * d
         centre = ankle + 0.035 * s * f - 0.03 * s * up
         parts.append(Part("box", _affine([0.25 * s * f, 0.10 * s * lat, 0.06 * s * up], centre),
                           _rgb(SHOE_RGB), PLAIN, label))
-        shoulder = at(0, side * 0.215 * s, 0.80 * h)
+        shoulder = at(0, side * 0.22 * s, 0.80 * h)
         arm = -0.8 * angle
         parts.append(limb(shoulder, arm, 0.17 * h, 0.048 * s, shirt))
         dd = -math.cos(arm) * up + math.sin(arm) * f
         parts.append(limb(shoulder + 0.17 * h * dd, arm, 0.15 * h, 0.038 * s, skin))
-    parts.append(column(0.46 * h, 0.56 * h, 0.12 * s, 0.17 * s, trousers))
-    parts.append(column(0.55 * h, 0.815 * h, 0.13 * s, 0.185 * s, shirt))
-    parts.append(ellipsoid(at(0, 0, 0.815 * h), 0.12 * s, 0.2 * s, 0.04 * s, shirt))
-    parts.append(column(0.80 * h, 0.875 * h, 0.055 * s, 0.055 * s, skin))
-    parts.append(ellipsoid(at(0, 0, h - 0.12 * s), 0.1 * s, 0.09 * s, 0.12 * s, skin))
-    parts.append(ellipsoid(at(-0.012 * s, 0, h - 0.095 * s), 0.103 * s, 0.095 * s, 0.095 * s, hair))
+    parts.append(column(0.46 * h, 0.56 * h, 0.14 * s, 0.175 * s, trousers))
+    parts.append(column(0.55 * h, 0.815 * h, 0.15 * s, 0.19 * s, shirt))
+    parts.append(ellipsoid(at(0, 0, 0.815 * h), 0.14 * s, 0.2 * s, 0.045 * s, shirt))
+    parts.append(column(0.80 * h, 0.875 * h, 0.065 * s, 0.065 * s, skin))
+    parts.append(ellipsoid(at(0, 0, h - 0.12 * s), 0.105 * s, 0.095 * s, 0.12 * s, skin))
+    parts.append(ellipsoid(at(-0.012 * s, 0, h - 0.095 * s), 0.108 * s, 0.1 * s, 0.095 * s, hair))
     return parts
 
 
