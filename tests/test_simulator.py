@@ -129,6 +129,7 @@ def test_the_issue_example_parses_with_its_values():
     (("noise_gain = 0.0", "noise_gain = -1.0"), "scenario.noise_gain: must be in [0.0, inf]"),
     (('name = "cam1"', 'name = "cam0"'), "camera[1].name: duplicate camera name 'cam0'"),
     (("hfov_deg = 84.0", "hfov_deg = 200.0"), "camera[1].hfov_deg: must be in [1.0, 170.0]"),
+    (("position = [3.8, 3.85, 2.8]", "position = [3.8, 4.85, 2.8]"), "camera[1].position: [3.8, 4.85, 2.8] lies outside"),
     (('name = "cam1"\n', ''), "camera[1].name: required key is missing"),
     (("shirt = [40, 190, 60]", "shirt = [40, 290, 60]"), "target[1].shirt[1]: must be in [0, 255]"),
     (("[1, 1.0, 2.8], [5, 1.2, 2.8]", "[5, 1.0, 2.8], [5, 1.2, 2.8]"), "target[1].path: frames must be strictly"),

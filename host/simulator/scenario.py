@@ -178,6 +178,9 @@ def _cross_checks(sc: Scenario, problems: list[str]) -> None:
         names.add(c.name)
         if np.linalg.norm(np.subtract(c.look_at, c.position)) < 1e-6:
             problems.append(f"{where}.look_at: must differ from position {list(c.position)}")
+        if not all(0 < v < lim for v, lim in zip(c.position, (sx, sy, sz))):
+            problems.append(f"{where}.position: {list(c.position)} lies outside the room "
+                            f"(0, {sx}) x (0, {sy}) x (0, {sz}); the walls would hide everything")
     ids = set()
     for i, t in enumerate(sc.targets):
         where = f"target[{i}]"
