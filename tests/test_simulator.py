@@ -303,17 +303,43 @@ schedule = [[0, 0.5], [2, 0.5], [3, 0.1], [5, 0.3]]
         assert lighting_label(true[0]) == "good" and lighting_label(true[3]) == "insufficient"
 
 
-def test_floor_irradiance_map_equals_per_pixel_shading():
-    sc = loads_scenario(tiny(TWO_TARGETS, room="shadows = false"))
+def test_room_shading_is_the_lighting_model():
+    # irradiance = image under the lights / image under unit ambient light (the albedo), compared
+    # with E = sum 2 I cos / (1 + (d / 2.5 m)^2) computed here at each pixel's surface point
+    lights = """
+[[light]]
+position = [1.2, 1.0, 2.9]
+schedule = [[0, 0.5]]
+[[light]]
+position = [3.1, 2.6, 2.4]
+schedule = [[0, 0.3]]
+"""
+    sc = loads_scenario(tiny(lights=lights, room="furniture = false\nshadows = false"))
     with Renderer(sc) as r:
-        mapped = r.render(2).images
-        r._light_map = None  # programs built from now on shade the floor per pixel like the rest
-        r._programs.clear()
-        r._vaos.clear()
-        direct = r.render(2).images
-    for a, b in zip(mapped, direct):
-        diff = np.abs(a.astype(int) - b)
-        assert diff.max() <= 1 and np.mean(diff > 0) < 0.01
+        lit = r.render(0, ambient=0.0, depth=True)
+        albedo = r.render(0, ambient=1.0, light_scale=0.0)
+    size = np.array(sc.room.size)
+    jj, ii = np.mgrid[0:H, 0:W]
+    for cam, img, alb, z in zip(r.cameras, lit.images, albedo.images, lit.depth):
+        rays = cam.pixel_rays(np.stack([ii, jj], axis=-1).astype(np.float64))
+        p = cam.centre + (z / (rays @ cam.R.T)[..., 2])[..., None] * rays
+        # the inward normal of the room surface each point lies on
+        n = np.zeros_like(p)
+        for axis in range(3):
+            n[..., axis] = np.where(np.abs(p[..., axis]) < 1e-3, 1.0,
+                                    np.where(np.abs(p[..., axis] - size[axis]) < 1e-3, -1.0, 0.0))
+        on_one = (np.abs(n).sum(axis=-1) == 1) & (alb.min(axis=2) > 60) & (img.max(axis=2) < 250)
+        expected = np.zeros(p.shape[:2])
+        for light in sc.lights:
+            d = np.asarray(light.position) - p
+            dist2 = (d * d).sum(axis=-1)
+            cos = np.maximum((n * d).sum(axis=-1) / np.sqrt(dist2), 0)
+            expected += 2.0 * light.intensity(0) * cos / (1 + dist2 / 2.5 ** 2)
+        measured = img[on_one].astype(np.float64).mean(axis=1) / alb[on_one].astype(np.float64).mean(axis=1)
+        rel = np.abs(measured - expected[on_one]) / expected[on_one]
+        assert on_one.sum() > 0.5 * H * W
+        # floor from the light map, walls and ceiling lit per vertex of their grids
+        assert np.median(rel) < 0.01 and np.percentile(rel, 99) < 0.06, (np.median(rel), np.percentile(rel, 99))
 
 
 def test_figures_cast_shadows_on_the_floor_only():

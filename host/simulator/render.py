@@ -23,7 +23,8 @@ import numpy as np
 
 from mhtrack.camera import Camera
 from mhtrack.simulator.scenario import Scenario
-from mhtrack.simulator.scene import MESH_BUILDERS, MESHES, Part, dynamic_parts, figure_parts, room_parts
+from mhtrack.simulator.scene import (MESH_BUILDERS, MESHES, ROOM_MESHES, Part, dynamic_parts, figure_parts,
+                                     room_parts)
 
 MAX_LIGHTS = 32
 LIGHT_POWER = 2.0          # irradiance of a light of intensity 1 seen head-on at distance 0
@@ -78,7 +79,8 @@ def depth_to_z(depth: np.ndarray, near: float = NEAR_M, far: float = FAR_M) -> n
 
 
 _SCENE_VS = """
-#version 330
+// ROOM: the room's surfaces (floor, walls, ceiling); their irradiance is computed per vertex
+// here (the walls and ceiling are fine grids), or for the floor read from the light map.
 uniform mat4 mvp;
 in vec3 in_pos;
 in vec3 in_normal;
@@ -91,6 +93,13 @@ out vec3 v_normal;
 flat out vec3 v_colour;
 flat out int v_material;
 flat out float v_label;
+#if ROOM
+uniform vec3 light_pos[N_LIGHTS + 1];
+uniform float light_strength[N_LIGHTS + 1];
+uniform float ambient;
+uniform float inv_falloff2;
+out float v_irradiance;
+#endif
 void main() {
     mat4 model = mat4(m0, m1, m2, m3);
     vec4 w = model * vec4(in_pos, 1.0);
@@ -99,6 +108,16 @@ void main() {
     v_colour = in_colour;
     v_material = int(in_material + 0.5);
     v_label = in_label;
+#if ROOM
+    vec3 n = normalize(v_normal);
+    float e = ambient;
+    for (int i = 0; i < N_LIGHTS; ++i) {
+        vec3 d = light_pos[i] - w.xyz;
+        float dist2 = max(dot(d, d), 1e-12);
+        e += light_strength[i] * max(dot(n, d) * inversesqrt(dist2), 0.0) / (1.0 + dist2 * inv_falloff2);
+    }
+    v_irradiance = e;
+#endif
     gl_Position = mvp * w;
 }
 """
@@ -145,8 +164,9 @@ vec4 camera_bgr(vec3 e, ivec2 p) {
 """
 
 _SCENE_FS_HEAD = """
-// N_LIGHTS, DIRECT and NOISE are compile-time constants: llvmpipe pays for a loop of uniform
-// length, and for a branch that no pixel takes, much more than for straight code.
+// N_LIGHTS, ROOM, DIRECT and NOISE are compile-time constants: llvmpipe pays for a loop of uniform
+// length, and for a branch or loop that no pixel of a block takes, as if every pixel took it. So
+// the room's surfaces and the objects have separate shaders.
 // DIRECT: no blur, so the camera image is written here (one pass); else the radiance, for pass 2.
 uniform vec3 light_pos[N_LIGHTS + 1];
 uniform float light_strength[N_LIGHTS + 1];  // scheduled intensity x LIGHT_POWER
@@ -162,6 +182,9 @@ in vec3 v_normal;
 flat in vec3 v_colour;
 flat in int v_material;
 flat in float v_label;
+#if ROOM
+in float v_irradiance;
+#endif
 layout(location = 0) out vec4 out_colour;
 layout(location = 1) out float out_label;
 #if DIRECT
@@ -169,7 +192,7 @@ layout(location = 2) out float out_value;
 #endif
 """
 
-_SCENE_FS_MAIN = """
+_ROOM_FS_MAIN = """
 float cell_value(vec2 p, float size, uint salt) {
     ivec2 c = ivec2(floor(p / size));
     return mh_unit(mh_hash3(uint(c.x + 100000), uint(c.y + 100000), texture_seed ^ salt));
@@ -183,20 +206,27 @@ float floor_irradiance() {
 }
 #endif
 vec3 radiance() {
-    if (v_material == 3) return v_colour;  // emissive light panel
     vec3 albedo = v_colour;
+    float e = v_irradiance;
     if (v_material == 1) {  // floor tiles of 0.5 m, grout lines, speckle
         vec2 q = fract(v_world.xy / 0.5);
         float grout = (min(min(q.x, 1.0 - q.x), min(q.y, 1.0 - q.y)) < 0.02) ? 0.55 : 1.0;
         albedo *= grout * (0.86 + 0.28 * cell_value(v_world.xy, 0.5, 17u))
                   * (0.9 + 0.2 * cell_value(v_world.xy, 0.04, 91u));
+#if FLOOR_MAP
+        e = floor_irradiance();
+#endif
     } else if (v_material == 2) {  // wall panels of 1 m, a darker skirting board
         float panel = 0.93 + 0.14 * cell_value(vec2(v_world.x + v_world.y, 0.0), 1.0, 33u);
         albedo *= (v_world.z < 0.1) ? 0.45 : panel;
     }
-#if FLOOR_MAP
-    if (v_material == 1) return albedo * floor_irradiance();
-#endif
+    return albedo * e;
+}
+"""
+
+_OBJECT_FS_MAIN = """
+vec3 radiance() {
+    if (v_material == 3) return v_colour;  // emissive light panel
     vec3 n = normalize(v_normal);
     if (dot(n, eye - v_world) < 0.0) n = -n;
     float e = ambient;
@@ -206,8 +236,11 @@ vec3 radiance() {
         float cosine = max(dot(n, d) * inversesqrt(dist2), 0.0);
         e += light_strength[i] * cosine / (1.0 + dist2 * inv_falloff2);
     }
-    return albedo * e;
+    return v_colour * e;
 }
+"""
+
+_SCENE_FS_OUT = """
 void main() {
     out_label = v_label / 255.0;
     vec3 e = radiance();
@@ -412,7 +445,7 @@ class Renderer:
         self.ctx = ctx or create_context()
         self._own_ctx = ctx is None
         ctx = self.ctx
-        self._programs = {}  # (kind, noise) -> program; kind "direct", "scene" or "post"
+        self._programs = {}  # (kind, noise, blur radius) -> program, see _program
         self._vaos = {}      # (program key, mesh) -> vertex array
         table = poisson_table()
         self._poisson = ctx.texture((POISSON_COLUMNS, POISSON_ROWS), 1, table.tobytes(), dtype="f4")
@@ -436,10 +469,13 @@ class Renderer:
         self._views = [_View(ctx, c) for c in self.cameras]
 
     def _program(self, kind: str, noise: bool, blur_radius: int = 0):
+        """kind: "room" / "objects" (pass 1 writing the camera image), "room-radiance" /
+        "objects-radiance" (pass 1 of the two-pass path), "post" (pass 2) or "light_map"."""
         key = (kind, noise, blur_radius)
         if key not in self._programs:
             defines = {"N_LIGHTS": len(self.scenario.lights), "FLOOR_MAP": int(self._light_map is not None),
-                       "SHADOW_TARGETS": len(self.scenario.targets), "DIRECT": int(kind == "direct"),
+                       "SHADOW_TARGETS": len(self.scenario.targets), "ROOM": int(kind.startswith("room")),
+                       "DIRECT": int(not kind.endswith("radiance")),
                        "NOISE": int(noise), "BLUR_RADIUS": blur_radius, "POISSON_STEPS": POISSON_STEPS,
                        "POISSON_ROWS": POISSON_ROWS, "POISSON_COLUMN_BITS": f"{POISSON_COLUMN_BITS}u"}
             if kind == "light_map":
@@ -448,8 +484,9 @@ class Renderer:
                 prog = self.ctx.program(vertex_shader=_POST_VS, fragment_shader=_source(
                     defines, _HASH, _CAMERA, _POST_FS_HEAD, _POST_MAIN))
             else:
-                prog = self.ctx.program(vertex_shader=_SCENE_VS, fragment_shader=_source(
-                    defines, _HASH, _CAMERA, _SCENE_FS_HEAD, _SCENE_FS_MAIN))
+                main = _ROOM_FS_MAIN if kind.startswith("room") else _OBJECT_FS_MAIN
+                prog = self.ctx.program(vertex_shader=_source(defines, _SCENE_VS), fragment_shader=_source(
+                    defines, _HASH, _CAMERA, _SCENE_FS_HEAD, main, _SCENE_FS_OUT))
             # uniforms that a variant does not use are compiled away (no lights: no fall-off)
             values = {"inv_falloff2": 1.0 / LIGHT_FALLOFF_M ** 2, "radiance": 0, "poisson_table": 1,
                       "light_map": 2, "room_xy": tuple(self.scenario.room.size[:2]),
@@ -519,13 +556,17 @@ class Renderer:
         ctx, sc = self.ctx, self.scenario.scenario
         parts = self.static + dynamic_parts(self.scenario, frame, light_scale) + list(extra_parts or [])
         counts = self._upload(parts)
-        scene = self._program("scene" if two_pass else "direct", noise > 0)
-        if self.scenario.lights:
-            lights = self.scenario.lights
-            _write_array(scene, "light_pos", [l.position for l in lights])
-            _write_array(scene, "light_strength", [l.intensity(frame) * light_scale * LIGHT_POWER for l in lights])
+        suffix = "-radiance" if two_pass else ""
+        # objects first: the room behind them then fails the depth test early
+        programs = [(self._program("objects" + suffix, noise > 0), [m for m in MESHES if m not in ROOM_MESHES]),
+                    (self._program("room" + suffix, noise > 0), list(ROOM_MESHES))]
         ambient = self.scenario.room.ambient if ambient is None else ambient
-        scene["ambient"].value = ambient
+        lights = self.scenario.lights
+        for prog, _ in programs:
+            _write_array(prog, "light_pos", [l.position for l in lights])
+            _write_array(prog, "light_strength", [l.intensity(frame) * light_scale * LIGHT_POWER for l in lights])
+            if "ambient" in prog:
+                prog["ambient"].value = ambient
         if self._light_map is not None:
             self._draw_light_map(frame, light_scale, ambient)
             self._light_map.use(2)
@@ -539,14 +580,15 @@ class Renderer:
             fbo = view.scene_fbo if two_pass else view.direct_fbo
             fbo.use()
             fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
-            scene["mvp"].write(view.mvp)
-            if "eye" in scene:  # compiled away where no light shades the normals
-                scene["eye"].value = tuple(view.camera.centre)
-            if not two_pass:
-                self._set_camera(scene, gains[m], noise, _noise_seed(sc.seed, frame, m))
-            for name in MESHES:
-                if counts[name]:
-                    self._vao(scene, name).render(instances=counts[name])
+            for prog, meshes in programs:
+                prog["mvp"].write(view.mvp)
+                if "eye" in prog:  # compiled away where no light shades the normals
+                    prog["eye"].value = tuple(view.camera.centre)
+                if not two_pass:
+                    self._set_camera(prog, gains[m], noise, _noise_seed(sc.seed, frame, m))
+                for name in meshes:
+                    if counts[name]:
+                        self._vao(prog, name).render(instances=counts[name])
         ctx.disable(ctx.DEPTH_TEST | ctx.CULL_FACE)
 
     def _draw_light_map(self, frame: int, light_scale: float, ambient: float) -> None:

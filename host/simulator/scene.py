@@ -14,9 +14,13 @@ import numpy as np
 
 from mhtrack.simulator.scenario import Scenario, TargetSpec
 
-# materials, as the fragment shader knows them
-PLAIN, FLOOR, WALL, EMISSIVE = 0, 1, 2, 3
-MESHES = ("box", "cylinder", "sphere")
+# materials, as the fragment shaders know them
+PLAIN, FLOOR, WALL, EMISSIVE, CEILING = 0, 1, 2, 3, 4
+# "grid" (walls, ceiling) and "plane" (floor) meshes are the room's surfaces, drawn by their own
+# shader; ROOM_MESHES lists them
+MESHES = ("box", "cylinder", "sphere", "grid", "plane")
+ROOM_MESHES = ("grid", "plane")
+GRID_CELLS = 6
 SHOE_RGB = (45, 40, 38)
 
 
@@ -87,7 +91,23 @@ def sphere_mesh(rings: int = 8, segments: int = 12) -> tuple[np.ndarray, np.ndar
     return np.array(verts, np.float32), np.array(idx, np.uint32)
 
 
-MESH_BUILDERS = {"box": box_mesh, "cylinder": cylinder_mesh, "sphere": sphere_mesh}
+def grid_mesh(cells: int = GRID_CELLS) -> tuple[np.ndarray, np.ndarray]:
+    """Unit square [-0.5, 0.5]^2 at z = 0 facing +z, in cells x cells quads (so that lighting
+    computed per vertex follows the light's fall-off across a wall)."""
+    t = np.linspace(-0.5, 0.5, cells + 1)
+    x, y = np.meshgrid(t, t)
+    verts = np.zeros((x.size, 6), np.float32)
+    verts[:, 0], verts[:, 1], verts[:, 5] = x.ravel(), y.ravel(), 1.0
+    idx = []
+    for j in range(cells):
+        for i in range(cells):
+            a = j * (cells + 1) + i
+            idx += [a, a + 1, a + cells + 2, a, a + cells + 2, a + cells + 1]
+    return verts, np.array(idx, np.uint32)
+
+
+MESH_BUILDERS = {"box": box_mesh, "cylinder": cylinder_mesh, "sphere": sphere_mesh, "grid": grid_mesh,
+                 "plane": lambda: grid_mesh(1)}
 
 
 def mesh_vertices(mesh: str) -> np.ndarray:
@@ -119,6 +139,13 @@ def box(lo, hi, colour, material=PLAIN, label=0) -> Part:
     return Part("box", _affine(np.diag(hi - lo), (lo + hi) / 2), tuple(colour), material, label)
 
 
+def _plane(centre, u, v, colour, material, mesh="grid") -> Part:
+    """A room surface spanning ``u`` x ``v`` around ``centre``, facing u x v (into the room)."""
+    u, v = np.asarray(u, float), np.asarray(v, float)
+    n = np.cross(u, v)
+    return Part(mesh, _affine([u, v, n / np.linalg.norm(n)], centre), tuple(colour), material)
+
+
 def _rgb(c) -> tuple:
     return tuple(float(v) / 255.0 for v in c)
 
@@ -129,13 +156,13 @@ def room_parts(sc: Scenario) -> list[Part]:
     """Floor (tiled texture), walls, ceiling, and unless disabled a table with a robot arm and a
     robot-cell block along the far wall."""
     sx, sy, sz = sc.room.size
-    wall, th = (0.74, 0.71, 0.64), 0.1
-    parts = [box((0, 0, -0.05), (sx, sy, 0), (0.55, 0.55, 0.53), FLOOR),
-             box((-th, -th, 0), (0, sy + th, sz), wall, WALL),
-             box((sx, -th, 0), (sx + th, sy + th, sz), wall, WALL),
-             box((0, -th, 0), (sx, 0, sz), wall, WALL),
-             box((0, sy, 0), (sx, sy + th, sz), wall, WALL),
-             box((-th, -th, sz), (sx + th, sy + th, sz + 0.05), (0.85, 0.85, 0.85))]
+    wall = (0.74, 0.71, 0.64)
+    parts = [_plane((sx / 2, sy / 2, 0), (sx, 0, 0), (0, sy, 0), (0.55, 0.55, 0.53), FLOOR, "plane"),
+             _plane((0, sy / 2, sz / 2), (0, sy, 0), (0, 0, sz), wall, WALL),
+             _plane((sx, sy / 2, sz / 2), (0, 0, sz), (0, sy, 0), wall, WALL),
+             _plane((sx / 2, 0, sz / 2), (0, 0, sz), (sx, 0, 0), wall, WALL),
+             _plane((sx / 2, sy, sz / 2), (sx, 0, 0), (0, 0, sz), wall, WALL),
+             _plane((sx / 2, sy / 2, sz), (0, sy, 0), (sx, 0, 0), (0.85, 0.85, 0.85), CEILING)]
     if sc.room.furniture:
         # Table with a robot arm against the far wall (y = sy), robot-cell block in the far corner.
         tx, ty, tw, td = 0.3 * sx, sy - 0.35, min(1.4, 0.3 * sx), 0.6
