@@ -1,8 +1,9 @@
 """Scene geometry: unit meshes, the static room, the articulated walking figures, light panels.
 
-Everything is a list of :class:`Part`: a unit mesh (box, cylinder or sphere), the 4x4 matrix that
-places it in the world (metres, z up), an albedo colour and a material. The renderer draws parts
-instanced; the tests use the same parts to bound a figure exactly.
+Everything is a list of :class:`Part`: a unit mesh (box, cylinder, sphere, or a square grid for
+the room's surfaces), the 4x4 matrix that places it in the world (metres, z up), an albedo colour
+and a material. The renderer draws parts instanced; the tests use the same parts to bound a figure
+exactly.
 """
 
 from __future__ import annotations
