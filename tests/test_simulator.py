@@ -129,6 +129,7 @@ def test_the_issue_example_parses_with_its_values():
     (("noise_gain = 0.0", "noise_gain = -1.0"), "scenario.noise_gain: must be in [0.0, inf]"),
     (('name = "cam1"', 'name = "cam0"'), "camera[1].name: duplicate camera name 'cam0'"),
     (("hfov_deg = 84.0", "hfov_deg = 200.0"), "camera[1].hfov_deg: must be in [1.0, 170.0]"),
+    (("position = [3.8, 3.85, 2.8]", "position = [3.8, 4.85, 2.8]"), "camera[1].position: [3.8, 4.85, 2.8] lies outside"),
     (('name = "cam1"\n', ''), "camera[1].name: required key is missing"),
     (("shirt = [40, 190, 60]", "shirt = [40, 290, 60]"), "target[1].shirt[1]: must be in [0, 255]"),
     (("[1, 1.0, 2.8], [5, 1.2, 2.8]", "[5, 1.0, 2.8], [5, 1.2, 2.8]"), "target[1].path: frames must be strictly"),
@@ -302,10 +303,109 @@ schedule = [[0, 0.5], [2, 0.5], [3, 0.1], [5, 0.3]]
         assert lighting_label(true[0]) == "good" and lighting_label(true[3]) == "insufficient"
 
 
+def test_room_shading_is_the_lighting_model():
+    # irradiance = image under the lights / image under unit ambient light (the albedo), compared
+    # with E = sum 2 I cos / (1 + (d / 2.5 m)^2) computed here at each pixel's surface point
+    lights = """
+[[light]]
+position = [1.2, 1.0, 2.9]
+schedule = [[0, 0.5]]
+[[light]]
+position = [3.1, 2.6, 2.4]
+schedule = [[0, 0.3]]
+"""
+    sc = loads_scenario(tiny(lights=lights, room="furniture = false\nshadows = false"))
+    with Renderer(sc) as r:
+        lit = r.render(0, ambient=0.0, depth=True)
+        albedo = r.render(0, ambient=1.0, light_scale=0.0)
+    size = np.array(sc.room.size)
+    jj, ii = np.mgrid[0:H, 0:W]
+    for cam, img, alb, z in zip(r.cameras, lit.images, albedo.images, lit.depth):
+        rays = cam.pixel_rays(np.stack([ii, jj], axis=-1).astype(np.float64))
+        p = cam.centre + (z / (rays @ cam.R.T)[..., 2])[..., None] * rays
+        # the inward normal of the room surface each point lies on
+        n = np.zeros_like(p)
+        for axis in range(3):
+            n[..., axis] = np.where(np.abs(p[..., axis]) < 1e-3, 1.0,
+                                    np.where(np.abs(p[..., axis] - size[axis]) < 1e-3, -1.0, 0.0))
+        on_one = (np.abs(n).sum(axis=-1) == 1) & (alb.min(axis=2) > 60) & (img.max(axis=2) < 250)
+        expected = np.zeros(p.shape[:2])
+        for light in sc.lights:
+            d = np.asarray(light.position) - p
+            dist2 = (d * d).sum(axis=-1)
+            cos = np.maximum((n * d).sum(axis=-1) / np.sqrt(dist2), 0)
+            expected += 2.0 * light.intensity(0) * cos / (1 + dist2 / 2.5 ** 2)
+        measured = img[on_one].astype(np.float64).mean(axis=1) / alb[on_one].astype(np.float64).mean(axis=1)
+        rel = np.abs(measured - expected[on_one]) / expected[on_one]
+        assert on_one.sum() > 0.5 * H * W
+        # floor from the light map, walls and ceiling lit per vertex of their grids
+        assert np.median(rel) < 0.01 and np.percentile(rel, 99) < 0.06, (np.median(rel), np.percentile(rel, 99))
+
+
+def test_figures_cast_shadows_on_the_floor_only():
+    with Renderer(loads_scenario(tiny(TWO_TARGETS))) as r:
+        lit = r.render(3, labels=True, depth=True)
+    with Renderer(loads_scenario(tiny(TWO_TARGETS, room="shadows = false"))) as r:
+        unlit = r.render(3)
+    jj, ii = np.mgrid[0:H, 0:W]
+    for cam, a, b, z in zip(r.cameras, lit.images, unlit.images, lit.depth):
+        diff = a.astype(int) - b.astype(int)
+        assert diff.max() <= 0  # a shadow only takes light away
+        dark = (diff < -3).any(axis=2)
+        assert dark.sum() > 50
+        rays = cam.pixel_rays(np.stack([ii, jj], axis=-1).astype(np.float64))
+        world = cam.centre + (z / (rays @ cam.R.T)[..., 2])[..., None] * rays
+        assert np.abs(world[dark][:, 2]).max() < 0.01  # on the floor
+        feet = np.array([t.position(3) for t in r.scenario.targets])
+        near = np.linalg.norm(world[dark][:, None, :2] - feet[None], axis=2).min(axis=1)
+        assert near.max() < 3.0
+
+
+def test_a_scene_without_lights_has_only_the_ambient_light():
+    sc = loads_scenario(tiny(TWO_TARGETS, lights="# no lights", room="ambient = 0.4"))
+    with Renderer(sc) as r:
+        fs = r.render(2, labels=True)
+    for img, label in zip(fs.images, fs.labels):
+        # Lambertian under uniform ambient light: the floor's mean albedo 0.55 (tiles vary around it)
+        floor = img[label == 0][:, 1].astype(np.float64) / 255
+        assert 0.4 * 0.3 < np.median(floor) < 0.4 * 0.75
+    assert np.all(fs.intensity < 0.4)
+
+
 def test_lighting_labels_follow_the_documented_thresholds():
     assert [lighting_label(v) for v in (0.0, INSUFFICIENT_BELOW - 1e-6, INSUFFICIENT_BELOW, 0.4,
                                         SATURATED_ABOVE, SATURATED_ABOVE + 1e-6, 3.0)] == \
         ["insufficient", "insufficient", "good", "good", "good", "saturated", "saturated"]
+
+
+def test_blur_is_a_gaussian_of_the_sharp_image():
+    dim = "schedule = [[0, 0.6]]"  # nothing clips: blur of the radiance = blur of the image
+    sharp_sc = loads_scenario(tiny(TWO_TARGETS).replace("schedule = [[0, 1.0]]", dim))
+    blur_sc = loads_scenario(tiny(TWO_TARGETS, scenario="blur_sigma_px = 1.2").replace("schedule = [[0, 1.0]]", dim))
+    with Renderer(sharp_sc) as r:
+        sharp = r.render(2)
+    with Renderer(blur_sc) as r:
+        blurred = r.render(2)
+    for a, b in zip(sharp.images, blurred.images):
+        assert a.max() < 255
+        reference = cv2.GaussianBlur(a.astype(np.float32), (9, 9), 1.2, borderType=cv2.BORDER_REPLICATE)
+        diff = np.abs(b.astype(np.float32) - reference)
+        assert np.percentile(diff, 99) <= 1.5 and diff.max() <= 3
+        assert np.abs(b.astype(np.float32) - a).mean() > 1.0  # it did blur
+    np.testing.assert_allclose(sharp.intensity, blurred.intensity, rtol=0.01)
+
+
+def test_one_pass_and_two_pass_rendering_give_the_same_images():
+    sc = loads_scenario(tiny(TWO_TARGETS).replace("noise_gain = 0.0", "noise_gain = 1.0"))
+    with Renderer(sc) as r:
+        one = r.render(3, labels=True)
+        two = r.render(3, labels=True, two_pass=True)
+    for a, b in zip(one.images, two.images):
+        # the same noise per pixel; float rounding between the passes may move a rare pixel a level
+        assert np.mean(a != b) < 0.002 and np.abs(a.astype(int) - b).max() <= 1
+    for a, b in zip(one.labels, two.labels):
+        assert np.array_equal(a, b)
+    np.testing.assert_allclose(one.intensity, two.intensity, rtol=2e-3)
 
 
 # camera noise -------------------------------------------------------------------------------
@@ -318,6 +418,10 @@ def test_poisson_table_holds_the_inverse_cdf():
         pmf = np.exp(k * math.log(lam) - lam - np.array([math.lgamma(v + 1) for v in k])) if lam else (k == 0) * 1.0
         counts = np.bincount(table[row].astype(int), minlength=80)[:80] / table.shape[1]
         assert np.abs(counts - pmf).max() <= 1.0 / table.shape[1] + 1e-12
+    normal = table[-1]  # standard normal quantiles for the means above the table
+    assert np.all(np.diff(normal) > 0) and np.allclose(normal, -normal[::-1], atol=1e-5)
+    assert abs(normal.mean()) < 1e-6 and normal.std() == pytest.approx(1.0, abs=0.01)
+    assert np.mean(np.abs(normal) < 1) == pytest.approx(0.6827, abs=0.002)
 
 
 def test_shot_noise_has_poisson_statistics_and_derives_from_the_seed():

@@ -47,6 +47,7 @@ class RoomSection:
     tracking_area: tuple[float, ...] = opt((0.5, 0.5, 5.5, 5.5), "xmin, ymin, xmax, ymax (m)", length=4)
     ambient: float = opt(0.12, "ambient illumination, in units of the white point", lo=0.0)
     furniture: bool = opt(True, "place the table and the robot cell")
+    shadows: bool = opt(True, "soft shadows of the figures on the floor")
 
 
 @dataclass(frozen=True)
@@ -177,6 +178,9 @@ def _cross_checks(sc: Scenario, problems: list[str]) -> None:
         names.add(c.name)
         if np.linalg.norm(np.subtract(c.look_at, c.position)) < 1e-6:
             problems.append(f"{where}.look_at: must differ from position {list(c.position)}")
+        if not all(0 < v < lim for v, lim in zip(c.position, (sx, sy, sz))):
+            problems.append(f"{where}.position: {list(c.position)} lies outside the room "
+                            f"(0, {sx}) x (0, {sy}) x (0, {sz}); the walls would hide everything")
     ids = set()
     for i, t in enumerate(sc.targets):
         where = f"target[{i}]"

@@ -1,8 +1,9 @@
 """Scene geometry: unit meshes, the static room, the articulated walking figures, light panels.
 
-Everything is a list of :class:`Part`: a unit mesh (box, cylinder or sphere), the 4x4 matrix that
-places it in the world (metres, z up), an albedo colour and a material. The renderer draws parts
-instanced; the tests use the same parts to bound a figure exactly.
+Everything is a list of :class:`Part`: a unit mesh (box, cylinder, sphere, or a square grid for
+the room's surfaces), the 4x4 matrix that places it in the world (metres, z up), an albedo colour
+and a material. The renderer draws parts instanced; the tests use the same parts to bound a figure
+exactly.
 """
 
 from __future__ import annotations
@@ -14,9 +15,13 @@ import numpy as np
 
 from mhtrack.simulator.scenario import Scenario, TargetSpec
 
-# materials, as the fragment shader knows them
-PLAIN, FLOOR, WALL, EMISSIVE = 0, 1, 2, 3
-MESHES = ("box", "cylinder", "sphere")
+# materials, as the fragment shaders know them
+PLAIN, FLOOR, WALL, EMISSIVE, CEILING = 0, 1, 2, 3, 4
+# "grid" (walls, ceiling) and "plane" (floor) meshes are the room's surfaces, drawn by their own
+# shader; ROOM_MESHES lists them
+MESHES = ("box", "cylinder", "sphere", "grid", "plane")
+ROOM_MESHES = ("grid", "plane")
+GRID_CELLS = 6
 SHOE_RGB = (45, 40, 38)
 
 
@@ -42,12 +47,15 @@ def box_mesh() -> tuple[np.ndarray, np.ndarray]:
             base = len(verts)
             for a, b in ((-1, -1), (1, -1), (1, 1), (-1, 1)):
                 verts.append(np.concatenate([0.5 * (n + a * u + b * v), n]))
-            idx += [base, base + 1, base + 2, base, base + 2, base + 3]
+            # counter-clockwise seen from outside (u x v = +n), so that back faces can be culled
+            quad = [base, base + 1, base + 2, base, base + 2, base + 3]
+            idx += quad if sign > 0 else quad[::-1]
     return np.array(verts, np.float32), np.array(idx, np.uint32)
 
 
 def cylinder_mesh(segments: int = 14) -> tuple[np.ndarray, np.ndarray]:
-    """Radius 1 around z, z in [0, 1], with caps: (V, 6) float32 position+normal, indices."""
+    """Radius 1 around z, z in [0, 1], with caps: (V, 6) float32 position+normal, indices
+    (triangles counter-clockwise seen from outside, as for every mesh here)."""
     verts, idx = [], []
     ang = np.linspace(0, 2 * np.pi, segments, endpoint=False)
     for a in ang:
@@ -62,7 +70,8 @@ def cylinder_mesh(segments: int = 14) -> tuple[np.ndarray, np.ndarray]:
         for a in ang:
             verts.append([math.cos(a), math.sin(a), z, 0, 0, nz])
         for i in range(segments):
-            idx += [centre, centre + 1 + i, centre + 1 + (i + 1) % segments]
+            tri = [centre, centre + 1 + i, centre + 1 + (i + 1) % segments]
+            idx += tri if nz > 0 else tri[::-1]
     return np.array(verts, np.float32), np.array(idx, np.uint32)
 
 
@@ -83,7 +92,23 @@ def sphere_mesh(rings: int = 8, segments: int = 12) -> tuple[np.ndarray, np.ndar
     return np.array(verts, np.float32), np.array(idx, np.uint32)
 
 
-MESH_BUILDERS = {"box": box_mesh, "cylinder": cylinder_mesh, "sphere": sphere_mesh}
+def grid_mesh(cells: int = GRID_CELLS) -> tuple[np.ndarray, np.ndarray]:
+    """Unit square [-0.5, 0.5]^2 at z = 0 facing +z, in cells x cells quads (so that lighting
+    computed per vertex follows the light's fall-off across a wall)."""
+    t = np.linspace(-0.5, 0.5, cells + 1)
+    x, y = np.meshgrid(t, t)
+    verts = np.zeros((x.size, 6), np.float32)
+    verts[:, 0], verts[:, 1], verts[:, 5] = x.ravel(), y.ravel(), 1.0
+    idx = []
+    for j in range(cells):
+        for i in range(cells):
+            a = j * (cells + 1) + i
+            idx += [a, a + 1, a + cells + 2, a, a + cells + 2, a + cells + 1]
+    return verts, np.array(idx, np.uint32)
+
+
+MESH_BUILDERS = {"box": box_mesh, "cylinder": cylinder_mesh, "sphere": sphere_mesh, "grid": grid_mesh,
+                 "plane": lambda: grid_mesh(1)}
 
 
 def mesh_vertices(mesh: str) -> np.ndarray:
@@ -104,6 +129,8 @@ def _affine(columns, origin) -> np.ndarray:
     m = np.eye(4)
     m[:3, :3] = np.stack(columns, axis=1)
     m[:3, 3] = origin
+    if np.linalg.det(m[:3, :3]) <= 0:  # a mirror would turn front faces into culled back faces
+        raise ValueError("part matrices must preserve orientation")
     return m
 
 
@@ -111,6 +138,13 @@ def box(lo, hi, colour, material=PLAIN, label=0) -> Part:
     """Axis-aligned box from corner ``lo`` to corner ``hi`` (metres)."""
     lo, hi = np.asarray(lo, float), np.asarray(hi, float)
     return Part("box", _affine(np.diag(hi - lo), (lo + hi) / 2), tuple(colour), material, label)
+
+
+def _plane(centre, u, v, colour, material, mesh="grid") -> Part:
+    """A room surface spanning ``u`` x ``v`` around ``centre``, facing u x v (into the room)."""
+    u, v = np.asarray(u, float), np.asarray(v, float)
+    n = np.cross(u, v)
+    return Part(mesh, _affine([u, v, n / np.linalg.norm(n)], centre), tuple(colour), material)
 
 
 def _rgb(c) -> tuple:
@@ -123,13 +157,13 @@ def room_parts(sc: Scenario) -> list[Part]:
     """Floor (tiled texture), walls, ceiling, and unless disabled a table with a robot arm and a
     robot-cell block along the far wall."""
     sx, sy, sz = sc.room.size
-    wall, th = (0.74, 0.71, 0.64), 0.1
-    parts = [box((0, 0, -0.05), (sx, sy, 0), (0.55, 0.55, 0.53), FLOOR),
-             box((-th, -th, 0), (0, sy + th, sz), wall, WALL),
-             box((sx, -th, 0), (sx + th, sy + th, sz), wall, WALL),
-             box((0, -th, 0), (sx, 0, sz), wall, WALL),
-             box((0, sy, 0), (sx, sy + th, sz), wall, WALL),
-             box((-th, -th, sz), (sx + th, sy + th, sz + 0.05), (0.85, 0.85, 0.85))]
+    wall = (0.74, 0.71, 0.64)
+    parts = [_plane((sx / 2, sy / 2, 0), (sx, 0, 0), (0, sy, 0), (0.55, 0.55, 0.53), FLOOR, "plane"),
+             _plane((0, sy / 2, sz / 2), (0, sy, 0), (0, 0, sz), wall, WALL),
+             _plane((sx, sy / 2, sz / 2), (0, 0, sz), (0, sy, 0), wall, WALL),
+             _plane((sx / 2, 0, sz / 2), (0, 0, sz), (sx, 0, 0), wall, WALL),
+             _plane((sx / 2, sy, sz / 2), (sx, 0, 0), (0, 0, sz), wall, WALL),
+             _plane((sx / 2, sy / 2, sz), (0, sy, 0), (sx, 0, 0), (0.85, 0.85, 0.85), CEILING)]
     if sc.room.furniture:
         # Table with a robot arm against the far wall (y = sy), robot-cell block in the far corner.
         tx, ty, tw, td = 0.3 * sx, sy - 0.35, min(1.4, 0.3 * sx), 0.6
@@ -145,7 +179,7 @@ def room_parts(sc: Scenario) -> list[Part]:
         parts.append(Part("cylinder", _affine([(0.06, 0, 0), (0, 0.06, 0), (0.25, -0.1, 0.35)],
                                               base + (0, 0, 0.12)), orange))
         parts.append(Part("sphere", _affine(np.diag([0.07] * 3), base + (0.25, -0.1, 0.47)), (0.3, 0.3, 0.32)))
-        cw = min(0.7, 0.2 * sx)
+        cw = min(0.7, 0.12 * sx)
         parts.append(box((sx - cw - 0.05, sy - cw - 0.05, 0), (sx - 0.05, sy - 0.05, 1.1), (0.35, 0.38, 0.42)))
         parts.append(box((sx - cw - 0.05, sy - cw - 0.05, 1.1), (sx - 0.05, sy - 0.05, 1.14), (0.9, 0.8, 0.1)))
     return parts
@@ -214,7 +248,7 @@ def figure_parts(t: TargetSpec, frame: float, fps: float, label: int = 0) -> lis
         # Cylinder hanging from ``pivot``, swung forward by ``angle`` about the lateral axis.
         d = -math.cos(angle) * up + math.sin(angle) * f
         across = math.cos(angle) * f + math.sin(angle) * up
-        return Part("cylinder", _affine([radius * across, radius * lat, length * d], pivot), colour, PLAIN, label)
+        return Part("cylinder", _affine([radius * across, -radius * lat, length * d], pivot), colour, PLAIN, label)
 
     def ellipsoid(centre, rf, rl, rz, colour):
         return Part("sphere", _affine([rf * f, rl * lat, rz * up], centre), colour, PLAIN, label)
@@ -225,24 +259,24 @@ def figure_parts(t: TargetSpec, frame: float, fps: float, label: int = 0) -> lis
     parts = []
     for side, sign in ((1.0, 1.0), (-1.0, -1.0)):
         angle = sign * swing
-        hip = at(0, side * 0.082 * s, leg)
-        parts.append(limb(hip, angle, leg - 0.06 * s, 0.076 * s, trousers))
+        hip = at(0, side * 0.085 * s, leg)
+        parts.append(limb(hip, angle, leg - 0.06 * s, 0.085 * s, trousers))
         d = -math.cos(angle) * up + math.sin(angle) * f
         ankle = hip + (leg - 0.06 * s) * d
         centre = ankle + 0.035 * s * f - 0.03 * s * up
         parts.append(Part("box", _affine([0.25 * s * f, 0.10 * s * lat, 0.06 * s * up], centre),
                           _rgb(SHOE_RGB), PLAIN, label))
-        shoulder = at(0, side * 0.215 * s, 0.80 * h)
+        shoulder = at(0, side * 0.22 * s, 0.80 * h)
         arm = -0.8 * angle
         parts.append(limb(shoulder, arm, 0.17 * h, 0.048 * s, shirt))
         dd = -math.cos(arm) * up + math.sin(arm) * f
         parts.append(limb(shoulder + 0.17 * h * dd, arm, 0.15 * h, 0.038 * s, skin))
-    parts.append(column(0.46 * h, 0.56 * h, 0.12 * s, 0.17 * s, trousers))
-    parts.append(column(0.55 * h, 0.815 * h, 0.13 * s, 0.185 * s, shirt))
-    parts.append(ellipsoid(at(0, 0, 0.815 * h), 0.12 * s, 0.2 * s, 0.04 * s, shirt))
-    parts.append(column(0.80 * h, 0.875 * h, 0.055 * s, 0.055 * s, skin))
-    parts.append(ellipsoid(at(0, 0, h - 0.12 * s), 0.1 * s, 0.09 * s, 0.12 * s, skin))
-    parts.append(ellipsoid(at(-0.012 * s, 0, h - 0.095 * s), 0.103 * s, 0.095 * s, 0.095 * s, hair))
+    parts.append(column(0.46 * h, 0.56 * h, 0.14 * s, 0.175 * s, trousers))
+    parts.append(column(0.55 * h, 0.815 * h, 0.15 * s, 0.19 * s, shirt))
+    parts.append(ellipsoid(at(0, 0, 0.815 * h), 0.14 * s, 0.2 * s, 0.045 * s, shirt))
+    parts.append(column(0.80 * h, 0.875 * h, 0.065 * s, 0.065 * s, skin))
+    parts.append(ellipsoid(at(0, 0, h - 0.12 * s), 0.105 * s, 0.095 * s, 0.12 * s, skin))
+    parts.append(ellipsoid(at(-0.012 * s, 0, h - 0.095 * s), 0.108 * s, 0.1 * s, 0.095 * s, hair))
     return parts
 
 
