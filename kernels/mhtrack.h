@@ -76,4 +76,54 @@ inline float mht_camera_distance(__global const float *cam, float3 X)
 #define MHT_REGION_BEHIND 1       /* some corner behind the camera: no region */
 #define MHT_REGION_OUTSIDE 2      /* the projected rectangle misses the image: no region */
 
+/* Scalar helpers without library calls: a call (fmin, floor, ...) or a vector type in a kernel's
+ * body keeps PoCL from vectorising its work-item loop (measured 4x slower in project.cl). */
+inline float mht_min(float a, float b) { return a < b ? a : b; }
+inline float mht_max(float a, float b) { return a > b ? a : b; }
+inline int mht_finite(float a) { return a - a == 0.0f; }  /* false for inf and NaN */
+/* floor(x) clamped to [lo, hi] (clamped first, so that huge values cannot overflow the conversion) */
+inline int mht_floor_clamped(float x, float lo, float hi)
+{
+    const float c = x < lo ? lo : (x > hi ? hi : x);
+    const int i = (int)c;
+    return i - ((float)i > c);
+}
+
+/* The region of the box [X +- half_width] x [Y +- half_depth] x [Z, Z + height] in a camera: the
+ * pixels [x0, x1) x [y0, y1) holding its 8 projected corners' bounding rectangle (pixel i covers
+ * [i - 0.5, i + 0.5)), clipped to the image. Returns 0, MHT_REGION_BEHIND (some corner nearer than
+ * MHT_NEAR_M to the image plane, or a corner that does not project) or MHT_REGION_OUTSIDE; the
+ * region is (0, 0, 0, 0) when flagged. */
+inline int mht_box_region(__global const float *cam, float X, float Y, float Z, float half_width,
+                          float half_depth, float height, int *x0, int *y0, int *x1, int *y1)
+{
+    float umin = INFINITY, umax = -INFINITY, vmin = INFINITY, vmax = -INFINITY;
+    int behind = 0;
+#pragma unroll
+    for (int j = 0; j < 8; ++j) {
+        float u, v, zc;
+        mht_project_scalar(cam, X + ((j & 1) ? half_width : -half_width),
+                           Y + ((j & 2) ? half_depth : -half_depth), Z + ((j & 4) ? height : 0.0f),
+                           MHT_NEAR_M, &u, &v, &zc);
+        behind |= !(zc >= MHT_NEAR_M);
+        umin = mht_min(umin, u);
+        umax = mht_max(umax, u);
+        vmin = mht_min(vmin, v);
+        vmax = mht_max(vmax, v);
+    }
+    /* A rational distortion model can divide by ~0 far outside the field of view. */
+    behind |= !(mht_finite(umin) && mht_finite(umax) && mht_finite(vmin) && mht_finite(vmax));
+    const float w = cam[28], h = cam[29];
+    const int rx0 = mht_floor_clamped(umin + 0.5f, 0.0f, w);
+    const int rx1 = mht_floor_clamped(umax + 0.5f, -1.0f, w - 1.0f) + 1;
+    const int ry0 = mht_floor_clamped(vmin + 0.5f, 0.0f, h);
+    const int ry1 = mht_floor_clamped(vmax + 0.5f, -1.0f, h - 1.0f) + 1;
+    const int flag = behind ? MHT_REGION_BEHIND : ((rx0 >= rx1 || ry0 >= ry1) ? MHT_REGION_OUTSIDE : 0);
+    *x0 = flag ? 0 : rx0;
+    *y0 = flag ? 0 : ry0;
+    *x1 = flag ? 0 : rx1;
+    *y1 = flag ? 0 : ry1;
+    return flag;
+}
+
 #endif

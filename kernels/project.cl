@@ -16,20 +16,8 @@
  */
 #include "mhtrack.h"
 
-/* Scalar, branch-free and free of library calls (fmin, floor, vload3, float3 arithmetic...): PoCL then
- * vectorises the kernel across work-items, several times faster on CPUs; GPUs do not mind. */
-inline float min_f(float a, float b) { return a < b ? a : b; }
-inline float max_f(float a, float b) { return a > b ? a : b; }
-inline int finite_f(float a) { return a - a == 0.0f; }  /* false for inf and NaN */
-/* floor(x) clamped to [lo, hi] (clamped first, so that huge values cannot overflow the conversion) */
-inline int floor_clamped(float x, float lo, float hi)
-{
-    const float c = x < lo ? lo : (x > hi ? hi : x);
-    const int i = (int)c;
-    return i - ((float)i > c);
-}
-
-/* One work-item per (box, camera). */
+/* One work-item per (box, camera). The body is scalar and free of library calls (see mht_box_region),
+ * so that PoCL vectorises it across work-items. */
 __kernel void project_boxes(__global const float *positions,   /* P x 3, metres */
                             __global const float *velocities,  /* P x 3, m/s */
                             __global const float *cameras,     /* M x MHT_CAMERA_FLOATS */
@@ -49,34 +37,12 @@ __kernel void project_boxes(__global const float *positions,   /* P x 3, metres 
     __global const float *cam = cameras + m * MHT_CAMERA_FLOATS;
     const float X = positions[3 * p], Y = positions[3 * p + 1], Z = positions[3 * p + 2];
 
-    float umin = INFINITY, umax = -INFINITY, vmin = INFINITY, vmax = -INFINITY;
-    int behind = 0;
-#pragma unroll
-    for (int j = 0; j < 8; ++j) {
-        float u, v, zc;
-        mht_project_scalar(cam, X + ((j & 1) ? half_width : -half_width),
-                           Y + ((j & 2) ? half_depth : -half_depth), Z + ((j & 4) ? height : 0.0f),
-                           MHT_NEAR_M, &u, &v, &zc);
-        behind |= !(zc >= MHT_NEAR_M);
-        umin = min_f(umin, u);
-        umax = max_f(umax, u);
-        vmin = min_f(vmin, v);
-        vmax = max_f(vmax, v);
-    }
-    /* A rational distortion model can divide by ~0 far outside the field of view. */
-    behind |= !(finite_f(umin) && finite_f(umax) && finite_f(vmin) && finite_f(vmax));
-
-    const float w = cam[28], h = cam[29];
-    const int x0 = floor_clamped(umin + 0.5f, 0.0f, w);
-    const int x1 = floor_clamped(umax + 0.5f, -1.0f, w - 1.0f) + 1;
-    const int y0 = floor_clamped(vmin + 0.5f, 0.0f, h);
-    const int y1 = floor_clamped(vmax + 0.5f, -1.0f, h - 1.0f) + 1;
-    const int flag = behind ? MHT_REGION_BEHIND : ((x0 >= x1 || y0 >= y1) ? MHT_REGION_OUTSIDE : 0);
-    const int keep = flag == 0;
-    regions[4 * gid] = keep ? x0 : 0;
-    regions[4 * gid + 1] = keep ? y0 : 0;
-    regions[4 * gid + 2] = keep ? x1 : 0;
-    regions[4 * gid + 3] = keep ? y1 : 0;
+    int x0, y0, x1, y1;
+    const int flag = mht_box_region(cam, X, Y, Z, half_width, half_depth, height, &x0, &y0, &x1, &y1);
+    regions[4 * gid] = x0;
+    regions[4 * gid + 1] = y0;
+    regions[4 * gid + 2] = x1;
+    regions[4 * gid + 3] = y1;
     flags[gid] = flag;
 
     const float Zc = Z + 0.5f * height;
@@ -88,7 +54,7 @@ __kernel void project_boxes(__global const float *positions,   /* P x 3, metres 
     const float yc = cam[3] * X + cam[4] * Y + cam[5] * Zc + cam[10];
     distance[gid] = sqrt(xc * xc + yc * yc + z0 * z0);
     const float du = u1 - u0, dv = v1 - v0;
-    const int ok = z0 >= MHT_NEAR_M && z1 >= MHT_NEAR_M && finite_f(du) && finite_f(dv);
+    const int ok = z0 >= MHT_NEAR_M && z1 >= MHT_NEAR_M && mht_finite(du) && mht_finite(dv);
     motion_px[2 * gid] = ok ? du : 0.0f;
     motion_px[2 * gid + 1] = ok ? dv : 0.0f;
 }
