@@ -122,23 +122,18 @@ class DeviceObserver:
         return vis * self.usable[None, :]
 
     def distances(self, particles, owner, velocities, references, views):
-        from mhtrack.ops.hypotheses import HypothesisTarget
         p = self.p
         counts = np.bincount(owner, minlength=len(references))
-        refs = np.where(views[..., None], references[..., :-1], 0.0)  # views without a model: distance 1
-        targets = [HypothesisTarget(int(n), refs[t], velocities[t]) for t, n in enumerate(counts)]
+        views = views & self.usable[None, :]
         hk = p.hypotheses
         parts = np.asarray(particles, np.float64)
         boxes = hk.projector.project(parts, np.repeat(velocities, counts, axis=0), self.dt)
         flow = p.flow.flow if p.flow_ready else None
-        res = hk.likelihood.compute(boxes, counts, p.bgsub.hs_bin, refs, flow)
+        res = hk.likelihood.compute(boxes, counts, p.bgsub.hs_bin, references[..., :-1], flow, views=views)
         regions = boxes.read(p.device.queue)["regions"]
         colour = full_region_distance(res.colour, res.colour_pixels,
                                       sampled_pixels(regions, p.cfg.tracker.pixel_stride))
-        colour[:, ~self.usable] = 1.0
-        flow_d = res.flow.astype(np.float64)
-        flow_d[:, ~self.usable] = 1.0
-        return colour, flow_d
+        return colour, res.flow.astype(np.float64)
 
     def occupancy(self, positions):
         p = self.p
@@ -155,31 +150,18 @@ class DeviceObserver:
         return fraction, np.array(in_view).T & self.usable[None, :]
 
     def histograms(self, positions):
-        """Foreground H-S histograms of the boxes at ``positions``: only the boxes' pixels of the bin
-        image are read back (rectangular reads), for the few new appearance models."""
+        """Foreground H-S histograms (background bin 0) of the boxes at ``positions``, for new
+        appearance models."""
         p = self.p
         pos = np.asarray(positions, np.float64)
-        boxes = p.hypotheses.projector.project(pos, np.zeros_like(pos), self.dt).read(p.device.queue)
-        n_bins = p.hypotheses.likelihood.n_bins
-        hist = np.zeros((len(pos), len(p.cameras), n_bins + 1))
-        counts = np.zeros((len(pos), len(p.cameras)), int)
-        for i in range(len(pos)):
-            for m in range(len(p.cameras)):
-                if boxes["flags"][i, m] or not self.usable[m]:
-                    continue
-                x0, y0, x1, y1 = (int(v) for v in boxes["regions"][i, m])
-                if x1 <= x0 or y1 <= y0:
-                    continue
-                crop = np.empty((y1 - y0, x1 - x0), np.int16)
-                cl.enqueue_copy(p.device.queue, crop, p.bgsub.hs_bin, buffer_origin=(2 * x0, m * p.height + y0),
-                                host_origin=(0, 0), region=(2 * (x1 - x0), y1 - y0),
-                                buffer_pitches=(2 * p.width,), host_pitches=(2 * (x1 - x0),))
-                b = crop.ravel()
-                b = b[b >= 0]
-                counts[i, m] = len(b)
-                if len(b):
-                    hist[i, m, :n_bins] = np.bincount(b, minlength=n_bins) / len(b)
-        return hist, counts
+        hk = p.hypotheses
+        boxes = hk.projector.project(pos, np.zeros_like(pos), self.dt)
+        counts = hk.likelihood.region_histograms(boxes, [len(pos)], p.bgsub.hs_bin).astype(np.float64)
+        counts[:, ~self.usable] = 0
+        total = counts.sum(axis=2)
+        hist = np.zeros(counts.shape[:2] + (counts.shape[2] + 1,))
+        hist[..., :-1] = counts / np.maximum(total, 1)[..., None]
+        return hist, total.astype(int)
 
 
 class TrackerEngine:
