@@ -78,6 +78,22 @@ def _train_light(args) -> int:
     return 0
 
 
+def _demo(args) -> int:
+    from mhtrack import config, demo, evaluation
+    from mhtrack.simulator.render import SimulatorError
+    from mhtrack.snapshot import SourceError
+    cfg = config.load_config(args.config)
+    try:
+        metrics = demo.run(args.out, args.scenario, args.frames, cfg, progress=not args.quiet)
+    except (FileNotFoundError, SimulatorError, SourceError) as exc:
+        print(f"mhtrack demo: {exc}", file=sys.stderr)
+        return 2
+    print(f"scenario {args.scenario}: simulated into {args.out}/sim, tracked into {args.out}/run, "
+          f"evaluated into {args.out}/eval (inside the tracking area)")
+    print(evaluation.format_summary(metrics))
+    return 0
+
+
 def _live(args, engine, cfg, record) -> int:
     from mhtrack.server import LiveServer, serve
     recorder = None
@@ -238,6 +254,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--area", type=float, nargs=4, metavar=("XMIN", "YMIN", "XMAX", "YMAX"),
                    help="count only positions inside this floor area (m), e.g. the tracking area")
     p.set_defaults(handler=_evaluate)
+
+    p = sub.add_parser("demo", help="simulate the lab, track it, evaluate against the exact ground truth")
+    p.add_argument("--out", type=Path, default=Path("runs") / "demo", help="folder for sim/, run/ and eval/")
+    p.add_argument("--scenario", default="s5_2_1_four_targets",
+                   help="a shipped scenario (configs/scenarios/<name>.toml) or a scenario file")
+    p.add_argument("--frames", type=int, default=450, help="frames to simulate (default 450)")
+    p.add_argument("--config", type=Path, metavar="CFG", help="tracker configuration (default: built-in)")
+    p.add_argument("--quiet", action="store_true", help="no progress")
+    p.set_defaults(handler=_demo)
 
     p = sub.add_parser("track", help="track the people of a source folder and record the run")
     p.add_argument("--input", type=Path, required=True, metavar="DIR",

@@ -65,3 +65,34 @@ def test_run_folder_contents(tiny_run):
     assert header.startswith("frame,id,x,y,z,vx,vy,vz")
     assert (run_dir / "top_view.png").stat().st_size > 1000
     assert (run_dir / "config.toml").is_file()
+
+
+def _toml(data) -> str:
+    def value(v):
+        if isinstance(v, str):
+            return f'"{v}"'
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, list):
+            return "[" + ", ".join(value(x) for x in v) + "]"
+        return repr(v)
+    lines = []
+    for key, section in data.items():
+        for table in section if isinstance(section, list) else [section]:
+            lines.append(f"[[{key}]]" if isinstance(section, list) else f"[{key}]")
+            lines += [f"{k} = {value(v)}" for k, v in table.items()]
+    return "\n".join(lines) + "\n"
+
+
+def test_demo_command(tmp_path):
+    import subprocess
+    import sys
+    scenario = tmp_path / "tiny.toml"
+    scenario.write_text(_toml(_scenario(frames=40, res=(160, 104))))
+    run = subprocess.run([sys.executable, "-m", "mhtrack", "demo", "--scenario", str(scenario), "--out",
+                          str(tmp_path / "demo"), "--frames", "40", "--quiet"], capture_output=True, text=True)
+    assert run.returncode == 0, run.stderr
+    assert "MOTA" in run.stdout and (tmp_path / "demo" / "eval" / "metrics.json").is_file()
+    bad = subprocess.run([sys.executable, "-m", "mhtrack", "demo", "--scenario", "no_such_scene", "--out",
+                          str(tmp_path / "d2")], capture_output=True, text=True)
+    assert bad.returncode == 2 and "no scenario 'no_such_scene'; shipped: s5_2_1_four_targets" in bad.stderr
