@@ -1,0 +1,422 @@
+// TV-L1 optical flow (Zach, Pock, Bischof 2007; the scheme of Sanchez, Meinhardt-Llopis, Facciolo,
+// IPOL 2013, with OpenCV DualTVL1's pyramid, warping and stopping rule).
+//
+// Every kernel runs all M cameras of a frame set: global id 2 is the camera (or plane). Level
+// arrays are planar float32, [camera][plane][rows][pitch]: each plane is the W x H image inside a
+// zero halo of HALO pixels (pitch = W + 2 HALO, rows = H + 2 HALO), so that neighbour reads are plain
+// contiguous loads, which PoCL vectorises across work-items (clamped indices become gathers, which
+// it does not). Kernels write only the inside, so the halo stays zero and finite.
+// Flow u is in pixels of its level. u (2 planes) and the dual variable p (4 planes: p11 p12 p21 p22)
+// are double-buffered, because the fused iteration reads neighbours of both; which copy is current
+// lives on the device in `state` (int4 per camera: current u copy, current p copy, converged flag,
+// iteration count), so a camera that has converged skips the rest of its warp without a host round
+// trip.
+
+#define HALO 2
+
+// PoCL does not inline its min/max/clamp/floor/fabs builtins, which stops it vectorising across
+// work-items: plain comparisons instead.
+#define MIN(a, b) ((a) < (b) ? (a) : (b))
+#define MAX(a, b) ((a) > (b) ? (a) : (b))
+#define CLAMP(v, lo, hi) MIN(MAX((v), (lo)), (hi))
+// A helper left as a call stops the vectoriser too.
+#define INLINE __attribute__((always_inline)) inline
+
+// The per-pixel kernels are written for VEC pixels of a row per work-item (explicit SIMD: PoCL
+// does not vectorise them across work-items by itself). Rows are padded to a multiple of VEC.
+#define VEC 8
+#define floatV float8
+#define intV int8
+#define VLOAD vload8
+#define VSTORE vstore8
+#define LANES ((int8)(0, 1, 2, 3, 4, 5, 6, 7))
+
+// Stores the first `count` lanes (all of them when count >= VEC): pixels past the row's end stay
+// untouched.
+INLINE void tvl1_store(__global float *dst, floatV v, int count)
+{
+    if (count >= VEC) {
+        VSTORE(v, 0, dst);
+    } else {
+        float lanes[VEC];
+        VSTORE(v, 0, lanes);
+        for (int j = 0; j < count; ++j)
+            dst[j] = lanes[j];
+    }
+}
+
+#define STATE_U 0
+#define STATE_P 1
+#define STATE_DONE 2
+#define STATE_ITERS 3
+
+#define CONTROL_RESET_LEVEL 0
+#define CONTROL_BEGIN_WARP 1
+#define CONTROL_AFTER_ITERATE 2
+#define CONTROL_AFTER_MEDIAN 3
+
+// Size of one padded plane, and the offset of pixel (0, 0) in it.
+INLINE size_t tvl1_plane(int h, int pitch) { return (size_t)pitch * (h + 2 * HALO); }
+INLINE int tvl1_origin(int pitch) { return HALO * pitch + HALO; }
+
+// Bilinear resampling with OpenCV's INTER_LINEAR mapping: source = (dst + 0.5) * scale - 0.5,
+// clamped to the image. `gain` scales the values (grey conversion, flow units). Sources are
+// described by pitch, plane stride and origin (raw input: W, W*H, 0); destinations are padded
+// level planes. Global id 2 runs over the planes.
+#ifndef SRC_T
+#define SRC_T float
+#endif
+__kernel void tvl1_resize(__global const SRC_T *src, int src_w, int src_h, int src_pitch, int src_plane,
+                          int src_origin, __global float *dst, int dst_w, int dst_h, int dst_pitch,
+                          float scale_x, float scale_y, float gain)
+{
+    const int x = get_global_id(0), y = get_global_id(1), plane = get_global_id(2);
+    if (x >= dst_w || y >= dst_h)
+        return;
+    const float sx = CLAMP((x + 0.5f) * scale_x - 0.5f, 0.0f, (float)(src_w - 1));
+    const float sy = CLAMP((y + 0.5f) * scale_y - 0.5f, 0.0f, (float)(src_h - 1));
+    const int x0 = (int)sx, y0 = (int)sy;  // sx, sy >= 0: truncation is floor
+    const int x1 = MIN(x0 + 1, src_w - 1), y1 = MIN(y0 + 1, src_h - 1);
+    const float fx = sx - x0, fy = sy - y0;
+    __global const SRC_T *s = src + (size_t)plane * src_plane + src_origin;
+    const float top = (float)s[y0 * src_pitch + x0] * (1.0f - fx) + (float)s[y0 * src_pitch + x1] * fx;
+    const float bottom = (float)s[y1 * src_pitch + x0] * (1.0f - fx) + (float)s[y1 * src_pitch + x1] * fx;
+    dst[plane * tvl1_plane(dst_h, dst_pitch) + tvl1_origin(dst_pitch) + y * dst_pitch + x] =
+        gain * (top * (1.0f - fy) + bottom * fy);
+}
+
+// Centred differences of every image plane, the border pixel repeated (OpenCV's centeredGradient).
+// grad holds [camera][2]: d/dx then d/dy. Each work-item does VEC pixels of a row.
+__kernel void tvl1_gradient(__global const float *img, __global float *grad, int w, int h, int pitch)
+{
+    const int x = get_global_id(0) * VEC, y = get_global_id(1), cam = get_global_id(2);
+    if (x >= w || y >= h)
+        return;
+    const size_t n = tvl1_plane(h, pitch);
+    const int i = y * pitch + x;
+    __global const float *im = img + n * cam + tvl1_origin(pitch);
+    __global float *g = grad + 2 * n * cam + tvl1_origin(pitch);
+    const intV xs = x + LANES;
+    const floatV c = VLOAD(0, im + i);
+    const floatV l = xs > 0 ? VLOAD(0, im + i - 1) : c;
+    const floatV r = xs < w - 1 ? VLOAD(0, im + i + 1) : c;
+    const floatV u = y > 0 ? VLOAD(0, im + i - pitch) : c;
+    const floatV d = y < h - 1 ? VLOAD(0, im + i + pitch) : c;
+    tvl1_store(g + i, 0.5f * (r - l), w - x);
+    tvl1_store(g + n + i, 0.5f * (d - u), w - x);
+}
+
+// Cubic weights with A = -0.75 (OpenCV's INTER_CUBIC) for the taps -1, 0, 1, 2.
+INLINE float4 tvl1_cubic_weights(float f)
+{
+    const float a = -0.75f;
+    const float4 t = (float4)(1.0f + f, f, 1.0f - f, 2.0f - f);
+    const float4 near_w = ((a + 2.0f) * t - (a + 3.0f)) * t * t + 1.0f;
+    const float4 far_w = ((a * t - 5.0f * a) * t + 8.0f * a) * t - 4.0f * a;
+    return (float4)(far_w.x, near_w.y, near_w.z, far_w.w);
+}
+
+// One warp: I1, dI1/dx and dI1/dy sampled bicubically at x + u (taps clamped to the image), then
+// the constant part of the linearised data term, rho_c = I1(x+u0) - grad I1(x+u0) . u0 - I0.
+// data holds [camera][3]: I1wx, I1wy, rho_c.
+__kernel void tvl1_warp(__global const float *i0, __global const float *i1, __global const float *i1_grad,
+                        __global const float *u_a, __global const float *u_b,
+                        __global const int *state, __global float *data, int w, int h, int pitch)
+{
+    const int x = get_global_id(0), y = get_global_id(1), cam = get_global_id(2);
+    if (x >= w || y >= h)
+        return;
+    const size_t n = tvl1_plane(h, pitch);
+    const int o = tvl1_origin(pitch), i = y * pitch + x;
+    __global const float *u = (state[4 * cam + STATE_U] ? u_b : u_a) + 2 * n * cam + o;
+    const float u1 = u[i], u2 = u[n + i];
+    // Clamping first keeps a runaway (or NaN) flow from producing an out-of-range index.
+    const float px = MIN(MAX(x + u1, -2.0f), w + 1.0f);
+    const float py = MIN(MAX(y + u2, -2.0f), h + 1.0f);
+    // px, py >= -2: truncation after the shift is floor (the floor builtin is a call on PoCL).
+    const int x0 = (int)(px + 2.0f) - 2, y0 = (int)(py + 2.0f) - 2;
+    const float4 wx = tvl1_cubic_weights(px - x0), wy = tvl1_cubic_weights(py - y0);
+    __global const float *im = i1 + n * cam + o;
+    __global const float *gx = i1_grad + 2 * n * cam + o;
+    __global const float *gy = gx + n;
+    float s_i = 0.0f, s_x = 0.0f, s_y = 0.0f;
+    const float wys[4] = {wy.x, wy.y, wy.z, wy.w};
+    const float wxs[4] = {wx.x, wx.y, wx.z, wx.w};
+    for (int j = 0; j < 4; ++j) {
+        const int row = CLAMP(y0 + j - 1, 0, h - 1) * pitch;
+        float r_i = 0.0f, r_x = 0.0f, r_y = 0.0f;
+        for (int k = 0; k < 4; ++k) {
+            const int t = row + CLAMP(x0 + k - 1, 0, w - 1);
+            r_i += wxs[k] * im[t];
+            r_x += wxs[k] * gx[t];
+            r_y += wxs[k] * gy[t];
+        }
+        s_i += wys[j] * r_i;
+        s_x += wys[j] * r_x;
+        s_y += wys[j] * r_y;
+    }
+    __global float *d = data + 3 * n * cam + o;
+    d[i] = s_x;
+    d[n + i] = s_y;
+    d[2 * n + i] = s_i - s_x * u1 - s_y * u2 - i0[n * cam + o + i];
+}
+
+// u_new at pixels i..i+VEC-1 of row y (columns xs): the thresholding step v = TH(u), then
+// u = v + theta div p. The backward differences read the halo at the first column and row, and the
+// masks zero them there.
+INLINE void tvl1_primal(__global const float *u, __global const float *d, __global const float *p,
+                        size_t n, int i, int pitch, intV xs, int y, float lt, float theta,
+                        floatV *n1, floatV *n2)
+{
+    const floatV u1 = VLOAD(0, u + i), u2 = VLOAD(0, u + n + i);
+    const floatV ix = VLOAD(0, d + i), iy = VLOAD(0, d + n + i), rc = VLOAD(0, d + 2 * n + i);
+    const floatV rho = rc + ix * u1 + iy * u2;
+    const floatV g = ix * ix + iy * iy;
+    const floatV thr = lt * g;
+    const floatV zero = (floatV)(0.0f), plus = (floatV)(lt), minus = (floatV)(-lt);
+    const floatV k_small = rho < -thr ? plus : (rho > thr ? minus : zero);
+    const floatV q = -rho / (g > FLT_EPSILON ? g : (floatV)(FLT_EPSILON));
+    const floatV k_big = q < minus ? minus : (q > plus ? plus : q);
+    const floatV k = g > FLT_EPSILON ? k_big : k_small;
+    const floatV left = xs > 0 ? (floatV)(1.0f) : zero;
+    const float up = y > 0 ? 1.0f : 0.0f;
+    const floatV div1 = VLOAD(0, p + i) - left * VLOAD(0, p + i - 1)
+                      + VLOAD(0, p + n + i) - up * VLOAD(0, p + n + i - pitch);
+    const floatV div2 = VLOAD(0, p + 2 * n + i) - left * VLOAD(0, p + 2 * n + i - 1)
+                      + VLOAD(0, p + 3 * n + i) - up * VLOAD(0, p + 3 * n + i - pitch);
+    *n1 = u1 + k * ix + theta * div1;
+    *n2 = u2 + k * iy + theta * div2;
+}
+
+// One fused primal-dual iteration: u_new from (u, p), then p_new from the forward gradient of u_new.
+// u_new of the right and lower neighbours is recomputed here rather than read back, so one launch
+// does both updates; at the last column (row) the neighbour lies in the halo and the forward
+// difference is zeroed. Reads the current copies, writes the other ones; each work-group leaves
+// the sum of |u_new - u|^2 over its pixels in `partial` for tvl1_control.
+__kernel void tvl1_iterate(__global float *u_a, __global float *u_b,
+                           __global float *p_a, __global float *p_b,
+                           __global const float *data, __global const int *state,
+                           __global float *partial, __local float *scratch,
+                           int w, int h, int pitch, float lt, float theta, float taut)
+{
+    const int cam = get_global_id(2);
+    // Uniform over the work-group (one camera per group), so returning before the barrier is safe.
+    if (state[4 * cam + STATE_DONE])
+        return;
+    const int x = get_global_id(0) * VEC, y = get_global_id(1);
+    const size_t n = tvl1_plane(h, pitch);
+    const int o = tvl1_origin(pitch);
+    const int cu = state[4 * cam + STATE_U], cp = state[4 * cam + STATE_P];
+    __global const float *u_in = (cu ? u_b : u_a) + 2 * n * cam + o;
+    __global float *u_out = (cu ? u_a : u_b) + 2 * n * cam + o;
+    __global const float *p_in = (cp ? p_b : p_a) + 4 * n * cam + o;
+    __global float *p_out = (cp ? p_a : p_b) + 4 * n * cam + o;
+    __global const float *d = data + 3 * n * cam + o;
+
+    float err = 0.0f;
+    if (x < w && y < h) {
+        const int i = y * pitch + x;
+        const intV xs = x + LANES;
+        floatV c1, c2, r1, r2, b1, b2;
+        tvl1_primal(u_in, d, p_in, n, i, pitch, xs, y, lt, theta, &c1, &c2);
+        tvl1_primal(u_in, d, p_in, n, i + 1, pitch, xs + 1, y, lt, theta, &r1, &r2);
+        tvl1_primal(u_in, d, p_in, n, i + pitch, pitch, xs, y + 1, lt, theta, &b1, &b2);
+        const floatV zero = (floatV)(0.0f);
+        const floatV mx = xs < w - 1 ? (floatV)(1.0f) : zero;
+        const float my = y < h - 1 ? 1.0f : 0.0f;
+        const floatV g1x = (r1 - c1) * mx, g1y = (b1 - c1) * my;
+        const floatV g2x = (r2 - c2) * mx, g2y = (b2 - c2) * my;
+        const floatV ng1 = 1.0f + taut * sqrt(g1x * g1x + g1y * g1y);
+        const floatV ng2 = 1.0f + taut * sqrt(g2x * g2x + g2y * g2y);
+        const int count = w - x;
+        tvl1_store(p_out + i, (VLOAD(0, p_in + i) + taut * g1x) / ng1, count);
+        tvl1_store(p_out + n + i, (VLOAD(0, p_in + n + i) + taut * g1y) / ng1, count);
+        tvl1_store(p_out + 2 * n + i, (VLOAD(0, p_in + 2 * n + i) + taut * g2x) / ng2, count);
+        tvl1_store(p_out + 3 * n + i, (VLOAD(0, p_in + 3 * n + i) + taut * g2y) / ng2, count);
+        const floatV e1 = c1 - VLOAD(0, u_in + i), e2 = c2 - VLOAD(0, u_in + n + i);
+        tvl1_store(u_out + i, c1, count);
+        tvl1_store(u_out + n + i, c2, count);
+        const floatV e = xs < w ? e1 * e1 + e2 * e2 : zero;
+        const float4 e4 = e.lo + e.hi;
+        err = e4.x + e4.y + e4.z + e4.w;
+    }
+    const int lx = get_local_size(0), lid = get_local_id(1) * lx + get_local_id(0);
+    const int lsize = lx * get_local_size(1);
+    scratch[lid] = err;
+    barrier(CLK_LOCAL_MEM_FENCE);
+    if (lid == 0) {
+        float s = 0.0f;
+        for (int j = 0; j < lsize; ++j)
+            s += scratch[j];
+        const int groups_x = get_num_groups(0);
+        partial[(size_t)cam * groups_x * get_num_groups(1) + get_group_id(1) * groups_x + get_group_id(0)] = s;
+    }
+}
+
+// Median filter (size MEDIAN: 3 or 5) of both flow planes, border pixels repeated: the current u copy
+// into the other one. Forgetful selection written out as a fixed compare-exchange network (so it
+// stays in registers and vectorises): keep n/2 + 2 values, push the smallest and the largest to
+// the ends and forget them, take in the next value, repeat; the one left is the median.
+#ifndef MEDIAN
+#define MEDIAN 5
+#endif
+#define CS(a, b) { const floatV lo_ = MIN(a, b); b = MAX(a, b); a = lo_; }
+// Column c of a row, the edge pixel repeated outside: all three loads are made (the halo keeps the
+// plain one in bounds), so that the choice is a select rather than a branch.
+INLINE floatV tvl1_tap(__global const float *q, intV cs, int c, int w)
+{
+    const floatV inside = VLOAD(0, q + c), first = (floatV)(q[0]), last = (floatV)(q[w - 1]);
+    return cs < 0 ? first : (cs >= w ? last : inside);
+}
+#define TAP(q, k) tvl1_tap(q, xs + (k), x + (k), w)
+
+INLINE floatV tvl1_median_at(__global const float *u, int x, int y, int w, int h, int pitch)
+{
+    const intV xs = x + LANES;
+#if MEDIAN == 5
+    __global const float *q0 = u + CLAMP(y + -2, 0, h - 1) * pitch;
+    __global const float *q1 = u + CLAMP(y + -1, 0, h - 1) * pitch;
+    __global const float *q2 = u + CLAMP(y + 0, 0, h - 1) * pitch;
+    __global const float *q3 = u + CLAMP(y + 1, 0, h - 1) * pitch;
+    __global const float *q4 = u + CLAMP(y + 2, 0, h - 1) * pitch;
+    floatV v0 = TAP(q0, -2), v1 = TAP(q0, -1), v2 = TAP(q0, 0), v3 = TAP(q0, 1), v4 = TAP(q0, 2);
+    floatV v5 = TAP(q1, -2), v6 = TAP(q1, -1), v7 = TAP(q1, 0), v8 = TAP(q1, 1), v9 = TAP(q1, 2);
+    floatV v10 = TAP(q2, -2), v11 = TAP(q2, -1), v12 = TAP(q2, 0), v13 = TAP(q2, 1), v14 = TAP(q2, 2);
+    floatV v15 = TAP(q3, -2), v16 = TAP(q3, -1), v17 = TAP(q3, 0), v18 = TAP(q3, 1), v19 = TAP(q3, 2);
+    floatV v20 = TAP(q4, -2), v21 = TAP(q4, -1), v22 = TAP(q4, 0), v23 = TAP(q4, 1), v24 = TAP(q4, 2);
+    CS(v0, v1) CS(v1, v2) CS(v2, v3) CS(v3, v4) CS(v4, v5) CS(v5, v6)
+    CS(v6, v7) CS(v7, v8) CS(v8, v9) CS(v9, v10) CS(v10, v11) CS(v11, v12)
+    CS(v12, v13) CS(v11, v12) CS(v10, v11) CS(v9, v10) CS(v8, v9) CS(v7, v8)
+    CS(v6, v7) CS(v5, v6) CS(v4, v5) CS(v3, v4) CS(v2, v3) CS(v1, v2)
+    CS(v0, v1) CS(v1, v2) CS(v2, v3) CS(v3, v4) CS(v4, v5) CS(v5, v6)
+    CS(v6, v7) CS(v7, v8) CS(v8, v9) CS(v9, v10) CS(v10, v11) CS(v11, v12)
+    CS(v12, v14) CS(v11, v12) CS(v10, v11) CS(v9, v10) CS(v8, v9) CS(v7, v8)
+    CS(v6, v7) CS(v5, v6) CS(v4, v5) CS(v3, v4) CS(v2, v3) CS(v1, v2)
+    CS(v2, v3) CS(v3, v4) CS(v4, v5) CS(v5, v6) CS(v6, v7) CS(v7, v8)
+    CS(v8, v9) CS(v9, v10) CS(v10, v11) CS(v11, v12) CS(v12, v15) CS(v11, v12)
+    CS(v10, v11) CS(v9, v10) CS(v8, v9) CS(v7, v8) CS(v6, v7) CS(v5, v6)
+    CS(v4, v5) CS(v3, v4) CS(v2, v3) CS(v3, v4) CS(v4, v5) CS(v5, v6)
+    CS(v6, v7) CS(v7, v8) CS(v8, v9) CS(v9, v10) CS(v10, v11) CS(v11, v12)
+    CS(v12, v16) CS(v11, v12) CS(v10, v11) CS(v9, v10) CS(v8, v9) CS(v7, v8)
+    CS(v6, v7) CS(v5, v6) CS(v4, v5) CS(v3, v4) CS(v4, v5) CS(v5, v6)
+    CS(v6, v7) CS(v7, v8) CS(v8, v9) CS(v9, v10) CS(v10, v11) CS(v11, v12)
+    CS(v12, v17) CS(v11, v12) CS(v10, v11) CS(v9, v10) CS(v8, v9) CS(v7, v8)
+    CS(v6, v7) CS(v5, v6) CS(v4, v5) CS(v5, v6) CS(v6, v7) CS(v7, v8)
+    CS(v8, v9) CS(v9, v10) CS(v10, v11) CS(v11, v12) CS(v12, v18) CS(v11, v12)
+    CS(v10, v11) CS(v9, v10) CS(v8, v9) CS(v7, v8) CS(v6, v7) CS(v5, v6)
+    CS(v6, v7) CS(v7, v8) CS(v8, v9) CS(v9, v10) CS(v10, v11) CS(v11, v12)
+    CS(v12, v19) CS(v11, v12) CS(v10, v11) CS(v9, v10) CS(v8, v9) CS(v7, v8)
+    CS(v6, v7) CS(v7, v8) CS(v8, v9) CS(v9, v10) CS(v10, v11) CS(v11, v12)
+    CS(v12, v20) CS(v11, v12) CS(v10, v11) CS(v9, v10) CS(v8, v9) CS(v7, v8)
+    CS(v8, v9) CS(v9, v10) CS(v10, v11) CS(v11, v12) CS(v12, v21) CS(v11, v12)
+    CS(v10, v11) CS(v9, v10) CS(v8, v9) CS(v9, v10) CS(v10, v11) CS(v11, v12)
+    CS(v12, v22) CS(v11, v12) CS(v10, v11) CS(v9, v10) CS(v10, v11) CS(v11, v12)
+    CS(v12, v23) CS(v11, v12) CS(v10, v11) CS(v11, v12) CS(v12, v24) CS(v11, v12)
+    return v12;
+#else
+    __global const float *q0 = u + CLAMP(y + -1, 0, h - 1) * pitch;
+    __global const float *q1 = u + CLAMP(y + 0, 0, h - 1) * pitch;
+    __global const float *q2 = u + CLAMP(y + 1, 0, h - 1) * pitch;
+    floatV v0 = TAP(q0, -1), v1 = TAP(q0, 0), v2 = TAP(q0, 1);
+    floatV v3 = TAP(q1, -1), v4 = TAP(q1, 0), v5 = TAP(q1, 1);
+    floatV v6 = TAP(q2, -1), v7 = TAP(q2, 0), v8 = TAP(q2, 1);
+    CS(v0, v1) CS(v1, v2) CS(v2, v3) CS(v3, v4) CS(v4, v5) CS(v3, v4)
+    CS(v2, v3) CS(v1, v2) CS(v0, v1) CS(v1, v2) CS(v2, v3) CS(v3, v4)
+    CS(v4, v6) CS(v3, v4) CS(v2, v3) CS(v1, v2) CS(v2, v3) CS(v3, v4)
+    CS(v4, v7) CS(v3, v4) CS(v2, v3) CS(v3, v4) CS(v4, v8) CS(v3, v4)
+    return v4;
+#endif
+}
+
+__kernel void tvl1_median(__global float *u_a, __global float *u_b, __global const int *state,
+                          int w, int h, int pitch)
+{
+    const int x = get_global_id(0) * VEC, y = get_global_id(1), cam = get_global_id(2);
+    if (state[4 * cam + STATE_DONE] || x >= w || y >= h)
+        return;
+    const size_t n = tvl1_plane(h, pitch);
+    const int o = tvl1_origin(pitch), i = y * pitch + x;
+    const int cu = state[4 * cam + STATE_U];
+    __global const float *u_in = (cu ? u_b : u_a) + 2 * n * cam + o;
+    __global float *u_out = (cu ? u_a : u_b) + 2 * n * cam + o;
+    tvl1_store(u_out + i, tvl1_median_at(u_in, x, y, w, h, pitch), w - x);
+    tvl1_store(u_out + n + i, tvl1_median_at(u_in + n, x, y, w, h, pitch), w - x);
+}
+
+// Book-keeping between launches, one work-group per camera (global (L, M), local (L, 1)):
+// RESET_LEVEL: current copies = a, not converged; BEGIN_WARP: not converged;
+// AFTER_ITERATE: swap the current copies, count the iteration, and mark the camera converged when
+// the summed squared update (the iterate kernel's `partial`) is at most `stop`;
+// AFTER_MEDIAN: swap the current u copy.
+__kernel void tvl1_control(__global int *state, __global const float *partial, int n_partial,
+                           int mode, float stop, __local float *scratch)
+{
+    const int cam = get_global_id(1), lid = get_local_id(0), lsize = get_local_size(0);
+    __global int *st = state + 4 * cam;
+    const int done = st[STATE_DONE];
+    float s = 0.0f;
+    if (mode == CONTROL_AFTER_ITERATE && !done)
+        for (int j = lid; j < n_partial; j += lsize)
+            s += partial[(size_t)cam * n_partial + j];
+    scratch[lid] = s;
+    barrier(CLK_LOCAL_MEM_FENCE);
+    if (lid != 0)
+        return;
+    if (mode == CONTROL_RESET_LEVEL) {
+        st[STATE_U] = 0;
+        st[STATE_P] = 0;
+        st[STATE_DONE] = 0;
+    } else if (mode == CONTROL_BEGIN_WARP) {
+        st[STATE_DONE] = 0;
+    } else if (mode == CONTROL_AFTER_ITERATE && !done) {
+        float total = 0.0f;
+        for (int j = 0; j < lsize; ++j)
+            total += scratch[j];
+        st[STATE_U] ^= 1;
+        st[STATE_P] ^= 1;
+        st[STATE_ITERS] += 1;
+        st[STATE_DONE] = total <= stop ? 1 : 0;
+    } else if (mode == CONTROL_AFTER_MEDIAN && !done) {
+        st[STATE_U] ^= 1;
+    }
+}
+
+// The flow of the next finer level: the current u of the coarse level resampled bilinearly
+// (OpenCV's mapping) and multiplied by `gain` (1 / scale step), into copy a of the fine level.
+__kernel void tvl1_upsample(__global const float *cu_a, __global const float *cu_b, __global const int *state,
+                            int src_w, int src_h, int src_pitch, __global float *dst, int dst_w, int dst_h,
+                            int dst_pitch, float gain)
+{
+    const int x = get_global_id(0), y = get_global_id(1), cam = get_global_id(2);
+    if (x >= dst_w || y >= dst_h)
+        return;
+    const size_t sn = tvl1_plane(src_h, src_pitch), dn = tvl1_plane(dst_h, dst_pitch);
+    __global const float *u = (state[4 * cam + STATE_U] ? cu_b : cu_a) + 2 * sn * cam + tvl1_origin(src_pitch);
+    const float sx = CLAMP((x + 0.5f) * ((float)src_w / dst_w) - 0.5f, 0.0f, (float)(src_w - 1));
+    const float sy = CLAMP((y + 0.5f) * ((float)src_h / dst_h) - 0.5f, 0.0f, (float)(src_h - 1));
+    const int x0 = (int)sx, y0 = (int)sy;
+    const int x1 = MIN(x0 + 1, src_w - 1), y1 = MIN(y0 + 1, src_h - 1);
+    const float fx = sx - x0, fy = sy - y0;
+    __global float *out = dst + 2 * dn * cam + tvl1_origin(dst_pitch) + y * dst_pitch + x;
+    for (int c = 0; c < 2; ++c) {
+        __global const float *s = u + c * sn;
+        const float top = s[y0 * src_pitch + x0] * (1.0f - fx) + s[y0 * src_pitch + x1] * fx;
+        const float bottom = s[y1 * src_pitch + x0] * (1.0f - fx) + s[y1 * src_pitch + x1] * fx;
+        out[c * dn] = gain * (top * (1.0f - fy) + bottom * fy);
+    }
+}
+
+// The finished flow, interleaved and without the halo: out[camera][y][x] = (u1, u2), pixels.
+__kernel void tvl1_output(__global const float *u_a, __global const float *u_b, __global const int *state,
+                          __global float *out, int w, int h, int pitch)
+{
+    const int x = get_global_id(0), y = get_global_id(1), cam = get_global_id(2);
+    if (x >= w || y >= h)
+        return;
+    const size_t n = tvl1_plane(h, pitch);
+    __global const float *u = (state[4 * cam + STATE_U] ? u_b : u_a) + 2 * n * cam + tvl1_origin(pitch);
+    const int i = y * pitch + x;
+    const size_t j = ((size_t)cam * h + y) * w + x;
+    out[2 * j] = u[i];
+    out[2 * j + 1] = u[n + i];
+}
