@@ -82,20 +82,27 @@ class BackgroundConfig:
 @dataclass(frozen=True)
 class FlowConfig:
     enabled: bool = opt(True, "compute TV-L1 optical flow for the flow modality")
-    preset: str = opt("realtime", "parameter preset; 'custom' uses the keys below as given",
-                      choices=("realtime", "opencv", "custom"))
-    image_scale: float = opt(0.5, "flow is computed on images scaled by this factor", lo=0.0, hi=1.0,
-                             lo_open=True)
-    tau: float = opt(0.25, "time step of the primal-dual scheme", lo=0.0, hi=0.25, lo_open=True)
-    lambda_: float = opt(0.15, "weight of the data term, lambda", lo=0.0, lo_open=True, toml_key="lambda")
-    theta: float = opt(0.3, "coupling of the two variables, theta", lo=0.0, lo_open=True)
-    scales: int = opt(5, "pyramid levels", lo=1, hi=16)
-    scale_step: float = opt(0.8, "size ratio between pyramid levels", lo=0.1, hi=0.99)
-    warps: int = opt(5, "warps per pyramid level", lo=1, hi=50)
-    epsilon: float = opt(0.01, "stopping threshold on the mean update", lo=0.0, lo_open=True)
-    inner_iterations: int = opt(30, "primal-dual iterations per outer iteration", lo=1)
-    outer_iterations: int = opt(10, "outer iterations (thresholding steps) per warp", lo=1)
-    median_filter: int = opt(5, "median filter size on the flow; 1 = off", choices=(1, 3, 5))
+    preset: str = opt("realtime", "parameter preset: 'opencv' (OpenCV DualTVL1's defaults), 'realtime' "
+                      "(for tracking) or 'custom' (tau ... median_filter below, as given); image_scale "
+                      "applies to all three", choices=("realtime", "opencv", "custom"))
+    image_scale: float = opt(0.5, "flow is computed on the grey images resampled by this factor; the "
+                             "flow is in pixels of that scale", lo=0.0, hi=1.0, lo_open=True)
+    tau: float = opt(0.25, "time step of the primal-dual scheme (custom preset)", lo=0.0, hi=0.25,
+                     lo_open=True)
+    lambda_: float = opt(0.15, "weight of the data term, lambda, for grey levels 0..255 (custom preset)",
+                         lo=0.0, lo_open=True, toml_key="lambda")
+    theta: float = opt(0.3, "coupling of u and v, theta (custom preset)", lo=0.0, lo_open=True)
+    scales: int = opt(5, "pyramid levels; fewer where a level would fall under 16 px (custom preset)",
+                      lo=1, hi=16)
+    scale_step: float = opt(0.8, "size ratio between pyramid levels (custom preset)", lo=0.1, hi=0.99)
+    warps: int = opt(5, "warps of the second image per pyramid level (custom preset)", lo=1, hi=50)
+    epsilon: float = opt(0.01, "a warp stops once the mean squared flow update per pixel is at most "
+                         "epsilon^2 (custom preset)", lo=0.0, lo_open=True)
+    inner_iterations: int = opt(30, "primal-dual iterations after each median filtering, at most "
+                                "(OpenCV's innerIterations; custom preset)", lo=1, hi=1000)
+    outer_iterations: int = opt(10, "median filterings per warp, each followed by inner_iterations "
+                                "(OpenCV's outerIterations; custom preset)", lo=1, hi=100)
+    median_filter: int = opt(5, "median filter size on the flow; 1 = off (custom preset)", choices=(1, 3, 5))
 
 
 @dataclass(frozen=True)

@@ -24,12 +24,24 @@
 
 // The per-pixel kernels are written for VEC pixels of a row per work-item (explicit SIMD: PoCL
 // does not vectorise them across work-items by itself). Rows are padded to a multiple of VEC.
+#ifndef VEC
 #define VEC 8
+#endif
+#if VEC == 4
+#define floatV float4
+#define intV int4
+#define VLOAD vload4
+#define VSTORE vstore4
+#define LANES ((int4)(0, 1, 2, 3))
+#define HSUM(v) ((v).x + (v).y + (v).z + (v).w)
+#else
 #define floatV float8
 #define intV int8
 #define VLOAD vload8
 #define VSTORE vstore8
 #define LANES ((int8)(0, 1, 2, 3, 4, 5, 6, 7))
+#define HSUM(v) ((v).s0 + (v).s1 + (v).s2 + (v).s3 + (v).s4 + (v).s5 + (v).s6 + (v).s7)
+#endif
 
 // Stores the first `count` lanes (all of them when count >= VEC): pixels past the row's end stay
 // untouched.
@@ -226,19 +238,18 @@ __kernel void tvl1_iterate(__global float *u_a, __global float *u_b,
         const float my = y < h - 1 ? 1.0f : 0.0f;
         const floatV g1x = (r1 - c1) * mx, g1y = (b1 - c1) * my;
         const floatV g2x = (r2 - c2) * mx, g2y = (b2 - c2) * my;
-        const floatV ng1 = 1.0f + taut * sqrt(g1x * g1x + g1y * g1y);
-        const floatV ng2 = 1.0f + taut * sqrt(g2x * g2x + g2y * g2y);
+        const floatV s1 = 1.0f / (1.0f + taut * sqrt(g1x * g1x + g1y * g1y));
+        const floatV s2 = 1.0f / (1.0f + taut * sqrt(g2x * g2x + g2y * g2y));
         const int count = w - x;
-        tvl1_store(p_out + i, (VLOAD(0, p_in + i) + taut * g1x) / ng1, count);
-        tvl1_store(p_out + n + i, (VLOAD(0, p_in + n + i) + taut * g1y) / ng1, count);
-        tvl1_store(p_out + 2 * n + i, (VLOAD(0, p_in + 2 * n + i) + taut * g2x) / ng2, count);
-        tvl1_store(p_out + 3 * n + i, (VLOAD(0, p_in + 3 * n + i) + taut * g2y) / ng2, count);
+        tvl1_store(p_out + i, (VLOAD(0, p_in + i) + taut * g1x) * s1, count);
+        tvl1_store(p_out + n + i, (VLOAD(0, p_in + n + i) + taut * g1y) * s1, count);
+        tvl1_store(p_out + 2 * n + i, (VLOAD(0, p_in + 2 * n + i) + taut * g2x) * s2, count);
+        tvl1_store(p_out + 3 * n + i, (VLOAD(0, p_in + 3 * n + i) + taut * g2y) * s2, count);
         const floatV e1 = c1 - VLOAD(0, u_in + i), e2 = c2 - VLOAD(0, u_in + n + i);
         tvl1_store(u_out + i, c1, count);
         tvl1_store(u_out + n + i, c2, count);
         const floatV e = xs < w ? e1 * e1 + e2 * e2 : zero;
-        const float4 e4 = e.lo + e.hi;
-        err = e4.x + e4.y + e4.z + e4.w;
+        err = HSUM(e);
     }
     const int lx = get_local_size(0), lid = get_local_id(1) * lx + get_local_id(0);
     const int lsize = lx * get_local_size(1);

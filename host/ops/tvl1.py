@@ -49,9 +49,10 @@ class TVL1Params:
 # update falls to epsilon^2 * pixels.
 PRESETS: dict[str, TVL1Params] = {
     "opencv": TVL1Params(),
-    # For tracking at 376x240: a coarser, shorter pyramid and fewer iterations (bench/RESULTS.md).
-    "realtime": TVL1Params(scales=3, scale_step=0.5, warps=3, inner_iterations=10, outer_iterations=2,
-                           median_filter=5),
+    # For tracking at 376x240: a pyramid of halving levels, 2 warps of 2 x [3x3 median, 5 iterations]
+    # each (bench/RESULTS.md has its speed and accuracy).
+    "realtime": TVL1Params(scales=4, scale_step=0.5, warps=2, inner_iterations=5, outer_iterations=2,
+                           median_filter=3),
 }
 
 
@@ -144,8 +145,9 @@ class TVL1Flow:
         self.check_every, self.check_lag = max(1, check_every), max(1, check_lag)
 
         src_t = "uchar" if self.input_dtype == np.uint8 else "float"
-        prog = device.program("tvl1", {"SRC_T": "float", "MEDIAN": max(3, params.median_filter)})
-        prog_in = device.program("tvl1", {"SRC_T": src_t, "MEDIAN": max(3, params.median_filter)})
+        median = max(3, params.median_filter)
+        prog = device.program("tvl1", {"SRC_T": "float", "MEDIAN": median, "VEC": VEC})
+        prog_in = device.program("tvl1", {"SRC_T": src_t, "MEDIAN": median, "VEC": VEC})
         k = lambda name: cl.Kernel(prog, name)  # noqa: E731 - own instances: arguments stay set
         self._k_input = cl.Kernel(prog_in, "tvl1_resize")
         self._k_resize, self._k_gradient = k("tvl1_resize"), k("tvl1_gradient")
