@@ -22,11 +22,10 @@ def main() -> int:
         try:
             cv2.setNumThreads(int(req.get("threads", 2)))
             p = req["params"]
+            # Positional: OpenCV 5.1 spells the keyword 'innnerIterations'.
             tvl1 = cv2.optflow.DualTVL1OpticalFlow_create(
-                tau=p["tau"], lambda_=p["lambda_"], theta=p["theta"], nscales=p["scales"], warps=p["warps"],
-                epsilon=p["epsilon"], innerIterations=p["inner_iterations"],
-                outerIterations=p["outer_iterations"], scaleStep=p["scale_step"], gamma=0.0,
-                medianFiltering=p["median_filter"], useInitialFlow=False)
+                p["tau"], p["lambda_"], p["theta"], p["scales"], p["warps"], p["epsilon"],
+                p["inner_iterations"], p["outer_iterations"], p["scale_step"], 0.0, p["median_filter"], False)
             f0, f1 = np.load(req["frame0"]), np.load(req["frame1"])
             t0 = time.perf_counter()
             flow = tvl1.calc(f0, f1, None)

@@ -200,22 +200,38 @@ INLINE void tvl1_primal(__global const float *u, __global const float *d, __glob
     *n2 = u2 + k * iy + theta * div2;
 }
 
+// u_new of VEC pixels (columns x.., row y) into a local tile row, or zeros outside the image.
+INLINE void tvl1_primal_to_tile(__global const float *u, __global const float *d, __global const float *p,
+                                size_t n, int pitch, int w, int h, int x, int y, float lt, float theta,
+                                __local float *t1, __local float *t2)
+{
+    floatV n1 = (floatV)(0.0f), n2 = (floatV)(0.0f);
+    if (x < w && y < h)
+        tvl1_primal(u, d, p, n, y * pitch + x, pitch, x + LANES, y, lt, theta, &n1, &n2);
+    VSTORE(n1, 0, t1);
+    VSTORE(n2, 0, t2);
+}
+
 // One fused primal-dual iteration: u_new from (u, p), then p_new from the forward gradient of u_new.
-// u_new of the right and lower neighbours is recomputed here rather than read back, so one launch
-// does both updates; at the last column (row) the neighbour lies in the halo and the forward
-// difference is zeroed. Reads the current copies, writes the other ones; each work-group leaves
-// the sum of |u_new - u|^2 over its pixels in `partial` for tvl1_control.
+// Each work-group first puts u_new of its tile, plus one column block to the right and one row
+// below, into local memory (so one launch does both updates, and each u_new is computed about
+// once), then updates p from it; at the last column (row) the forward difference is zeroed.
+// Reads the current copies, writes the other ones; each work-group leaves the sum of
+// |u_new - u|^2 over its pixels in `partial` for tvl1_control.
+// tile: 2 x (LY + 1) x (LX + 1) VEC floats; scratch: LX x LY floats.
 __kernel void tvl1_iterate(__global float *u_a, __global float *u_b,
                            __global float *p_a, __global float *p_b,
                            __global const float *data, __global const int *state,
-                           __global float *partial, __local float *scratch,
+                           __global float *partial, __local float *tile, __local float *scratch,
                            int w, int h, int pitch, float lt, float theta, float taut)
 {
     const int cam = get_global_id(2);
-    // Uniform over the work-group (one camera per group), so returning before the barrier is safe.
+    // Uniform over the work-group (one camera per group), so returning before the barriers is safe.
     if (state[4 * cam + STATE_DONE])
         return;
     const int x = get_global_id(0) * VEC, y = get_global_id(1);
+    const int lx = get_local_id(0), ly = get_local_id(1);
+    const int nx = get_local_size(0), ny = get_local_size(1);
     const size_t n = tvl1_plane(h, pitch);
     const int o = tvl1_origin(pitch);
     const int cu = state[4 * cam + STATE_U], cp = state[4 * cam + STATE_P];
@@ -225,14 +241,28 @@ __kernel void tvl1_iterate(__global float *u_a, __global float *u_b,
     __global float *p_out = (cp ? p_a : p_b) + 4 * n * cam + o;
     __global const float *d = data + 3 * n * cam + o;
 
+    const int stride = (nx + 1) * VEC;
+    __local float *t1 = tile, *t2 = tile + (ny + 1) * stride;
+    const int at = ly * stride + lx * VEC;
+    tvl1_primal_to_tile(u_in, d, p_in, n, pitch, w, h, x, y, lt, theta, t1 + at, t2 + at);
+    if (lx == nx - 1)
+        tvl1_primal_to_tile(u_in, d, p_in, n, pitch, w, h, x + VEC, y, lt, theta, t1 + at + VEC, t2 + at + VEC);
+    if (ly == ny - 1) {
+        tvl1_primal_to_tile(u_in, d, p_in, n, pitch, w, h, x, y + 1, lt, theta, t1 + at + stride,
+                            t2 + at + stride);
+        if (lx == nx - 1)
+            tvl1_primal_to_tile(u_in, d, p_in, n, pitch, w, h, x + VEC, y + 1, lt, theta,
+                                t1 + at + stride + VEC, t2 + at + stride + VEC);
+    }
+    barrier(CLK_LOCAL_MEM_FENCE);
+
     float err = 0.0f;
     if (x < w && y < h) {
         const int i = y * pitch + x;
         const intV xs = x + LANES;
-        floatV c1, c2, r1, r2, b1, b2;
-        tvl1_primal(u_in, d, p_in, n, i, pitch, xs, y, lt, theta, &c1, &c2);
-        tvl1_primal(u_in, d, p_in, n, i + 1, pitch, xs + 1, y, lt, theta, &r1, &r2);
-        tvl1_primal(u_in, d, p_in, n, i + pitch, pitch, xs, y + 1, lt, theta, &b1, &b2);
+        const floatV c1 = VLOAD(0, t1 + at), c2 = VLOAD(0, t2 + at);
+        const floatV r1 = VLOAD(0, t1 + at + 1), r2 = VLOAD(0, t2 + at + 1);
+        const floatV b1 = VLOAD(0, t1 + at + stride), b2 = VLOAD(0, t2 + at + stride);
         const floatV zero = (floatV)(0.0f);
         const floatV mx = xs < w - 1 ? (floatV)(1.0f) : zero;
         const float my = y < h - 1 ? 1.0f : 0.0f;
@@ -251,13 +281,12 @@ __kernel void tvl1_iterate(__global float *u_a, __global float *u_b,
         const floatV e = xs < w ? e1 * e1 + e2 * e2 : zero;
         err = HSUM(e);
     }
-    const int lx = get_local_size(0), lid = get_local_id(1) * lx + get_local_id(0);
-    const int lsize = lx * get_local_size(1);
+    const int lid = ly * nx + lx;
     scratch[lid] = err;
     barrier(CLK_LOCAL_MEM_FENCE);
     if (lid == 0) {
         float s = 0.0f;
-        for (int j = 0; j < lsize; ++j)
+        for (int j = 0; j < nx * ny; ++j)
             s += scratch[j];
         const int groups_x = get_num_groups(0);
         partial[(size_t)cam * groups_x * get_num_groups(1) + get_group_id(1) * groups_x + get_group_id(0)] = s;

@@ -154,7 +154,7 @@ class TVL1Flow:
         self._k_warp, self._k_iterate, self._k_median = k("tvl1_warp"), k("tvl1_iterate"), k("tvl1_median")
         self._k_control, self._k_after_iterate = k("tvl1_control"), k("tvl1_control")
         self._k_upsample, self._k_output = k("tvl1_upsample"), k("tvl1_output")
-        self._l2 = device.local_size_2d(self._k_iterate, (8, 8))
+        self._l2 = device.local_size_2d(self._k_iterate, (16, 8))
         self._l_other = device.local_size_2d(self._k_warp, (32, 8))
         self._l_control = device.local_size_1d(self._k_control, 64)
 
@@ -253,6 +253,7 @@ class TVL1Flow:
                                            np.float32(stop), cl.LocalMemory(4 * self._l_control))
             lx, ly = self._l2
             self._k_iterate.set_args(lv.u_a, lv.u_b, lv.p_a, lv.p_b, lv.data, self._state, lv.partial,
+                                     cl.LocalMemory(4 * 2 * (ly + 1) * (lx + 1) * VEC),
                                      cl.LocalMemory(4 * lx * ly), iw, ih, ip, lt, theta, taut)
             g_it, l_it = self._grid(-(-w // VEC), h, self.cameras, self._l2)
             g_ctl, l_ctl = (self._l_control, self.cameras), (self._l_control, 1)
