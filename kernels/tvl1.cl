@@ -24,24 +24,13 @@
 
 // The per-pixel kernels are written for VEC pixels of a row per work-item (explicit SIMD: PoCL
 // does not vectorise them across work-items by itself). Rows are padded to a multiple of VEC.
-#ifndef VEC
 #define VEC 8
-#endif
-#if VEC == 4
-#define floatV float4
-#define intV int4
-#define VLOAD vload4
-#define VSTORE vstore4
-#define LANES ((int4)(0, 1, 2, 3))
-#define HSUM(v) ((v).x + (v).y + (v).z + (v).w)
-#else
 #define floatV float8
 #define intV int8
 #define VLOAD vload8
 #define VSTORE vstore8
 #define LANES ((int8)(0, 1, 2, 3, 4, 5, 6, 7))
 #define HSUM(v) ((v).s0 + (v).s1 + (v).s2 + (v).s3 + (v).s4 + (v).s5 + (v).s6 + (v).s7)
-#endif
 
 // Stores the first `count` lanes (all of them when count >= VEC): pixels past the row's end stay
 // untouched.
@@ -97,9 +86,10 @@ __kernel void tvl1_resize(__global const SRC_T *src, int src_w, int src_h, int s
         gain * (top * (1.0f - fy) + bottom * fy);
 }
 
-// Centred differences of every image plane, the border pixel repeated (OpenCV's centeredGradient).
-// grad holds [camera][2]: d/dx then d/dy. Each work-item does VEC pixels of a row.
-__kernel void tvl1_gradient(__global const float *img, __global float *grad, int w, int h, int pitch)
+// Centred differences of every image plane, the border pixel repeated (OpenCV's centeredGradient),
+// written with the image as what the warp samples: taps[camera][y][x] = (I, dI/dx, dI/dy, 0),
+// without halo, so that each bicubic tap is one float4 load. Each work-item does VEC pixels.
+__kernel void tvl1_gradient(__global const float *img, __global float4 *taps, int w, int h, int pitch)
 {
     const int x = get_global_id(0) * VEC, y = get_global_id(1), cam = get_global_id(2);
     if (x >= w || y >= h)
@@ -107,15 +97,20 @@ __kernel void tvl1_gradient(__global const float *img, __global float *grad, int
     const size_t n = tvl1_plane(h, pitch);
     const int i = y * pitch + x;
     __global const float *im = img + n * cam + tvl1_origin(pitch);
-    __global float *g = grad + 2 * n * cam + tvl1_origin(pitch);
     const intV xs = x + LANES;
     const floatV c = VLOAD(0, im + i);
     const floatV l = xs > 0 ? VLOAD(0, im + i - 1) : c;
     const floatV r = xs < w - 1 ? VLOAD(0, im + i + 1) : c;
     const floatV u = y > 0 ? VLOAD(0, im + i - pitch) : c;
     const floatV d = y < h - 1 ? VLOAD(0, im + i + pitch) : c;
-    tvl1_store(g + i, 0.5f * (r - l), w - x);
-    tvl1_store(g + n + i, 0.5f * (d - u), w - x);
+    float vi[VEC], vx[VEC], vy[VEC];
+    VSTORE(c, 0, vi);
+    VSTORE(0.5f * (r - l), 0, vx);
+    VSTORE(0.5f * (d - u), 0, vy);
+    __global float4 *t = taps + ((size_t)cam * h + y) * w + x;
+    const int count = MIN(VEC, w - x);
+    for (int j = 0; j < count; ++j)
+        t[j] = (float4)(vi[j], vx[j], vy[j], 0.0f);
 }
 
 // Cubic weights with A = -0.75 (OpenCV's INTER_CUBIC) for the taps -1, 0, 1, 2.
@@ -128,10 +123,10 @@ INLINE float4 tvl1_cubic_weights(float f)
     return (float4)(far_w.x, near_w.y, near_w.z, far_w.w);
 }
 
-// One warp: I1, dI1/dx and dI1/dy sampled bicubically at x + u (taps clamped to the image), then
+// One warp: I1, dI1/dx and dI1/dy (the taps of tvl1_gradient) sampled bicubically at x + u (taps clamped to the image), then
 // the constant part of the linearised data term, rho_c = I1(x+u0) - grad I1(x+u0) . u0 - I0.
 // data holds [camera][3]: I1wx, I1wy, rho_c.
-__kernel void tvl1_warp(__global const float *i0, __global const float *i1, __global const float *i1_grad,
+__kernel void tvl1_warp(__global const float *i0, __global const float4 *taps,
                         __global const float *u_a, __global const float *u_b,
                         __global const int *state, __global float *data, int w, int h, int pitch)
 {
@@ -148,29 +143,20 @@ __kernel void tvl1_warp(__global const float *i0, __global const float *i1, __gl
     // px, py >= -2: truncation after the shift is floor (the floor builtin is a call on PoCL).
     const int x0 = (int)(px + 2.0f) - 2, y0 = (int)(py + 2.0f) - 2;
     const float4 wx = tvl1_cubic_weights(px - x0), wy = tvl1_cubic_weights(py - y0);
-    __global const float *im = i1 + n * cam + o;
-    __global const float *gx = i1_grad + 2 * n * cam + o;
-    __global const float *gy = gx + n;
-    float s_i = 0.0f, s_x = 0.0f, s_y = 0.0f;
+    __global const float4 *t = taps + (size_t)cam * w * h;
+    const int c0 = CLAMP(x0 - 1, 0, w - 1), c1 = CLAMP(x0, 0, w - 1);
+    const int c2 = CLAMP(x0 + 1, 0, w - 1), c3 = CLAMP(x0 + 2, 0, w - 1);
     const float wys[4] = {wy.x, wy.y, wy.z, wy.w};
-    const float wxs[4] = {wx.x, wx.y, wx.z, wx.w};
+    float4 s = (float4)(0.0f);
     for (int j = 0; j < 4; ++j) {
-        const int row = CLAMP(y0 + j - 1, 0, h - 1) * pitch;
-        float r_i = 0.0f, r_x = 0.0f, r_y = 0.0f;
-        for (int k = 0; k < 4; ++k) {
-            const int t = row + CLAMP(x0 + k - 1, 0, w - 1);
-            r_i += wxs[k] * im[t];
-            r_x += wxs[k] * gx[t];
-            r_y += wxs[k] * gy[t];
-        }
-        s_i += wys[j] * r_i;
-        s_x += wys[j] * r_x;
-        s_y += wys[j] * r_y;
+        __global const float4 *row = t + CLAMP(y0 + j - 1, 0, h - 1) * w;
+        s += wys[j] * (wx.x * row[c0] + wx.y * row[c1] + wx.z * row[c2] + wx.w * row[c3]);
     }
+    // s = (I1, dI1/dx, dI1/dy, 0) at x + u
     __global float *d = data + 3 * n * cam + o;
-    d[i] = s_x;
-    d[n + i] = s_y;
-    d[2 * n + i] = s_i - s_x * u1 - s_y * u2 - i0[n * cam + o + i];
+    d[i] = s.y;
+    d[n + i] = s.z;
+    d[2 * n + i] = s.x - s.y * u1 - s.z * u2 - i0[n * cam + o + i];
 }
 
 // u_new at pixels i..i+VEC-1 of row y (columns xs): the thresholding step v = TH(u), then
@@ -294,9 +280,11 @@ __kernel void tvl1_iterate(__global float *u_a, __global float *u_b,
 }
 
 // Median filter (size MEDIAN: 3 or 5) of both flow planes, border pixels repeated: the current u copy
-// into the other one. Forgetful selection written out as a fixed compare-exchange network (so it
-// stays in registers and vectorises): keep n/2 + 2 values, push the smallest and the largest to
-// the ends and forget them, take in the next value, repeat; the one left is the median.
+// into the other one, as fixed compare-exchange networks (registers only, VEC pixels at a time).
+// 3x3: forgetful selection (keep n/2 + 2 values, push the smallest and the largest to the ends
+// and forget them, take in the next value, repeat; the one left is the median). 5x5: sort the
+// window's columns, then its rows; the median is then the median of 13 candidates, found by
+// forgetful selection. (Both networks were checked exhaustively against sorting.)
 #ifndef MEDIAN
 #define MEDIAN 5
 #endif
@@ -310,6 +298,21 @@ INLINE floatV tvl1_tap(__global const float *q, intV cs, int c, int w)
 }
 #define TAP(q, k) tvl1_tap(q, xs + (k), x + (k), w)
 
+// Columns x - 2 .. x + 13 of a row, edge repeated, for the 5x5 network: the columns of all
+// VEC windows are sorted at once. Past the row's end the loads run into the halo or the next row:
+// in bounds, and replaced.
+#define floatW float16
+#define CSW(a, b) { const floatW lo_ = MIN(a, b); b = MAX(a, b); a = lo_; }
+// A macro, not a function: float16 arguments and results break the calling convention on AVX2
+// without AVX-512 (for vload16 too), so the row is put together from two VEC loads.
+#define TAPW(dst, q)                                                                              \
+    floatW dst;                                                                                   \
+    {                                                                                             \
+        const int16 cs_ = x - 2 + (int16)(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);   \
+        const floatW in_ = (floatW)(VLOAD(0, (q) + x - 2), VLOAD(0, (q) + x + 6));                \
+        dst = cs_ < 0 ? (floatW)((q)[0]) : (cs_ >= w ? (floatW)((q)[w - 1]) : in_);              \
+    }
+
 INLINE floatV tvl1_median_at(__global const float *u, int x, int y, int w, int h, int pitch)
 {
     const intV xs = x + LANES;
@@ -319,40 +322,31 @@ INLINE floatV tvl1_median_at(__global const float *u, int x, int y, int w, int h
     __global const float *q2 = u + CLAMP(y + 0, 0, h - 1) * pitch;
     __global const float *q3 = u + CLAMP(y + 1, 0, h - 1) * pitch;
     __global const float *q4 = u + CLAMP(y + 2, 0, h - 1) * pitch;
-    floatV v0 = TAP(q0, -2), v1 = TAP(q0, -1), v2 = TAP(q0, 0), v3 = TAP(q0, 1), v4 = TAP(q0, 2);
-    floatV v5 = TAP(q1, -2), v6 = TAP(q1, -1), v7 = TAP(q1, 0), v8 = TAP(q1, 1), v9 = TAP(q1, 2);
-    floatV v10 = TAP(q2, -2), v11 = TAP(q2, -1), v12 = TAP(q2, 0), v13 = TAP(q2, 1), v14 = TAP(q2, 2);
-    floatV v15 = TAP(q3, -2), v16 = TAP(q3, -1), v17 = TAP(q3, 0), v18 = TAP(q3, 1), v19 = TAP(q3, 2);
-    floatV v20 = TAP(q4, -2), v21 = TAP(q4, -1), v22 = TAP(q4, 0), v23 = TAP(q4, 1), v24 = TAP(q4, 2);
-    CS(v0, v1) CS(v1, v2) CS(v2, v3) CS(v3, v4) CS(v4, v5) CS(v5, v6)
-    CS(v6, v7) CS(v7, v8) CS(v8, v9) CS(v9, v10) CS(v10, v11) CS(v11, v12)
-    CS(v12, v13) CS(v11, v12) CS(v10, v11) CS(v9, v10) CS(v8, v9) CS(v7, v8)
-    CS(v6, v7) CS(v5, v6) CS(v4, v5) CS(v3, v4) CS(v2, v3) CS(v1, v2)
-    CS(v0, v1) CS(v1, v2) CS(v2, v3) CS(v3, v4) CS(v4, v5) CS(v5, v6)
-    CS(v6, v7) CS(v7, v8) CS(v8, v9) CS(v9, v10) CS(v10, v11) CS(v11, v12)
-    CS(v12, v14) CS(v11, v12) CS(v10, v11) CS(v9, v10) CS(v8, v9) CS(v7, v8)
-    CS(v6, v7) CS(v5, v6) CS(v4, v5) CS(v3, v4) CS(v2, v3) CS(v1, v2)
-    CS(v2, v3) CS(v3, v4) CS(v4, v5) CS(v5, v6) CS(v6, v7) CS(v7, v8)
-    CS(v8, v9) CS(v9, v10) CS(v10, v11) CS(v11, v12) CS(v12, v15) CS(v11, v12)
-    CS(v10, v11) CS(v9, v10) CS(v8, v9) CS(v7, v8) CS(v6, v7) CS(v5, v6)
-    CS(v4, v5) CS(v3, v4) CS(v2, v3) CS(v3, v4) CS(v4, v5) CS(v5, v6)
-    CS(v6, v7) CS(v7, v8) CS(v8, v9) CS(v9, v10) CS(v10, v11) CS(v11, v12)
-    CS(v12, v16) CS(v11, v12) CS(v10, v11) CS(v9, v10) CS(v8, v9) CS(v7, v8)
-    CS(v6, v7) CS(v5, v6) CS(v4, v5) CS(v3, v4) CS(v4, v5) CS(v5, v6)
-    CS(v6, v7) CS(v7, v8) CS(v8, v9) CS(v9, v10) CS(v10, v11) CS(v11, v12)
-    CS(v12, v17) CS(v11, v12) CS(v10, v11) CS(v9, v10) CS(v8, v9) CS(v7, v8)
-    CS(v6, v7) CS(v5, v6) CS(v4, v5) CS(v5, v6) CS(v6, v7) CS(v7, v8)
-    CS(v8, v9) CS(v9, v10) CS(v10, v11) CS(v11, v12) CS(v12, v18) CS(v11, v12)
-    CS(v10, v11) CS(v9, v10) CS(v8, v9) CS(v7, v8) CS(v6, v7) CS(v5, v6)
-    CS(v6, v7) CS(v7, v8) CS(v8, v9) CS(v9, v10) CS(v10, v11) CS(v11, v12)
-    CS(v12, v19) CS(v11, v12) CS(v10, v11) CS(v9, v10) CS(v8, v9) CS(v7, v8)
-    CS(v6, v7) CS(v7, v8) CS(v8, v9) CS(v9, v10) CS(v10, v11) CS(v11, v12)
-    CS(v12, v20) CS(v11, v12) CS(v10, v11) CS(v9, v10) CS(v8, v9) CS(v7, v8)
-    CS(v8, v9) CS(v9, v10) CS(v10, v11) CS(v11, v12) CS(v12, v21) CS(v11, v12)
-    CS(v10, v11) CS(v9, v10) CS(v8, v9) CS(v9, v10) CS(v10, v11) CS(v11, v12)
-    CS(v12, v22) CS(v11, v12) CS(v10, v11) CS(v9, v10) CS(v10, v11) CS(v11, v12)
-    CS(v12, v23) CS(v11, v12) CS(v10, v11) CS(v11, v12) CS(v12, v24) CS(v11, v12)
-    return v12;
+    // Columns: the five rows, 2 VEC wide from x - 2, sorted down each column (edge repeated).
+    TAPW(s0, q0) TAPW(s1, q1) TAPW(s2, q2) TAPW(s3, q3) TAPW(s4, q4)
+    CSW(s0, s1) CSW(s3, s4) CSW(s2, s4) CSW(s2, s3) CSW(s0, s3) CSW(s0, s2) CSW(s1, s4) CSW(s1, s3) CSW(s1, s2)
+    // The window's column k, rank r, for all VEC pixels; then each rank sorted across k.
+    floatV m00 = s0.s01234567, m01 = s0.s12345678, m02 = s0.s23456789, m03 = s0.s3456789a, m04 = s0.s456789ab;
+    floatV m10 = s1.s01234567, m11 = s1.s12345678, m12 = s1.s23456789, m13 = s1.s3456789a, m14 = s1.s456789ab;
+    floatV m20 = s2.s01234567, m21 = s2.s12345678, m22 = s2.s23456789, m23 = s2.s3456789a, m24 = s2.s456789ab;
+    floatV m30 = s3.s01234567, m31 = s3.s12345678, m32 = s3.s23456789, m33 = s3.s3456789a, m34 = s3.s456789ab;
+    floatV m40 = s4.s01234567, m41 = s4.s12345678, m42 = s4.s23456789, m43 = s4.s3456789a, m44 = s4.s456789ab;
+    CS(m00, m01) CS(m03, m04) CS(m02, m04) CS(m02, m03) CS(m00, m03) CS(m00, m02) CS(m01, m04) CS(m01, m03) CS(m01, m02)
+    CS(m10, m11) CS(m13, m14) CS(m12, m14) CS(m12, m13) CS(m10, m13) CS(m10, m12) CS(m11, m14) CS(m11, m13) CS(m11, m12)
+    CS(m20, m21) CS(m23, m24) CS(m22, m24) CS(m22, m23) CS(m20, m23) CS(m20, m22) CS(m21, m24) CS(m21, m23) CS(m21, m22)
+    CS(m30, m31) CS(m33, m34) CS(m32, m34) CS(m32, m33) CS(m30, m33) CS(m30, m32) CS(m31, m34) CS(m31, m33) CS(m31, m32)
+    CS(m40, m41) CS(m43, m44) CS(m42, m44) CS(m42, m43) CS(m40, m43) CS(m40, m42) CS(m41, m44) CS(m41, m43) CS(m41, m42)
+    // Rows and columns sorted: the median is the median of these 13 (the others have at least
+    // 13 values on one side).
+    CS(m03, m04) CS(m04, m12) CS(m12, m13) CS(m13, m14) CS(m14, m21) CS(m21, m22)
+    CS(m22, m23) CS(m21, m22) CS(m14, m21) CS(m13, m14) CS(m12, m13) CS(m04, m12)
+    CS(m03, m04) CS(m04, m12) CS(m12, m13) CS(m13, m14) CS(m14, m21) CS(m21, m22)
+    CS(m22, m30) CS(m21, m22) CS(m14, m21) CS(m13, m14) CS(m12, m13) CS(m04, m12)
+    CS(m12, m13) CS(m13, m14) CS(m14, m21) CS(m21, m22) CS(m22, m31) CS(m21, m22)
+    CS(m14, m21) CS(m13, m14) CS(m12, m13) CS(m13, m14) CS(m14, m21) CS(m21, m22)
+    CS(m22, m32) CS(m21, m22) CS(m14, m21) CS(m13, m14) CS(m14, m21) CS(m21, m22)
+    CS(m22, m40) CS(m21, m22) CS(m14, m21) CS(m21, m22) CS(m22, m41) CS(m21, m22)
+    return m22;
 #else
     __global const float *q0 = u + CLAMP(y + -1, 0, h - 1) * pitch;
     __global const float *q1 = u + CLAMP(y + 0, 0, h - 1) * pitch;

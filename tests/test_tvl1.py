@@ -222,3 +222,24 @@ def test_cli_writes_flo_and_picture(tmp_path, rng):
     run = subprocess.run([sys.executable, "-m", "mhtrack", "flow", str(tmp_path / "none.png"), str(b),
                           "--out", str(out)], capture_output=True, text=True)
     assert run.returncode == 2 and "none.png: no such file" in run.stderr
+
+
+@pytest.mark.parametrize("size", [5, 3])
+def test_median_kernel_matches_numpy_at_awkward_sizes(device, rng, size):
+    """The median networks, lane by lane, with the edge repeated, for two cameras and ties."""
+    import pyopencl as cl
+    for h, w in [(17, 19), (20, 8), (16, 25)]:
+        flow = TVL1Flow(device, 2, h, w, TVL1Params(median_filter=size, scales=1))
+        level = flow._levels[0]
+        u = rng.normal(size=(2, 2, h, w)).astype(np.float32)
+        u[0, 0, :, :4] = np.round(u[0, 0, :, :4])
+        padded = np.zeros((2, 2, h + 4, level.pitch), np.float32)
+        padded[:, :, 2:2 + h, 2:2 + w] = u
+        cl.enqueue_copy(device.queue, level.u_a, padded)
+        cl.enqueue_fill_buffer(device.queue, flow._state, np.int32(0), 0, 2 * 16)
+        flow._run_vec(flow._k_median, w, h, level.u_a, level.u_b, flow._state, np.int32(w), np.int32(h),
+                      np.int32(level.pitch))
+        out = np.empty_like(padded)
+        cl.enqueue_copy(device.queue, out, level.u_b)
+        expected = np.stack([np.stack([ref.median(u[c, k], size) for k in range(2)]) for c in range(2)])
+        np.testing.assert_array_equal(out[:, :, 2:2 + h, 2:2 + w], expected)

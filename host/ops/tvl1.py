@@ -92,12 +92,12 @@ def padded_plane_bytes(h: int, w: int) -> int:
 
 
 class _Pyramid:
-    """One frame set's levels: images (M, H_s, W_s) and centred gradients (M, 2, H_s, W_s), padded
-    planes."""
+    """One frame set's levels: images (M, H_s, W_s) as padded planes, and what the warp samples,
+    (M, H_s, W_s, 4) float32 = (image, d/dx, d/dy, 0) with centred differences."""
 
     def __init__(self, device: Device, cameras: int, sizes):
         self.images = [_zeros(device, cameras * padded_plane_bytes(h, w)) for h, w in sizes]
-        self.gradients = [_zeros(device, cameras * 2 * padded_plane_bytes(h, w)) for h, w in sizes]
+        self.taps = [_zeros(device, cameras * h * w * 16) for h, w in sizes]
 
 
 class _Level:
@@ -146,8 +146,8 @@ class TVL1Flow:
 
         src_t = "uchar" if self.input_dtype == np.uint8 else "float"
         median = max(3, params.median_filter)
-        prog = device.program("tvl1", {"SRC_T": "float", "MEDIAN": median, "VEC": VEC})
-        prog_in = device.program("tvl1", {"SRC_T": src_t, "MEDIAN": median, "VEC": VEC})
+        prog = device.program("tvl1", {"SRC_T": "float", "MEDIAN": median, })
+        prog_in = device.program("tvl1", {"SRC_T": src_t, "MEDIAN": median, })
         k = lambda name: cl.Kernel(prog, name)  # noqa: E731 - own instances: arguments stay set
         self._k_input = cl.Kernel(prog_in, "tvl1_resize")
         self._k_resize, self._k_gradient = k("tvl1_resize"), k("tvl1_gradient")
@@ -228,7 +228,7 @@ class TVL1Flow:
                       i32(pp * (ph + 2 * HALO)), i32(HALO * pp + HALO), pyr.images[s], i32(w), i32(h),
                       i32(level_pitch(w)), inv, inv, np.float32(1.0))
         for s, (h, w) in enumerate(self.sizes):
-            self._run_vec(self._k_gradient, w, h, pyr.images[s], pyr.gradients[s], i32(w), i32(h),
+            self._run_vec(self._k_gradient, w, h, pyr.images[s], pyr.taps[s], i32(w), i32(h),
                           i32(level_pitch(w)))
 
     def compute(self) -> cl.Buffer:
@@ -258,7 +258,7 @@ class TVL1Flow:
             g_it, l_it = self._grid(-(-w // VEC), h, self.cameras, self._l2)
             g_ctl, l_ctl = (self._l_control, self.cameras), (self._l_control, 1)
             for _ in range(prm.warps):
-                self._run(self._k_warp, w, h, self.cameras, i0.images[s], i1.images[s], i1.gradients[s],
+                self._run(self._k_warp, w, h, self.cameras, i0.images[s], i1.taps[s],
                           lv.u_a, lv.u_b, self._state, lv.data, iw, ih, ip)
                 self._control(_BEGIN_WARP)
                 pending: deque = deque()
