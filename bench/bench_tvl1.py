@@ -15,6 +15,7 @@ Cases: the ``opencv`` preset against OpenCV's defaults per pair, at the native s
 scaled); the ``realtime`` preset on 4 cameras at once (pairs 1-4 and 5-8 as the 4 views) against
 OpenCV with the same parameters on the 4 pairs one after another. Notes give EPE (px, over pixels
 with known ground truth) of ours and OpenCV's, and our primal-dual iteration count.
+``MHTRACK_BENCH_TVL1=opencv`` (or ``realtime``) runs only that preset's cases.
 """
 
 from __future__ import annotations
@@ -189,9 +190,14 @@ def register(suite) -> None:
                        reference_name=ref_name, bytes_moved=m * w * h * (2 + 8), repeats=5, warmup=1,
                        extra=extra))
 
-    for size in SIZES:
-        for seq in PAIRS:
-            opencv_case(seq, size)
-    for size in SIZES[1:]:
-        for group in (PAIRS[:4], PAIRS[4:]):
-            realtime_case(group, size)
+    only = os.environ.get("MHTRACK_BENCH_TVL1", "")
+    if only not in ("", "opencv", "realtime"):
+        raise SystemExit(f"bench_tvl1: MHTRACK_BENCH_TVL1 must be 'opencv' or 'realtime', got {only!r}")
+    if only in ("", "opencv"):
+        for size in SIZES:
+            for seq in PAIRS:
+                opencv_case(seq, size)
+    if only in ("", "realtime"):
+        for size in SIZES[1:]:
+            for group in (PAIRS[:4], PAIRS[4:]):
+                realtime_case(group, size)

@@ -86,7 +86,7 @@ def test_frames_are_kept_between_pushes(device, rng):
     flow.push(frames[0][None])
     flow.push(frames[1][None])
     flow.compute()
-    flow.push(frames[2][None])
+    flow.push(device.to_device(frames[2][None]))  # a device buffer, as the pre-processing leaves it
     flow.compute()
     np.testing.assert_allclose(flow.read()[0], ref_flow(frames[1], frames[2], SHORT)[0], atol=2e-3)
 
@@ -192,6 +192,8 @@ def test_bad_input_is_refused_clearly(device):
         flow.push(np.zeros((1, 20, 30), np.uint8))
     with pytest.raises(ValueError, match="dtype uint8"):
         flow.push(np.zeros((2, 20, 30), np.float64))
+    with pytest.raises(ValueError, match="the device buffer holds 10 bytes, expected 1200"):
+        flow.push(device.empty(10))
     with pytest.raises(RuntimeError, match="push two frame sets"):
         flow.compute()
     with pytest.raises(ValueError, match="too small"):

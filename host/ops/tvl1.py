@@ -146,8 +146,8 @@ class TVL1Flow:
 
         src_t = "uchar" if self.input_dtype == np.uint8 else "float"
         median = max(3, params.median_filter)
-        prog = device.program("tvl1", {"SRC_T": "float", "MEDIAN": median, })
-        prog_in = device.program("tvl1", {"SRC_T": src_t, "MEDIAN": median, })
+        prog = device.program("tvl1", {"SRC_T": "float", "MEDIAN": median})
+        prog_in = device.program("tvl1", {"SRC_T": src_t, "MEDIAN": median})
         k = lambda name: cl.Kernel(prog, name)  # noqa: E731 - own instances: arguments stay set
         self._k_input = cl.Kernel(prog_in, "tvl1_resize")
         self._k_resize, self._k_gradient = k("tvl1_resize"), k("tvl1_gradient")
@@ -202,6 +202,10 @@ class TVL1Flow:
         """Take the next frame set: a host array (M, H, W) of ``input_dtype``, or a device buffer
         holding one, and build its pyramid on the device."""
         if isinstance(grey, cl.Buffer):
+            needed = self.cameras * self.height * self.width * self.input_dtype.itemsize
+            if grey.size < needed:
+                raise ValueError(f"the device buffer holds {grey.size} bytes, expected {needed} for "
+                                 f"{self.cameras} x {self.height} x {self.width} {self.input_dtype}")
             src = grey
         else:
             grey = np.asarray(grey)
