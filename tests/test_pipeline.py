@@ -40,7 +40,7 @@ def tiny_run(tmp_path_factory):
     sim = simulate(scenario_from_dict(_scenario()), root / "sim", progress=False)
     cfg = from_dict({"flow": {"enabled": False}, "lighting": {"enabled": False},
                      "background": {"learning_rate": 0.002}, "tracker": {"particle_budget": 600}})
-    run(sim, cfg, root / "run", progress=False)
+    run(sim, cfg, root / "run", progress=False, video=True)
     return sim, root / "run"
 
 
@@ -65,6 +65,11 @@ def test_run_folder_contents(tiny_run):
     assert header.startswith("frame,id,x,y,z,vx,vy,vz")
     assert (run_dir / "top_view.png").stat().st_size > 1000
     assert (run_dir / "config.toml").is_file()
+    import cv2
+    video = cv2.VideoCapture(str(run_dir / "annotated.mkv"))
+    ok, frame = video.read()
+    assert ok and frame.shape == (2 * 144, 2 * 224, 3)  # the four views in a 2 x 2 grid
+    assert int(video.get(cv2.CAP_PROP_FRAME_COUNT)) == 75
 
 
 def _toml(data) -> str:
