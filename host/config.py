@@ -209,8 +209,9 @@ class LightingConfig:
     enabled: bool = opt(True, "classify each camera's lighting and react to light changes")
     bins: int = opt(32, "bins N of the V-channel histogram (the classifier's feature)", lo=4, hi=256)
     model: str = opt("", "lighting classifier file; empty = the model shipped with mhtrack")
-    every_n_frames: int = opt(5, "classify every n-th frame", lo=1)
-    stability_frames: int = opt(10, "classifications a new class must persist before it is a change", lo=1)
+    every_n_frames: int = opt(2, "classify every n-th frame", lo=1)
+    stability_frames: int = opt(6, "classifications a new class must persist before it is a change "
+                                "(with every_n_frames: how long a lamp may flicker or settle)", lo=1)
 
 
 @dataclass(frozen=True)

@@ -29,6 +29,7 @@ from mhtrack.ops.hypotheses import HypothesisKernels
 from mhtrack.ops.occlusion import OcclusionTest
 from mhtrack.ops.occupancy import Occupancy
 from mhtrack.ops.project import REGION_BEHIND, REGION_OUTSIDE
+from mhtrack.robustness.background_update import BackgroundUpdate
 from mhtrack.robustness.lighting import LightChangeDetector, LightingClassifier, normalise_counts
 from mhtrack.snapshot import OnlineParams, Snapshot, TargetState
 from mhtrack.sources import FolderSource, stack_frames
@@ -37,6 +38,9 @@ from mhtrack.tracking.tracker import Tracker
 
 NO_BIN_U16 = 0xFFFF  # bgsub's int16 "no bin" (-1) read as the likelihood kernel's uint16
 DETECTION_STRIPS = 6
+# A view more than this share foreground has lost its background model (a light change not yet
+# classified, a camera knocked): detection pauses rather than register what the mask makes up.
+FOREGROUND_FLOOD = 0.35
 
 
 def sampled_pixels(regions: np.ndarray, stride: int) -> np.ndarray:
@@ -45,6 +49,17 @@ def sampled_pixels(regions: np.ndarray, stride: int) -> np.ndarray:
     r = regions.astype(np.int64)
     c = -(-r // stride)  # ceil division
     return np.maximum(c[..., 2] - c[..., 0], 0) * np.maximum(c[..., 3] - c[..., 1], 0)
+
+
+def flow_pixels(regions: np.ndarray, likelihood) -> np.ndarray:
+    """Flow-field pixels under regions (..., 4) of the image, on the likelihood kernel's grid
+    (the region scaled by the flow's scale, floor of the start, ceiling of the end, clipped)."""
+    s = np.float32(likelihood.flow_scale)
+    r = regions.astype(np.float32)  # float32 products, as the kernel's grid rounds them
+    size = np.array([likelihood.flow_width, likelihood.flow_height] * 2)
+    grid = np.concatenate([np.floor(r[..., :2] * s), np.ceil(r[..., 2:] * s)], axis=-1)
+    grid = np.clip(grid, 0, size).astype(np.int64)
+    return np.maximum(grid[..., 2] - grid[..., 0], 0) * np.maximum(grid[..., 3] - grid[..., 1], 0)
 
 
 def full_region_distance(colour_fg: np.ndarray, fg_pixels: np.ndarray, sampled: np.ndarray) -> np.ndarray:
@@ -104,6 +119,12 @@ class FrameProcessor:
     def flow_ready(self) -> bool:
         return self.flow is not None and self.frames_seen >= 2
 
+    def foreground_fractions(self) -> np.ndarray:
+        """(M,) share of each view's pixels that are foreground (from the integral images)."""
+        whole = np.tile(np.array([[[0, 0, self.width, self.height]]], np.int32), (len(self.cameras), 1, 1))
+        fraction, _, _ = self.occupancy.rectangles(whole)
+        return fraction[:, 0].astype(np.float64)
+
     def v_histograms(self) -> np.ndarray:
         """(M, bins) normalised V histograms of the last frame set (small: read back)."""
         return normalise_counts(self.bgsub.read_v_histogram())
@@ -133,7 +154,11 @@ class DeviceObserver:
         regions = boxes.read(p.device.queue)["regions"]
         colour = full_region_distance(res.colour, res.colour_pixels,
                                       sampled_pixels(regions, p.cfg.tracker.pixel_stride))
-        return colour, res.flow.astype(np.float64)
+        if flow is None:
+            return colour, res.flow.astype(np.float64)
+        # the flow histogram is likewise taken over all the region's flow pixels: a region that
+        # holds less of the moving person scores worse
+        return colour, full_region_distance(res.flow, res.flow_vectors, flow_pixels(regions, hk.likelihood))
 
     def occupancy(self, positions):
         p = self.p
@@ -181,6 +206,7 @@ class TrackerEngine:
         self.lighting_model = LightingClassifier.load(cfg.lighting.model) if cfg.lighting.enabled else None
         self.light_changes = LightChangeDetector(len(source.cameras), cfg.lighting.stability_frames)
         self.lighting = {name: "good" for name in self.cameras}
+        self.background_update = BackgroundUpdate(len(source.cameras), self.processor.height, self.processor.width)
         self.index = 0
         self._last_good = [None] * len(source.cameras)
         self._images: dict = {}
@@ -189,6 +215,9 @@ class TrackerEngine:
         self.index = 0
         self.processor = FrameProcessor(self.device, self.source.cameras, self.cfg)
         self.tracker = Tracker(self.cfg, len(self.source.cameras), self.fps)
+        self.light_changes = LightChangeDetector(len(self.source.cameras), self.cfg.lighting.stability_frames)
+        self.background_update = BackgroundUpdate(len(self.source.cameras), self.processor.height,
+                                                  self.processor.width)
 
     def step(self) -> Snapshot | None:
         if self.index >= len(self.source):
@@ -206,7 +235,11 @@ class TrackerEngine:
         timings["acquire"] = 1e3 * (time.perf_counter() - t0)
         self.processor.process(frames, timings)
         events = [{"type": "camera_problem", "frame": self.index, "message": m} for m in fs.problems]
-        events += self._classify_lighting()
+        changed = self._classify_lighting(events)
+        self._update_background(frames, changed, events)
+        flooded = self.processor.foreground_fractions() > FOREGROUND_FLOOD
+        self.tracker.detection_enabled = (self.cfg.detector.enabled and not self.background_update.active
+                                          and not flooded[usable].any())
         t1 = time.perf_counter()
         ev = self.tracker.step(self.index, DeviceObserver(self.processor, 1.0 / self.fps, usable),
                                [self.lighting[c] for c in self.cameras])
@@ -214,22 +247,56 @@ class TrackerEngine:
         timings["total"] = 1e3 * (time.perf_counter() - t0)
         self._images = {name: img for name, img in zip(self.cameras, images) if img is not None}
         snap = Snapshot(self.index, self.index / self.fps, tuple(self._target_states()), dict(self.lighting),
-                        "idle", timings, tuple(events + ev.events))
+                        "updating" if self.background_update.active else "idle", timings, tuple(events + ev.events))
         self.index += 1
         return snap
 
-    def _classify_lighting(self) -> list[dict]:
+    def _classify_lighting(self, events: list) -> list[int]:
+        """Classify the views' lighting every few frames; returns the cameras whose class changed."""
         if self.lighting_model is None or self.index % self.cfg.lighting.every_n_frames:
             return []
         classes = self.lighting_model.predict(self.processor.v_histograms())
-        events = []
+        changed = []
         for m, old, new in self.light_changes.update(classes):
             events.append({"type": "lighting_change", "frame": self.index, "camera": self.cameras[m],
                            "from": old, "to": new})
+            changed.append(m)
         for m, state in enumerate(self.light_changes.state):
             if state is not None:
                 self.lighting[self.cameras[m]] = state
-        return events
+        return changed
+
+    def _regions_per_camera(self) -> list[np.ndarray]:
+        """Each camera's (N, 4) rectangles of the targets' boxes, L(t) of Eq. 4.1."""
+        targets = list(self.tracker.targets.values())
+        if not targets:
+            return [np.zeros((0, 4), int)] * len(self.cameras)
+        boxes = self.processor.hypotheses.projector.project(
+            np.array([t.position for t in targets]), None, 0.0).read(self.device.queue)
+        return [boxes["regions"][boxes["flags"][:, m] == 0, m] for m in range(len(self.cameras))]
+
+    def _update_background(self, frames, changed: list[int], events: list) -> None:
+        """The background model update procedure (§4.5.4) around the tracked targets."""
+        bmu = self.background_update
+        new = [m for m in changed if m not in bmu.cameras_updating()]
+        if not new and not bmu.active:
+            return
+        regions = self._regions_per_camera()
+        mask, finished = bmu.step(regions)  # pixels exposed in the cameras already updating
+        if new:
+            start = bmu.start(new, regions)
+            mask = start if mask is None else np.maximum(mask, start)
+            events.append({"type": "background_update", "frame": self.index, "state": "updating",
+                           "cameras": [self.cameras[m] for m in new]})
+        if mask is not None:
+            self.processor.bgsub.reinitialise(frames, mask)
+        if finished:
+            # the appearance models of these views were taken in the old light: take them anew
+            for t in self.tracker.targets.values():
+                t.has_reference[finished] = False
+            events.append({"type": "background_update", "frame": self.index,
+                           "state": "idle" if not bmu.active else "updating",
+                           "finished": [self.cameras[m] for m in finished]})
 
     def _target_states(self):
         targets = list(self.tracker.targets.values())

@@ -101,3 +101,36 @@ def test_demo_command(tmp_path):
     bad = subprocess.run([sys.executable, "-m", "mhtrack", "demo", "--scenario", "no_such_scene", "--out",
                           str(tmp_path / "d2")], capture_output=True, text=True)
     assert bad.returncode == 2 and "no scenario 'no_such_scene'; shipped: s5_2_1_four_targets" in bad.stderr
+
+
+def test_light_drop_rebuilds_the_background_and_keeps_both_people(tmp_path):
+    """Scaled-down thesis 5.3.1: the lamp drops to 12 % while two people walk. The lighting
+    classifier sees it in every camera, the background model is rebuilt around the targets until
+    every view is covered, and detection pauses meanwhile. (Keeping both identities through the
+    dark part is the open part of the robustness issue.)"""
+    from mhtrack.simulator.scenario import from_dict as scenario_from_dict
+    from mhtrack.simulator.writer import simulate
+    from mhtrack.track import run
+    data = _scenario(frames=130)
+    data["light"] = [{"position": [3.0, 3.0, 2.95], "schedule": [[0, 1.0], [44, 1.0], [45, 0.12]]}]
+    # paths that turn, so that the people move across every view and expose what they hid
+    data["target"][0]["path"] = [[EMPTY, 1.5, 1.6], [80, 4.4, 1.6], [129, 4.4, 3.0]]
+    data["target"][1]["path"] = [[EMPTY, 4.5, 4.4], [80, 1.6, 4.4], [129, 1.6, 3.1]]
+    data["room"]["ambient"] = 0.15
+    sim = simulate(scenario_from_dict(data), tmp_path / "sim", progress=False)
+    cfg = from_dict({"background": {"learning_rate": 0.002}, "tracker": {"particle_budget": 600}})
+    run(sim, cfg, tmp_path / "run", progress=False)
+    events = [json.loads(line) for line in (tmp_path / "run" / "events.jsonl").read_text().splitlines()]
+    changes = [e for e in events if e["type"] == "lighting_change"]
+    assert sorted(e["camera"] for e in changes) == ["cam0", "cam1", "cam2", "cam3"]
+    assert all(e["to"] == "insufficient" and 45 <= e["frame"] <= 65 for e in changes)
+    updates = [e for e in events if e["type"] == "background_update"]
+    assert updates[0]["state"] == "updating" and updates[-1]["state"] == "idle"
+    assert sorted(c for e in updates[1:] for c in e["finished"]) == ["cam0", "cam1", "cam2", "cam3"]
+    start, end = updates[0]["frame"], updates[-1]["frame"]
+    # detection pauses while the model is rebuilt: no target is made from the changed light
+    assert not any(e["type"] == "target_registered" and start <= e["frame"] <= end for e in events)
+    before = read_positions(tmp_path / "run" / "tracks.csv")
+    gt = read_positions(sim / "gt.csv")
+    metrics, _ = evaluate(gt[gt[:, 0] < start], before[before[:, 0] < start])
+    assert metrics["id_switches"] == 0 and metrics["false_positives"] == 0

@@ -27,7 +27,8 @@ class Target:
         views: (M,) bool, the views its last update used.
         weights: (W_col, W_flow) in use.
         state: ``tracking`` or ``coasting`` (fewer than the needed views: prediction only).
-        missing_frames: consecutive frames with too weak evidence.
+        missing_frames: consecutive frames with too weak evidence (or no usable modality).
+        no_modality: the fusion rules gave both modalities weight 0 this frame.
         history: recent (frame, x, y) rows.
     """
 
@@ -44,6 +45,7 @@ class Target:
     state: str = "tracking"
     evidence: float = 0.0
     missing_frames: int = 0
+    no_modality: bool = False
     history: list = field(default_factory=list)
 
     def __post_init__(self):

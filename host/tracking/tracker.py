@@ -101,8 +101,14 @@ class Tracker:
         for i, t in enumerate(targets):
             sel = owner == i
             if t.weights == (0.0, 0.0):
-                t.state = "lost"
+                # neither modality can be trusted (§4.6.3): coast, and declare the target lost if
+                # that lasts (a new target has no speed yet, so flow is unusable for a moment)
+                t.missing_frames += 1
+                t.no_modality = True
+                t.state = "coasting"
+                self._estimate(t)
                 continue
+            t.no_modality = False
             if t.views.sum() < tcfg.min_views:
                 if t.state != "coasting":
                     ev.add("target_coasting", id=t.id, views=int(t.views.sum()))
@@ -162,8 +168,8 @@ class Tracker:
             if not (x0 <= x <= x1 and y0 <= y <= y1):
                 ev.add("target_exited", id=t.id, position=[float(x), float(y)])
                 self._drop(t.id)
-            elif t.state == "lost" or t.missing_frames >= self.cfg.tracker.loss_frames:
-                reason = "no usable modality" if t.state == "lost" else "weak evidence"
+            elif t.missing_frames >= self.cfg.tracker.loss_frames:
+                reason = "no usable modality" if t.no_modality else "weak evidence"
                 ev.add("target_lost", id=t.id, position=[float(x), float(y)], reason=reason)
                 self._drop(t.id)
 
