@@ -130,7 +130,7 @@ class TrackerConfig:
     motion_model: str = opt("cwna", "motion model of the particle filters", choices=("brownian", "cwna"))
     position_noise: float = opt(0.03, "Brownian position noise per frame, standard deviation (m)",
                                 lo=0.0, lo_open=True)
-    acceleration_noise: float = opt(3.0, "CWNA acceleration noise, standard deviation (m/s^2)",
+    acceleration_noise: float = opt(6.0, "CWNA acceleration noise, standard deviation (m/s^2)",
                                     lo=0.0, lo_open=True)
     adapt_to_speed: float = opt(0.5, "extra position noise per frame as a fraction of the distance the "
                                 "target moves in a frame (speed x dt); 0 = off", lo=0.0)
