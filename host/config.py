@@ -119,7 +119,9 @@ class DetectorConfig:
                                      lo=0.0, hi=1.0, lo_open=True)
     grid_step: float = opt(0.1, "spacing of the floor scan (m)", lo=0.01, hi=1.0)
     exclusion_radius: float = opt(0.5, "cells closer than this to a target are not scanned (m)", lo=0.0)
-    min_views: int = opt(2, "views in which a new target must be visible to register", lo=1)
+    min_views: int = opt(3, "views that must see a candidate's whole box, its occupancy passing in each; "
+                         "with fewer, where the view cones of people cross, phantoms pass (registration "
+                         "then needs the tracker's min_views clean views)", lo=1)
     confirm_frames: int = opt(3, "consecutive frames a detection must persist before registration", lo=1)
 
 

@@ -17,7 +17,7 @@ def test_defaults_are_the_thesis_values():
     assert cfg.background.hs_bins == (10, 10)
     assert (cfg.fusion.speed_threshold, cfg.fusion.distance_threshold, cfg.fusion.heading_threshold_deg) \
         == (0.025, 0.5, 25.0)
-    assert cfg.tracker.min_views == 2 and cfg.detector.min_views == 2
+    assert cfg.tracker.min_views == 2 and cfg.detector.min_views == 3  # see config.py
     assert cfg.server.host == "127.0.0.1"
 
 

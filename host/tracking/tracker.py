@@ -214,8 +214,8 @@ class Tracker:
         return probes[int(np.argmax(score))]
 
     def _register(self, frame, position, observer, ev) -> None:
-        """Occlusion test at the new position, appearance from the clean views only, at least
-        ``min_views`` of them (§3.5.3). A view is clean where the new box is visible and hides no
+        """Occlusion test at the new position, appearance from the clean views only, at least the
+        tracker's ``min_views`` of them (§3.5.3). A view is clean where the new box is visible and hides no
         existing target: a "phantom" where the view cones of people already tracked cross fills
         its box in every view with their pixels, but in no view without overlapping them."""
         position = self._refine(position, observer)
@@ -230,11 +230,11 @@ class Tracker:
             alone = observer.visible_fraction(others)
             visible &= ~np.any(alone - vis[:-1] > 1 - thr, axis=0)
         vis = vis[-1]
-        if visible.sum() < self.cfg.detector.min_views:
+        if visible.sum() < self.cfg.tracker.min_views:
             return
         hist, counts = observer.histograms(position[None])
         has_ref = visible & (counts[0] > 0)
-        if has_ref.sum() < self.cfg.detector.min_views:
+        if has_ref.sum() < self.cfg.tracker.min_views:
             return
         reference = np.zeros((self.n_cameras, self.n_bins))
         reference[has_ref] = hist[0][has_ref]
