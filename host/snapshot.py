@@ -198,20 +198,13 @@ class OnlineParams:
         return self.config
 
 
-def box_corners(position, box_size) -> np.ndarray:
-    """(8, 3) corners of a target's box: ``box_size`` = (width x, depth y, height z), metres,
-    footprint centred on ``position``'s (x, y), from the floor up."""
-    x, y = float(position[0]), float(position[1])
-    w, d, h = box_size
-    xs, ys, zs = (x - w / 2, x + w / 2), (y - d / 2, y + d / 2), (0.0, h)
-    return np.array([(a, b, c) for a in xs for b in ys for c in zs], dtype=np.float64)
-
-
 def project_box(camera, position, box_size) -> tuple[float, float, float, float] | None:
     """(x0, y0, x1, y1) pixel bounds of the target box seen by ``camera`` (a
     :class:`mhtrack.camera.Camera`), clipped to the image; None when any corner is behind the camera
     or the box misses the image."""
-    pixels, in_front = camera.project(box_corners(position, box_size))
+    from mhtrack.ops.project import box_corners
+    floor = np.array([[float(position[0]), float(position[1]), 0.0]])
+    pixels, in_front = camera.project(box_corners(floor, box_size)[0])
     if not np.all(in_front):
         return None
     x0, y0 = np.min(pixels, axis=0)
@@ -464,5 +457,5 @@ class ReplayEngine:
 
 
 __all__ = ["TargetState", "Snapshot", "Engine", "OnlineParams", "ReplayEngine", "SourceError", "project_box",
-           "box_corners", "TARGET_FIELDS", "TARGET_STATES", "ONLINE_PARAMS", "STAGES", "STAGE_SEPARATOR",
+           "TARGET_FIELDS", "TARGET_STATES", "ONLINE_PARAMS", "STAGES", "STAGE_SEPARATOR",
            "SERVER_EVENT_TYPES"]

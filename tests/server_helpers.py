@@ -87,7 +87,7 @@ def make_scene(folder, frames, fps=25.0, n_targets=3, size=(160, 120), box_size=
     import cv2
 
     from mhtrack.camera import Camera, save_calibration
-    from mhtrack.snapshot import box_corners
+    from mhtrack.ops.project import box_corners
     folder.mkdir(parents=True, exist_ok=True)
     cams = [Camera.look_at("cam0", (0.2, 0.2, 2.8), (3.0, 3.0, 0.9), size, 80.0),
             Camera.look_at("cam1", (5.8, 0.3, 2.8), (3.0, 3.0, 0.9), size, 80.0)]
@@ -98,7 +98,7 @@ def make_scene(folder, frames, fps=25.0, n_targets=3, size=(160, 120), box_size=
         for f in range(frames):
             img = np.full((size[1], size[0], 3), 90, np.uint8)
             for i in range(1, n_targets + 1):
-                px, _ = cam.project(box_corners(fake_position(i, f, fps), box_size))
+                px, _ = cam.project(box_corners(np.array([fake_position(i, f, fps)]), box_size)[0])
                 hull = cv2.convexHull(np.round(px).astype(np.int32))
                 cv2.fillConvexPoly(img, hull, (40 * i % 255, 200, 255 - 50 * i))
             cv2.imwrite(str(folder / cam.name / f"{f:06d}.png"), img)

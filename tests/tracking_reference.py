@@ -8,16 +8,10 @@ import cv2
 import numpy as np
 
 from mhtrack.camera import Camera
+from mhtrack.ops.project import box_corners
 from mhtrack.tracking.detection import silhouette_strips
 
 NO_BIN = 255
-
-
-def box_corners(positions: np.ndarray, box) -> np.ndarray:
-    """(N, 8, 3) corners of boxes whose footprint centres are ``positions`` (N, 3)."""
-    w, d, h = box
-    offs = np.array([[sx * w / 2, sy * d / 2, sz * h] for sx in (-1, 1) for sy in (-1, 1) for sz in (0, 1)])
-    return positions[:, None, :] + offs[None]
 
 
 def regions(cam: Camera, positions: np.ndarray, box):

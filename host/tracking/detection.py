@@ -16,6 +16,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mhtrack.ops.project import box_corners
+
 
 def floor_grid(area, step: float) -> np.ndarray:
     """(C, 3) cell centres (x, y, 0) of a grid with spacing ``step`` m over ``area`` (xmin, ymin,
@@ -28,14 +30,6 @@ def floor_grid(area, step: float) -> np.ndarray:
 
 
 _EDGES = np.array([(i, j) for i in range(8) for j in range(i + 1, 8)])
-
-
-def box_corners(positions: np.ndarray, box_size) -> np.ndarray:
-    """(N, 8, 3) corners of target boxes (width along x, depth along y, height along z) whose
-    footprint centres are ``positions`` (N, 3), metres."""
-    w, d, h = box_size
-    offsets = np.array([[sx * w / 2, sy * d / 2, sz * h] for sx in (-1, 1) for sy in (-1, 1) for sz in (0, 1)])
-    return np.asarray(positions, dtype=np.float64)[:, None, :] + offsets[None]
 
 
 def silhouette_strips(camera, positions: np.ndarray, box_size, n_strips: int = 6):
