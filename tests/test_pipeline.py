@@ -134,3 +134,24 @@ def test_light_drop_rebuilds_the_background_and_keeps_both_people(tmp_path):
     gt = read_positions(sim / "gt.csv")
     metrics, _ = evaluate(gt[gt[:, 0] < start], before[before[:, 0] < start])
     assert metrics["id_switches"] == 0 and metrics["false_positives"] == 0
+
+
+def test_live_service_serves_the_tracker(tiny_run):
+    """mhtrack serve on a source folder: the tracker's engine behind the TCP server, its targets
+    where the ground truth says."""
+    from mhtrack.client import Client
+    from mhtrack.server import open_engine
+    from server_helpers import running, wait_for
+    sim, _ = tiny_run
+    cfg = from_dict({"flow": {"enabled": False}, "background": {"learning_rate": 0.002},
+                     "tracker": {"particle_budget": 600}})
+    engine = open_engine(sim, cfg)
+    with running(engine, cfg) as st, Client(port=st.server.tcp_address[1]) as client:
+        assert wait_for(lambda: len(client.request("get_targets")["targets"]) == 2, timeout_s=60)
+        answer = client.request("get_targets", fields=["id", "position"])
+        gt = read_positions(sim / "gt.csv")
+        truth = gt[gt[:, 0] == answer["frame"]][:, 2:4]
+        for t in answer["targets"]:
+            assert np.min(np.linalg.norm(truth - np.array(t["position"][:2]), axis=1)) < 0.25
+        state = client.request("get_state")
+        assert state["lighting"] == {f"cam{i}": "good" for i in range(4)} and state["background_update"] == "idle"
