@@ -93,6 +93,7 @@ class FrameProcessor:
         self.hypotheses = HypothesisKernels(device, cameras, cfg, flow_size=flow_size, no_bin=NO_BIN_U16,
                                             bin_dtype=np.uint16)
         self.frames_seen = 0
+        self._silhouettes = (None, None)
 
     def process(self, frames: np.ndarray, timings: dict) -> None:
         """Queue one frame set ((M, H, W, 3) uint8 BGR) through pre-processing, flow and the
@@ -118,6 +119,19 @@ class FrameProcessor:
     @property
     def flow_ready(self) -> bool:
         return self.flow is not None and self.frames_seen >= 2
+
+    def silhouettes(self, positions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The boxes' silhouette strips in every camera, (M, N * S, 4) int32, and (M, N) whole in
+        view; the floor scan asks for the same grid every frame, so the last answer is kept."""
+        key = positions.tobytes()
+        if self._silhouettes[0] != key:
+            rects, in_view = [], []
+            for cam in self.cameras:
+                r, v = silhouette_strips(cam, positions, self.cfg.tracker.box_size, DETECTION_STRIPS)
+                rects.append(r.reshape(-1, 4))
+                in_view.append(v)
+            self._silhouettes = (key, (np.array(rects, np.int32), np.array(in_view)))
+        return self._silhouettes[1]
 
     def foreground_fractions(self) -> np.ndarray:
         """(M,) share of each view's pixels that are foreground (from the integral images)."""
@@ -163,16 +177,12 @@ class DeviceObserver:
     def occupancy(self, positions):
         p = self.p
         pos = np.asarray(positions, np.float64)
-        rects, in_view = [], []
-        for cam in p.cameras:
-            r, v = silhouette_strips(cam, pos, self.box, DETECTION_STRIPS)
-            rects.append(r.reshape(-1, 4))
-            in_view.append(v)
-        _, fg, area = p.occupancy.rectangles(np.array(rects, np.int32))
+        rects, in_view = p.silhouettes(pos)
+        _, fg, area = p.occupancy.rectangles(rects)
         fg = fg.reshape(len(p.cameras), len(pos), DETECTION_STRIPS).sum(axis=2)
         area = area.reshape(len(p.cameras), len(pos), DETECTION_STRIPS).sum(axis=2)
         fraction = np.where(area > 0, fg / np.maximum(area, 1), 0.0).T
-        return fraction, np.array(in_view).T & self.usable[None, :]
+        return fraction, in_view.T & self.usable[None, :]
 
     def histograms(self, positions):
         """Foreground H-S histograms (background bin 0) of the boxes at ``positions``, for new

@@ -13,6 +13,7 @@ frame and the problem is reported in :attr:`FrameSet.problems`; a camera that fa
 from __future__ import annotations
 
 import tomllib
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -127,6 +128,7 @@ class FolderSource:
         self.frame_count = max(r.count for r in self._readers)
         self.fps = self._fps()
         self._failures = [0] * len(self.cameras)
+        self._pool = ThreadPoolExecutor(max_workers=min(8, len(self.cameras)), thread_name_prefix="mhtrack-read")
         self._check_sizes()
 
     def _reader(self, name: str):
@@ -167,10 +169,13 @@ class FolderSource:
         return [c.name for c in self.cameras]
 
     def read(self, index: int) -> FrameSet:
-        """The frame set ``index`` (0-based); unreadable images are ``None`` with a problem noted."""
+        """The frame set ``index`` (0-based); unreadable images are ``None`` with a problem noted.
+        The cameras' files are decoded in parallel (OpenCV releases the GIL while it decodes)."""
+        def one(reader):
+            return reader.read(index) if index < reader.count else (None, "past its last frame")
+        results = list(self._pool.map(one, self._readers))
         images, problems = [], []
-        for k, (cam, reader) in enumerate(zip(self.cameras, self._readers)):
-            img, problem = reader.read(index) if index < reader.count else (None, "past its last frame")
+        for k, (cam, (img, problem)) in enumerate(zip(self.cameras, results)):
             if img is not None and img.shape[:2] != (cam.height, cam.width):
                 img, problem = None, f"frame {index} is {img.shape[1]}x{img.shape[0]}, not {cam.width}x{cam.height}"
             if img is None:

@@ -188,14 +188,13 @@ class Tracker:
     def _detect(self, frame, observer, ev) -> None:
         dcfg = self.cfg.detector
         cells = floor_grid(self.cfg.areas.detection_area, dcfg.grid_step)
+        # the whole grid is measured every frame (the same boxes, so their projections can be
+        # reused); cells near existing targets are dropped afterwards
+        occupancy, in_view = observer.occupancy(cells)
         if self.targets:
             pos = np.array([t.position[:2] for t in self.targets.values()])
             far = np.min(np.linalg.norm(cells[:, None, :2] - pos[None], axis=2), axis=1) >= dcfg.exclusion_radius
-            cells = cells[far]
-        if len(cells) == 0:
-            self.confirmation.update(frame, [])
-            return
-        occupancy, in_view = observer.occupancy(cells)
+            cells, occupancy, in_view = cells[far], occupancy[far], in_view[far]
         found = candidates(cells, occupancy, in_view, dcfg.occupancy_threshold, dcfg.min_views,
                            dcfg.exclusion_radius)
         for position in self.confirmation.update(frame, found):
