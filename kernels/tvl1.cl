@@ -3,9 +3,10 @@
 //
 // Every kernel runs all M cameras of a frame set: global id 2 is the camera (or plane). Level
 // arrays are planar float32, [camera][plane][rows][pitch]: each plane is the W x H image inside a
-// zero halo of HALO pixels (pitch = W + 2 HALO, rows = H + 2 HALO), so that neighbour reads are plain
-// contiguous loads, which PoCL vectorises across work-items (clamped indices become gathers, which
-// it does not). Kernels write only the inside, so the halo stays zero and finite.
+// zero halo (HALO rows above and below, HALO columns left, and at least HALO right: pitch = W
+// rounded up to VEC, + 2 HALO), so that neighbour reads are plain contiguous vector loads that stay
+// in bounds (clamped indices would be gathers). Kernels write only the inside, so the halo stays
+// zero.
 // Flow u is in pixels of its level. u (2 planes) and the dual variable p (4 planes: p11 p12 p21 p22)
 // are double-buffered, because the fused iteration reads neighbours of both; which copy is current
 // lives on the device in `state` (int4 per camera: current u copy, current p copy, converged flag,

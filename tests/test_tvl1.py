@@ -38,7 +38,7 @@ def ref_flow(f0, f1, params):
     return flow, stats["iterations"]
 
 
-@pytest.mark.parametrize("h, w, median", [(37, 53, 5), (29, 41, 3), (24, 17, 1)])
+@pytest.mark.parametrize("h, w, median", [(37, 53, 5), (29, 41, 3), (24, 17, 1), (7, 5, 5)])
 def test_matches_numpy_reference(device, rng, h, w, median):
     params = TVL1Params(**{**vars(SHORT), "median_filter": median})
     f0, f1 = shifted_pair(rng, h, w, 1.3, -0.6)
