@@ -124,8 +124,9 @@ INLINE float4 tvl1_cubic_weights(float f)
     return (float4)(far_w.x, near_w.y, near_w.z, far_w.w);
 }
 
-// One warp: I1, dI1/dx and dI1/dy (the taps of tvl1_gradient) sampled bicubically at x + u (taps clamped to the image), then
-// the constant part of the linearised data term, rho_c = I1(x+u0) - grad I1(x+u0) . u0 - I0.
+// One warp: I1, dI1/dx and dI1/dy (the taps of tvl1_gradient) sampled bicubically at x + u, taps
+// outside the image being 0, then the constant part of the linearised data term,
+// rho_c = I1(x+u0) - grad I1(x+u0) . u0 - I0.
 // data holds [camera][3]: I1wx, I1wy, rho_c.
 __kernel void tvl1_warp(__global const float *i0, __global const float4 *taps,
                         __global const float *u_a, __global const float *u_b,
@@ -149,9 +150,16 @@ __kernel void tvl1_warp(__global const float *i0, __global const float4 *taps,
     const int c2 = CLAMP(x0 + 1, 0, w - 1), c3 = CLAMP(x0 + 2, 0, w - 1);
     const float wys[4] = {wy.x, wy.y, wy.z, wy.w};
     float4 s = (float4)(0.0f);
+    // Taps outside the image count as 0 (OpenCV's remap with BORDER_CONSTANT); the clamped index
+    // only keeps the load in bounds.
+    const float4 inside_x = (float4)(x0 >= 1 && x0 <= w, x0 >= 0 && x0 < w, x0 >= -1 && x0 < w - 1,
+                                     x0 >= -2 && x0 < w - 2);
+    const float4 wxi = wx * inside_x;
     for (int j = 0; j < 4; ++j) {
-        __global const float4 *row = t + CLAMP(y0 + j - 1, 0, h - 1) * w;
-        s += wys[j] * (wx.x * row[c0] + wx.y * row[c1] + wx.z * row[c2] + wx.w * row[c3]);
+        const int r = y0 + j - 1;
+        __global const float4 *row = t + CLAMP(r, 0, h - 1) * w;
+        const float wr = r >= 0 && r < h ? wys[j] : 0.0f;
+        s += wr * (wxi.x * row[c0] + wxi.y * row[c1] + wxi.z * row[c2] + wxi.w * row[c3]);
     }
     // s = (I1, dI1/dx, dI1/dy, 0) at x + u
     __global float *d = data + 3 * n * cam + o;

@@ -3,7 +3,7 @@
 It follows OpenCV's DualTVL1 (Zach, Pock, Bischof 2007 in the formulation of Sánchez,
 Meinhardt-Llopis, Facciolo, IPOL 2013): a bilinear pyramid (no pre-smoothing, levels of at least
 16 px), per level ``warps`` warps of I1 and its centred gradient by bicubic interpolation (A = -0.75,
-taps clamped to the image), then up to ``outer`` rounds of [median filter of u, up to ``inner``
+taps outside the image being 0), then up to ``outer`` rounds of [median filter of u, up to ``inner``
 primal-dual iterations], stopping a warp once sum |u_new - u|^2 <= epsilon^2 * pixels.
 Images are float grey levels (0..255). The tests compare the kernels against this code.
 """
@@ -74,7 +74,8 @@ def _cubic_weights(f: np.ndarray) -> list[np.ndarray]:
 
 
 def warp_bicubic(images: list[np.ndarray], u1: np.ndarray, u2: np.ndarray) -> list[np.ndarray]:
-    """Each image sampled at (x + u1, y + u2), bicubic, taps clamped to the image."""
+    """Each image sampled at (x + u1, y + u2), bicubic, taps outside the image being 0 (OpenCV's
+    remap with BORDER_CONSTANT)."""
     h, w = u1.shape
     ys, xs = np.mgrid[0:h, 0:w].astype(np.float32)
     px = np.clip(xs + u1, -2.0, w + 1.0)
@@ -84,12 +85,13 @@ def warp_bicubic(images: list[np.ndarray], u1: np.ndarray, u2: np.ndarray) -> li
     x0, y0 = x0.astype(int), y0.astype(int)
     out = [np.zeros((h, w), np.float32) for _ in images]
     for j in range(4):
-        yy = np.clip(y0 + j - 1, 0, h - 1)
+        yy = y0 + j - 1
         for i in range(4):
-            xx = np.clip(x0 + i - 1, 0, w - 1)
-            weight = wy[j] * wx[i]
+            xx = x0 + i - 1
+            inside = (yy >= 0) & (yy < h) & (xx >= 0) & (xx < w)
+            weight = np.where(inside, wy[j] * wx[i], 0)
             for o, img in zip(out, images):
-                o += weight * img[yy, xx]
+                o += weight * img[np.clip(yy, 0, h - 1), np.clip(xx, 0, w - 1)]
     return out
 
 
