@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 
@@ -31,7 +32,7 @@ def _flow(args) -> int:
     import numpy as np
 
     from mhtrack import config, flowio
-    from mhtrack.device import Device, DeviceError, KernelBuildError
+    from mhtrack.device import ENV_DEVICE, Device, DeviceError, KernelBuildError
     from mhtrack.ops.tvl1 import PRESETS, TVL1Flow, params_from_config
 
     def fail(message: str) -> int:
@@ -59,7 +60,7 @@ def _flow(args) -> int:
         return fail(f"--image-scale must be in (0, 1], got {scale}")
     h, w = frames[0].shape
     try:
-        device = Device(cfg.device.name)
+        device = Device(os.environ.get(ENV_DEVICE) or cfg.device.name)  # the variable overrides the config
         flow = TVL1Flow(device, 1, h, w, params, image_scale=scale)
         flow.compute_pair(frames[0][None], frames[1][None])
         result = flow.read(full_resolution=True)[0]
