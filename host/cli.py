@@ -231,6 +231,8 @@ def _simulate_lighting(args) -> int:
         return 2
     if not args.quiet:
         print(f"wrote {out}")
+    return 0
+
 
 def _flow(args) -> int:
     import cv2
