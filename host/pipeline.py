@@ -21,7 +21,6 @@ from __future__ import annotations
 import time
 
 import numpy as np
-import pyopencl as cl
 
 from mhtrack.config import Config
 from mhtrack.ops.bgsub import BackgroundSubtractor

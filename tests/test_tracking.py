@@ -1,7 +1,5 @@
-import dataclasses
 
 import numpy as np
-import pytest
 
 from mhtrack.camera import Camera
 from mhtrack.config import Config, from_dict
