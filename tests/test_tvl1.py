@@ -139,7 +139,7 @@ def _middlebury(shared_data, seq, scale):
 
 
 # Quarter-size pairs keep the test quick; the full-size comparison with OpenCV is bench_tvl1's.
-# EPE measured with the opencv preset: RubberWhale 0.158, Venus 0.145, Urban2 0.229 px (zero flow:
+# EPE measured with the opencv preset: RubberWhale 0.159, Venus 0.144, Urban2 0.223 px (zero flow:
 # 0.314, 0.954, 2.079 px).
 @pytest.mark.parametrize("seq, bound, ratio", [("RubberWhale", 0.18, 0.6), ("Venus", 0.17, 0.2),
                                                ("Urban2", 0.27, 0.15)])
