@@ -40,6 +40,7 @@ DETECTION_STRIPS = 6
 # A view more than this share foreground has lost its background model (a light change not yet
 # classified, a camera knocked): detection pauses rather than register what the mask makes up.
 FOREGROUND_FLOOD = 0.35
+SILHOUETTE_CACHE_MIN = 500  # position sets this large (floor grids) keep their silhouettes
 
 
 def sampled_pixels(regions: np.ndarray, stride: int) -> np.ndarray:
@@ -92,7 +93,7 @@ class FrameProcessor:
         self.hypotheses = HypothesisKernels(device, cameras, cfg, flow_size=flow_size, no_bin=NO_BIN_U16,
                                             bin_dtype=np.uint16)
         self.frames_seen = 0
-        self._silhouettes = (None, None)
+        self._silhouettes: dict[bytes, tuple] = {}
 
     def process(self, frames: np.ndarray, timings: dict) -> None:
         """Queue one frame set ((M, H, W, 3) uint8 BGR) through pre-processing, flow and the
@@ -121,16 +122,21 @@ class FrameProcessor:
 
     def silhouettes(self, positions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The boxes' silhouette strips in every camera, (M, N * S, 4) int32, and (M, N) whole in
-        view; the floor scan asks for the same grid every frame, so the last answer is kept."""
+        view. The floor scan asks for the same grid every frame: the answers for the largest sets
+        of positions asked for (the grid) are kept, not those for a few probes."""
         key = positions.tobytes()
-        if self._silhouettes[0] != key:
-            rects, in_view = [], []
-            for cam in self.cameras:
-                r, v = silhouette_strips(cam, positions, self.cfg.tracker.box_size, DETECTION_STRIPS)
-                rects.append(r.reshape(-1, 4))
-                in_view.append(v)
-            self._silhouettes = (key, (np.array(rects, np.int32), np.array(in_view)))
-        return self._silhouettes[1]
+        hit = self._silhouettes.get(key)
+        if hit is not None:
+            return hit
+        rects, in_view = [], []
+        for cam in self.cameras:
+            r, v = silhouette_strips(cam, positions, self.cfg.tracker.box_size, DETECTION_STRIPS)
+            rects.append(r.reshape(-1, 4))
+            in_view.append(v)
+        answer = (np.array(rects, np.int32), np.array(in_view))
+        if len(positions) >= SILHOUETTE_CACHE_MIN:
+            self._silhouettes[key] = answer
+        return answer
 
     def foreground_fractions(self) -> np.ndarray:
         """(M,) share of each view's pixels that are foreground (from the integral images)."""
