@@ -83,7 +83,7 @@ def _demo(args) -> int:
     from mhtrack import config, demo, evaluation
     from mhtrack.simulator.render import SimulatorError
     from mhtrack.snapshot import SourceError
-    cfg = config.load_config(args.config)
+    cfg = config.load_config(args.config) if args.config else None
     try:
         metrics = demo.run(args.out, args.scenario, args.frames, cfg, progress=not args.quiet)
     except (FileNotFoundError, SimulatorError, SourceError) as exc:

@@ -198,7 +198,10 @@ class Tracker:
         found = candidates(cells, occupancy, in_view, dcfg.occupancy_threshold, dcfg.min_views,
                            dcfg.exclusion_radius)
         for position in self.confirmation.update(frame, found):
-            self._register(frame, position, observer, ev)
+            if not self._register(frame, position, observer, ev):
+                # a rejected candidate must be confirmed anew before it is tried again: among
+                # many people the same phantom would otherwise be refined and refused every frame
+                self.confirmation.forget_near(position, self.confirmation.radius)
 
     def _refine(self, position, observer) -> np.ndarray:
         """The position near a detection where the box's silhouette holds the most foreground: the
@@ -212,15 +215,16 @@ class Tracker:
         score = np.where(in_view, occupancy, 0.0).sum(axis=1) / np.maximum(in_view.sum(axis=1), 1)
         return probes[int(np.argmax(score))]
 
-    def _register(self, frame, position, observer, ev) -> None:
+    def _register(self, frame, position, observer, ev) -> bool:
         """Occlusion test at the new position, appearance from the clean views only, at least the
         tracker's ``min_views`` of them (§3.5.3). A view is clean where the new box is visible and hides no
         existing target: a "phantom" where the view cones of people already tracked cross fills
-        its box in every view with their pixels, but in no view without overlapping them."""
+        its box in every view with their pixels, but in no view without overlapping them.
+        Returns whether a target was registered."""
         position = self._refine(position, observer)
         if any(np.linalg.norm(t.position[:2] - position[:2]) < self.cfg.detector.exclusion_radius
                for t in self.targets.values()):
-            return
+            return False
         thr = self.cfg.occlusion.visibility_threshold
         others = np.array([t.position for t in self.targets.values()]).reshape(-1, 3)
         vis = observer.visible_fraction(np.vstack([others, position[None]]))
@@ -230,11 +234,11 @@ class Tracker:
             visible &= ~np.any(alone - vis[:-1] > 1 - thr, axis=0)
         vis = vis[-1]
         if visible.sum() < self.cfg.tracker.min_views:
-            return
+            return False
         hist, counts = observer.histograms(position[None])
         has_ref = visible & (counts[0] > 0)
         if has_ref.sum() < self.cfg.tracker.min_views:
-            return
+            return False
         reference = np.zeros((self.n_cameras, self.n_bins))
         reference[has_ref] = hist[0][has_ref]
         tid = self._free_id()
@@ -248,3 +252,4 @@ class Tracker:
         self.confirmation.forget_near(position, self.cfg.detector.exclusion_radius)
         ev.add("target_registered", id=tid, position=[float(v) for v in position[:2]],
                views=[int(i) for i in np.flatnonzero(has_ref)])
+        return True
