@@ -403,19 +403,25 @@ def from_dict(data: dict, source: str = "config") -> Config:
     return cfg
 
 
-def load_config(path: str | Path | None = None) -> Config:
-    """Load and validate a TOML config file; ``None`` gives the defaults."""
-    if path is None:
-        return Config()
+def read_toml(path: str | Path, error=ConfigError, kind: str = "config") -> tuple[dict, str]:
+    """(parsed data, text) of a TOML file; an unreadable or invalid file raises ``error`` (a
+    :class:`ConfigError` class) naming the path."""
     path = Path(path)
     try:
         text = path.read_text()
     except OSError as exc:
-        raise ConfigError([f"cannot read the config file ({exc.strerror})"], str(path)) from None
+        raise error([f"cannot read the {kind} file ({exc.strerror})"], str(path)) from None
     try:
-        data = tomllib.loads(text)
+        return tomllib.loads(text), text
     except tomllib.TOMLDecodeError as exc:
-        raise ConfigError([f"not valid TOML: {exc}"], str(path)) from None
+        raise error([f"not valid TOML: {exc}"], str(path)) from None
+
+
+def load_config(path: str | Path | None = None) -> Config:
+    """Load and validate a TOML config file; ``None`` gives the defaults."""
+    if path is None:
+        return Config()
+    data, _ = read_toml(path)
     return from_dict(data, str(path))
 
 

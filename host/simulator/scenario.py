@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from mhtrack.camera import Camera
-from mhtrack.config import ConfigError, _build, opt
+from mhtrack.config import ConfigError, _build, opt, read_toml
 
 MAX_TARGETS = 250  # target labels are stored in an 8-bit render target, 0 = no target
 
@@ -231,15 +231,7 @@ def from_dict(data: dict, source: str = "scenario", text: str = "") -> Scenario:
 
 def load_scenario(path: str | Path) -> Scenario:
     """Load and validate a scenario TOML file."""
-    path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as exc:
-        raise ScenarioError([f"cannot read the scenario file ({exc.strerror})"], str(path)) from None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError([f"not valid TOML: {exc}"], str(path)) from None
+    data, text = read_toml(path, ScenarioError, "scenario")
     return from_dict(data, str(path), text)
 
 
