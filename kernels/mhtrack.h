@@ -22,12 +22,11 @@ inline float3 mht_world_to_camera(__global const float *cam, float3 X)
                     cam[6] * X.x + cam[7] * X.y + cam[8] * X.z + cam[11]);
 }
 
-/* Pixel of a point in the camera frame with OpenCV's distortion model (as cv2.projectPoints).
- * The caller checks Xc.z > 0: points on or behind the image plane have no meaningful pixel. */
-inline float2 mht_camera_to_pixel(__global const float *cam, float3 Xc)
+/* OpenCV's distortion model (as cv2.projectPoints) on normalised coordinates (x, y) = (Xc/Zc,
+ * Yc/Zc): the pixel (u, v). Scalars only, so that the kernels that call it stay vectorisable by
+ * PoCL's work-item loops; clang inlines it. */
+inline void mht_distort(__global const float *cam, float x, float y, float *u, float *v)
 {
-    const float inv_z = 1.0f / Xc.z;
-    const float x = Xc.x * inv_z, y = Xc.y * inv_z;
     const float r2 = x * x + y * y, r4 = r2 * r2, r6 = r4 * r2;
     const float radial = (1.0f + cam[16] * r2 + cam[17] * r4 + cam[20] * r6)
                        / (1.0f + cam[21] * r2 + cam[22] * r4 + cam[23] * r6);
@@ -35,7 +34,18 @@ inline float2 mht_camera_to_pixel(__global const float *cam, float3 Xc)
                    + cam[24] * r2 + cam[25] * r4;
     const float yd = y * radial + cam[18] * (r2 + 2.0f * y * y) + 2.0f * cam[19] * x * y
                    + cam[26] * r2 + cam[27] * r4;
-    return (float2)(cam[12] * xd + cam[14], cam[13] * yd + cam[15]);
+    *u = cam[12] * xd + cam[14];
+    *v = cam[13] * yd + cam[15];
+}
+
+/* Pixel of a point in the camera frame (as cv2.projectPoints).
+ * The caller checks Xc.z > 0: points on or behind the image plane have no meaningful pixel. */
+inline float2 mht_camera_to_pixel(__global const float *cam, float3 Xc)
+{
+    const float inv_z = 1.0f / Xc.z;
+    float u, v;
+    mht_distort(cam, Xc.x * inv_z, Xc.y * inv_z, &u, &v);
+    return (float2)(u, v);
 }
 
 /* The same model on scalars: world point (X, Y, Z) -> depth z_cam and, if z_cam > 0, its pixel.
@@ -49,16 +59,7 @@ inline void mht_project_scalar(__global const float *cam, float X, float Y, floa
     const float zc = cam[6] * X + cam[7] * Y + cam[8] * Z + cam[11];
     *z_cam = zc;
     const float inv_z = 1.0f / (zc > z_min ? zc : z_min);
-    const float x = xc * inv_z, y = yc * inv_z;
-    const float r2 = x * x + y * y, r4 = r2 * r2, r6 = r4 * r2;
-    const float radial = (1.0f + cam[16] * r2 + cam[17] * r4 + cam[20] * r6)
-                       / (1.0f + cam[21] * r2 + cam[22] * r4 + cam[23] * r6);
-    const float xd = x * radial + 2.0f * cam[18] * x * y + cam[19] * (r2 + 2.0f * x * x)
-                   + cam[24] * r2 + cam[25] * r4;
-    const float yd = y * radial + cam[18] * (r2 + 2.0f * y * y) + 2.0f * cam[19] * x * y
-                   + cam[26] * r2 + cam[27] * r4;
-    *u = cam[12] * xd + cam[14];
-    *v = cam[13] * yd + cam[15];
+    mht_distort(cam, xc * inv_z, yc * inv_z, u, v);
 }
 
 inline int mht_camera_width(__global const float *cam) { return (int)cam[28]; }
