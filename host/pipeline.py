@@ -167,7 +167,7 @@ class DeviceObserver:
         views = views & self.usable[None, :]
         hk = p.hypotheses
         parts = np.asarray(particles, np.float64)
-        boxes = hk.projector.project(parts, np.repeat(velocities, counts, axis=0), self.dt)
+        boxes = hk.projector.project(parts, np.asarray(velocities, np.float64), self.dt)
         flow = p.flow.flow if p.flow_ready else None
         res = hk.likelihood.compute(boxes, counts, p.bgsub.hs_bin, references[..., :-1], flow, views=views)
         regions = boxes.read(p.device.queue)["regions"]

@@ -106,8 +106,7 @@ def test_demo_command(tmp_path):
 def test_light_drop_rebuilds_the_background_and_keeps_both_people(tmp_path):
     """Scaled-down thesis 5.3.1: the lamp drops to 12 % while two people walk. The lighting
     classifier sees it in every camera, the background model is rebuilt around the targets until
-    every view is covered, and detection pauses meanwhile. (Keeping both identities through the
-    dark part is the open part of the robustness issue.)"""
+    every view is covered, detection pauses meanwhile, and both keep their identities."""
     from mhtrack.simulator.scenario import from_dict as scenario_from_dict
     from mhtrack.simulator.writer import simulate
     from mhtrack.track import run
@@ -130,10 +129,15 @@ def test_light_drop_rebuilds_the_background_and_keeps_both_people(tmp_path):
     start, end = updates[0]["frame"], updates[-1]["frame"]
     # detection pauses while the model is rebuilt: no target is made from the changed light
     assert not any(e["type"] == "target_registered" and start <= e["frame"] <= end for e in events)
-    before = read_positions(tmp_path / "run" / "tracks.csv")
+    # both people keep their identities through the dark part: flow alone carries them while
+    # the colour is unusable, each hypothesis expecting the flow of its own velocity
+    tracks = read_positions(tmp_path / "run" / "tracks.csv")
     gt = read_positions(sim / "gt.csv")
-    metrics, _ = evaluate(gt[gt[:, 0] < start], before[before[:, 0] < start])
+    metrics, _ = evaluate(gt, tracks)
     assert metrics["id_switches"] == 0 and metrics["false_positives"] == 0
+    assert not any(e["type"] in ("target_lost", "target_exited") for e in events)
+    dark = evaluate(gt[gt[:, 0] > end], tracks[tracks[:, 0] > end])[0]
+    assert dark["misses"] == 0 and dark["motp_m"] < 0.15  # 224 x 144 images: ~3 cm a pixel
 
 
 def test_live_service_serves_the_tracker(tiny_run):

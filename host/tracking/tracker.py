@@ -5,8 +5,9 @@ The tracker sees the images only through an *observer* of the current frame set,
 pipeline builds from the kernels' device buffers (and the tests from numpy references):
 
 - ``visible_fraction(positions (T, 3)) -> (T, M)``: occlusion test of boxes at these positions;
-- ``distances(particles (P, 3), owner (P,) int, velocities (T, 3), references (T, M, B),
-  views (T, M) bool) -> (colour (P, M), flow (P, M))``: Bhattacharyya distances in [0, 1];
+- ``distances(particles (P, 3), owner (P,) int, velocities (P, 3), references (T, M, B),
+  views (T, M) bool) -> (colour (P, M), flow (P, M))``: Bhattacharyya distances in [0, 1]; each
+  hypothesis's own velocity gives the flow direction it expects, so that the flow follows a turn;
 - ``occupancy(positions (C, 3)) -> (fraction (C, M), in_view (C, M) bool)``;
 - ``histograms(positions (T, 3)) -> (hist (T, M, B) normalised, pixel counts (T, M))``.
 """
@@ -93,10 +94,10 @@ class Tracker:
             t.weights = modality_weights(colour_class, flow_class, self.cfg.fusion, self.cfg.flow.enabled)
 
         owner = np.concatenate([np.full(t.filter.n, i) for i, t in enumerate(targets)])
-        particles = np.concatenate([t.filter.states[:, :3] for t in targets])
+        states = np.concatenate([t.filter.states for t in targets])
         views = np.array([t.views for t in targets])
         refs = np.array([t.reference for t in targets])
-        colour, flow = observer.distances(particles, owner, velocities, refs, views)
+        colour, flow = observer.distances(states[:, :3], owner, states[:, 3:], refs, views)
 
         for i, t in enumerate(targets):
             sel = owner == i
