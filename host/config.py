@@ -82,6 +82,11 @@ class BackgroundConfig:
     detect_shadows: bool = opt(True, "classify shadows (they count as background for occupancy)")
     shadow_threshold: float = opt(0.5, "shadow darkening threshold tau", lo=0.0, hi=1.0, lo_open=True)
     hs_bins: tuple[int, ...] = opt((10, 10), "H and S bins of the colour histograms", length=2, lo=1, hi=64)
+    freeze_under_targets: bool = opt(True, "do not learn the model inside the tracked targets' regions (from the "
+                                     "previous frame set's estimates), so that a person who stands still is "
+                                     "not absorbed into the background")
+    freeze_margin_px: int = opt(8, "the frozen regions are the targets' projected boxes enlarged by this "
+                                "many pixels on every side", lo=0, hi=1000)
 
 
 @dataclass(frozen=True)

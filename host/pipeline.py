@@ -95,12 +95,13 @@ class FrameProcessor:
         self.frames_seen = 0
         self._silhouettes: dict[bytes, tuple] = {}
 
-    def process(self, frames: np.ndarray, timings: dict) -> None:
+    def process(self, frames: np.ndarray, timings: dict, frozen_boxes=None) -> None:
         """Queue one frame set ((M, H, W, 3) uint8 BGR) through pre-processing, flow and the
-        integral images, timing each stage."""
+        integral images, timing each stage. ``frozen_boxes``: None or per camera (N_c, 4) int
+        rectangles where the background model is not learned (``BackgroundSubtractor.apply``)."""
         q = self.device.queue
         t0 = time.perf_counter()
-        self.bgsub.apply(frames)
+        self.bgsub.apply(frames, frozen_boxes=frozen_boxes)
         q.finish()
         t1 = time.perf_counter()
         timings["preprocess"] = 1e3 * (t1 - t0)
@@ -248,7 +249,7 @@ class TrackerEngine:
         frames, have = stack_frames(type(fs)(fs.index, images), self.source.cameras)
         usable &= have
         timings["acquire"] = 1e3 * (time.perf_counter() - t0)
-        self.processor.process(frames, timings)
+        self.processor.process(frames, timings, self._frozen_boxes())
         events = [{"type": "camera_problem", "frame": self.index, "message": m} for m in fs.problems]
         changed = self._classify_lighting(events)
         self._update_background(frames, changed, events)
@@ -289,6 +290,15 @@ class TrackerEngine:
         boxes = self.processor.hypotheses.projector.project(
             np.array([t.position for t in targets]), None, 0.0).read(self.device.queue)
         return [boxes["regions"][boxes["flags"][:, m] == 0, m] for m in range(len(self.cameras))]
+
+    def _frozen_boxes(self) -> list[np.ndarray] | None:
+        """Where the background model must not learn this frame: the targets' regions from the
+        previous frame set's estimates, enlarged by ``background.freeze_margin_px`` (None: nowhere)."""
+        bg = self.cfg.background
+        if not bg.freeze_under_targets or not self.tracker.targets:
+            return None
+        grow = np.array([-1, -1, 1, 1]) * bg.freeze_margin_px
+        return [r.astype(np.int64) + grow for r in self._regions_per_camera()]
 
     def _update_background(self, frames, changed: list[int], events: list) -> None:
         """The background model update procedure (§4.5.4) around the tracked targets."""

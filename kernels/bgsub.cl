@@ -14,6 +14,12 @@
  *   - the grey level exactly as cv2.cvtColor(BGR2GRAY);
  *   - the camera's V-channel histogram (FUSED_HISTOGRAM; else bgsub_v_histogram counts it).
  *
+ * Frozen pixels: the pixels inside a camera's frozen boxes (the tracked targets' regions) are not
+ * learned, so that a person who stands still is not absorbed into the background. Such a pixel is
+ * classified against its model as it is (the update with learning rate 0: no decay, no new mode,
+ * no re-sorting, no normalisation) and its model is written back unchanged. With no boxes, every
+ * pixel takes the ordinary update, bit for bit.
+ *
  * Layout (P = M * H * W pixels, camera-major then row-major): frames are interleaved BGR bytes;
  * the model is planar: plane 5k+0 weight, 5k+1..5k+3 mean B, G, R, 5k+4 variance of mode k (float,
  * or half through vload_half/vstore_half with MODEL_HALF), so that neighbouring pixels are
@@ -175,6 +181,11 @@ __kernel void bgsub_apply(__global const uchar *frames,   /* P * 3 bytes, BGR */
                           __global uchar *grey,           /* P */
                           __global int *v_hist,           /* M * V_BINS counts, zeroed by the host */
                           __constant int *hsv_div,        /* 512 */
+                          /* M + 1 offsets (camera c's boxes are c's offset .. c+1's offset - 1),
+                           * then 4 ints a box: x0, y0, x1, y1 in pixels, exclusive ends; any
+                           * values (boxes may reach outside the image) */
+                          __global const int *frozen_boxes,
+                          const int width,                /* W */
                           const int camera_pixels,        /* H * W */
                           const int model_camera_stride,  /* H * W rounded up to a multiple of 8 */
                           const int model_plane,          /* M * model_camera_stride */
@@ -203,6 +214,7 @@ __kernel void bgsub_apply(__global const uchar *frames,   /* P * 3 bytes, BGR */
     const int p = cam * camera_pixels + i_clamped;        /* frames and outputs */
     const int q = cam * model_camera_stride + i_clamped;  /* model and modes_used */
 
+
 #if VEC == 1
     const int bi = frames[3 * p], gi = frames[3 * p + 1], ri = frames[3 * p + 2];
 #else
@@ -213,6 +225,35 @@ __kernel void bgsub_apply(__global const uchar *frames,   /* P * 3 bytes, BGR */
 #endif
     const floatv b = TO_FLOAT(bi), g = TO_FLOAT(gi), r = TO_FLOAT(ri);
     const floatv zero = (floatv)(0.0f);
+
+    /* Membership of the frozen boxes. The camera is the same for every work-item of a work-group
+     * (local size (L, 1)), so a camera without boxes skips this in uniform control flow. */
+    intv frozen = (intv)(0);
+    const int box_first = frozen_boxes[cam], box_end = frozen_boxes[cam + 1];
+    if (box_end > box_first) {
+        const int row = i_clamped / width;
+#if VEC == 1
+        const intv x = i_clamped - row * width;
+        const intv y = row;
+#else
+        /* the 8 pixels may run over the end of the row (over several rows when W < 8) */
+        intv x = (intv)(i_clamped - row * width) + (int8)(0, 1, 2, 3, 4, 5, 6, 7);
+        intv y = (intv)(row);
+        while (ANY(x >= width)) {
+            const intv wrap = x >= width;
+            x = wrap ? x - width : x;
+            y = wrap ? y + 1 : y;
+        }
+#endif
+        __global const int *box = frozen_boxes + get_global_size(1) + 1 + 4 * box_first;
+        for (int j = box_first; j < box_end; ++j, box += 4)
+            frozen = frozen || (x >= box[0] && x < box[2] && y >= box[1] && y < box[3]);
+    }
+    const intv learn = !frozen;
+    /* the learning rate, its complement and the pruning prior of each pixel: 0, 1 and 0 where frozen */
+    const floatv alpha_px = frozen ? zero : (floatv)(alpha);
+    const floatv alpha1 = frozen ? (floatv)(1.0f) : (floatv)(1.0f - alpha);
+    const floatv prune_px = frozen ? zero : (floatv)(prune);
 
     /* Only the weights live in registers; means and variances are read from the model where a
      * pixel still looks for its mode, and written back only where they change: the matched (or
@@ -226,7 +267,6 @@ __kernel void bgsub_apply(__global const uchar *frames,   /* P * 3 bytes, BGR */
             w[k] = LOAD_PLANE(PLANES_PER_MODE * k, q);
     }
 
-    const float alpha1 = 1.0f - alpha;
     intv background = (intv)(0), fits = (intv)(0), matched = (intv)(0);
     floatv total_weight = zero;
     /* the mean and variance of the matched mode (below: of the new mode) and its distances */
@@ -237,7 +277,7 @@ __kernel void bgsub_apply(__global const uchar *frames,   /* P * 3 bytes, BGR */
     for (int k = 0; k < MODES; ++k) {
         const intv visit = k < n;
         if (ANY(visit)) {
-            floatv weight = alpha1 * w[k] + prune;
+            floatv weight = alpha1 * w[k] + prune_px;
             const intv test = visit && !fits;
             if (ANY(test)) {
                 const floatv mbk = LOAD_PLANE(PLANES_PER_MODE * k + 1, q);
@@ -258,11 +298,11 @@ __kernel void bgsub_apply(__global const uchar *frames,   /* P * 3 bytes, BGR */
                 xdg = match ? dg : xdg;
                 xdr = match ? dr : xdr;
                 xdist2 = match ? dist2 : xdist2;
-                weight = match ? weight + alpha : weight;
+                weight = match ? weight + alpha_px : weight;
                 matched = match ? (intv)(k) : matched;
                 fits = fits || match;
             }
-            const intv pruned = visit && weight < -prune;
+            const intv pruned = visit && weight < -prune_px;
             weight = pruned ? zero : weight;
             n = pruned ? n - 1 : n;
             w[k] = visit ? weight : w[k];
@@ -274,7 +314,7 @@ __kernel void bgsub_apply(__global const uchar *frames,   /* P * 3 bytes, BGR */
 #pragma unroll
         for (int k = 0; k < MODES; ++k)
             weight_matched = matched == k ? w[k] : weight_matched;
-        const floatv gain = alpha / (fits ? weight_matched : (floatv)(1.0f));
+        const floatv gain = alpha_px / (fits ? weight_matched : (floatv)(1.0f));
         floatv var_new = xvar + gain * (xdist2 - xvar);
         var_new = var_new > var_min ? var_new : (floatv)(var_min);
         var_new = var_new < var_max ? var_new : (floatv)(var_max);
@@ -286,7 +326,7 @@ __kernel void bgsub_apply(__global const uchar *frames,   /* P * 3 bytes, BGR */
     /* The matched mode moves up past every lighter mode (ties move it too), to position dst. */
     intv src = matched, dst = matched;
     {
-        intv moving = fits;
+        intv moving = fits && learn;
 #pragma unroll
         for (int k = MODES - 1; k > 0; --k) {
             const intv here = moving && k <= matched;
@@ -300,14 +340,15 @@ __kernel void bgsub_apply(__global const uchar *frames,   /* P * 3 bytes, BGR */
             }
         }
     }
-    const floatv inv_weight = (total_weight > FLT_EPSILON || total_weight < -FLT_EPSILON)
-                              ? 1.0f / total_weight : zero;
+    floatv inv_weight = (total_weight > FLT_EPSILON || total_weight < -FLT_EPSILON)
+                        ? 1.0f / total_weight : zero;
+    inv_weight = frozen ? (floatv)(1.0f) : inv_weight;  /* frozen weights stay as they are */
 #pragma unroll
     for (int k = 0; k < MODES; ++k)
         w[k] = k < n ? w[k] * inv_weight : w[k];
 
     /* No mode matched: a new one (replacing the lightest when all are in use), sorted in. */
-    const intv add = alpha > 0.0f ? !fits : (intv)(0);
+    const intv add = alpha > 0.0f ? (learn && !fits) : (intv)(0);
     if (ANY(add)) {
         const intv slot = n == MODES ? (intv)(MODES - 1) : n;
         const intv n_new = n == MODES ? n : n + 1;
@@ -338,7 +379,7 @@ __kernel void bgsub_apply(__global const uchar *frames,   /* P * 3 bytes, BGR */
         xvar = add ? (floatv)(var_init) : xvar;
         n = add ? n_new : n;
     }
-    const intv moved = fits || add;
+    const intv moved = (fits && learn) || add;
 
     /* Write the model: modes dst+1..src take the means and variances of dst..src-1, mode dst
      * takes the matched or new one (top down, so that each old value is read before it is

@@ -32,8 +32,65 @@ class Mog2Reference:
             a, b = arr[where, i].copy(), arr[where, i - 1].copy()
             arr[where, i], arr[where, i - 1] = b, a
 
-    def apply(self, data_u8: np.ndarray, prm: BgsubParams) -> np.ndarray:
-        """Update with ``data_u8`` (N, 3) BGR uint8; returns the mask (N,) uint8 (0/127/255)."""
+    def apply(self, data_u8: np.ndarray, prm: BgsubParams, frozen: np.ndarray | None = None) -> np.ndarray:
+        """Update with ``data_u8`` (N, 3) BGR uint8; returns the mask (N,) uint8 (0/127/255).
+        ``frozen`` (N,) bool: these pixels are not learned; they keep their model and get
+        :meth:`classify`'s mask."""
+        if frozen is None or not frozen.any():
+            return self._update(data_u8, prm)
+        kept = [arr[frozen].copy() for arr in (self.weight, self.mean, self.variance, self.modes_used)]
+        still = self.classify(data_u8, prm)[frozen]
+        mask = self._update(data_u8, prm)
+        for arr, old in zip((self.weight, self.mean, self.variance, self.modes_used), kept):
+            arr[frozen] = old
+        mask[frozen] = still
+        return mask
+
+    def classify(self, data_u8: np.ndarray, prm: BgsubParams) -> np.ndarray:
+        """MOG2's mask of ``data_u8`` (N, 3) against the model as it is, nothing learned: modes in
+        order, the first within Tg variances ends the search; background when a mode within Tb
+        variances is found while the weights before it sum to less than TB; else the shadow test
+        over the modes until their weights pass TB."""
+        x = data_u8.astype(f32)
+        n, w, mu, var = self.modes_used, self.weight, self.mean, self.variance
+        N = len(x)
+        background, found = np.zeros(N, bool), np.zeros(N, bool)
+        before = np.zeros(N, f32)
+        for k in range(self.K):
+            look = (k < n) & ~found
+            d = mu[:, k] - x
+            dist2 = (d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]) + d[:, 2] * d[:, 2]
+            background |= look & (before < prm.background_ratio) & (dist2 < prm.var_threshold * var[:, k])
+            found |= look & (dist2 < prm.var_threshold_gen * var[:, k])
+            before = np.where(k < n, before + w[:, k], before).astype(f32)
+        shadow = np.zeros(N, bool)
+        if self.detect_shadows:
+            shadow = self._shadow(x, background, prm)
+        return np.where(background, 0, np.where(shadow, 127, 255)).astype(np.uint8)
+
+    def _shadow(self, x: np.ndarray, background: np.ndarray, prm: BgsubParams) -> np.ndarray:
+        """The shadow test (Prati et al.) of the pixels that are not background, on the model."""
+        mu, var, w, n, N = self.mean, self.variance, self.weight, self.modes_used, len(x)
+        shadow = np.zeros(N, bool)
+        done = background.copy()
+        tw = np.zeros(N, f32)
+        for k in range(self.K):
+            active = ~done & (k < n)
+            m = mu[:, k]
+            num = (x[:, 0] * m[:, 0] + x[:, 1] * m[:, 1]) + x[:, 2] * m[:, 2]
+            den = (m[:, 0] * m[:, 0] + m[:, 1] * m[:, 1]) + m[:, 2] * m[:, 2]
+            zero = den == 0
+            a = num / np.where(zero, f32(1), den)
+            e = a[:, None] * m - x
+            dist2a = (e[:, 0] * e[:, 0] + e[:, 1] * e[:, 1]) + e[:, 2] * e[:, 2]
+            hit = (active & ~zero & (num <= den) & (num >= prm.shadow_tau * den)
+                   & (dist2a < prm.var_threshold * var[:, k] * a * a))
+            shadow |= hit
+            tw = np.where(active, tw + w[:, k], tw).astype(f32)
+            done |= active & (zero | hit | (tw > prm.background_ratio))
+        return shadow
+
+    def _update(self, data_u8: np.ndarray, prm: BgsubParams) -> np.ndarray:
         N, K = len(data_u8), self.K
         x = data_u8.astype(f32)
         alpha, alpha1, prune = prm.alpha, f32(1) - prm.alpha, prm.prune
@@ -96,24 +153,7 @@ class Mog2Reference:
         n = np.where(add, n_new, n)
         self.modes_used = n
 
-        shadow = np.zeros(N, bool)
-        if self.detect_shadows:
-            done = background.copy()
-            tw = np.zeros(N, f32)
-            for k in range(K):
-                active = ~done & (k < n)
-                m = mu[:, k]
-                num = (x[:, 0] * m[:, 0] + x[:, 1] * m[:, 1]) + x[:, 2] * m[:, 2]
-                den = (m[:, 0] * m[:, 0] + m[:, 1] * m[:, 1]) + m[:, 2] * m[:, 2]
-                zero = den == 0
-                a = num / np.where(zero, f32(1), den)
-                e = a[:, None] * m - x
-                dist2a = (e[:, 0] * e[:, 0] + e[:, 1] * e[:, 1]) + e[:, 2] * e[:, 2]
-                hit = (active & ~zero & (num <= den) & (num >= prm.shadow_tau * den)
-                       & (dist2a < prm.var_threshold * var[:, k] * a * a))
-                shadow |= hit
-                tw = np.where(active, tw + w[:, k], tw).astype(f32)
-                done |= active & (zero | hit | (tw > prm.background_ratio))
+        shadow = self._shadow(x, background, prm) if self.detect_shadows else np.zeros(N, bool)
         if self.storage == "float16":
             for arr in (self.weight, self.mean, self.variance):
                 arr[...] = arr.astype(np.float16).astype(f32)

@@ -241,3 +241,83 @@ def test_frames_from_device_buffers_give_the_same_result(device, rng):
         np.testing.assert_array_equal(other.read_mask(), subs[0].read_mask())
         np.testing.assert_array_equal(other.read_model()["mean"], subs[0].read_model()["mean"])
         np.testing.assert_array_equal(other.read_v_histogram(), subs[0].read_v_histogram())
+
+
+def random_boxes(rng, counts, h, w):
+    """Per camera ``counts[c]`` rectangles x0, y0, x1, y1 (exclusive ends), many reaching outside
+    the image, some empty or wholly outside."""
+    out = []
+    for n in counts:
+        x0 = rng.integers(-w // 2, w, n)
+        y0 = rng.integers(-h // 2, h, n)
+        out.append(np.stack([x0, y0, x0 + rng.integers(0, w, n), y0 + rng.integers(0, h, n)], 1))
+    return out
+
+
+def boxes_mask(boxes, h, w):
+    """(M, H, W) bool: the pixels inside any box of their camera."""
+    y, x = np.mgrid[0:h, 0:w]
+    return np.stack([np.zeros((h, w), bool) if len(b) == 0 else
+                     np.any([(x >= x0) & (x < x1) & (y >= y0) & (y < y1) for x0, y0, x1, y1 in b], axis=0)
+                     for b in boxes])
+
+
+@pytest.mark.parametrize("cams, h, w, per_item, storage", [
+    (3, 27, 33, 8, "float32"), (3, 9, 5, 8, "float32"), (2, 23, 31, 1, "float32"), (3, 27, 33, 8, "float16")])
+def test_frozen_boxes_keep_their_model_and_the_rest_learns(device, rng, cams, h, w, per_item, storage):
+    """Pixels inside a camera's boxes keep their model exactly and are classified against it;
+    the others follow the reference update. Odd widths, a width under 8 (8-pixel work-items span
+    rows), whole work-groups and the tail, cameras with 0, 1 and 3 boxes that move every frame."""
+    cfg = BackgroundConfig(modes=4, detect_shadows=True, history=30, learning_rate=0.05)
+    ours = BackgroundSubtractor(device, cams, h, w, cfg, storage=storage, pixels_per_item=per_item)
+    ref = Mog2Reference(cams * h * w, cfg.modes, True, storage=storage)
+    counts = [0, 1, 3][:cams] if cams == 3 else [2, 0]
+    frozen_seen, changed_unfrozen, frozen_values, agree = 0, 0, set(), []
+    for t, frame in enumerate(scene_video(rng, cams, h, w, 60)):
+        boxes = random_boxes(rng, counts, h, w) if t >= 20 else None
+        before = ours.read_model()
+        alpha = ours.apply(frame, frozen_boxes=boxes)
+        frozen = boxes_mask(boxes, h, w) if boxes is not None else np.zeros((cams, h, w), bool)
+        expected = ref.apply(frame.reshape(-1, 3), BgsubParams.make(cfg, alpha), frozen.ravel())
+        mask = ours.read_mask()
+        agree.append(np.mean(mask == expected.reshape(cams, h, w)))
+        after = ours.read_model()
+        for key in ("weight", "mean", "variance", "modes_used"):
+            np.testing.assert_array_equal(after[key][frozen], before[key][frozen], err_msg=key)
+        if boxes is not None:
+            frozen_seen += frozen.sum()
+            frozen_values |= set(np.unique(mask[frozen]).tolist())
+            changed_unfrozen += np.sum(np.any(after["weight"] != before["weight"], axis=-1) & ~frozen)
+            np.testing.assert_array_equal(mask[frozen], expected.reshape(cams, h, w)[frozen])
+    assert min(agree) >= 0.999, f"worst frame agreement {min(agree):.4f}"
+    assert_models_close(ours.read_model(), model_of(ref, (cams, h, w)), atol=1e-3 if storage == "float16" else 1e-4)
+    # the test can fail: boxes covered many pixels, and the pixels outside them did learn
+    assert frozen_seen > 40 * cams * h * w * 0.05 and changed_unfrozen > 0
+    assert frozen_values == {0, 127, 255}
+
+
+@pytest.mark.parametrize("per_item", [8, 1])
+def test_boxes_that_cover_no_pixel_change_nothing(device, rng, per_item):
+    """Empty boxes and boxes wholly outside the image give, bit for bit, the ordinary update."""
+    cams, h, w = 2, 13, 19
+    cfg = BackgroundConfig(modes=3, learning_rate=0.02)
+    plain, boxed = (BackgroundSubtractor(device, cams, h, w, cfg, pixels_per_item=per_item) for _ in range(2))
+    outside = [np.array([[-9, 0, 0, h], [w, 0, w + 4, h], [0, -5, w, 0], [3, 3, 3, 9]]), np.zeros((0, 4), int)]
+    for frame in scene_video(rng, cams, h, w, 12):
+        plain.apply(frame)
+        boxed.apply(frame, frozen_boxes=outside)
+        np.testing.assert_array_equal(boxed.read_mask(), plain.read_mask())
+        np.testing.assert_array_equal(boxed.read_hs_bin(), plain.read_hs_bin())
+    for key, value in plain.read_model().items():
+        np.testing.assert_array_equal(boxed.read_model()[key], value, err_msg=key)
+
+
+def test_bad_frozen_boxes_are_a_clear_error(device):
+    ours = BackgroundSubtractor(device, 2, 4, 5)
+    frame = np.zeros((2, 4, 5, 3), np.uint8)
+    with pytest.raises(ValueError, match="one array of boxes per camera"):
+        ours.apply(frame, frozen_boxes=[np.zeros((1, 4), int)])
+    with pytest.raises(ValueError, match=r"frozen_boxes\[1\]"):
+        ours.apply(frame, frozen_boxes=[np.zeros((0, 4), int), np.zeros((2, 3), int)])
+    with pytest.raises(ValueError, match=r"frozen_boxes\[0\]"):
+        ours.apply(frame, frozen_boxes=[np.zeros((1, 4), float), np.zeros((0, 4), int)])

@@ -19,6 +19,11 @@ camera-major then row-major, so pixel (c, y, x) is at index ``(c * H + y) * W + 
   starts at ``c * model_camera_stride`` (H * W rounded up to 8) and a plane holds
   ``model_plane = M * model_camera_stride`` values; :meth:`read_model` gives them as arrays.
 
+Frozen boxes: :meth:`apply` takes, per camera, a few integer rectangles (the tracked targets'
+regions) inside which the model is not learned: those pixels are classified against their model
+as it is and keep it exactly (see the kernel's header); the rectangles travel as one small int32
+array, the test is done per pixel on the device.
+
 The model stays on the device between frames. :meth:`apply` only queues work on the device's
 in-order queue: kernels queued after it (occupancy, hypotheses) see its outputs without a host
 round trip; call ``device.queue.finish()`` or one of the ``read_*`` methods to wait.
@@ -168,6 +173,8 @@ class BackgroundSubtractor:
         self.v_hist = device.empty(4 * self.cameras * self.v_bins)
         self._reinit_mask = device.empty(P)
         self._tables = device.to_device(hsv_tables())
+        self._no_boxes = device.to_device(np.zeros(self.cameras + 1, np.int32))
+        self._boxes = self._no_boxes
         self.reset()
 
     # -- the model ------------------------------------------------------------------------------
@@ -201,14 +208,50 @@ class BackgroundSubtractor:
                              f"got {frames.dtype} {frames.shape}")
         cl.enqueue_copy(self.device.queue, self.frames, np.ascontiguousarray(frames))
 
-    def apply(self, frames, learning_rate_override: float | None = None) -> float:
+    def _frozen_boxes_buffer(self, frozen_boxes) -> cl.Buffer:
+        """The kernel's ``frozen_boxes`` array: M + 1 offsets, then x0, y0, x1, y1 per box."""
+        if frozen_boxes is None:
+            return self._no_boxes
+        if len(frozen_boxes) != self.cameras:
+            raise ValueError(f"frozen_boxes: one array of boxes per camera ({self.cameras}), "
+                             f"got {len(frozen_boxes)}")
+        per_camera = []
+        for c, boxes in enumerate(frozen_boxes):
+            b = np.asarray(boxes)
+            if b.size == 0:
+                continue
+            if b.ndim != 2 or b.shape[1] != 4 or not np.issubdtype(b.dtype, np.integer):
+                raise ValueError(f"frozen_boxes[{c}]: must be integers of shape (N, 4) x0, y0, x1, y1, "
+                                 f"got {b.dtype} {b.shape}")
+            per_camera.append((c, b))
+        if not per_camera:
+            return self._no_boxes
+        counts = np.zeros(self.cameras, np.int64)
+        for c, b in per_camera:
+            counts[c] = len(b)
+        limit = np.iinfo(np.int32)
+        boxes = np.concatenate([np.clip(b, limit.min, limit.max) for _, b in per_camera])
+        data = np.concatenate([np.concatenate([[0], np.cumsum(counts)]), boxes.ravel()]).astype(np.int32)
+        if self._boxes is self._no_boxes or self._boxes.size < data.nbytes:
+            self._boxes = self.device.empty(2 * data.nbytes)  # room to grow
+        # not blocking: pyopencl keeps ``data`` alive until the copy is done
+        cl.enqueue_copy(self.device.queue, self._boxes, data, is_blocking=False)
+        return self._boxes
+
+    def apply(self, frames, learning_rate_override: float | None = None, frozen_boxes=None) -> float:
         """Queue one frame set: upload ``frames`` ((M, H, W, 3) uint8 BGR, or a device buffer of
         M*H*W*3 bytes in that layout, or None when the caller has already written them into
         ``self.frames``), update the model and write ``mask``, ``hs_bin``, ``grey``
         and ``v_hist``. Returns the learning rate used. Does not wait for the device.
 
         ``learning_rate_override`` replaces the config's ``learning_rate`` for this frame (0 keeps
-        the model as it is; the first frame after a reset always learns at 1/2, as OpenCV)."""
+        the model as it is; the first frame after a reset always learns at 1/2, as OpenCV).
+
+        ``frozen_boxes``: None, or one integer array (N_c, 4) per camera (N_c may be 0) of
+        rectangles x0, y0, x1, y1 in pixels, exclusive ends, which may reach outside the image:
+        their pixels are not learned this frame (the model stays exactly as it is there; the mask
+        is computed against it as usual)."""
+        boxes = self._frozen_boxes_buffer(frozen_boxes)
         self._upload(frames)
         self.frame_number += 1
         if learning_rate_override is not None and self.frame_number > 1:
@@ -219,8 +262,8 @@ class BackgroundSubtractor:
         queue = self.device.queue
         cl.enqueue_fill_buffer(queue, self.v_hist, np.int32(0), 0, self.v_hist.size)
         args = [self.frames, self.model, self.modes_used, self.mask, self.hs_bin, self.grey, self.v_hist,
-                self._tables, np.int32(self.camera_pixels), np.int32(self.model_camera_stride),
-                np.int32(self.model_plane), np.int32(0),
+                self._tables, boxes, np.int32(self.width), np.int32(self.camera_pixels),
+                np.int32(self.model_camera_stride), np.int32(self.model_plane), np.int32(0),
                 prm.alpha, prm.prune, prm.var_threshold, prm.background_ratio, prm.var_threshold_gen,
                 prm.var_init, prm.var_min, prm.var_max, prm.shadow_tau, self._scratch]
         if self._full_pixels:
@@ -228,7 +271,7 @@ class BackgroundSubtractor:
             cl.enqueue_nd_range_kernel(queue, self._apply, (self._full_pixels // self.pixels_per_item, self.cameras),
                                        (self._local, 1))
         if self._tail_pixels:
-            args[11] = np.int32(self._full_pixels)
+            args[13] = np.int32(self._full_pixels)
             self._apply_tail.set_args(*args)
             cl.enqueue_nd_range_kernel(queue, self._apply_tail,
                                        (self.device.round_up(self._tail_pixels, self._local_tail), self.cameras),
