@@ -1,6 +1,7 @@
 """Pre-processing benchmarks: the fused bgsub kernel (MOG2 + shadows + HSV bins + grey + V
 histogram) for 4 cameras of 752 x 480 against OpenCV doing the same chain on 2 threads, per model
-size and storage precision; and the CDnet 2012 highway scores (precision, recall, F-measure) of
+size and storage precision, and with the model frozen in a few person-sized boxes per camera
+(background.freeze_under_targets); and the CDnet 2012 highway scores (precision, recall, F-measure) of
 our mask, OpenCV's MOG2 and OpenCV's KNN in the same run."""
 
 from __future__ import annotations
@@ -59,7 +60,18 @@ def _highway(rng, n, root: Path):
                         for s in starts])
 
 
-def bgsub_case(device, modes: int, shadows: bool, storage: str, highway: Path | None = None) -> Case:
+def person_boxes(rng, n: int, margin_px: int = 8) -> list[np.ndarray]:
+    """Per camera n person-sized rectangles (90 x 220 px at 752 x 480, a person 3-4 m away)
+    enlarged by the default freeze margin, anywhere in the image."""
+    out = []
+    for _ in range(CAMERAS):
+        x0, y0 = rng.integers(0, WIDTH - 90, n), rng.integers(0, HEIGHT - 220, n)
+        out.append(np.stack([x0 - margin_px, y0 - margin_px, x0 + 90 + margin_px, y0 + 220 + margin_px], 1))
+    return out
+
+
+def bgsub_case(device, modes: int, shadows: bool, storage: str, highway: Path | None = None,
+               boxes_per_camera: int = 0) -> Case:
     cfg = BackgroundConfig(modes=modes, detect_shadows=shadows, learning_rate=0.0)
     warm = 30 if highway is not None else 8
 
@@ -81,17 +93,20 @@ def bgsub_case(device, modes: int, shadows: bool, storage: str, highway: Path | 
         device.queue.finish()
         # what a kernel touching exactly the modes in use must move, for the bandwidth fraction
         case.bytes_moved = ours.frame_bytes(ours.read_model()["modes_used"])
-        return {"ours": ours, "chain": chain, "frames": frames[warm:], "t": 0}
+        boxes = person_boxes(rng, boxes_per_camera) if boxes_per_camera else None
+        return {"ours": ours, "chain": chain, "frames": frames[warm:], "t": 0, "boxes": boxes}
 
     def run_ours(s):
         s["t"] += 1
-        s["ours"].apply(s["frames"][s["t"] % 4])
+        s["ours"].apply(s["frames"][s["t"] % 4], frozen_boxes=s["boxes"])
         device.queue.finish()
 
     def run_reference(s):
         s["chain"](s["frames"][s["t"] % 4])
 
     scene = "synthetic" if highway is None else "CDnet highway"
+    if boxes_per_camera:
+        scene += f", frozen in {boxes_per_camera} boxes/camera"
     case = Case(name=f"bgsub K={modes} shadows={'on' if shadows else 'off'} {storage}, {scene}",
                 size=f"{CAMERAS}x{WIDTH}x{HEIGHT}", setup=setup, ours=run_ours, reference=run_reference,
                 reference_name=f"OpenCV MOG2+HSV+bins+grey, {REFERENCE_THREADS} threads",
@@ -154,8 +169,11 @@ def register(suite) -> None:
     for modes, shadows in ((3, False), (5, True)):
         for storage in ("float32", "float16"):
             suite.add(bgsub_case(device, modes, shadows, storage))
+        for boxes in (4, 8):
+            suite.add(bgsub_case(device, modes, shadows, "float32", boxes_per_camera=boxes))
         if root.is_dir():
             suite.add(bgsub_case(device, modes, shadows, "float32", highway=root))
+            suite.add(bgsub_case(device, modes, shadows, "float32", highway=root, boxes_per_camera=4))
     if root.is_dir():
         def run_scores(s):
             s["scores"] = cdnet_scores(device, root)
