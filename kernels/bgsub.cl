@@ -214,7 +214,6 @@ __kernel void bgsub_apply(__global const uchar *frames,   /* P * 3 bytes, BGR */
     const int p = cam * camera_pixels + i_clamped;        /* frames and outputs */
     const int q = cam * model_camera_stride + i_clamped;  /* model and modes_used */
 
-
 #if VEC == 1
     const int bi = frames[3 * p], gi = frames[3 * p + 1], ri = frames[3 * p + 2];
 #else
