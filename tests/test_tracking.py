@@ -7,7 +7,7 @@ from mhtrack.tracking.detection import Confirmation, candidates, floor_grid
 from mhtrack.tracking.filters import (FilterBank, ParticleFilter, fused_likelihood, proximity_penalty,
                                       systematic_resample)
 from mhtrack.tracking.motion import CWNA, Brownian
-from mhtrack.tracking.tracker import Tracker
+from mhtrack.tracking.tracker import Tracker, expected_motion
 from tracking_reference import BoxScene, ReferenceObserver
 
 
@@ -26,6 +26,17 @@ def test_fused_likelihood_is_the_gaussian_residual(rng):
     lik = fused_likelihood(d, views, 0.1)
     direct = np.exp(-np.sum(d[:, views] ** 2, axis=1) / 0.1)
     np.testing.assert_allclose(lik, direct / direct.max(), rtol=1e-12)
+
+
+def test_expected_motion_is_the_particles_own_only_where_flow_carries_alone(rng):
+    from types import SimpleNamespace
+    targets = [SimpleNamespace(velocity=rng.normal(size=3), weights=w) for w in [(0.8, 0.2), (0.0, 1.0), (1.0, 0.0)]]
+    owner = rng.integers(0, 3, 40)
+    states = rng.normal(size=(40, 6))
+    out = expected_motion(states, owner, targets)
+    for p in range(40):
+        want = states[p, 3:] if owner[p] == 1 else targets[owner[p]].velocity
+        np.testing.assert_array_equal(out[p], want)
 
 
 def test_proximity_penalties():

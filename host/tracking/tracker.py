@@ -6,8 +6,8 @@ pipeline builds from the kernels' device buffers (and the tests from numpy refer
 
 - ``visible_fraction(positions (T, 3)) -> (T, M)``: occlusion test of boxes at these positions;
 - ``distances(particles (P, 3), owner (P,) int, velocities (P, 3), references (T, M, B),
-  views (T, M) bool) -> (colour (P, M), flow (P, M))``: Bhattacharyya distances in [0, 1]; each
-  hypothesis's own velocity gives the flow direction it expects, so that the flow follows a turn;
+  views (T, M) bool) -> (colour (P, M), flow (P, M))``: Bhattacharyya distances in [0, 1]; the
+  velocities are the motion each hypothesis expects in the flow (:func:`expected_motion`);
 - ``occupancy(positions (C, 3)) -> (fraction (C, M), in_view (C, M) bool)``;
 - ``histograms(positions (T, 3)) -> (hist (T, M, B) normalised, pixel counts (T, M))``.
 """
@@ -25,6 +25,22 @@ from mhtrack.tracking.motion import make_motion_model, speed_adapted_sigma
 from mhtrack.tracking.target import Target
 
 INITIAL_VELOCITY_SPREAD = 0.6  # m/s, standard deviation of a new target's particle velocities
+
+
+def expected_motion(states: np.ndarray, owner: np.ndarray, targets) -> np.ndarray:
+    """(P, 3) velocity whose image motion each hypothesis expects to see in the flow, m/s.
+
+    While flow alone carries a target (colour weight 0, e.g. in the dark), each hypothesis expects
+    its own velocity, so that the filter finds a turn from the flow; otherwise the target's
+    estimated velocity, since the particles' velocity spread would only blur the evidence of
+    position that colour gives.
+
+    Args:
+        states: (P, 6) particles, x y z vx vy vz; owner: (P,) index into ``targets``.
+    """
+    estimated = np.array([t.velocity for t in targets]).reshape(-1, 3)[owner]
+    flow_alone = np.array([t.weights[0] == 0.0 for t in targets], bool)[owner]
+    return np.where(flow_alone[:, None], states[:, 3:], estimated)
 
 
 @dataclass
@@ -97,7 +113,8 @@ class Tracker:
         states = np.concatenate([t.filter.states for t in targets])
         views = np.array([t.views for t in targets])
         refs = np.array([t.reference for t in targets])
-        colour, flow = observer.distances(states[:, :3], owner, states[:, 3:], refs, views)
+        colour, flow = observer.distances(states[:, :3], owner, expected_motion(states, owner, targets), refs,
+                                          views)
 
         for i, t in enumerate(targets):
             sel = owner == i
