@@ -14,42 +14,40 @@ import numpy as np
 LIGHTING_TO_COLOUR = {"good": "good", "ok": "ok", "insufficient": "bad", "saturated": "bad", "bad": "bad"}
 
 
-def _heading_difference_deg(a: np.ndarray, b: np.ndarray) -> float:
-    ang = np.degrees(np.arctan2(a[1], a[0]) - np.arctan2(b[1], b[0]))
-    return float(abs((ang + 180.0) % 360.0 - 180.0))
+def _heading_difference_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Absolute difference of the headings of velocities a and b (..., 2), degrees in [0, 180]."""
+    ang = np.degrees(np.arctan2(a[..., 1], a[..., 0]) - np.arctan2(b[..., 1], b[..., 0]))
+    return np.abs((ang + 180.0) % 360.0 - 180.0)
 
 
-def flow_usability(index: int, positions: np.ndarray, velocities: np.ndarray, cfg) -> str:
-    """Usability class of the flow modality for target ``index``.
+def flow_usabilities(positions: np.ndarray, velocities: np.ndarray, cfg) -> list[str]:
+    """Usability class of the flow modality of every target, one pass over all pairs.
 
     Args:
         positions: (T, 3) target positions, m.
         velocities: (T, 3) target velocities, m/s.
         cfg: the ``[fusion]`` config.
     Returns:
-        ``bad`` / ``good`` (binary classes) or ``bad`` / ``ok`` / ``good`` (ternary: ``ok`` within a
-        factor two of a threshold on the good side).
+        per target ``bad`` / ``good`` (binary classes) or ``bad`` / ``ok`` / ``good`` (ternary:
+        ``ok`` within a factor two of a threshold on the good side).
     """
-    speed = float(np.hypot(*velocities[index, :2]))
+    xy, v = np.asarray(positions, dtype=np.float64)[:, :2], np.asarray(velocities, dtype=np.float64)[:, :2]
+    speed = np.hypot(v[:, 0], v[:, 1])
+    gap = xy[None, :, :] - xy[:, None, :]
+    # a standing neighbour has no flow to be confused with
+    neighbour = ((np.hypot(gap[..., 0], gap[..., 1]) < cfg.distance_threshold)
+                 & (speed[None, :] >= cfg.speed_threshold) & ~np.eye(len(xy), dtype=bool))
+    heading = _heading_difference_deg(v[:, None, :], v[None, :, :])
+    bad = (speed < cfg.speed_threshold) | np.any(neighbour & (heading < cfg.heading_threshold_deg), axis=1)
     ternary = cfg.classes == "ternary"
-    if speed < cfg.speed_threshold:
-        return "bad"
-    worst = "good"
-    if ternary and speed < 2 * cfg.speed_threshold:
-        worst = "ok"
-    for j in range(len(positions)):
-        if j == index:
-            continue
-        if np.hypot(*(positions[j, :2] - positions[index, :2])) >= cfg.distance_threshold:
-            continue
-        if np.hypot(*velocities[j, :2]) < cfg.speed_threshold:
-            continue  # a standing neighbour has no flow to be confused with
-        diff = _heading_difference_deg(velocities[index, :2], velocities[j, :2])
-        if diff < cfg.heading_threshold_deg:
-            return "bad"
-        if ternary and diff < 2 * cfg.heading_threshold_deg:
-            worst = "ok"
-    return worst
+    ok = ternary & ((speed < 2 * cfg.speed_threshold)
+                    | np.any(neighbour & (heading < 2 * cfg.heading_threshold_deg), axis=1))
+    return ["bad" if b else "ok" if o else "good" for b, o in zip(bad, ok)]
+
+
+def flow_usability(index: int, positions: np.ndarray, velocities: np.ndarray, cfg) -> str:
+    """Usability class of the flow modality for target ``index`` (see :func:`flow_usabilities`)."""
+    return flow_usabilities(positions, velocities, cfg)[index]
 
 
 def colour_usability(lighting_classes, cfg) -> str:

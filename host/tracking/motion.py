@@ -11,6 +11,12 @@ from dataclasses import dataclass
 import numpy as np
 
 
+def _per_particle(sigma):
+    """A scalar as it is, (n,) per-particle values as an (n, 1) column for (n, 2) noise."""
+    sigma = np.asarray(sigma, dtype=np.float64)
+    return sigma[:, None] if sigma.ndim else sigma
+
+
 @dataclass(frozen=True)
 class Brownian:
     """s_t = s_{t-1} + v_t, v_t ~ N(0, sigma^2) per frame in x and y (Eq. 3.8). Velocities are kept
@@ -18,10 +24,11 @@ class Brownian:
 
     position_noise: float  # m per frame, standard deviation
 
-    def predict(self, states: np.ndarray, dt: float, rng: np.random.Generator, extra_sigma: float = 0.0) -> np.ndarray:
-        """(n, 6) particles one frame ahead; ``extra_sigma`` (m) widens the spread."""
+    def predict(self, states: np.ndarray, dt: float, rng: np.random.Generator, extra_sigma=0.0) -> np.ndarray:
+        """(n, 6) particles one frame ahead; ``extra_sigma`` (m, a scalar or (n,) per particle)
+        widens the spread."""
         out = states.copy()
-        sigma = np.hypot(self.position_noise, extra_sigma)
+        sigma = np.hypot(self.position_noise, _per_particle(extra_sigma))
         out[:, :2] += rng.normal(0.0, sigma, (len(states), 2))
         return out
 
@@ -33,13 +40,14 @@ class CWNA:
 
     acceleration_noise: float  # m/s^2, standard deviation
 
-    def predict(self, states: np.ndarray, dt: float, rng: np.random.Generator, extra_sigma: float = 0.0) -> np.ndarray:
+    def predict(self, states: np.ndarray, dt: float, rng: np.random.Generator, extra_sigma=0.0) -> np.ndarray:
         out = states.copy()
         a = rng.normal(0.0, self.acceleration_noise, (len(states), 2))
         out[:, :2] += states[:, 3:5] * dt + 0.5 * a * dt * dt
         out[:, 3:5] += a * dt
-        if extra_sigma > 0:
-            out[:, :2] += rng.normal(0.0, extra_sigma, (len(states), 2))
+        extra = _per_particle(extra_sigma)
+        if np.any(extra > 0):
+            out[:, :2] += rng.normal(0.0, extra, (len(states), 2))
         return out
 
 

@@ -17,9 +17,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from mhtrack.robustness.fusion import colour_usability, flow_usability, modality_weights
+from mhtrack.robustness.fusion import colour_usability, flow_usabilities, modality_weights
 from mhtrack.tracking.detection import Confirmation, candidates, floor_grid
-from mhtrack.tracking.filters import FilterBank, fused_distance, fused_likelihood, proximity_penalty
+from mhtrack.tracking.filters import FilterBank, fused_distance, fused_likelihood, proximity_penalties
 from mhtrack.tracking.motion import make_motion_model, speed_adapted_sigma
 from mhtrack.tracking.target import Target
 
@@ -66,11 +66,10 @@ class Tracker:
         class per camera (colour usability), if known."""
         ev = FrameEvents(frame)
         tcfg = self.cfg.tracker
-        targets = list(self.targets.values())
-        for t in targets:
-            extra = speed_adapted_sigma(t.speed, self.dt, tcfg.adapt_to_speed)
-            t.filter.predict(self.model, self.dt, self.rng, extra)
+        targets = [self.targets[i] for i in self.bank.ids]  # the filters' order
         if targets:
+            extra = [speed_adapted_sigma(t.speed, self.dt, tcfg.adapt_to_speed) for t in targets]
+            self.bank.predict(self.model, self.dt, self.rng, extra)
             self._update(frame, targets, observer, lighting, ev)
         self._lifecycle(frame, ev)
         if self.detection_enabled:
@@ -80,62 +79,70 @@ class Tracker:
         return ev
 
     def _update(self, frame, targets, observer, lighting, ev) -> None:
+        """Occlusion test, modality weights, the fused likelihood of every hypothesis (Eq.
+        3.12-3.13) with the proximity penalty (Eq. 3.14-3.15), update, estimate (Eq. 3.16) and
+        systematic resampling; each is one pass over the bank's whole particle budget."""
         tcfg, ocfg = self.cfg.tracker, self.cfg.occlusion
-        predicted = np.array([t.filter.estimate()[:3] for t in targets])
+        bank = self.bank
+        predicted = bank.estimate()[:, :3]
         vis = observer.visible_fraction(predicted)
         positions = np.array([t.position for t in targets])
         velocities = np.array([t.velocity for t in targets])
         colour_class = colour_usability(lighting or [], self.cfg.fusion)
+        flow_classes = flow_usabilities(positions, velocities, self.cfg.fusion)
         for i, t in enumerate(targets):
             t.visible_fraction = vis[i]
             t.views = (vis[i] >= ocfg.visibility_threshold) & t.has_reference
-            flow_class = flow_usability(i, positions, velocities, self.cfg.fusion)
-            t.weights = modality_weights(colour_class, flow_class, self.cfg.fusion, self.cfg.flow.enabled)
+            t.weights = modality_weights(colour_class, flow_classes[i], self.cfg.fusion, self.cfg.flow.enabled)
 
-        owner = np.concatenate([np.full(t.filter.n, i) for i, t in enumerate(targets)])
-        particles = np.concatenate([t.filter.states[:, :3] for t in targets])
+        owner = bank.segments.owner
         views = np.array([t.views for t in targets])
         refs = np.array([t.reference for t in targets])
-        colour, flow = observer.distances(particles, owner, velocities, refs, views)
+        colour, flow = observer.distances(bank.states[:, :3], owner, velocities, refs, views)
 
+        updated = np.zeros(len(targets), dtype=bool)  # the others coast on their prediction
         for i, t in enumerate(targets):
-            sel = owner == i
             if t.weights == (0.0, 0.0):
                 # neither modality can be trusted (§4.6.3): coast, and declare the target lost if
                 # that lasts (a new target has no speed yet, so flow is unusable for a moment)
                 t.missing_frames += 1
                 t.no_modality = True
                 t.state = "coasting"
-                self._estimate(t)
                 continue
             t.no_modality = False
             if t.views.sum() < tcfg.min_views:
                 if t.state != "coasting":
                     ev.add("target_coasting", id=t.id, views=int(t.views.sum()))
                 t.state = "coasting"
-                self._estimate(t)
                 continue
             if t.state == "coasting":
                 ev.add("target_resumed", id=t.id)
             t.state = "tracking"
-            d = fused_distance(colour[sel], flow[sel], *t.weights)
-            lik = fused_likelihood(d, t.views, tcfg.likelihood_lambda)
-            others = np.array([predicted[j, :2] for j in range(len(targets)) if j != i]).reshape(-1, 2)
-            lik = lik * proximity_penalty(t.filter.states[:, :2], others, tcfg.penalty, tcfg.penalty_distance,
-                                          tcfg.penalty_factor)
-            t.filter.update(lik)
-            rms = np.sqrt(np.mean(d[:, t.views] ** 2, axis=1))
-            t.evidence = float(t.filter.weights @ rms)
-            t.missing_frames = t.missing_frames + 1 if t.evidence > tcfg.loss_distance else 0
-            self._estimate(t)
-            t.filter.resample(t.filter.n, self.rng)
+            updated[i] = True
+
+        w_colour, w_flow = np.array([t.weights for t in targets]).T
+        d = fused_distance(colour, flow, w_colour[owner, None], w_flow[owner, None])
+        hypothesis_views = views[owner]
+        lik = fused_likelihood(d, hypothesis_views, tcfg.likelihood_lambda, bank.segments)
+        lik *= proximity_penalties(bank.states[:, :2], owner, predicted[:, :2], tcfg.penalty,
+                                   tcfg.penalty_distance, tcfg.penalty_factor)
+        bank.update(lik, updated)
+        used = np.maximum(hypothesis_views.sum(axis=1), 1)
+        rms = np.sqrt(np.sum(np.where(hypothesis_views, d, 0.0) ** 2, axis=1) / used)
+        evidence = bank.mean(rms)
+        estimates = bank.estimate()
+        for i, t in enumerate(targets):
+            if updated[i]:
+                t.evidence = float(evidence[i])
+                t.missing_frames = t.missing_frames + 1 if t.evidence > tcfg.loss_distance else 0
+            self._estimate(t, estimates[i])
+        bank.resample(updated)
         self._complete_references(targets, observer)
 
-    def _estimate(self, t: Target) -> None:
-        """Weighted mean (Eq. 3.16) smoothed exponentially around the predicted position (so that
-        smoothing adds no lag to a walking target); velocity from the particles (CWNA) or from the
-        smoothed motion (Brownian)."""
-        est = t.filter.estimate()
+    def _estimate(self, t: Target, est: np.ndarray) -> None:
+        """Weighted mean ``est`` (Eq. 3.16, (6,)) smoothed exponentially around the predicted
+        position (so that smoothing adds no lag to a walking target); velocity from the particles
+        (CWNA) or from the smoothed motion (Brownian)."""
         a = self.cfg.tracker.smoothing
         previous = t.position.copy()
         t.position = a * (t.position + t.velocity * self.dt) + (1 - a) * est[:3]
