@@ -4,13 +4,16 @@
 Cases for 1, 2, 4 and 8 walking people at one global particle budget (the frame cost must not grow
 with the number of targets, Eq. 3.7), with colour only, and 4 people with TV-L1 flow on. No CPU
 library does this job, so there is no reference ('-'); the figure is the frame time, and
-``frames/s`` in the notes. The scenes are rendered once per run by the simulator into a temporary
-folder; timing starts once every person is registered.
+``frames/s`` in the notes, with the process's CPU time per frame set (all its threads: on a machine
+shared with other jobs it is less disturbed than the wall time) and the stages' medians. The scenes
+are rendered once per run by the simulator into a temporary folder; timing starts once every
+person is registered.
 """
 
 from __future__ import annotations
 
 import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
@@ -61,19 +64,24 @@ def _case(device, n: int, flow: bool) -> Case:
         engine = TrackerEngine(FolderSource(_scene(n)), cfg, device=device)
         for _ in range(WARM):
             engine.step()
-        return {"engine": engine, "targets": [], "ms": []}
+        return {"engine": engine, "targets": [], "ms": [], "cpu_ms": []}
 
     def ours(st):
+        cpu = time.process_time()
         snap = st["engine"].step()
         if snap is None:  # the sequence ended: start again from the first timed frame
             st.update(setup(None))
+            cpu = time.process_time()
             snap = st["engine"].step()
+        st["cpu_ms"].append(1e3 * (time.process_time() - cpu))
         st["targets"].append(len(snap.targets))
         st["ms"].append(snap.timings_ms)
 
     def notes(st):
         out = {"targets tracked": float(np.median(st["targets"])) if st["targets"] else 0.0}
-        for stage in ("preprocess", "flow", "tracker"):
+        if st["cpu_ms"]:
+            out["cpu ms"] = float(np.median(st["cpu_ms"]))
+        for stage in ("preprocess", "flow", "tracker", "update", "detection"):
             vals = [t[stage] for t in st["ms"] if stage in t]
             if vals:
                 out[f"{stage} ms"] = float(np.median(vals))

@@ -259,6 +259,7 @@ class TrackerEngine:
         ev = self.tracker.step(self.index, DeviceObserver(self.processor, 1.0 / self.fps, usable),
                                [self.lighting[c] for c in self.cameras])
         timings["tracker"] = 1e3 * (time.perf_counter() - t1)
+        timings.update(self.tracker.timings_ms)
         timings["total"] = 1e3 * (time.perf_counter() - t0)
         self._images = {name: img for name, img in zip(self.cameras, images) if img is not None}
         snap = Snapshot(self.index, self.index / self.fps, tuple(self._target_states()), dict(self.lighting),

@@ -18,7 +18,7 @@ class Target:
 
     Attributes:
         id: target id, unique among the live targets.
-        filter: its particle filter.
+        filter: its particle filter (a view of its rows of the bank's particles).
         position: (3,) smoothed position, m (footprint centre on the floor).
         velocity: (3,) smoothed velocity, m/s.
         reference: (M, B) float64 normalised H-S reference histogram per camera (B = h_bins * s_bins).

@@ -13,6 +13,7 @@ pipeline builds from the kernels' device buffers (and the tests from numpy refer
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -58,6 +59,9 @@ class Tracker:
         self.confirmation = Confirmation(cfg.detector.confirm_frames, radius=2.5 * cfg.detector.grid_step)
         self.detection_enabled = cfg.detector.enabled
         self.n_bins = cfg.background.hs_bins[0] * cfg.background.hs_bins[1] + 1  # + background
+        # milliseconds of the last step: "update" (occlusion test, hypotheses, filters, lifecycle)
+        # and "detection" (floor scan and registration)
+        self.timings_ms: dict[str, float] = {}
 
     # -- the frame --------------------------------------------------------------------------
 
@@ -66,16 +70,19 @@ class Tracker:
         class per camera (colour usability), if known."""
         ev = FrameEvents(frame)
         tcfg = self.cfg.tracker
+        t0 = time.perf_counter()
         targets = [self.targets[i] for i in self.bank.ids]  # the filters' order
         if targets:
             extra = [speed_adapted_sigma(t.speed, self.dt, tcfg.adapt_to_speed) for t in targets]
             self.bank.predict(self.model, self.dt, self.rng, extra)
             self._update(frame, targets, observer, lighting, ev)
         self._lifecycle(frame, ev)
+        t1 = time.perf_counter()
         if self.detection_enabled:
             self._detect(frame, observer, ev)
         for t in self.targets.values():
             t.remember(frame)
+        self.timings_ms = {"update": 1e3 * (t1 - t0), "detection": 1e3 * (time.perf_counter() - t1)}
         return ev
 
     def _update(self, frame, targets, observer, lighting, ev) -> None:
