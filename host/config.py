@@ -148,6 +148,8 @@ class TrackerConfig:
     box_size: tuple[float, ...] = opt((0.2, 0.3, 1.8), "target box: width (x), depth (y), height (z) (m)",
                                       length=3, lo=0.01)
     min_views: int = opt(2, "views a target must be visible in to be updated; fewer and it coasts", lo=1)
+    claimed_pixels: bool = opt(True, "a hypothesis's pixels that the occlusion raster gives to another target "
+                               "count as background in its likelihood (keeps look-alike targets apart)")
     loss_distance: float = opt(0.8, "fused distance above which the evidence counts as missing",
                                lo=0.0, lo_open=True)
     loss_frames: int = opt(25, "frames of missing evidence after which a target is declared lost", lo=1)

@@ -32,6 +32,7 @@ from mhtrack.robustness.background_update import BackgroundUpdate
 from mhtrack.robustness.lighting import LightChangeDetector, LightingClassifier, normalise_counts
 from mhtrack.snapshot import OnlineParams, Snapshot, TargetState
 from mhtrack.sources import FolderSource, stack_frames
+from mhtrack.tracking.claimed import claimed_fraction, raster_cells
 from mhtrack.tracking.detection import silhouette_strips
 from mhtrack.tracking.tracker import Tracker
 
@@ -178,6 +179,14 @@ class DeviceObserver:
         # the flow histogram is likewise taken over all the region's flow pixels: a region that
         # holds less of the moving person scores worse
         return colour, full_region_distance(res.flow, res.flow_vectors, flow_pixels(regions, hk.likelihood))
+
+    def claimed_fraction(self, particles, owner, positions):
+        p = self.p
+        occ = p.occlusion
+        labels = occ.read_labels(occ.compute(np.asarray(positions, np.float64)))
+        parts = np.asarray(particles, np.float64)
+        regions = p.hypotheses.projector.project(parts, np.zeros_like(parts), self.dt).read(p.device.queue)["regions"]
+        return claimed_fraction(labels, raster_cells(regions, occ.downscale), owner) * self.usable[None, :]
 
     def occupancy(self, positions):
         p = self.p

@@ -123,16 +123,34 @@ class ReferenceObserver:
                 frac[i, m] = fg / area if area else 0.0
         return frac, in_view
 
+    def _labels(self, m, positions):
+        """Per-pixel index of the nearest target whose region covers the pixel (-1 for none) in
+        camera m, the rectangles painted far-to-near; and the rectangles and their validity."""
+        cam = self.cameras[m]
+        rects, valid, _ = regions(cam, positions, self.box)
+        labels = np.full((cam.height, cam.width), -1, int)
+        order = np.argsort(-np.linalg.norm(positions - cam.centre, axis=1))
+        for i in order:
+            if valid[i]:
+                x0, y0, x1, y1 = rects[i]
+                labels[y0:y1, x0:x1] = i
+        return labels, rects, valid
+
+    def claimed_fraction(self, particles, owner, positions):
+        out = np.zeros((len(particles), len(self.cameras)))
+        for m, cam in enumerate(self.cameras):
+            labels, _, _ = self._labels(m, positions)
+            rects, valid, _ = regions(cam, particles, self.box)
+            for i in np.flatnonzero(valid):
+                x0, y0, x1, y1 = rects[i]
+                cell = labels[y0:y1, x0:x1]
+                out[i, m] = np.mean((cell >= 0) & (cell != owner[i]))
+        return out
+
     def visible_fraction(self, positions):
         vis = np.zeros((len(positions), len(self.cameras)))
         for m, cam in enumerate(self.cameras):
-            rects, valid, _ = regions(cam, positions, self.box)
-            labels = np.full((cam.height, cam.width), -1, int)
-            order = np.argsort(-np.linalg.norm(positions - cam.centre, axis=1))
-            for i in order:
-                if valid[i]:
-                    x0, y0, x1, y1 = rects[i]
-                    labels[y0:y1, x0:x1] = i
+            labels, rects, valid = self._labels(m, positions)
             for i in np.flatnonzero(valid):
                 x0, y0, x1, y1 = rects[i]
                 vis[i, m] = np.mean(labels[y0:y1, x0:x1] == i)

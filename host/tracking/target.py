@@ -27,7 +27,7 @@ class Target:
         views: (M,) bool, the views its last update used.
         weights: (W_col, W_flow) in use.
         state: ``tracking`` or ``coasting`` (fewer than the needed views: prediction only).
-        missing_frames: consecutive frames with too weak evidence (or no usable modality).
+        missing_frames: consecutive frames with too weak evidence (or no usable modality, or too few views).
         no_modality: the fusion rules gave both modalities weight 0 this frame.
         history: recent (frame, x, y) rows.
     """

@@ -7,6 +7,9 @@ pipeline builds from the kernels' device buffers (and the tests from numpy refer
 - ``visible_fraction(positions (T, 3)) -> (T, M)``: occlusion test of boxes at these positions;
 - ``distances(particles (P, 3), owner (P,) int, velocities (T, 3), references (T, M, B),
   views (T, M) bool) -> (colour (P, M), flow (P, M))``: Bhattacharyya distances in [0, 1];
+- ``claimed_fraction(particles (P, 3), owner (P,) int, positions (T, 3)) -> (P, M)``: share of each
+  particle's region that the occlusion raster of the targets at ``positions`` shows as another
+  target than its owner (:mod:`mhtrack.tracking.claimed`);
 - ``occupancy(positions (C, 3)) -> (fraction (C, M), in_view (C, M) bool)``;
 - ``histograms(positions (T, 3)) -> (hist (T, M, B) normalised, pixel counts (T, M))``.
 """
@@ -18,6 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from mhtrack.robustness.fusion import colour_usability, flow_usability, modality_weights
+from mhtrack.tracking.claimed import claimed_distance
 from mhtrack.tracking.detection import Confirmation, candidates, floor_grid
 from mhtrack.tracking.filters import FilterBank, fused_distance, fused_likelihood, proximity_penalty
 from mhtrack.tracking.motion import make_motion_model, speed_adapted_sigma
@@ -97,6 +101,9 @@ class Tracker:
         views = np.array([t.views for t in targets])
         refs = np.array([t.reference for t in targets])
         colour, flow = observer.distances(particles, owner, velocities, refs, views)
+        claimed = np.zeros_like(colour)
+        if tcfg.claimed_pixels and len(targets) > 1:
+            claimed = observer.claimed_fraction(particles, owner, predicted)
 
         for i, t in enumerate(targets):
             sel = owner == i
@@ -113,12 +120,15 @@ class Tracker:
                 if t.state != "coasting":
                     ev.add("target_coasting", id=t.id, views=int(t.views.sum()))
                 t.state = "coasting"
+                # a prediction is no evidence: after loss_frames of it the position is a guess
+                # (and the spread particles would lock onto whoever is near when views return)
+                t.missing_frames += 1
                 self._estimate(t)
                 continue
             if t.state == "coasting":
                 ev.add("target_resumed", id=t.id)
             t.state = "tracking"
-            d = fused_distance(colour[sel], flow[sel], *t.weights)
+            d = claimed_distance(fused_distance(colour[sel], flow[sel], *t.weights), claimed[sel])
             lik = fused_likelihood(d, t.views, tcfg.likelihood_lambda)
             others = np.array([predicted[j, :2] for j in range(len(targets)) if j != i]).reshape(-1, 2)
             lik = lik * proximity_penalty(t.filter.states[:, :2], others, tcfg.penalty, tcfg.penalty_distance,
@@ -169,7 +179,8 @@ class Tracker:
                 ev.add("target_exited", id=t.id, position=[float(x), float(y)])
                 self._drop(t.id)
             elif t.missing_frames >= self.cfg.tracker.loss_frames:
-                reason = "no usable modality" if t.no_modality else "weak evidence"
+                reason = ("no usable modality" if t.no_modality else
+                          "too few views" if t.state == "coasting" else "weak evidence")
                 ev.add("target_lost", id=t.id, position=[float(x), float(y)], reason=reason)
                 self._drop(t.id)
 

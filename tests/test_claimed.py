@@ -1,0 +1,56 @@
+import numpy as np
+
+from mhtrack.tracking.claimed import claimed_distance, claimed_fraction, raster_cells
+
+
+def test_raster_cells_are_the_cells_a_region_touches(rng):
+    lo = rng.integers(0, 300, (40, 3, 2))
+    regions = np.concatenate([lo, lo + rng.integers(1, 60, (40, 3, 2))], axis=-1)
+    ds = 4
+    cells = raster_cells(regions, ds)
+    for r, c in zip(regions.reshape(-1, 4), cells.reshape(-1, 4)):
+        x0, y0, x1, y1 = r
+        touched_x = [k for k in range(100) if k * ds < x1 and (k + 1) * ds > x0]
+        touched_y = [k for k in range(100) if k * ds < y1 and (k + 1) * ds > y0]
+        assert list(c) == [touched_x[0], touched_y[0], touched_x[-1] + 1, touched_y[-1] + 1]
+
+
+def test_claimed_fraction_counts_cells_of_other_targets(rng):
+    M, cy, cx, T = 3, 37, 53, 4
+    labels = rng.integers(-1, T, (M, cy, cx))
+    P = 60
+    lo = rng.integers(-5, 50, (P, M, 2))
+    size = rng.integers(0, 20, (P, M, 2))
+    cells = np.concatenate([lo, lo + size], axis=-1)
+    cells[0, 0] = [10, 10, 10, 15]  # empty
+    cells[1, 1] = [40, 30, 70, 50]  # partly outside the raster
+    owner = rng.integers(0, T, P)
+    got = claimed_fraction(labels, cells, owner)
+    for p in range(P):
+        for m in range(M):
+            x0, y0, x1, y1 = np.clip(cells[p, m], 0, [cx, cy, cx, cy])
+            block = labels[m, y0:y1, x0:x1]
+            want = np.mean((block >= 0) & (block != owner[p])) if block.size else 0.0
+            assert got[p, m] == want or abs(got[p, m] - want) < 1e-12, (p, m)
+    assert got[0, 0] == 0.0
+
+
+def test_claimed_fraction_with_no_targets_shown():
+    labels = np.full((2, 5, 6), -1)
+    cells = np.array([[[0, 0, 6, 5], [1, 1, 3, 3]]])
+    np.testing.assert_array_equal(claimed_fraction(labels, cells, np.array([0])), [[0.0, 0.0]])
+
+
+def test_claimed_distance_counts_the_claimed_share_as_background(rng):
+    d = rng.random((50, 4))
+    c = rng.random((50, 4))
+    got = claimed_distance(d, c)
+    # direct: foreground share f of n pixels, BC over all pixels sqrt(f) BC_fg = 1 - d^2; taking the
+    # claimed share out of the foreground multiplies f by (1 - c)
+    f = rng.uniform(0.2, 1.0, d.shape)
+    bc_fg = (1 - d ** 2) / np.sqrt(f)
+    want = np.sqrt(1 - np.sqrt(f * (1 - c)) * bc_fg)
+    np.testing.assert_allclose(got, want, atol=1e-9)
+    np.testing.assert_allclose(claimed_distance(d, np.zeros_like(d)), d, atol=1e-9)
+    np.testing.assert_allclose(claimed_distance(d, np.ones_like(d)), 1.0)
+    assert np.all(got >= d - 1e-12)
