@@ -54,3 +54,56 @@ def test_claimed_distance_counts_the_claimed_share_as_background(rng):
     np.testing.assert_allclose(claimed_distance(d, np.zeros_like(d)), d, atol=1e-9)
     np.testing.assert_allclose(claimed_distance(d, np.ones_like(d)), 1.0)
     assert np.all(got >= d - 1e-12)
+
+
+def _kernel_regions(cam, positions, box=(0.2, 0.3, 1.8)):
+    """Numpy regions rounded as kernels/project.cl specifies: x0 = floor(umin + 0.5),
+    x1 = floor(umax + 0.5) + 1, clipped; None where a corner is behind the camera."""
+    from mhtrack.ops.project import box_corners
+    px, front = cam.project(box_corners(positions, box))
+    px = np.nan_to_num(px, nan=0.0, posinf=0.0, neginf=0.0)
+    lo = np.floor(px.min(axis=1) + 0.5).astype(int)
+    hi = np.floor(px.max(axis=1) + 0.5).astype(int) + 1
+    lo = np.clip(lo, 0, [cam.width, cam.height])
+    hi = np.clip(hi, 0, [cam.width, cam.height])
+    ok = front.all(axis=1) & (hi > lo).all(axis=1)
+    return np.where(ok[:, None], np.column_stack([lo, hi]), 0), ok
+
+
+def test_device_observer_claimed_fraction_matches_numpy(device, rng):
+    """The pipeline's observer (project + occlusion kernels, a raster of one cell per pixel)
+    against a numpy raster of the boxes painted far-to-near, on targets close together and
+    particles around them, some outside the images."""
+    from mhtrack.camera import Camera
+    from mhtrack.config import from_dict
+    from mhtrack.pipeline import DeviceObserver, FrameProcessor
+
+    cams = [Camera.look_at(f"c{i}", pos, (3, 3, 0.8), (161, 117), 85)
+            for i, pos in enumerate([(0.2, 0.2, 2.9), (5.8, 0.2, 2.9), (5.8, 5.8, 2.9)])]
+    cfg = from_dict({"flow": {"enabled": False}, "occlusion": {"downscale": 1}})
+    observer = DeviceObserver(FrameProcessor(device, cams, cfg), 0.04, np.ones(3, bool))
+    targets = np.column_stack([rng.uniform(2.0, 4.0, (4, 2)), np.zeros(4)])
+    targets[1, :2] = targets[0, :2] + [0.3, 0.2]
+    owner = rng.integers(0, 4, 300)
+    particles = targets[owner] + np.column_stack([rng.normal(0, 0.3, (300, 2)), np.zeros(300)])
+    particles[:5, :2] = [[-3.0, 3.0], [9.0, 9.0], [3.0, -4.0], [0.2, 0.2], [6.5, 3.0]]
+    got = observer.claimed_fraction(particles, owner, targets)
+
+    want = np.zeros((300, 3))
+    for m, cam in enumerate(cams):
+        rects, ok = _kernel_regions(cam, targets)
+        labels = np.full((cam.height, cam.width), -1)
+        centres = targets + [0.0, 0.0, 0.9]
+        for i in np.argsort(-np.linalg.norm(centres - cam.centre, axis=1)):
+            if ok[i]:
+                x0, y0, x1, y1 = rects[i]
+                labels[y0:y1, x0:x1] = i
+        prects, pok = _kernel_regions(cam, particles)
+        for i in np.flatnonzero(pok):
+            x0, y0, x1, y1 = prects[i]
+            block = labels[y0:y1, x0:x1]
+            want[i, m] = np.mean((block >= 0) & (block != owner[i]))
+    assert np.any(want > 0.2) and np.all(want[:3] == 0)
+    # a projected corner may round to the neighbouring pixel in float32
+    np.testing.assert_allclose(got, want, atol=0.1)
+    assert np.mean(np.abs(got - want) < 1e-9) > 0.95
