@@ -128,12 +128,14 @@ class Tracker:
             if t.state == "coasting":
                 ev.add("target_resumed", id=t.id)
             t.state = "tracking"
-            d = claimed_distance(fused_distance(colour[sel], flow[sel], *t.weights), claimed[sel])
-            lik = fused_likelihood(d, t.views, tcfg.likelihood_lambda)
+            d = fused_distance(colour[sel], flow[sel], *t.weights)
+            lik = fused_likelihood(claimed_distance(d, claimed[sel]), t.views, tcfg.likelihood_lambda)
             others = np.array([predicted[j, :2] for j in range(len(targets)) if j != i]).reshape(-1, 2)
             lik = lik * proximity_penalty(t.filter.states[:, :2], others, tcfg.penalty, tcfg.penalty_distance,
                                           tcfg.penalty_factor)
             t.filter.update(lik)
+            # the evidence that the person is there at all: pixels claimed by a neighbour are theirs
+            # too (in a group in contact most of a region can be claimed)
             rms = np.sqrt(np.mean(d[:, t.views] ** 2, axis=1))
             t.evidence = float(t.filter.weights @ rms)
             t.missing_frames = t.missing_frames + 1 if t.evidence > tcfg.loss_distance else 0
