@@ -48,12 +48,11 @@ def claimed_fraction(labels: np.ndarray, cells: np.ndarray, owner: np.ndarray) -
     for m in range(M):
         # summed-area tables of "shows any target" and of "shows target t", one row/column of zeros
         any_sat = _summed_area(labels[m] >= 0)
-        own_sat = np.stack([_summed_area(labels[m] == t) for t in range(n_targets)]) if n_targets else None
         a, b, c, d = y0[:, m], x0[:, m], y1[:, m], x1[:, m]
         shown = any_sat[c, d] - any_sat[a, d] - any_sat[c, b] + any_sat[a, b]
-        if own_sat is not None:
-            o = own_sat
-            shown = shown - (o[owner, c, d] - o[owner, a, d] - o[owner, c, b] + o[owner, a, b])
+        if n_targets:
+            own = np.stack([_summed_area(labels[m] == t) for t in range(n_targets)])
+            shown = shown - (own[owner, c, d] - own[owner, a, d] - own[owner, c, b] + own[owner, a, b])
         out[:, m] = np.where(area[:, m] > 0, shown / np.maximum(area[:, m], 1), 0.0)
     return out
 
