@@ -8,6 +8,9 @@ pipeline builds from the kernels' device buffers (and the tests from numpy refer
 - ``distances(particles (P, 3), owner (P,) int, velocities (P, 3), references (T, M, B),
   views (T, M) bool) -> (colour (P, M), flow (P, M))``: Bhattacharyya distances in [0, 1]; the
   velocities are the motion each hypothesis expects in the flow (:func:`expected_motion`);
+- ``claimed_fraction(particles (P, 3), owner (P,) int, positions (T, 3)) -> (P, M)``: share of each
+  particle's region that the occlusion raster of the targets at ``positions`` shows as another
+  target than its owner (:mod:`mhtrack.tracking.claimed`);
 - ``occupancy(positions (C, 3)) -> (fraction (C, M), in_view (C, M) bool)``;
 - ``histograms(positions (T, 3)) -> (hist (T, M, B) normalised, pixel counts (T, M))``.
 """
@@ -20,6 +23,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from mhtrack.robustness.fusion import colour_usability, flow_usabilities, modality_weights
+from mhtrack.tracking.claimed import claimed_distance
 from mhtrack.tracking.detection import Confirmation, candidates, floor_grid
 from mhtrack.tracking.filters import FilterBank, fused_distance, fused_likelihood, proximity_penalties
 from mhtrack.tracking.motion import make_motion_model, speed_adapted_sigma
@@ -124,6 +128,9 @@ class Tracker:
         refs = np.array([t.reference for t in targets])
         colour, flow = observer.distances(bank.states[:, :3], owner, expected_motion(bank.states, owner, targets),
                                           refs, views)
+        claimed = np.zeros_like(colour)
+        if tcfg.claimed_pixels and len(targets) > 1:
+            claimed = observer.claimed_fraction(bank.states[:, :3], owner, predicted)
 
         updated = np.zeros(len(targets), dtype=bool)  # the others coast on their prediction
         for i, t in enumerate(targets):
@@ -139,6 +146,9 @@ class Tracker:
                 if t.state != "coasting":
                     ev.add("target_coasting", id=t.id, views=int(t.views.sum()))
                 t.state = "coasting"
+                # a prediction is no evidence: after loss_frames of it the position is a guess
+                # (and the spread particles would lock onto whoever is near when views return)
+                t.missing_frames += 1
                 continue
             if t.state == "coasting":
                 ev.add("target_resumed", id=t.id)
@@ -148,10 +158,13 @@ class Tracker:
         w_colour, w_flow = np.array([t.weights for t in targets]).T
         d = fused_distance(colour, flow, w_colour[owner, None], w_flow[owner, None])
         hypothesis_views = views[owner]
-        lik = fused_likelihood(d, hypothesis_views, tcfg.likelihood_lambda, bank.segments)
+        lik = fused_likelihood(claimed_distance(d, claimed), hypothesis_views, tcfg.likelihood_lambda,
+                               bank.segments)
         lik *= proximity_penalties(bank.states[:, :2], owner, predicted[:, :2], tcfg.penalty,
                                    tcfg.penalty_distance, tcfg.penalty_factor)
         bank.update(lik, updated)
+        # the evidence that the person is there at all: pixels claimed by a neighbour are theirs
+        # too (in a group in contact most of a region can be claimed)
         used = np.maximum(hypothesis_views.sum(axis=1), 1)
         rms = np.sqrt(np.sum(np.where(hypothesis_views, d, 0.0) ** 2, axis=1) / used)
         evidence = bank.mean(rms)
@@ -201,7 +214,8 @@ class Tracker:
                 ev.add("target_exited", id=t.id, position=[float(x), float(y)])
                 self._drop(t.id)
             elif t.missing_frames >= self.cfg.tracker.loss_frames:
-                reason = "no usable modality" if t.no_modality else "weak evidence"
+                reason = ("no usable modality" if t.no_modality else
+                          "too few views" if t.state == "coasting" else "weak evidence")
                 ev.add("target_lost", id=t.id, position=[float(x), float(y)], reason=reason)
                 self._drop(t.id)
 
