@@ -35,9 +35,10 @@ def _evaluate(args) -> int:
     metrics, per_target = evaluation.evaluate(gt, tracks, args.gate)
     if args.area:
         metrics["area"] = list(args.area)
-    path = evaluation.write_report(metrics, per_target, args.out)
+    events = evaluation.read_events(args.events) if args.events else ()
+    path = evaluation.write_report(metrics, per_target, args.out, events)
     print(evaluation.format_summary(metrics))
-    print(f"wrote {path} and {len(per_target)} target plots")
+    print(f"wrote {path}, trajectories.png and {len(per_target)} target plots")
     return 0
 
 
@@ -305,6 +306,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--gate", type=float, default=0.5, help="largest matching distance on the floor (m)")
     p.add_argument("--area", type=float, nargs=4, metavar=("XMIN", "YMIN", "XMAX", "YMAX"),
                    help="count only positions inside this floor area (m), e.g. the tracking area")
+    p.add_argument("--events", type=Path, metavar="EVENTS", help="a run's events.jsonl: light changes, "
+                   "background updates and losses marked in trajectories.png")
     p.set_defaults(handler=_evaluate)
 
     p = sub.add_parser("demo", help="simulate the lab, track it, evaluate against the exact ground truth")

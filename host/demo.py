@@ -48,5 +48,5 @@ def run(out, scenario: str = DEFAULT_SCENARIO, frames: int | None = None, config
     tracks = evaluation.within_area(evaluation.read_positions(out / "run" / "tracks.csv"), area)
     metrics, per_target = evaluation.evaluate(gt, tracks)
     metrics["area"] = list(area)
-    evaluation.write_report(metrics, per_target, out / "eval")
+    evaluation.write_report(metrics, per_target, out / "eval", evaluation.read_events(out / "run" / "events.jsonl"))
     return metrics

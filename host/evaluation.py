@@ -5,7 +5,8 @@ rule (keep last frame's pairs while within the gate, Hungarian assignment for th
 by default). py-motmetrics keeps the books (MOTA, MOTP, IDF1, switches); we hand it the distance
 matrices ourselves, since its own distance helpers do not run on NumPy 2. Per target, the errors in
 x and y of the matched track give the RMSE and standard deviation that the thesis reports
-(Fig. 5.4), and one plot per target shows them.
+(Fig. 5.4), and one plot per target shows them; one summary figure holds a row per target, with
+the frames of the run's events (light changes, background updates, losses) marked (Fig. 5.8).
 """
 
 from __future__ import annotations
@@ -173,39 +174,112 @@ def evaluate(gt: np.ndarray, tracks: np.ndarray, gate_m: float = 0.5) -> tuple[d
     return out, per_target
 
 
+def error_series(te: TargetErrors) -> dict:
+    """What the plots of a target draw: ``frames`` (F,), ``truth`` and ``track`` (F, 2) m (NaN where
+    unmatched), ``error`` = track - truth (F, 2) m, and ``std_m`` (std x, std y) of the matched
+    frames' errors (None when never matched), the numbers :meth:`TargetErrors.summary` reports."""
+    s = te.summary()
+    std = None if s["std_x_m"] is None else (s["std_x_m"], s["std_y_m"])
+    return {"frames": te.frames, "truth": te.truth_xy, "track": te.track_xy, "error": te.track_xy - te.truth_xy,
+            "std_m": std, "matched_frames": s["matched_frames"]}
+
+
+# event type -> (label, colour) of the vertical lines in the summary figure
+EVENT_MARKS = {"lighting_change": ("light change", "tab:orange"),
+               "background_update": ("background update", "tab:green"),
+               "target_lost": ("target lost", "black")}
+
+
+def read_events(path: str | Path) -> list[dict]:
+    """The events of a run (``RUN/events.jsonl``: one JSON object with ``type`` and ``frame`` a line)."""
+    path = Path(path)
+    try:
+        lines = path.read_text().splitlines()
+    except OSError as exc:
+        raise EvaluationError(f"{path}: cannot read ({exc.strerror})") from None
+    events = []
+    for lineno, line in enumerate(lines, start=1):
+        if not line.strip():
+            continue
+        try:
+            e = json.loads(line)
+        except json.JSONDecodeError:
+            e = None
+        if not isinstance(e, dict) or not isinstance(e.get("type"), str) or not isinstance(e.get("frame"), int):
+            raise EvaluationError(f"{path}:{lineno}: not an event (a JSON object with type and frame)")
+        events.append(e)
+    return events
+
+
+def event_marks(events) -> list[tuple[int, str, str]]:
+    """(frame, label, colour) of the events worth a vertical line, one per kind and frame (a light
+    change seen by four cameras in one frame is one line)."""
+    marks = {(int(e["frame"]), *EVENT_MARKS[e["type"]]) for e in events if e.get("type") in EVENT_MARKS}
+    return sorted(marks)
+
+
+def _mark(ax, marks, labelled: set) -> None:
+    for frame, label, colour in marks:
+        ax.axvline(frame, color=colour, lw=0.8, ls="--", label=None if label in labelled else label)
+        labelled.add(label)
+
+
+def _draw_target(axes, te: TargetErrors, marks=()) -> None:
+    """X, Y of track and truth, and the errors with their standard deviations, on three axes."""
+    s = error_series(te)
+    for ax, k, label in ((axes[0], 0, "X"), (axes[1], 1, "Y")):
+        ax.plot(s["frames"], s["truth"][:, k], color="tab:blue", lw=1.5, label="ground truth")
+        ax.plot(s["frames"], s["track"][:, k], color="tab:red", lw=1.0, label="tracked")
+        ax.set(xlabel="frame", ylabel=f"{label} (m)", title=f"target {te.gt_id}: {label}")
+    axes[2].axhline(0, color="0.6", lw=0.8)
+    if s["std_m"] is not None:
+        sx, sy = s["std_m"]
+        axes[2].plot(s["frames"], s["error"][:, 0], color="tab:blue", lw=1.0, label=f"X error, std {100 * sx:.1f} cm")
+        axes[2].plot(s["frames"], s["error"][:, 1], color="tab:red", lw=1.0, label=f"Y error, std {100 * sy:.1f} cm")
+    axes[2].set(xlabel="frame", ylabel="error (m)", title=f"target {te.gt_id}: error "
+                f"({s['matched_frames']}/{len(s['frames'])} frames matched)")
+    for k, ax in enumerate(axes):
+        _mark(ax, marks, set() if k == 0 else {m[1] for m in marks})  # the events named once a row
+        ax.legend(loc="best", fontsize=7)
+
+
 def plot_target(te: TargetErrors, path: str | Path) -> None:
     """One figure like the thesis's Fig. 5.4: X and Y of track and truth over frames, and the
     error in X and Y with its standard deviation."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    s = te.summary()
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.4), constrained_layout=True)
-    for ax, k, label in ((axes[0], 0, "X"), (axes[1], 1, "Y")):
-        ax.plot(te.frames, te.truth_xy[:, k], color="tab:blue", lw=1.5, label="ground truth")
-        ax.plot(te.frames, te.track_xy[:, k], color="tab:red", lw=1.0, label="tracked")
-        ax.set(xlabel="frame", ylabel=f"{label} (m)", title=f"target {te.gt_id}: {label}")
-        ax.legend(loc="best", fontsize=8)
-    err = te.track_xy - te.truth_xy
-    axes[2].axhline(0, color="0.6", lw=0.8)
-    if s["std_x_m"] is not None:
-        axes[2].plot(te.frames, err[:, 0], color="tab:blue", lw=1.0, label=f"X error, std {100 * s['std_x_m']:.1f} cm")
-        axes[2].plot(te.frames, err[:, 1], color="tab:red", lw=1.0, label=f"Y error, std {100 * s['std_y_m']:.1f} cm")
-        axes[2].legend(loc="best", fontsize=8)
-    axes[2].set(xlabel="frame", ylabel="error (m)", title=f"target {te.gt_id}: error "
-                f"({s['matched_frames']}/{s['frames']} frames matched)")
+    _draw_target(axes, te)
     fig.savefig(path, dpi=90)
     plt.close(fig)
 
 
-def write_report(metrics: dict, per_target: list[TargetErrors], out_dir: str | Path) -> Path:
-    """Write ``metrics.json`` and ``target_<id>.png`` per target into ``out_dir``."""
+def plot_trajectories(per_target: list[TargetErrors], path: str | Path, events=()) -> None:
+    """The summary figure like the thesis's Fig. 5.8: one row per target (X, Y, errors), the
+    frames of ``events`` (see :func:`event_marks`) as vertical lines."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    marks = event_marks(events)
+    rows = max(1, len(per_target))
+    fig, axes = plt.subplots(rows, 3, figsize=(13, 3.0 * rows), constrained_layout=True, squeeze=False)
+    for row, te in zip(axes, per_target):
+        _draw_target(row, te, marks)
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def write_report(metrics: dict, per_target: list[TargetErrors], out_dir: str | Path, events=()) -> Path:
+    """Write ``metrics.json``, ``target_<id>.png`` per target and ``trajectories.png`` (all targets,
+    ``events`` marked) into ``out_dir``."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     path = out / "metrics.json"
     path.write_text(json.dumps(metrics, indent=1))
     for te in per_target:
         plot_target(te, out / f"target_{te.gt_id}.png")
+    plot_trajectories(per_target, out / "trajectories.png", events)
     return path
 
 

@@ -138,3 +138,48 @@ def test_area_restricts_both_sides():
     from mhtrack.evaluation import within_area
     rows = np.array([[0, 1, 0.3, 1.0, 0], [0, 2, 1.0, 1.0, 0], [1, 1, 5.6, 5.4, 0], [1, 2, 5.5, 5.5, 0]])
     np.testing.assert_array_equal(within_area(rows, (0.5, 0.5, 5.5, 5.5))[:, :2], [[0, 2], [1, 2]])
+
+
+def test_trajectories_figure_draws_what_metrics_report(rng, tmp_path):
+    """The summary figure (thesis Fig. 5.8): one row per target; its series are the truth, the
+    matched track and their difference, and the printed standard deviations are metrics.json's."""
+    from mhtrack.evaluation import error_series, event_marks, read_events
+    gt = _scene(rng, 120)
+    noise = rng.normal(0, 0.04, (len(gt), 2))
+    tracks = gt.copy()
+    tracks[:, 2:4] += noise
+    gone = (gt[:, 1] == 2) & (gt[:, 0] >= 80)  # target 2's track is lost at frame 80
+    tracks = tracks[~gone]
+    _write(tmp_path / "gt.csv", gt)
+    _write(tmp_path / "tracks.csv", tracks)
+    events = [{"type": "lighting_change", "frame": 40, "camera": c} for c in ("cam0", "cam1")]
+    events += [{"type": "background_update", "frame": 41, "state": "updating"},
+               {"type": "target_lost", "frame": 80, "id": 2}, {"type": "target_registered", "frame": 3, "id": 1}]
+    (tmp_path / "events.jsonl").write_text("".join(json.dumps(e) + "\n" for e in events))
+    assert read_events(tmp_path / "events.jsonl") == events
+    assert [m[:2] for m in event_marks(events)] == [(40, "light change"), (41, "background update"),
+                                                     (80, "target lost")]
+    metrics, per_target = evaluate(read_positions(tmp_path / "gt.csv"), read_positions(tmp_path / "tracks.csv"))
+    for te, summary in zip(per_target, metrics["targets"]):
+        s = error_series(te)
+        mine = gt[:, 1] == te.gt_id
+        np.testing.assert_array_equal(s["frames"], gt[mine, 0])
+        np.testing.assert_allclose(s["truth"], gt[mine, 2:4], atol=1e-6)
+        expected = np.where((gone[mine])[:, None], np.nan, noise[mine])
+        np.testing.assert_allclose(s["error"], expected, atol=1.1e-5)  # the CSV keeps 6 digits
+        ok = ~gone[mine]
+        assert s["std_m"] == pytest.approx((np.std(noise[mine][ok, 0]), np.std(noise[mine][ok, 1])), rel=1e-3)
+        assert s["std_m"] == (summary["std_x_m"], summary["std_y_m"])
+    run = subprocess.run([sys.executable, "-m", "mhtrack", "evaluate", "--gt", str(tmp_path / "gt.csv"),
+                          "--tracks", str(tmp_path / "tracks.csv"), "--out", str(tmp_path / "ev"),
+                          "--events", str(tmp_path / "events.jsonl")], capture_output=True, text=True)
+    assert run.returncode == 0, run.stderr
+    import cv2
+    figure = cv2.imread(str(tmp_path / "ev" / "trajectories.png"))
+    assert figure.shape[0] == 3 * 270 and figure.shape[1] == 13 * 90  # three rows of 3 x 13 inches at 90 dpi
+    assert figure.std() > 10  # something is drawn
+    (tmp_path / "bad.jsonl").write_text('{"type": "x", "frame": 1}\n{"frame": 2}\n')
+    bad = subprocess.run([sys.executable, "-m", "mhtrack", "evaluate", "--gt", str(tmp_path / "gt.csv"),
+                          "--tracks", str(tmp_path / "tracks.csv"), "--out", str(tmp_path / "ev"),
+                          "--events", str(tmp_path / "bad.jsonl")], capture_output=True, text=True)
+    assert bad.returncode == 2 and "bad.jsonl:2: not an event" in bad.stderr and "Traceback" not in bad.stderr
