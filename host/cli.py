@@ -96,6 +96,30 @@ def _demo(args) -> int:
     return 0
 
 
+def _experiment_fusion(args) -> int:
+    from mhtrack import config
+    from mhtrack.robustness import fusion_experiment
+    from mhtrack.simulator.render import SimulatorError
+    from mhtrack.snapshot import SourceError
+    cfg = config.load_config(args.config) if args.config else None
+    if args.frames is not None and args.frames < 1:
+        print(f"mhtrack experiment-fusion: --frames must be at least 1, got {args.frames}", file=sys.stderr)
+        return 2
+    if args.input is not None and not (args.input / "scenario.toml").is_file():
+        print(f"mhtrack experiment-fusion: {args.input}: not a simulator output folder (no scenario.toml)",
+              file=sys.stderr)
+        return 2
+    try:
+        summary = fusion_experiment.run(args.out, args.scenario, args.frames, cfg, sim=args.input,
+                                        progress=not args.quiet, stretch=args.stretch)
+    except (FileNotFoundError, SimulatorError, SourceError) as exc:
+        print(f"mhtrack experiment-fusion: {exc}", file=sys.stderr)
+        return 2
+    print(fusion_experiment.format_table(summary))
+    print(f"wrote {args.out}: summary.json, likelihood.png, weights.png, fusion/ and colour/")
+    return 0
+
+
 def _live(args, engine, cfg, record) -> int:
     from mhtrack.server import LiveServer, serve
     recorder = None
@@ -318,6 +342,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--config", type=Path, metavar="CFG", help="tracker configuration (default: built-in)")
     p.add_argument("--quiet", action="store_true", help="no progress")
     p.set_defaults(handler=_demo)
+
+    p = sub.add_parser("experiment-fusion", help="thesis 5.5: track a light drop with fusion and with colour "
+                       "only, plot distances, likelihoods and weights, compare the errors")
+    p.add_argument("--out", type=Path, required=True, metavar="DIR", help="folder for the runs, plots and summary.json")
+    p.add_argument("--scenario", default="s5_3_1_light_drop",
+                   help="a shipped scenario (configs/scenarios/<name>.toml) or a scenario file to render")
+    p.add_argument("--input", type=Path, metavar="SIM", help="track this simulator output instead of rendering")
+    p.add_argument("--frames", type=int, metavar="N", help="frames to render and track (default: all)")
+    p.add_argument("--config", type=Path, metavar="CFG", help="base tracker configuration (default: built-in "
+                   "with the scenario's areas); [fusion] and [flow] enabled are set per run")
+    p.add_argument("--stretch", type=int, default=100, metavar="F",
+                   help="frames of the good- and bad-light stretches in likelihood.png (default 100)")
+    p.add_argument("--quiet", action="store_true", help="no progress")
+    p.set_defaults(handler=_experiment_fusion)
 
     p = sub.add_parser("track", help="track the people of a source folder and record the run")
     p.add_argument("--input", type=Path, required=True, metavar="DIR",

@@ -225,6 +225,8 @@ class TrackerEngine:
         self.index = 0
         self._last_good = [None] * len(source.cameras)
         self._images: dict = {}
+        # optional callable(observer) -> observer: sees what the tracker measures (the experiments)
+        self.observer_wrapper = None
 
     def reset(self) -> None:
         self.index = 0
@@ -256,8 +258,10 @@ class TrackerEngine:
         self.tracker.detection_enabled = (self.cfg.detector.enabled and not self.background_update.active
                                           and not flooded[usable].any())
         t1 = time.perf_counter()
-        ev = self.tracker.step(self.index, DeviceObserver(self.processor, 1.0 / self.fps, usable),
-                               [self.lighting[c] for c in self.cameras])
+        observer = DeviceObserver(self.processor, 1.0 / self.fps, usable)
+        if self.observer_wrapper is not None:
+            observer = self.observer_wrapper(observer)
+        ev = self.tracker.step(self.index, observer, [self.lighting[c] for c in self.cameras])
         timings["tracker"] = 1e3 * (time.perf_counter() - t1)
         timings["total"] = 1e3 * (time.perf_counter() - t0)
         self._images = {name: img for name, img in zip(self.cameras, images) if img is not None}
