@@ -345,10 +345,10 @@ def format_table(summary: dict) -> str:
         if any(runs[m][section] is None for m in runs):
             continue
         lines.append(f"{title}:")
-        lines.append(f"  {'':24s}" + "".join(f"{MODES[m]:>24s}" for m in runs))
+        lines.append(f"  {'':30s}" + "".join(f"{MODES[m]:>24s}" for m in runs))
         for key, fmt in (("mota", "{:.3f}"), ("idf1", "{:.3f}"), ("id_switches", "{:d}"), ("losses", "{:d}"),
                          ("registrations", "{:d}"), ("false_positives", "{:d}"), ("misses", "{:d}")):
-            lines.append(f"  {key:24s}" + "".join(f"{fmt.format(runs[m][section][key]):>24s}" for m in runs))
+            lines.append(f"  {key:30s}" + "".join(f"{fmt.format(runs[m][section][key]):>24s}" for m in runs))
         gt_ids = [t["gt_id"] for t in runs[next(iter(runs))][section]["targets"]]
         for k, gid in enumerate(gt_ids):
             cells = []
@@ -357,10 +357,10 @@ def format_table(summary: dict) -> str:
                 cells.append("not matched" if t["std_x_m"] is None else
                              f"{100 * t['std_x_m']:.1f}/{100 * t['std_y_m']:.1f} ({100 * t['rmse_x_m']:.1f}/"
                              f"{100 * t['rmse_y_m']:.1f})")
-            lines.append(f"  {f'target {gid} std (rmse) cm':24s}" + "".join(f"{c:>24s}" for c in cells))
-            lines.append(f"  {f'target {gid} matched':24s}" + "".join(
-                f"{runs[m][section]['targets'][k]['matched_frames']:>17d}/{runs[m][section]['targets'][k]['frames']:<6d}"
-                for m in runs))
+            lines.append(f"  {f'target {gid} std x/y (rmse) cm':30s}" + "".join(f"{c:>24s}" for c in cells))
+            matched = [f"{runs[m][section]['targets'][k]['matched_frames']}/{runs[m][section]['targets'][k]['frames']}"
+                       for m in runs]
+            lines.append(f"  {f'target {gid} frames matched':30s}" + "".join(f"{c:>24s}" for c in matched))
     lik = summary["likelihood"]
     lines.append("likelihood of the mean hypothesis, fusion run (means over targets and frames):")
     for name, s in lik.items():
