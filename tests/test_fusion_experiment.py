@@ -110,7 +110,7 @@ def test_reported_likelihoods_are_those_of_the_recorded_distances(experiment):
             assert published[(r["frame"], r["id"])] == pytest.approx(r["weights"], abs=1e-4)
     summary = json.loads((out / "summary.json").read_text())
     rows = read_table(out / "fusion" / "likelihood.csv")
-    good = summary["likelihood"]["good"]
+    good = summary["likelihood"]["fusion"]["good"]
     assert good["frames"] == [DROP - 20, DROP]
     sel = (rows["frame"] >= DROP - 20) & (rows["frame"] < DROP) & np.isfinite(rows["log_likelihood_fused"])
     assert good["log_likelihood_fused"] == pytest.approx(rows["log_likelihood_fused"][sel].mean())
@@ -181,6 +181,7 @@ def test_recording_observer_splits_by_target(rng):
     assert [(r["frame"], r["id"], r["weights"]) for r in sink] == [(17, 3, (0.8, 0.2)), (17, 5, (0.0, 1.0))]
     np.testing.assert_allclose(sink[1]["flow"], particles[3:, 1:] * 0.2, rtol=1e-6)
     np.testing.assert_array_equal(sink[0]["views"], [True, False])
+    np.testing.assert_allclose(sink[1]["particles"], particles[3:], rtol=1e-6)
     assert obs.occupancy(None) == "passed through"
     with pytest.raises(RuntimeError, match="measured 1 targets but holds 2"):
         obs.distances(particles[:3], owner[:3], np.zeros((1, 3)), np.zeros((1, 2, 5)), views[:1])

@@ -54,7 +54,8 @@ class RecordingObserver:
         tracker: the :class:`mhtrack.tracking.tracker.Tracker` (its targets, in the order the
             observer's ``owner`` indices count them, hold the weights in use).
         sink: list that receives one dict per target: ``frame``, ``id``, ``weights`` (W_col,
-            W_flow), ``views`` (M,) bool, ``colour`` and ``flow`` (n, M) float32 distances.
+            W_flow), ``views`` (M,) bool, ``particles`` (n, 3) float32 hypothesis positions (m),
+            ``colour`` and ``flow`` (n, M) float32 distances.
     """
 
     def __init__(self, inner, frame: int, tracker, sink: list):
@@ -71,7 +72,9 @@ class RecordingObserver:
         for i, t in enumerate(targets):
             sel = owner == i
             self.sink.append({"frame": self.frame, "id": t.id, "weights": tuple(float(w) for w in t.weights),
-                              "views": np.array(views[i], bool), "colour": colour[sel].astype(np.float32),
+                              "views": np.array(views[i], bool),
+                              "particles": np.asarray(particles, np.float32)[sel],
+                              "colour": colour[sel].astype(np.float32),
                               "flow": flow[sel].astype(np.float32)})
         return colour, flow
 
@@ -109,27 +112,31 @@ def record_rows(records: list, lam: float) -> list[dict]:
 
 def save_records(records: list, path: Path) -> None:
     """The recorded distances as ``hypotheses.npz``: per record ``frame``, ``id``, ``weights`` (K, 2),
-    ``views`` (K, M), ``count`` (K,) hypotheses; ``colour`` and ``flow`` (sum of counts, M) float32
-    in record order."""
+    ``views`` (K, M), ``count`` (K,) hypotheses; ``particles`` (sum of counts, 3), ``colour`` and
+    ``flow`` (sum of counts, M) float32 in record order."""
     m = len(records[0]["views"]) if records else 0
     np.savez_compressed(
         path, frame=np.array([r["frame"] for r in records], np.int64), id=np.array([r["id"] for r in records], np.int64),
         weights=np.array([r["weights"] for r in records], np.float64).reshape(-1, 2),
         views=np.array([r["views"] for r in records], bool).reshape(-1, m),
         count=np.array([len(r["colour"]) for r in records], np.int64),
+        particles=np.concatenate([r["particles"] for r in records]) if records else np.zeros((0, 3), np.float32),
         colour=np.concatenate([r["colour"] for r in records]) if records else np.zeros((0, m), np.float32),
         flow=np.concatenate([r["flow"] for r in records]) if records else np.zeros((0, m), np.float32))
 
 
 def load_records(path) -> list[dict]:
     """The records of :func:`save_records` back."""
-    z = np.load(path)
+    with np.load(path) as npz:
+        z = {k: npz[k] for k in npz.files}  # each access of an npz member decompresses it anew
     ends = np.cumsum(z["count"])
     out = []
     for k, end in enumerate(ends):
         start = end - z["count"][k]
-        out.append({"frame": int(z["frame"][k]), "id": int(z["id"][k]), "weights": tuple(z["weights"][k]),
-                    "views": z["views"][k], "colour": z["colour"][start:end], "flow": z["flow"][start:end]})
+        out.append({"frame": int(z["frame"][k]), "id": int(z["id"][k]),
+                    "weights": tuple(float(w) for w in z["weights"][k]), "views": z["views"][k],
+                    "particles": z["particles"][start:end], "colour": z["colour"][start:end],
+                    "flow": z["flow"][start:end]})
     return out
 
 
@@ -361,15 +368,16 @@ def format_table(summary: dict) -> str:
             matched = [f"{runs[m][section]['targets'][k]['matched_frames']}/{runs[m][section]['targets'][k]['frames']}"
                        for m in runs]
             lines.append(f"  {f'target {gid} frames matched':30s}" + "".join(f"{c:>24s}" for c in matched))
-    lik = summary["likelihood"]
-    lines.append("likelihood of the mean hypothesis, fusion run (means over targets and frames):")
-    for name, s in lik.items():
-        if s["samples"] == 0:
-            continue
-        lines.append(f"  {name} light, frames {s['frames'][0]}-{s['frames'][1] - 1}: colour distance "
-                     f"{s['colour_distance']:.3f}, flow distance {s['flow_distance']:.3f}, W {s['w_colour']:.2f}/"
-                     f"{s['w_flow']:.2f}; log-likelihood with fusion {s['log_likelihood_fused']:.2f}, "
-                     f"colour only {s['log_likelihood_colour']:.2f}")
+    lines.append("mean hypothesis, means over targets and frames (log-likelihood with the weights in force / "
+                 "with colour only):")
+    for mode, stretch_means_ in summary["likelihood"].items():
+        for name, s in stretch_means_.items():
+            if s["samples"] == 0:
+                continue
+            lines.append(f"  {MODES[mode]} run, {name} light, frames {s['frames'][0]}-{s['frames'][1] - 1}: "
+                         f"distance colour {s['colour_distance']:.3f}, flow {s['flow_distance']:.3f}; W "
+                         f"{s['w_colour']:.2f}/{s['w_flow']:.2f}; log-likelihood {s['log_likelihood_fused']:.2f} / "
+                         f"{s['log_likelihood_colour']:.2f}")
     return "\n".join(lines)
 
 
@@ -387,7 +395,6 @@ def run(out, scenario: str = DEFAULT_SCENARIO, frames: int | None = None, config
     from mhtrack.demo import areas_of, scenario_path
     from mhtrack.simulator.scenario import load_scenario
     from mhtrack.simulator.writer import simulate
-    from mhtrack.evaluation import read_events
     from mhtrack.sources import FolderSource
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -404,19 +411,33 @@ def run(out, scenario: str = DEFAULT_SCENARIO, frames: int | None = None, config
     drop = light_drop_frame(sim)
     if drop is not None and drop >= n_frames:
         drop = None  # the light changes only after the frames tracked
-    summary = {"scenario": sc.scenario.name, "sim": str(sim), "light_drop_frame": drop, "runs": {}, "median_ms": {}}
     for mode, label in MODES.items():
-        mcfg = mode_config(cfg, mode)
-        summary["median_ms"][mode], n_frames = track_mode(sim, mcfg, out / mode, frames, label, progress)
-        summary["runs"][mode] = evaluate_mode(sim, out / mode, mcfg, drop, n_frames)
-    rows = read_table(out / "fusion" / "likelihood.csv")
-    summary["frames"] = n_frames
+        n_frames = track_mode(sim, mode_config(cfg, mode), out / mode, frames, label, progress)[1]
+    return report(out, sim, cfg, drop, n_frames, stretch, seconds=time.perf_counter() - t0)
+
+
+def report(out, sim, cfg, drop: int | None, n_frames: int, stretch: int = STRETCH_FRAMES,
+           seconds: float | None = None) -> dict:
+    """Evaluate the runs in ``out/fusion`` and ``out/colour`` of ``n_frames`` frames of ``sim``
+    (``cfg``: the base configuration, ``drop``: the light-drop frame or None), draw the plots and
+    write ``summary.json``; returns the summary."""
+    from mhtrack.evaluation import read_events
+    from mhtrack.simulator.scenario import load_scenario
+    out, sim = Path(out), Path(sim)
+    summary = {"scenario": load_scenario(sim / "scenario.toml").scenario.name, "sim": str(sim),
+               "frames": n_frames, "light_drop_frame": drop, "runs": {}, "median_ms": {}, "likelihood": {}}
     spans = stretches(drop, n_frames, stretch)
-    summary["likelihood"] = stretch_means(rows, spans)
+    rows = {}
+    for mode in MODES:
+        summary["runs"][mode] = evaluate_mode(sim, out / mode, mode_config(cfg, mode), drop, n_frames)
+        summary["median_ms"][mode] = json.loads((out / mode / "timings.json").read_text())["median_ms"]
+        rows[mode] = read_table(out / mode / "likelihood.csv")
+        summary["likelihood"][mode] = stretch_means(rows[mode], spans)
     camera = sorted(p.stem for p in (sim / "calibration").glob("*.yml"))[0]
-    plot_likelihood(rows, spans, sim, camera, out / "likelihood.png")
+    plot_likelihood(rows["fusion"], spans, sim, camera, out / "likelihood.png")
     events = read_events(out / "fusion" / "events.jsonl")
     plot_weights(read_table(out / "fusion" / "tracks.csv"), events, out / "weights.png")
-    summary["seconds"] = round(time.perf_counter() - t0, 1)
+    if seconds is not None:
+        summary["seconds"] = round(seconds, 1)
     (out / "summary.json").write_text(json.dumps(summary, indent=1))
     return summary
