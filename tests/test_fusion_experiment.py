@@ -149,6 +149,7 @@ def test_summary_is_the_evaluation_of_the_runs(experiment):
             got = summary["runs"][mode][section]
             assert got["mota"] == pytest.approx(metrics["mota"]) and got["id_switches"] == metrics["id_switches"]
             assert got["losses"] == sum(e["type"] == "target_lost" and e["frame"] >= start for e in events)
+            assert got["exits"] == sum(e["type"] == "target_exited" and e["frame"] >= start for e in events)
             for t, m in zip(got["targets"], metrics["targets"]):
                 assert t["std_x_m"] == m["std_x_m"] and t["rmse_y_m"] == m["rmse_y_m"]
 

@@ -18,12 +18,13 @@ Written into ``OUT``::
                                   fusion, in a good-light and a bad-light stretch (fusion run)
     weights.png                   like Fig. 5.14/5.15: per target W_col, W_flow, speed, heading,
                                   position over time, light changes and background updates marked
-    summary.json                  per mode: error std / rmse per target, losses, id switches, MOTA,
-                                  over the whole sequence and after the light drop
+    summary.json                  per mode: error std / rmse per target, losses (target_lost),
+                                  exits (target_exited: a track that drifts out of the area),
+                                  id switches, MOTA, over the whole sequence and after the drop
 
-The likelihood of a target in a frame is that of the mean hypothesis, the marginal likelihood
-mean_p exp(-sum_m d_pm^2 / lambda) over its (resampled, so equally weighted) hypotheses p and the
-views m it was measured in (Eq. 3.13), with d = W_col B + W_flow F (Eq. 3.12): "with fusion" the
+The likelihood of a target in a frame is the mean likelihood of its hypotheses (the marginal
+likelihood of the frame), mean_p exp(-sum_m d_pm^2 / lambda) over its (resampled, so equally
+weighted) hypotheses p and the views m it was measured in (Eq. 3.13), with d = W_col B + W_flow F (Eq. 3.12): "with fusion" the
 weights the fusion run used, "colour only" W = (1, 0), both on the same recorded distances.
 """
 
@@ -222,6 +223,7 @@ def _section(gt, tracks, events, area, start: int | None):
             "id_switches": metrics["id_switches"], "false_positives": metrics["false_positives"],
             "misses": metrics["misses"], "rmse_m": metrics["rmse_m"],
             "losses": sum(e["type"] == "target_lost" for e in events),
+            "exits": sum(e["type"] == "target_exited" for e in events),
             "registrations": sum(e["type"] == "target_registered" for e in events),
             "targets": [{k: t[k] for k in keep} for t in metrics["targets"]]}, metrics, per_target
 
@@ -295,9 +297,9 @@ def plot_likelihood(rows: dict, spans: dict, sim: Path, camera: str, path: Path)
                             label=f"with fusion, target {tid}")
             axes[2, c].plot(f, np.exp(rows["log_likelihood_colour"][s]), color="magenta", ls=ls,
                             label=f"colour only, target {tid}")
-        axes[1, c].set(xlabel="frame", ylabel="distance (mean hypothesis)", ylim=(0, 1),
+        axes[1, c].set(xlabel="frame", ylabel="mean distance of the hypotheses", ylim=(0, 1),
                        title="feature matching distance")
-        axes[2, c].set(xlabel="frame", ylabel="likelihood (mean hypothesis)", yscale="log",
+        axes[2, c].set(xlabel="frame", ylabel="mean likelihood of the hypotheses", yscale="log",
                        title="likelihood with and without fusion")
         for ax in axes[1:, c]:
             if len(ids):
@@ -354,7 +356,7 @@ def format_table(summary: dict) -> str:
         lines.append(f"{title}:")
         lines.append(f"  {'':30s}" + "".join(f"{MODES[m]:>24s}" for m in runs))
         for key, fmt in (("mota", "{:.3f}"), ("idf1", "{:.3f}"), ("id_switches", "{:d}"), ("losses", "{:d}"),
-                         ("registrations", "{:d}"), ("false_positives", "{:d}"), ("misses", "{:d}")):
+                         ("exits", "{:d}"), ("registrations", "{:d}"), ("false_positives", "{:d}"), ("misses", "{:d}")):
             lines.append(f"  {key:30s}" + "".join(f"{fmt.format(runs[m][section][key]):>24s}" for m in runs))
         gt_ids = [t["gt_id"] for t in runs[next(iter(runs))][section]["targets"]]
         for k, gid in enumerate(gt_ids):
@@ -368,8 +370,8 @@ def format_table(summary: dict) -> str:
             matched = [f"{runs[m][section]['targets'][k]['matched_frames']}/{runs[m][section]['targets'][k]['frames']}"
                        for m in runs]
             lines.append(f"  {f'target {gid} frames matched':30s}" + "".join(f"{c:>24s}" for c in matched))
-    lines.append("mean hypothesis, means over targets and frames (log-likelihood with the weights in force / "
-                 "with colour only):")
+    lines.append("hypotheses' mean distances and log of their mean likelihood, averaged over targets and frames "
+                 "(log-likelihood with the weights in force / with colour only):")
     for mode, stretch_means_ in summary["likelihood"].items():
         for name, s in stretch_means_.items():
             if s["samples"] == 0:
