@@ -265,6 +265,13 @@ def stretch_means(rows: dict[str, np.ndarray], spans: dict) -> dict:
     return out
 
 
+def _broken(frames: np.ndarray, *series: np.ndarray):
+    """``frames`` and ``series`` with a NaN put in every gap of the frames, so that a track id that
+    ends and is given anew later is not drawn as one line across the gap."""
+    gap = np.flatnonzero(np.diff(frames) > 1) + 1
+    return [np.insert(np.asarray(a, np.float64), gap, np.nan) for a in (frames, *series)]
+
+
 def _marks(events):
     from mhtrack.evaluation import event_marks
     return [m for m in event_marks(events) if m[1] != "target lost"]
@@ -290,13 +297,13 @@ def plot_likelihood(rows: dict, spans: dict, sim: Path, camera: str, path: Path)
         ids = np.unique(rows["id"][sel]).astype(int) if rows else []
         for k, tid in enumerate(ids):
             s = sel & (rows["id"] == tid)
-            f, ls = rows["frame"][s], styles[k % len(styles)]
-            axes[1, c].plot(f, rows["colour_distance"][s], color="tab:red", ls=ls, label=f"colour, target {tid}")
-            axes[1, c].plot(f, rows["flow_distance"][s], color="tab:blue", ls=ls, label=f"flow, target {tid}")
-            axes[2, c].plot(f, np.exp(rows["log_likelihood_fused"][s]), color="deepskyblue", ls=ls,
-                            label=f"with fusion, target {tid}")
-            axes[2, c].plot(f, np.exp(rows["log_likelihood_colour"][s]), color="magenta", ls=ls,
-                            label=f"colour only, target {tid}")
+            ls = styles[k % len(styles)]
+            f, col, flo, fused, only = _broken(rows["frame"][s], rows["colour_distance"][s], rows["flow_distance"][s],
+                                               rows["log_likelihood_fused"][s], rows["log_likelihood_colour"][s])
+            axes[1, c].plot(f, col, color="tab:red", ls=ls, label=f"colour, target {tid}")
+            axes[1, c].plot(f, flo, color="tab:blue", ls=ls, label=f"flow, target {tid}")
+            axes[2, c].plot(f, np.exp(fused), color="deepskyblue", ls=ls, label=f"with fusion, target {tid}")
+            axes[2, c].plot(f, np.exp(only), color="magenta", ls=ls, label=f"colour only, target {tid}")
         axes[1, c].set(xlabel="frame", ylabel="mean distance of the hypotheses", ylim=(0, 1),
                        title="feature matching distance")
         axes[2, c].set(xlabel="frame", ylabel="mean likelihood of the hypotheses", yscale="log",
@@ -323,13 +330,14 @@ def plot_weights(tracks: dict, events, path: Path, min_frames: int = 25, columns
         ax = axes[:, c]
         if tid is not None:
             s = tracks["id"] == tid
-            f = tracks["frame"][s]
-            ax[0].plot(f, tracks["w_colour"][s], color="tab:red", label="W_col")
-            ax[0].plot(f, tracks["w_flow"][s], color="tab:blue", label="W_flow")
-            ax[1].plot(f, np.hypot(tracks["vx"][s], tracks["vy"][s]), color="k")
-            ax[2].plot(f, np.degrees(np.arctan2(tracks["vy"][s], tracks["vx"][s])), color="k", lw=0.8)
-            ax[3].plot(f, tracks["x"][s], color="tab:red", label="x")
-            ax[3].plot(f, tracks["y"][s], color="tab:blue", label="y")
+            f, wc, wf, vx, vy, x, y = _broken(tracks["frame"][s], *(tracks[k][s] for k in
+                                                                     ("w_colour", "w_flow", "vx", "vy", "x", "y")))
+            ax[0].plot(f, wc, color="tab:red", label="W_col")
+            ax[0].plot(f, wf, color="tab:blue", label="W_flow")
+            ax[1].plot(f, np.hypot(vx, vy), color="k")
+            ax[2].plot(f, np.degrees(np.arctan2(vy, vx)), color="k", lw=0.8)
+            ax[3].plot(f, x, color="tab:red", label="x")
+            ax[3].plot(f, y, color="tab:blue", label="y")
         ax[0].set(title=f"target {tid}: modality weights", ylabel="weight", ylim=(-0.05, 1.05))
         ax[1].set(ylabel="speed (m/s)")
         ax[2].set(ylabel="heading (degrees)", ylim=(-180, 180))
