@@ -331,7 +331,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--area", type=float, nargs=4, metavar=("XMIN", "YMIN", "XMAX", "YMAX"),
                    help="count only positions inside this floor area (m), e.g. the tracking area")
     p.add_argument("--events", type=Path, metavar="EVENTS", help="a run's events.jsonl: light changes, "
-                   "background updates and losses marked in trajectories.png")
+                   "background updates, losses and exits marked in trajectories.png")
     p.set_defaults(handler=_evaluate)
 
     p = sub.add_parser("demo", help="simulate the lab, track it, evaluate against the exact ground truth")

@@ -6,7 +6,7 @@ by default). py-motmetrics keeps the books (MOTA, MOTP, IDF1, switches); we hand
 matrices ourselves, since its own distance helpers do not run on NumPy 2. Per target, the errors in
 x and y of the matched track give the RMSE and standard deviation that the thesis reports
 (Fig. 5.4), and one plot per target shows them; one summary figure holds a row per target, with
-the frames of the run's events (light changes, background updates, losses) marked (Fig. 5.8).
+the frames of the run's events (light changes, background updates, losses, exits) marked (Fig. 5.8).
 """
 
 from __future__ import annotations
@@ -187,7 +187,8 @@ def error_series(te: TargetErrors) -> dict:
 # event type -> (label, colour) of the vertical lines in the summary figure
 EVENT_MARKS = {"lighting_change": ("light change", "tab:orange"),
                "background_update": ("background update", "tab:green"),
-               "target_lost": ("target lost", "black")}
+               "target_lost": ("target lost", "black"),
+               "target_exited": ("target exited", "tab:purple")}
 
 
 def read_events(path: str | Path) -> list[dict]:

@@ -154,11 +154,12 @@ def test_trajectories_figure_draws_what_metrics_report(rng, tmp_path):
     _write(tmp_path / "tracks.csv", tracks)
     events = [{"type": "lighting_change", "frame": 40, "camera": c} for c in ("cam0", "cam1")]
     events += [{"type": "background_update", "frame": 41, "state": "updating"},
-               {"type": "target_lost", "frame": 80, "id": 2}, {"type": "target_registered", "frame": 3, "id": 1}]
+               {"type": "target_lost", "frame": 80, "id": 2}, {"type": "target_registered", "frame": 3, "id": 1},
+               {"type": "target_exited", "frame": 90, "id": 2}, {"type": "target_exited", "frame": 90, "id": 3}]
     (tmp_path / "events.jsonl").write_text("".join(json.dumps(e) + "\n" for e in events))
     assert read_events(tmp_path / "events.jsonl") == events
     assert [m[:2] for m in event_marks(events)] == [(40, "light change"), (41, "background update"),
-                                                     (80, "target lost")]
+                                                     (80, "target lost"), (90, "target exited")]
     metrics, per_target = evaluate(read_positions(tmp_path / "gt.csv"), read_positions(tmp_path / "tracks.csv"))
     for te, summary in zip(per_target, metrics["targets"]):
         s = error_series(te)

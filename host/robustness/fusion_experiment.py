@@ -274,7 +274,7 @@ def _broken(frames: np.ndarray, *series: np.ndarray):
 
 def _marks(events):
     from mhtrack.evaluation import event_marks
-    return [m for m in event_marks(events) if m[1] != "target lost"]
+    return [m for m in event_marks(events) if m[1] in ("light change", "background update")]
 
 
 def plot_likelihood(rows: dict, spans: dict, sim: Path, camera: str, path: Path) -> None:
