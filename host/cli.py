@@ -35,9 +35,10 @@ def _evaluate(args) -> int:
     metrics, per_target = evaluation.evaluate(gt, tracks, args.gate)
     if args.area:
         metrics["area"] = list(args.area)
-    path = evaluation.write_report(metrics, per_target, args.out)
+    events = evaluation.read_events(args.events) if args.events else ()
+    path = evaluation.write_report(metrics, per_target, args.out, events)
     print(evaluation.format_summary(metrics))
-    print(f"wrote {path} and {len(per_target)} target plots")
+    print(f"wrote {path}, trajectories.png and {len(per_target)} target plots")
     return 0
 
 
@@ -92,6 +93,30 @@ def _demo(args) -> int:
     print(f"scenario {args.scenario}: simulated into {args.out}/sim, tracked into {args.out}/run, "
           f"evaluated into {args.out}/eval (inside the tracking area)")
     print(evaluation.format_summary(metrics))
+    return 0
+
+
+def _experiment_fusion(args) -> int:
+    from mhtrack import config
+    from mhtrack.robustness import fusion_experiment
+    from mhtrack.simulator.render import SimulatorError
+    from mhtrack.snapshot import SourceError
+    cfg = config.load_config(args.config) if args.config else None
+    if args.frames is not None and args.frames < 1:
+        print(f"mhtrack experiment-fusion: --frames must be at least 1, got {args.frames}", file=sys.stderr)
+        return 2
+    if args.input is not None and not (args.input / "scenario.toml").is_file():
+        print(f"mhtrack experiment-fusion: {args.input}: not a simulator output folder (no scenario.toml)",
+              file=sys.stderr)
+        return 2
+    try:
+        summary = fusion_experiment.run(args.out, args.scenario, args.frames, cfg, sim=args.input,
+                                        progress=not args.quiet, stretch=args.stretch)
+    except (FileNotFoundError, SimulatorError, SourceError) as exc:
+        print(f"mhtrack experiment-fusion: {exc}", file=sys.stderr)
+        return 2
+    print(fusion_experiment.format_table(summary))
+    print(f"wrote {args.out}: summary.json, likelihood.png, weights.png, fusion/ and colour/")
     return 0
 
 
@@ -305,6 +330,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--gate", type=float, default=0.5, help="largest matching distance on the floor (m)")
     p.add_argument("--area", type=float, nargs=4, metavar=("XMIN", "YMIN", "XMAX", "YMAX"),
                    help="count only positions inside this floor area (m), e.g. the tracking area")
+    p.add_argument("--events", type=Path, metavar="EVENTS", help="a run's events.jsonl: light changes, "
+                   "background updates, losses and exits marked in trajectories.png")
     p.set_defaults(handler=_evaluate)
 
     p = sub.add_parser("demo", help="simulate the lab, track it, evaluate against the exact ground truth")
@@ -315,6 +342,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--config", type=Path, metavar="CFG", help="tracker configuration (default: built-in)")
     p.add_argument("--quiet", action="store_true", help="no progress")
     p.set_defaults(handler=_demo)
+
+    p = sub.add_parser("experiment-fusion", help="thesis 5.5: track a light drop with fusion and with colour "
+                       "only, plot distances, likelihoods and weights, compare the errors")
+    p.add_argument("--out", type=Path, required=True, metavar="DIR", help="folder for the runs, plots and summary.json")
+    p.add_argument("--scenario", default="s5_3_1_light_drop",
+                   help="a shipped scenario (configs/scenarios/<name>.toml) or a scenario file to render")
+    p.add_argument("--input", type=Path, metavar="SIM", help="track this simulator output instead of rendering")
+    p.add_argument("--frames", type=int, metavar="N", help="frames to render and track (default: all)")
+    p.add_argument("--config", type=Path, metavar="CFG", help="base tracker configuration (default: built-in "
+                   "with the scenario's areas); [fusion] and [flow] enabled are set per run")
+    p.add_argument("--stretch", type=int, default=100, metavar="F",
+                   help="frames of the good- and bad-light stretches in likelihood.png (default 100)")
+    p.add_argument("--quiet", action="store_true", help="no progress")
+    p.set_defaults(handler=_experiment_fusion)
 
     p = sub.add_parser("track", help="track the people of a source folder and record the run")
     p.add_argument("--input", type=Path, required=True, metavar="DIR",
