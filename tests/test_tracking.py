@@ -39,6 +39,31 @@ def test_expected_motion_is_the_particles_own_only_where_flow_carries_alone(rng)
         np.testing.assert_array_equal(out[p], want)
 
 
+def test_hold_speed_keeps_heading_and_vertical_part(rng):
+    from mhtrack.tracking.filters import hold_speed
+    v = rng.normal(size=(30, 3))
+    v[3, :2] = 0.0
+    speed = rng.random(30) + 0.1
+    out = hold_speed(v, speed)
+    floor = np.hypot(out[:, 0], out[:, 1])
+    keep = np.arange(30) != 3
+    np.testing.assert_allclose(floor[keep], speed[keep], rtol=1e-12)
+    np.testing.assert_allclose(np.arctan2(out[keep, 1], out[keep, 0]), np.arctan2(v[keep, 1], v[keep, 0]), rtol=1e-12)
+    np.testing.assert_array_equal(out[:, 2], v[:, 2])
+    np.testing.assert_array_equal(out[3], v[3])
+
+
+def test_track_speed_is_the_displacement_over_the_recent_frames(rng):
+    from mhtrack.tracking.target import Target
+    t = Target(1, None, np.zeros(3), np.array([0.3, 0.4, 0.0]), np.zeros((2, 5)), np.zeros(2, bool), 0)
+    assert t.track_speed(0.04) == 0.5  # no history yet: the velocity's speed
+    path = np.cumsum(rng.normal(0, 0.02, (30, 2)), axis=0)
+    for f, (x, y) in enumerate(path):
+        t.position = np.array([x, y, 0.0])
+        t.remember(f)
+    assert abs(t.track_speed(0.04, frames=10) - np.hypot(*(path[-1] - path[-10])) / (9 * 0.04)) < 1e-9
+
+
 def test_proximity_penalties():
     xy = np.array([[0.0, 0.0], [0.2, 0.0], [1.0, 0.0]])
     others = np.array([[0.0, 0.1]])

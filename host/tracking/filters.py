@@ -16,6 +16,16 @@ from __future__ import annotations
 import numpy as np
 
 
+def hold_speed(velocities: np.ndarray, speed: np.ndarray) -> np.ndarray:
+    """Velocities (n, 3), m/s, with their floor speed set to ``speed`` (n,) and their heading and
+    vertical part kept; a velocity with no floor heading is left as it is."""
+    floor = np.hypot(velocities[:, 0], velocities[:, 1])
+    scale = np.where(floor > 0, speed / np.where(floor > 0, floor, 1.0), 1.0)
+    out = velocities.copy()
+    out[:, :2] *= scale[:, None]
+    return out
+
+
 def systematic_resample(weights: np.ndarray, n_out: int, rng: np.random.Generator) -> np.ndarray:
     """(n_out,) int indices drawn from normalised ``weights`` (n,) with one uniform offset."""
     return _systematic(weights, n_out, rng.random())

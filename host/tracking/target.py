@@ -60,6 +60,15 @@ class Target:
         """Floor speed, m/s."""
         return float(np.hypot(self.velocity[0], self.velocity[1]))
 
+    def track_speed(self, dt: float, frames: int = 10) -> float:
+        """Floor speed of the estimated positions over the last ``frames`` frames, m/s (the
+        velocity's speed until there is such a history)."""
+        h = np.array(self.history[-frames:], dtype=float).reshape(-1, 3)
+        span = (h[-1, 0] - h[0, 0]) * dt if len(h) >= 2 else 0.0
+        if span <= 0:
+            return self.speed
+        return float(np.hypot(*(h[-1, 1:] - h[0, 1:])) / span)
+
     def remember(self, frame: int) -> None:
         self.history.append((frame, float(self.position[0]), float(self.position[1])))
         if len(self.history) > HISTORY_LENGTH:

@@ -25,7 +25,7 @@ import numpy as np
 from mhtrack.robustness.fusion import colour_usability, flow_usabilities, modality_weights
 from mhtrack.tracking.claimed import claimed_distance
 from mhtrack.tracking.detection import Confirmation, candidates, floor_grid
-from mhtrack.tracking.filters import FilterBank, fused_distance, fused_likelihood, proximity_penalties
+from mhtrack.tracking.filters import FilterBank, fused_distance, fused_likelihood, hold_speed, proximity_penalties
 from mhtrack.tracking.motion import make_motion_model, speed_adapted_sigma
 from mhtrack.tracking.target import Target
 
@@ -175,7 +175,21 @@ class Tracker:
                 t.missing_frames = t.missing_frames + 1 if t.evidence > tcfg.loss_distance else 0
             self._estimate(t, estimates[i])
         bank.resample(updated)
+        self._hold_flow_alone_speed(targets, updated)
         self._complete_references(targets, observer)
+
+    def _hold_flow_alone_speed(self, targets, updated) -> None:
+        """Flow measures a hypothesis's heading, not its speed, and under isotropic acceleration
+        noise the faster particles' headings scatter less: selecting on heading alone drives the
+        particles' speed up (2.4 times the walking speed on §5.3.1 in the dark). While flow alone
+        carries a target, its particles keep their headings at the speed of its track."""
+        flow_alone = updated & np.array([t.weights[0] == 0.0 for t in targets], bool)
+        if not flow_alone.any():
+            return
+        bank = self.bank
+        speed = np.array([t.track_speed(self.dt) for t in targets])
+        rows = flow_alone[bank.segments.owner]
+        bank.states[rows, 3:] = hold_speed(bank.states[rows, 3:], speed[bank.segments.owner[rows]])
 
     def _estimate(self, t: Target, est: np.ndarray) -> None:
         """Weighted mean ``est`` (Eq. 3.16, (6,)) smoothed exponentially around the predicted
