@@ -160,8 +160,11 @@ class DeviceObserver:
         self.box = processor.cfg.tracker.box_size
 
     def visible_fraction(self, positions):
-        vis = self.p.occlusion.compute(np.asarray(positions, np.float64)).visible_fraction.astype(np.float64)
-        return vis * self.usable[None, :]
+        pos = np.asarray(positions, np.float64)
+        result = self.p.occlusion.compute(pos)
+        # the latest raster, which claimed_fraction reuses for the same positions
+        self._occlusion = (pos.tobytes(), result)
+        return result.visible_fraction.astype(np.float64) * self.usable[None, :]
 
     def distances(self, particles, owner, velocities, references, views):
         p = self.p
@@ -173,6 +176,7 @@ class DeviceObserver:
         flow = p.flow.flow if p.flow_ready else None
         res = hk.likelihood.compute(boxes, counts, p.bgsub.hs_bin, references[..., :-1], flow, views=views)
         regions = boxes.read(p.device.queue)["regions"]
+        self._regions = (parts.tobytes(), regions)  # for claimed_fraction of the same particles
         colour = full_region_distance(res.colour, res.colour_pixels,
                                       sampled_pixels(regions, p.cfg.tracker.pixel_stride))
         if flow is None:
@@ -182,11 +186,19 @@ class DeviceObserver:
         return colour, full_region_distance(res.flow, res.flow_vectors, flow_pixels(regions, hk.likelihood))
 
     def claimed_fraction(self, particles, owner, positions):
+        """The tracker asks right after ``visible_fraction(positions)`` and ``distances(particles,
+        ...)``: their raster and regions are reused rather than computed again."""
         p = self.p
         occ = p.occlusion
-        labels = occ.read_labels(occ.compute(np.asarray(positions, np.float64)))
+        pos = np.asarray(positions, np.float64)
+        key, result = getattr(self, "_occlusion", (None, None))
+        if key != pos.tobytes():
+            result = occ.compute(pos)
+        labels = occ.read_labels(result)
         parts = np.asarray(particles, np.float64)
-        regions = p.hypotheses.projector.project(parts, np.zeros_like(parts), self.dt).read(p.device.queue)["regions"]
+        key, regions = getattr(self, "_regions", (None, None))
+        if key != parts.tobytes():
+            regions = p.hypotheses.projector.project(parts, np.zeros_like(parts), self.dt).read(p.device.queue)["regions"]
         return claimed_fraction(labels, raster_cells(regions, occ.downscale), owner) * self.usable[None, :]
 
     def occupancy(self, positions):

@@ -88,6 +88,13 @@ def test_device_observer_claimed_fraction_matches_numpy(device, rng):
     particles = targets[owner] + np.column_stack([rng.normal(0, 0.3, (300, 2)), np.zeros(300)])
     particles[:5, :2] = [[-3.0, 3.0], [9.0, 9.0], [3.0, -4.0], [0.2, 0.2], [6.5, 3.0]]
     got = observer.claimed_fraction(particles, owner, targets)
+    # the tracker's order: the occlusion test at the same positions first, whose raster is reused;
+    # a test at other positions in between must not be taken for it
+    again = DeviceObserver(observer.p, 0.04, np.ones(3, bool))
+    again.visible_fraction(targets)
+    np.testing.assert_array_equal(again.claimed_fraction(particles, owner, targets), got)
+    again.visible_fraction(targets[:2] + 0.5)
+    np.testing.assert_array_equal(again.claimed_fraction(particles, owner, targets), got)
 
     want = np.zeros((300, 3))
     for m, cam in enumerate(cams):
