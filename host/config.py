@@ -126,8 +126,7 @@ class DetectorConfig:
     exclusion_radius: float = opt(0.5, "cells closer than this to a target are not scanned (m)", lo=0.0)
     min_views: int = opt(3, "views that must see a candidate's whole box, its occupancy passing in each; "
                          "with fewer, where the view cones of people cross, phantoms pass (registration "
-                         "then needs as many clean views with an appearance model, and at least the "
-                         "tracker's min_views)", lo=1)
+                         "then needs the tracker's min_views clean views)", lo=1)
     confirm_frames: int = opt(3, "consecutive frames a detection must persist before registration", lo=1)
 
 

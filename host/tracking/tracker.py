@@ -277,10 +277,9 @@ class Tracker:
 
     def _register(self, frame, position, observer, ev) -> bool:
         """Occlusion test at the new position, appearance from the clean views only, at least the
-        detector's and the tracker's ``min_views`` of them (§3.5.3). A view is clean where the new
-        box is visible and hides no existing target: a "phantom" where the view cones of people
-        already tracked cross fills its box in every view with their pixels, but in no view without
-        overlapping them.
+        tracker's ``min_views`` of them (§3.5.3). A view is clean where the new box is visible and hides no
+        existing target: a "phantom" where the view cones of people already tracked cross fills
+        its box in every view with their pixels, but in no view without overlapping them.
         Returns whether a target was registered."""
         position = self._refine(position, observer)
         if any(np.linalg.norm(t.position[:2] - position[:2]) < self.cfg.detector.exclusion_radius
@@ -298,9 +297,7 @@ class Tracker:
             return False
         hist, counts = observer.histograms(position[None])
         has_ref = visible & (counts[0] > 0)
-        # appearance from as many clean views as detection asks for: a target registered from
-        # fewer coasts as soon as one of them is hidden, and is dropped
-        if has_ref.sum() < max(self.cfg.tracker.min_views, self.cfg.detector.min_views):
+        if has_ref.sum() < self.cfg.tracker.min_views:
             return False
         reference = np.zeros((self.n_cameras, self.n_bins))
         reference[has_ref] = hist[0][has_ref]
