@@ -219,7 +219,9 @@ def event_marks(events) -> list[tuple[int, str, str]]:
     return sorted(marks)
 
 
-def _mark(ax, marks, labelled: set) -> None:
+def mark_events(ax, marks, labelled: set) -> None:
+    """Vertical lines at ``marks`` (frame, label, colour) on ``ax``; a label not yet in ``labelled``
+    goes into the legend once (and is added to it)."""
     for frame, label, colour in marks:
         ax.axvline(frame, color=colour, lw=0.8, ls="--", label=None if label in labelled else label)
         labelled.add(label)
@@ -240,7 +242,7 @@ def _draw_target(axes, te: TargetErrors, marks=()) -> None:
     axes[2].set(xlabel="frame", ylabel="error (m)", title=f"target {te.gt_id}: error "
                 f"({s['matched_frames']}/{len(s['frames'])} frames matched)")
     for k, ax in enumerate(axes):
-        _mark(ax, marks, set() if k == 0 else {m[1] for m in marks})  # the events named once a row
+        mark_events(ax, marks, set() if k == 0 else {m[1] for m in marks})  # the events named once a row
         ax.legend(loc="best", fontsize=7)
 
 

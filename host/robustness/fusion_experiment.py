@@ -321,6 +321,8 @@ def plot_weights(tracks: dict, events, path: Path, min_frames: int = 25, columns
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
+    from mhtrack.evaluation import mark_events
     ids, counts = np.unique(tracks["id"], return_counts=True) if tracks else (np.empty(0), np.empty(0))
     ids = [int(i) for i, n in sorted(zip(ids, counts), key=lambda p: -p[1]) if n >= min_frames][:columns]
     ids = sorted(ids) or [None]
@@ -343,10 +345,7 @@ def plot_weights(tracks: dict, events, path: Path, min_frames: int = 25, columns
         ax[2].set(ylabel="heading (degrees)", ylim=(-180, 180))
         ax[3].set(ylabel="position (m)", xlabel="frame")
         for k, a in enumerate(ax):
-            labelled = set() if k == 0 else {m[1] for m in marks}
-            for frame, label, colour in marks:
-                a.axvline(frame, color=colour, lw=0.8, ls="--", label=None if label in labelled else label)
-                labelled.add(label)
+            mark_events(a, marks, set() if k == 0 else {m[1] for m in marks})  # the events named once
             if a.get_legend_handles_labels()[0]:
                 a.legend(loc="best", fontsize=7)
     fig.savefig(path, dpi=80)
