@@ -29,13 +29,13 @@ def test_fused_likelihood_is_the_gaussian_residual(rng):
 
 
 def test_expected_motion_is_the_particles_own_only_where_flow_carries_alone(rng):
-    from types import SimpleNamespace
-    targets = [SimpleNamespace(velocity=rng.normal(size=3), weights=w) for w in [(0.8, 0.2), (0.0, 1.0), (1.0, 0.0)]]
+    velocities = rng.normal(size=(3, 3))
+    flow_alone = np.array([False, True, False])
     owner = rng.integers(0, 3, 40)
     states = rng.normal(size=(40, 6))
-    out = expected_motion(states, owner, targets)
+    out = expected_motion(states, owner, velocities, flow_alone)
     for p in range(40):
-        want = states[p, 3:] if owner[p] == 1 else targets[owner[p]].velocity
+        want = states[p, 3:] if owner[p] == 1 else velocities[owner[p]]
         np.testing.assert_array_equal(out[p], want)
 
 

@@ -32,7 +32,8 @@ from mhtrack.tracking.target import Target
 INITIAL_VELOCITY_SPREAD = 0.6  # m/s, standard deviation of a new target's particle velocities
 
 
-def expected_motion(states: np.ndarray, owner: np.ndarray, targets) -> np.ndarray:
+def expected_motion(states: np.ndarray, owner: np.ndarray, velocities: np.ndarray,
+                    flow_alone: np.ndarray) -> np.ndarray:
     """(P, 3) velocity whose image motion each hypothesis expects to see in the flow, m/s.
 
     While flow alone carries a target (colour weight 0, e.g. in the dark), each hypothesis expects
@@ -41,11 +42,10 @@ def expected_motion(states: np.ndarray, owner: np.ndarray, targets) -> np.ndarra
     position that colour gives.
 
     Args:
-        states: (P, 6) particles, x y z vx vy vz; owner: (P,) index into ``targets``.
+        states: (P, 6) particles, x y z vx vy vz; owner: (P,) their targets' rows.
+        velocities: (T, 3) the targets' estimated velocities, m/s; flow_alone: (T,) bool.
     """
-    estimated = np.array([t.velocity for t in targets]).reshape(-1, 3)[owner]
-    flow_alone = np.array([t.weights[0] == 0.0 for t in targets], bool)[owner]
-    return np.where(flow_alone[:, None], states[:, 3:], estimated)
+    return np.where(flow_alone[owner][:, None], states[:, 3:], velocities[owner])
 
 
 @dataclass
@@ -122,12 +122,13 @@ class Tracker:
             t.visible_fraction = vis[i]
             t.views = (vis[i] >= ocfg.visibility_threshold) & t.has_reference
             t.weights = modality_weights(colour_class, flow_classes[i], self.cfg.fusion, self.cfg.flow.enabled)
+        flow_alone = np.array([t.weights[0] == 0.0 for t in targets], bool)
 
         owner = bank.segments.owner
         views = np.array([t.views for t in targets])
         refs = np.array([t.reference for t in targets])
-        colour, flow = observer.distances(bank.states[:, :3], owner, expected_motion(bank.states, owner, targets),
-                                          refs, views)
+        colour, flow = observer.distances(bank.states[:, :3], owner,
+                                          expected_motion(bank.states, owner, velocities, flow_alone), refs, views)
         claimed = np.zeros_like(colour)
         if tcfg.claimed_pixels and len(targets) > 1:
             claimed = observer.claimed_fraction(bank.states[:, :3], owner, predicted)
@@ -175,20 +176,20 @@ class Tracker:
                 t.missing_frames = t.missing_frames + 1 if t.evidence > tcfg.loss_distance else 0
             self._estimate(t, estimates[i])
         bank.resample(updated)
-        self._hold_flow_alone_speed(targets, updated)
+        self._hold_speed(targets, updated & flow_alone)
         self._complete_references(targets, observer)
 
-    def _hold_flow_alone_speed(self, targets, updated) -> None:
-        """Flow measures a hypothesis's heading, not its speed, and under isotropic acceleration
-        noise the faster particles' headings scatter less: selecting on heading alone drives the
-        particles' speed up (2.4 times the walking speed on §5.3.1 in the dark). While flow alone
-        carries a target, its particles keep their headings at the speed of its track."""
-        flow_alone = updated & np.array([t.weights[0] == 0.0 for t in targets], bool)
-        if not flow_alone.any():
+    def _hold_speed(self, targets, which: np.ndarray) -> None:
+        """The particles of the targets ``which`` (T,) bool keep their headings at the speed of
+        their track. Flow measures a hypothesis's heading, not its speed, and under isotropic
+        acceleration noise the faster particles' headings scatter less: while flow alone carries a
+        target, selecting on heading alone drives its particles' speed up (2.4 times the walking
+        speed on §5.3.1 in the dark)."""
+        if not which.any():
             return
         bank = self.bank
         speed = np.array([t.track_speed(self.dt) for t in targets])
-        rows = flow_alone[bank.segments.owner]
+        rows = which[bank.segments.owner]
         bank.states[rows, 3:] = hold_speed(bank.states[rows, 3:], speed[bank.segments.owner[rows]])
 
     def _estimate(self, t: Target, est: np.ndarray) -> None:
