@@ -215,7 +215,7 @@ class BackgroundSubtractor:
         if len(frozen_boxes) != self.cameras:
             raise ValueError(f"frozen_boxes: one array of boxes per camera ({self.cameras}), "
                              f"got {len(frozen_boxes)}")
-        per_camera = []
+        per_camera, counts = [], np.zeros(self.cameras, np.int64)
         for c, boxes in enumerate(frozen_boxes):
             b = np.asarray(boxes)
             if b.size == 0:
@@ -223,14 +223,12 @@ class BackgroundSubtractor:
             if b.ndim != 2 or b.shape[1] != 4 or not np.issubdtype(b.dtype, np.integer):
                 raise ValueError(f"frozen_boxes[{c}]: must be integers of shape (N, 4) x0, y0, x1, y1, "
                                  f"got {b.dtype} {b.shape}")
-            per_camera.append((c, b))
+            per_camera.append(b)
+            counts[c] = len(b)
         if not per_camera:
             return self._no_boxes
-        counts = np.zeros(self.cameras, np.int64)
-        for c, b in per_camera:
-            counts[c] = len(b)
         limit = np.iinfo(np.int32)
-        boxes = np.concatenate([np.clip(b, limit.min, limit.max) for _, b in per_camera])
+        boxes = np.concatenate([np.clip(b, limit.min, limit.max) for b in per_camera])
         data = np.concatenate([np.concatenate([[0], np.cumsum(counts)]), boxes.ravel()]).astype(np.int32)
         if self._boxes is self._no_boxes or self._boxes.size < data.nbytes:
             self._boxes = self.device.empty(2 * data.nbytes)  # room to grow
