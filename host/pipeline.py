@@ -158,11 +158,14 @@ class DeviceObserver:
     def __init__(self, processor: FrameProcessor, dt: float, usable: np.ndarray):
         self.p, self.dt, self.usable = processor, dt, np.asarray(usable, bool)
         self.box = processor.cfg.tracker.box_size
+        # (key, value) of the last occlusion test and the last particles' regions, which
+        # claimed_fraction reuses when it is asked about the same positions and particles
+        self._occlusion: tuple = (None, None)
+        self._regions: tuple = (None, None)
 
     def visible_fraction(self, positions):
         pos = np.asarray(positions, np.float64)
         result = self.p.occlusion.compute(pos)
-        # the latest raster, which claimed_fraction reuses for the same positions
         self._occlusion = (pos.tobytes(), result)
         return result.visible_fraction.astype(np.float64) * self.usable[None, :]
 
@@ -176,7 +179,7 @@ class DeviceObserver:
         flow = p.flow.flow if p.flow_ready else None
         res = hk.likelihood.compute(boxes, counts, p.bgsub.hs_bin, references[..., :-1], flow, views=views)
         regions = boxes.read(p.device.queue)["regions"]
-        self._regions = (parts.tobytes(), regions)  # for claimed_fraction of the same particles
+        self._regions = (parts.tobytes(), regions)
         colour = full_region_distance(res.colour, res.colour_pixels,
                                       sampled_pixels(regions, p.cfg.tracker.pixel_stride))
         if flow is None:
@@ -191,12 +194,12 @@ class DeviceObserver:
         p = self.p
         occ = p.occlusion
         pos = np.asarray(positions, np.float64)
-        key, result = getattr(self, "_occlusion", (None, None))
+        key, result = self._occlusion
         if key != pos.tobytes():
             result = occ.compute(pos)
         labels = occ.read_labels(result)
         parts = np.asarray(particles, np.float64)
-        key, regions = getattr(self, "_regions", (None, None))
+        key, regions = self._regions
         if key != parts.tobytes():
             regions = p.hypotheses.projector.project(parts, np.zeros_like(parts), self.dt).read(p.device.queue)["regions"]
         return claimed_fraction(labels, raster_cells(regions, occ.downscale), owner) * self.usable[None, :]
