@@ -128,6 +128,11 @@ class DetectorConfig:
                          "with fewer, where the view cones of people cross, phantoms pass (registration "
                          "then needs the tracker's min_views clean views)", lo=1)
     confirm_frames: int = opt(3, "consecutive frames a detection must persist before registration", lo=1)
+    clean_overlap: float = opt(0.3, "largest share of a box's region in a view that the regions of the tracked "
+                               "targets may cover, in front of it or behind, for the view to be clean: a new "
+                               "target registers from clean views only, and appearance models come from clean "
+                               "views (a phantom where view cones cross is covered in every view)",
+                               lo=0.0, hi=1.0)
 
 
 @dataclass(frozen=True)
@@ -158,6 +163,11 @@ class TrackerConfig:
     loss_distance: float = opt(0.8, "fused distance above which the evidence counts as missing",
                                lo=0.0, lo_open=True)
     loss_frames: int = opt(25, "frames of missing evidence after which a target is declared lost", lo=1)
+    vanish_distance: float = opt(0.95, "fused distance at or above which the target's region holds nothing of "
+                                 "it in any view it is seen in (the person is gone; a tracked person scores "
+                                 "below 0.8 on the thesis scenarios)", lo=0.0, lo_open=True)
+    vanish_frames: int = opt(5, "frames at vanish_distance after which a target is declared lost (sooner "
+                             "than loss_frames: its estimate would walk on at its last velocity)", lo=1)
     pixel_stride: int = opt(2, "pixel subsampling of the region histograms (1 = every pixel)", lo=1, hi=16)
     flow_direction_bins: int = opt(8, "bins of the flow-direction histogram (Eq. 3.11)", lo=2, hi=64)
     flow_min_magnitude_px: float = opt(0.3, "flow vectors shorter than this are ignored (pixels/frame)",
@@ -166,8 +176,10 @@ class TrackerConfig:
 
 @dataclass(frozen=True)
 class OcclusionConfig:
-    visibility_threshold: float = opt(0.7, "visible fraction of a target's region for a view to count",
-                                      lo=0.0, hi=1.0)
+    visibility_threshold: float = opt(0.5, "visible fraction of a target's region for a view to count (the "
+                                      "thesis's 0.7, lowered as §3.5.4 advises where many people share a small "
+                                      "area; the pixels of the targets in front count as background: "
+                                      "tracker.claimed_pixels)", lo=0.0, hi=1.0)
     downscale: int = opt(4, "the label raster is this many times smaller than the image", lo=1, hi=32)
 
 

@@ -12,7 +12,7 @@ from mhtrack.config import (Config, ConfigError, describe_keys, documented_toml,
 def test_defaults_are_the_thesis_values():
     cfg = Config()
     assert cfg.detector.occupancy_threshold == 0.4  # tuned for silhouettes, see config.py
-    assert cfg.occlusion.visibility_threshold == 0.7
+    assert cfg.occlusion.visibility_threshold == 0.5  # lowered for crowds as §3.5.4 advises, see config.py
     assert cfg.tracker.box_size == (0.2, 0.3, 1.8)
     assert cfg.background.hs_bins == (10, 10)
     assert (cfg.fusion.speed_threshold, cfg.fusion.distance_threshold, cfg.fusion.heading_threshold_deg) \

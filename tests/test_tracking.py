@@ -1,5 +1,6 @@
 
 import numpy as np
+import pytest
 
 from mhtrack.camera import Camera
 from mhtrack.config import Config, from_dict
@@ -8,7 +9,7 @@ from mhtrack.tracking.filters import (FilterBank, ParticleFilter, fused_likeliho
                                       systematic_resample)
 from mhtrack.tracking.motion import CWNA, Brownian
 from mhtrack.tracking.tracker import Tracker, expected_motion
-from tracking_reference import BoxScene, ReferenceObserver
+from tracking_reference import BoxScene, ReferenceObserver, regions
 
 
 def test_systematic_resampling_counts_follow_weights(rng):
@@ -186,9 +187,13 @@ def test_no_people_no_targets():
     assert not tracker.targets
 
 
-def test_vanished_person_is_declared_lost_and_id_freed():
+@pytest.mark.parametrize("keys, reason", [({"loss_frames": 25, "vanish_frames": 5}, "vanished"),
+                                          ({"loss_frames": 5, "vanish_frames": 50}, "weak evidence")])
+def test_vanished_person_is_declared_lost_and_id_freed(keys, reason):
+    """A person gone from every view leaves regions with nothing of them: lost after vanish_frames,
+    long before loss_frames; with vanishing set slower, the weak-evidence rule drops it."""
     cams = _cameras(160, 120)
-    cfg = from_dict({"tracker": {"particle_budget": 200, "loss_frames": 5}, "flow": {"enabled": False}})
+    cfg = from_dict({"tracker": {"particle_budget": 200, **keys}, "flow": {"enabled": False}})
     scene = BoxScene(cams, seed=5)
     tracker = Tracker(cfg, len(cams), fps=25, seed=2)
     events = []
@@ -198,5 +203,45 @@ def test_vanished_person_is_declared_lost_and_id_freed():
     kinds = [(e["type"], e["frame"]) for e in events]
     assert kinds[0][0] == "target_registered"
     lost = [e for e in events if e["type"] == "target_lost"]
-    assert len(lost) == 1 and 12 + 4 <= lost[0]["frame"] <= 12 + 6 and lost[0]["reason"] == "weak evidence"
+    assert len(lost) == 1 and 12 + 4 <= lost[0]["frame"] <= 12 + 6 and lost[0]["reason"] == reason
     assert not tracker.targets and tracker._free_id() == 1
+
+
+def _covered(rect_b, rect_a) -> float:
+    """Share of rectangle b (x0, y0, x1, y1) inside rectangle a."""
+    w = max(0, min(rect_a[2], rect_b[2]) - max(rect_a[0], rect_b[0]))
+    h = max(0, min(rect_a[3], rect_b[3]) - max(rect_a[1], rect_b[1]))
+    return w * h / max(1, (rect_b[2] - rect_b[0]) * (rect_b[3] - rect_b[1]))
+
+
+def test_registration_takes_models_from_clean_views_only():
+    """A person who appears 1.2 m from a tracked one is registered with appearance models only in
+    the views where the tracked person's region covers at most detector.clean_overlap of theirs,
+    in front or behind, even where the tracked person, in front, leaves enough of them visible to
+    be tracked there (visibility_threshold)."""
+    cams = _cameras(160, 120)
+    cfg = from_dict({"tracker": {"particle_budget": 300}, "flow": {"enabled": False}})
+    scene = BoxScene(cams, seed=7)
+    tracker = Tracker(cfg, len(cams), fps=25, seed=4)
+    a = (np.array([3.0, 3.0, 0.0]), (200, 40, 40), (40, 40, 120))
+    b = (np.array([2.4, 2.0, 0.0]), (40, 200, 40), (120, 40, 40))
+    found = None
+    for f in range(16):
+        bins, mask = scene.render([a] + ([b] if f >= 6 else []))
+        obs = ReferenceObserver(cams, bins, mask)
+        known = [t.position.copy() for t in tracker.targets.values()]
+        for e in tracker.step(f, obs).events:
+            if e["type"] == "target_registered" and known:
+                found = f, known, e, tracker.targets[e["id"]].has_reference.copy()
+        if found:
+            break
+    assert found, "the second person was not registered"
+    frame_b, known, event, has_reference = found
+    assert frame_b >= 6 and len(known) == 1
+    both = np.array([known[0], [*event["position"], 0.0]])
+    covered = np.array([_covered(regions(c, both[1:], cfg.tracker.box_size)[0][0],
+                                 regions(c, both[:1], cfg.tracker.box_size)[0][0]) for c in cams])
+    visible = obs.visible_fraction(both)[1] >= cfg.occlusion.visibility_threshold
+    clean = visible & (covered <= cfg.detector.clean_overlap)
+    assert np.any(visible & ~clean), (covered, visible)  # the rule decides at least one view
+    np.testing.assert_array_equal(has_reference, clean)

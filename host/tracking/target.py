@@ -28,6 +28,7 @@ class Target:
         weights: (W_col, W_flow) in use.
         state: ``tracking`` or ``coasting`` (fewer than the needed views: prediction only).
         missing_frames: consecutive frames with too weak evidence (or no usable modality, or too few views).
+        vanished_frames: consecutive updates whose evidence says the region holds nothing of it.
         no_modality: the fusion rules gave both modalities weight 0 this frame.
         history: recent (frame, x, y) rows.
     """
@@ -45,6 +46,7 @@ class Target:
     state: str = "tracking"
     evidence: float = 0.0
     missing_frames: int = 0
+    vanished_frames: int = 0
     no_modality: bool = False
     history: list = field(default_factory=list)
 

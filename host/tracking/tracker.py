@@ -174,10 +174,11 @@ class Tracker:
             if updated[i]:
                 t.evidence = float(evidence[i])
                 t.missing_frames = t.missing_frames + 1 if t.evidence > tcfg.loss_distance else 0
+                t.vanished_frames = t.vanished_frames + 1 if t.evidence >= tcfg.vanish_distance else 0
             self._estimate(t, estimates[i])
         bank.resample(updated)
         self._hold_speed(targets, updated & flow_alone)
-        self._complete_references(targets, observer)
+        self._complete_references(targets, observer, predicted)
 
     def _hold_speed(self, targets, which: np.ndarray) -> None:
         """The particles of the targets ``which`` (T,) bool keep their headings at the speed of
@@ -206,31 +207,40 @@ class Tracker:
             t.velocity = a * t.velocity + (1 - a) * (t.position - previous) / self.dt
             t.filter.states[:, 3:] = t.velocity
 
-    def _complete_references(self, targets, observer) -> None:
+    def _complete_references(self, targets, observer, predicted) -> None:
         """Build the appearance model in views where it was postponed, once the target is seen
-        there un-occluded (§3.5.3)."""
+        there un-occluded (§3.5.3): visible, and its region in a clean view (``predicted`` (T, 3):
+        the positions of the frame's occlusion test)."""
         thr = self.cfg.occlusion.visibility_threshold
-        todo = [t for t in targets if t.state == "tracking" and np.any(~t.has_reference & (t.visible_fraction >= thr))]
+        todo = [i for i, t in enumerate(targets)
+                if t.state == "tracking" and np.any(~t.has_reference & (t.visible_fraction >= thr))]
         if not todo:
             return
-        hist, counts = observer.histograms(np.array([t.position for t in todo]))
-        for k, t in enumerate(todo):
-            new = ~t.has_reference & (t.visible_fraction >= thr) & (counts[k] > 0)
+        positions = np.array([targets[i].position for i in todo])
+        covered = np.zeros((len(todo), self.n_cameras))
+        if len(targets) > 1:
+            covered = observer.claimed_fraction(positions, np.array(todo), predicted)
+        hist, counts = observer.histograms(positions)
+        for k, i in enumerate(todo):
+            t = targets[i]
+            new = (~t.has_reference & (t.visible_fraction >= thr) & (covered[k] <= self.cfg.detector.clean_overlap)
+                   & (counts[k] > 0))
             t.reference[new] = hist[k][new]
             t.has_reference |= new
 
     # -- lifecycle ----------------------------------------------------------------------------
 
     def _lifecycle(self, frame, ev) -> None:
+        tcfg = self.cfg.tracker
         x0, y0, x1, y1 = self.cfg.areas.tracking_area
         for t in list(self.targets.values()):
             x, y = t.position[:2]
             if not (x0 <= x <= x1 and y0 <= y <= y1):
                 ev.add("target_exited", id=t.id, position=[float(x), float(y)])
                 self._drop(t.id)
-            elif t.missing_frames >= self.cfg.tracker.loss_frames:
-                reason = ("no usable modality" if t.no_modality else
-                          "too few views" if t.state == "coasting" else "weak evidence")
+            elif (vanished := t.vanished_frames >= tcfg.vanish_frames) or t.missing_frames >= tcfg.loss_frames:
+                reason = ("no usable modality" if t.no_modality else "too few views" if t.state == "coasting"
+                          else "vanished" if vanished else "weak evidence")
                 ev.add("target_lost", id=t.id, position=[float(x), float(y)], reason=reason)
                 self._drop(t.id)
 
@@ -278,22 +288,22 @@ class Tracker:
 
     def _register(self, frame, position, observer, ev) -> bool:
         """Occlusion test at the new position, appearance from the clean views only, at least the
-        tracker's ``min_views`` of them (§3.5.3). A view is clean where the new box is visible and hides no
-        existing target: a "phantom" where the view cones of people already tracked cross fills
-        its box in every view with their pixels, but in no view without overlapping them.
+        tracker's ``min_views`` of them (§3.5.3). A view is clean where the new box is visible and
+        the tracked targets' regions cover at most ``detector.clean_overlap`` of its region, in front
+        of it or behind: a "phantom" where the view cones of people already tracked cross fills its
+        box in every view with their pixels, but in no view without overlapping them.
         Returns whether a target was registered."""
         position = self._refine(position, observer)
         if any(np.linalg.norm(t.position[:2] - position[:2]) < self.cfg.detector.exclusion_radius
                for t in self.targets.values()):
             return False
-        thr = self.cfg.occlusion.visibility_threshold
         others = np.array([t.position for t in self.targets.values()]).reshape(-1, 3)
-        vis = observer.visible_fraction(np.vstack([others, position[None]]))
-        visible = vis[-1] >= thr
+        vis = observer.visible_fraction(np.vstack([others, position[None]]))[-1]
+        visible = vis >= self.cfg.occlusion.visibility_threshold
         if len(others):
-            alone = observer.visible_fraction(others)
-            visible &= ~np.any(alone - vis[:-1] > 1 - thr, axis=0)
-        vis = vis[-1]
+            # the candidate's index is none of the others': every cell they show counts
+            covered = observer.claimed_fraction(position[None], np.array([len(others)]), others)[0]
+            visible &= covered <= self.cfg.detector.clean_overlap
         if visible.sum() < self.cfg.tracker.min_views:
             return False
         hist, counts = observer.histograms(position[None])
