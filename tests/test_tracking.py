@@ -245,3 +245,29 @@ def test_registration_takes_models_from_clean_views_only():
     clean = visible & (covered <= cfg.detector.clean_overlap)
     assert np.any(visible & ~clean), (covered, visible)  # the rule decides at least one view
     np.testing.assert_array_equal(has_reference, clean)
+
+
+def test_refinement_stays_clear_of_tracked_people():
+    """Beside a tracked person the most filled silhouette lies between the two: the refined position
+    of a detection is the most filled probe at exclusion_radius or more from every target."""
+    cams = _cameras(160, 120)
+    cfg = from_dict({"tracker": {"particle_budget": 200}, "flow": {"enabled": False}})
+    scene = BoxScene(cams, seed=8)
+    tracker = Tracker(cfg, len(cams), fps=25, seed=5)
+    a = (np.array([3.0, 3.0, 0.0]), (200, 40, 40), (40, 40, 120))
+    for f in range(6):
+        tracker.step(f, ReferenceObserver(cams, *scene.render([a])))
+    assert len(tracker.targets) == 1
+    tracked = next(iter(tracker.targets.values())).position
+    b = np.array([3.0, 3.55, 0.0])
+    obs = ReferenceObserver(cams, *scene.render([a, (b, (40, 200, 40), (120, 40, 40))]))
+    refined = tracker._refine(b, obs)
+    step = cfg.detector.grid_step
+    g = np.linspace(-1.5 * step, 1.5 * step, 11)
+    probes = np.array([[b[0] + dx, b[1] + dy, 0.0] for dx in g for dy in g])
+    occupancy, in_view = obs.occupancy(probes)
+    score = np.where(in_view, occupancy, 0).sum(axis=1) / np.maximum(in_view.sum(axis=1), 1)
+    far = np.linalg.norm(probes[:, :2] - tracked[:2], axis=1) >= cfg.detector.exclusion_radius
+    assert np.linalg.norm(probes[np.argmax(score), :2] - tracked[:2]) < cfg.detector.exclusion_radius
+    np.testing.assert_allclose(refined, probes[far][np.argmax(score[far])])
+    assert tracker._refine(tracked + np.array([0.05, 0.0, 0.0]), obs) is None  # no probe that far

@@ -274,14 +274,22 @@ class Tracker:
                 # many people the same phantom would otherwise be refined and refused every frame
                 self.confirmation.forget_near(position, self.confirmation.radius)
 
-    def _refine(self, position, observer) -> np.ndarray:
+    def _refine(self, position, observer) -> np.ndarray | None:
         """The position near a detection where the box's silhouette holds the most foreground: the
         appearance model is taken there, and a model taken off-centre would hold the filter
-        off-centre for good."""
-        step = self.cfg.detector.grid_step
-        offsets = np.linspace(-1.5 * step, 1.5 * step, 11)
+        off-centre for good. Only probes at ``exclusion_radius`` or more from every target count:
+        beside a tracked person the most filled silhouette lies between the two. None if no probe
+        is that far."""
+        dcfg = self.cfg.detector
+        offsets = np.linspace(-1.5 * dcfg.grid_step, 1.5 * dcfg.grid_step, 11)
         gx, gy = np.meshgrid(offsets, offsets, indexing="ij")
         probes = position + np.column_stack([gx.ravel(), gy.ravel(), np.zeros(gx.size)])
+        if self.targets:
+            others = np.array([t.position[:2] for t in self.targets.values()])
+            far = np.min(np.linalg.norm(probes[:, None, :2] - others[None], axis=2), axis=1) >= dcfg.exclusion_radius
+            probes = probes[far]
+            if not len(probes):
+                return None
         occupancy, in_view = observer.occupancy(probes)
         score = np.where(in_view, occupancy, 0.0).sum(axis=1) / np.maximum(in_view.sum(axis=1), 1)
         return probes[int(np.argmax(score))]
@@ -294,8 +302,7 @@ class Tracker:
         box in every view with their pixels, but in no view without overlapping them.
         Returns whether a target was registered."""
         position = self._refine(position, observer)
-        if any(np.linalg.norm(t.position[:2] - position[:2]) < self.cfg.detector.exclusion_radius
-               for t in self.targets.values()):
+        if position is None:
             return False
         others = np.array([t.position for t in self.targets.values()]).reshape(-1, 3)
         vis = observer.visible_fraction(np.vstack([others, position[None]]))[-1]
