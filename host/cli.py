@@ -48,7 +48,7 @@ def _track(args) -> int:
     cfg = config.load_config(args.config)
     try:
         medians = track.run(args.input, cfg, args.out, frames=args.frames, video=args.video or None,
-                            progress=not args.quiet, overwrite=args.overwrite)
+                            progress=not args.quiet, overwrite=args.overwrite, seed=args.seed)
     except (SourceError, FileExistsError) as exc:
         print(f"mhtrack track: {exc}", file=sys.stderr)
         return 2
@@ -365,6 +365,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--frames", type=int, help="stop after this many frame sets")
     p.add_argument("--video", action="store_true", help="also write RUN/annotated.mkv")
     p.add_argument("--overwrite", action="store_true", help="replace an earlier run in RUN")
+    p.add_argument("--seed", type=int, default=0, help="seed of the particle filters' random numbers")
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.set_defaults(handler=_track)
 

@@ -241,6 +241,7 @@ class TrackerEngine:
         self.cameras = tuple(source.camera_names)
         self.fps = source.fps
         self.processor = FrameProcessor(device, source.cameras, cfg)
+        self.seed = seed
         self.tracker = Tracker(cfg, len(source.cameras), source.fps, seed=seed)
         self.params = OnlineParams(cfg)
         self.lighting_model = LightingClassifier.load(cfg.lighting.model) if cfg.lighting.enabled else None
@@ -256,7 +257,7 @@ class TrackerEngine:
     def reset(self) -> None:
         self.index = 0
         self.processor = FrameProcessor(self.device, self.source.cameras, self.cfg)
-        self.tracker = Tracker(self.cfg, len(self.source.cameras), self.fps)
+        self.tracker = Tracker(self.cfg, len(self.source.cameras), self.fps, seed=self.seed)
         self.light_changes = LightChangeDetector(len(self.source.cameras), self.cfg.lighting.stability_frames)
         self.background_update = BackgroundUpdate(len(self.source.cameras), self.processor.height,
                                                   self.processor.width)

@@ -74,11 +74,12 @@ def top_view(tracks: dict, area, path, gt: dict | None = None, scale_px_per_m: i
 
 
 def run(input_dir, cfg: Config, out, frames: int | None = None, video: bool | None = None,
-        progress: bool = True, device=None, overwrite: bool = False) -> dict:
-    """Track ``input_dir`` into the run folder ``out``; returns the median stage timings (ms)."""
+        progress: bool = True, device=None, overwrite: bool = False, seed: int = 0) -> dict:
+    """Track ``input_dir`` into the run folder ``out``; returns the median stage timings (ms).
+    ``seed``: of the particle filters' random numbers."""
     from mhtrack.pipeline import TrackerEngine
     source = FolderSource(input_dir, cfg.cameras.names, cfg.cameras.calibration or None)
-    engine = TrackerEngine(source, cfg, device=device)
+    engine = TrackerEngine(source, cfg, device=device, seed=seed)
     out = Path(out)
     n = len(source) if frames is None else min(int(frames), len(source))
     video = cfg.recorder.video if video is None else video

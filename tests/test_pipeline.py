@@ -159,3 +159,19 @@ def test_live_service_serves_the_tracker(tiny_run):
             assert np.min(np.linalg.norm(truth - np.array(t["position"][:2]), axis=1)) < 0.25
         state = client.request("get_state")
         assert state["lighting"] == {f"cam{i}": "good" for i in range(4)} and state["background_update"] == "idle"
+
+
+def test_track_seed_sets_the_filters_random_numbers(tiny_run, tmp_path):
+    """`mhtrack track --seed`: the same seed repeats a run exactly, another seed draws other particles."""
+    import subprocess
+    import sys
+    sim, first = tiny_run
+    runs = {}
+    for name, seed in (("a", 5), ("b", 5), ("c", 6)):
+        out = tmp_path / name
+        done = subprocess.run([sys.executable, "-m", "mhtrack", "track", "--input", str(sim), "--out", str(out),
+                               "--frames", "40", "--seed", str(seed), "--quiet"], capture_output=True, text=True)
+        assert done.returncode == 0, done.stderr
+        runs[name] = (out / "tracks.csv").read_text()
+    assert runs["a"] == runs["b"]
+    assert runs["a"] != runs["c"] and runs["c"].count("\n") > 20
