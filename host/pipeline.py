@@ -202,7 +202,9 @@ class DeviceObserver:
         key, regions = self._regions
         if key != parts.tobytes():
             regions = p.hypotheses.projector.project(parts, np.zeros_like(parts), self.dt).read(p.device.queue)["regions"]
-        return claimed_fraction(labels, raster_cells(regions, occ.downscale), owner) * self.usable[None, :]
+        # each target's cells lie in the cells its region touches: the raster's windows
+        windows = raster_cells(result.boxes.read(p.device.queue)["regions"], occ.downscale)
+        return claimed_fraction(labels, raster_cells(regions, occ.downscale), owner, windows) * self.usable[None, :]
 
     def occupancy(self, positions):
         p = self.p

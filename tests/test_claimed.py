@@ -1,4 +1,5 @@
 import numpy as np
+import pytest
 
 from mhtrack.tracking.claimed import claimed_distance, claimed_fraction, raster_cells
 
@@ -39,6 +40,54 @@ def test_claimed_fraction_with_no_targets_shown():
     labels = np.full((2, 5, 6), -1)
     cells = np.array([[[0, 0, 6, 5], [1, 1, 3, 3]]])
     np.testing.assert_array_equal(claimed_fraction(labels, cells, np.array([0])), [[0.0, 0.0]])
+
+
+def _brute_claimed(labels, cells, owner):
+    M, cy, cx = labels.shape
+    want = np.zeros(cells.shape[:2])
+    for p in range(len(cells)):
+        for m in range(M):
+            x0, y0, x1, y1 = np.clip(cells[p, m], 0, [cx, cy, cx, cy])
+            block = labels[m, y0:y1, x0:x1]
+            want[p, m] = np.mean((block >= 0) & (block != owner[p])) if block.size else 0.0
+    return want
+
+
+def test_claimed_fraction_with_windows_of_the_painted_regions(rng):
+    """Labels painted as the occlusion kernel does (rectangles in a random order, each overwriting
+    what it covers), the painted rectangles as windows: some partly outside the raster, one
+    empty, one target painted over entirely, one target behind its camera (no window)."""
+    M, cy, cx, T, P = 3, 41, 57, 5, 80
+    labels = np.full((M, cy, cx), -1)
+    lo = rng.integers(-8, 50, (T, M, 2))
+    windows = np.concatenate([lo, lo + rng.integers(1, 25, (T, M, 2))], axis=-1)
+    windows[1, 0] = [20, 20, 20, 30]            # empty
+    windows[2, 1] = [0, 0, 0, 0]                # not painted
+    windows[4, 2] = [10, 10, 30, 25]
+    windows[3, 2] = [12, 12, 20, 20]            # painted first below, then covered by target 4
+    for m in range(M):
+        order = [3, 4] + [t for t in rng.permutation(T) if t not in (3, 4)] if m == 2 else rng.permutation(T)
+        for t in order:
+            x0, y0, x1, y1 = np.clip(windows[t, m], 0, [cx, cy, cx, cy])
+            labels[m, y0:y1, x0:x1] = t
+    lo = rng.integers(-5, 52, (P, M, 2))
+    cells = np.concatenate([lo, lo + rng.integers(0, 22, (P, M, 2))], axis=-1)
+    owner = rng.integers(0, T, P)
+    want = _brute_claimed(labels, cells, owner)
+    assert np.any(want > 0.1)
+    got = claimed_fraction(labels, cells, owner, windows)
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(claimed_fraction(labels, cells, owner), got)
+    assert not np.allclose(claimed_fraction(labels, cells, owner, windows // 2), want)  # too small
+
+
+def test_claimed_fraction_with_no_hypotheses_and_too_few_windows():
+    labels = np.full((2, 5, 6), -1)
+    labels[0, 1:3, 2:4] = 1
+    got = claimed_fraction(labels, np.zeros((0, 2, 4), int), np.zeros(0, int), np.zeros((2, 2, 4), int))
+    assert got.shape == (0, 2)
+    with pytest.raises(ValueError, match="windows"):
+        claimed_fraction(labels, np.zeros((1, 2, 4), int), np.array([0]), np.zeros((1, 2, 4), int))
 
 
 def test_claimed_distance_counts_the_claimed_share_as_background(rng):

@@ -24,13 +24,18 @@ def raster_cells(regions: np.ndarray, downscale: int) -> np.ndarray:
     return np.concatenate([r[..., :2] // ds, -(-r[..., 2:] // ds)], axis=-1)
 
 
-def claimed_fraction(labels: np.ndarray, cells: np.ndarray, owner: np.ndarray) -> np.ndarray:
+def claimed_fraction(labels: np.ndarray, cells: np.ndarray, owner: np.ndarray,
+                     windows: np.ndarray | None = None) -> np.ndarray:
     """Share of each hypothesis's raster cells that show a target other than its owner.
 
     Args:
         labels: (M, cells_y, cells_x) int, index of the target shown per cell, -1 for none.
         cells: (P, M, 4) int cell rectangles cx0, cy0, cx1, cy1 (exclusive ends; clipped here).
         owner: (P,) int, the target index of each hypothesis.
+        windows: (T, M, 4) int cell rectangles (same layout) that hold every cell showing target t
+            in camera m, e.g. ``raster_cells`` of the targets' painted regions; None: the whole
+            raster. Only the windows are summed per target, so the cost is one pass over the
+            raster per camera, the windows' area and four lookups per hypothesis and camera.
     Returns:
         (P, M) float64 in [0, 1]; 0 for an empty rectangle.
     """
@@ -43,18 +48,49 @@ def claimed_fraction(labels: np.ndarray, cells: np.ndarray, owner: np.ndarray) -
     x1 = np.clip(cells[..., 2], 0, cx)
     y1 = np.clip(cells[..., 3], 0, cy)
     area = np.maximum(x1 - x0, 0) * np.maximum(y1 - y0, 0)
-    out = np.zeros(cells.shape[:2])
     n_targets = int(max(labels.max(initial=-1), owner.max(initial=-1))) + 1
+    if windows is None:
+        windows = np.tile(np.array([0, 0, cx, cy], np.int64), (n_targets, M, 1))
+    windows = np.asarray(windows, np.int64)
+    if windows.shape[0] < n_targets:
+        raise ValueError(f"claimed_fraction: {windows.shape[0]} windows for {n_targets} targets")
+    shown = np.zeros(cells.shape[:2], np.int64)
     for m in range(M):
-        # summed-area tables of "shows any target" and of "shows target t", one row/column of zeros
+        # summed-area table of "shows any target", one row/column of zeros
         any_sat = _summed_area(labels[m] >= 0)
         a, b, c, d = y0[:, m], x0[:, m], y1[:, m], x1[:, m]
-        shown = any_sat[c, d] - any_sat[a, d] - any_sat[c, b] + any_sat[a, b]
-        if n_targets:
-            own = np.stack([_summed_area(labels[m] == t) for t in range(n_targets)])
-            shown = shown - (own[owner, c, d] - own[owner, a, d] - own[owner, c, b] + own[owner, a, b])
-        out[:, m] = np.where(area[:, m] > 0, shown / np.maximum(area[:, m], 1), 0.0)
-    return out
+        shown[:, m] = any_sat[c, d] - any_sat[a, d] - any_sat[c, b] + any_sat[a, b]
+    if n_targets and len(owner):
+        shown -= _owner_cells(labels, windows[:n_targets], owner, x0, y0, x1, y1)
+    return np.where(area > 0, shown / np.maximum(area, 1), 0.0)
+
+
+def _owner_cells(labels, windows, owner, x0, y0, x1, y1) -> np.ndarray:
+    """(P, M) cells of each clipped rectangle that show its owner, from one summed-area table per
+    (target, camera) window, all in one flat array, each rectangle clipped to its owner's window."""
+    M, cy, cx = labels.shape
+    T = len(windows)
+    wx0 = np.clip(windows[..., 0], 0, cx)
+    wy0 = np.clip(windows[..., 1], 0, cy)
+    ww = np.maximum(np.clip(windows[..., 2], 0, cx) - wx0, 0)
+    wh = np.maximum(np.clip(windows[..., 3], 0, cy) - wy0, 0)
+    size = (wh + 1) * (ww + 1)
+    offset = np.cumsum(size.ravel()) - size.ravel()
+    flat = np.zeros(int(size.sum()), np.int64)
+    for t in range(T):
+        for m in range(M):
+            if ww[t, m] and wh[t, m]:
+                block = labels[m, wy0[t, m]:wy0[t, m] + wh[t, m], wx0[t, m]:wx0[t, m] + ww[t, m]] == t
+                k = offset[t * M + m]
+                flat[k:k + size[t, m]] = _summed_area(block).ravel()
+    cam = np.arange(M)[None, :]
+    o = owner[:, None]
+    base, row = offset.reshape(T, M)[o, cam], (ww + 1)[o, cam]
+    ox, oy, w, h = wx0[o, cam], wy0[o, cam], ww[o, cam], wh[o, cam]
+    lx0, lx1 = np.clip(x0 - ox, 0, w), np.clip(x1 - ox, 0, w)
+    ly0, ly1 = np.clip(y0 - oy, 0, h), np.clip(y1 - oy, 0, h)
+    return (flat[base + ly1 * row + lx1] - flat[base + ly0 * row + lx1]
+            - flat[base + ly1 * row + lx0] + flat[base + ly0 * row + lx0])
 
 
 def _summed_area(mask: np.ndarray) -> np.ndarray:
