@@ -18,7 +18,8 @@
  * learned, so that a person who stands still is not absorbed into the background. Such a pixel is
  * classified against its model as it is (the update with learning rate 0: no decay, no new mode,
  * no re-sorting, no normalisation) and its model is written back unchanged. With no boxes, every
- * pixel takes the ordinary update, bit for bit.
+ * pixel takes the ordinary update, bit for bit. bgsub_frozen_mask paints the boxes into a byte
+ * raster first, so that a pixel's test is one load whatever the number of boxes.
  *
  * Layout (P = M * H * W pixels, camera-major then row-major): frames are interleaved BGR bytes;
  * the model is planar: plane 5k+0 weight, 5k+1..5k+3 mean B, G, R, 5k+4 variance of mode k (float,
@@ -185,6 +186,9 @@ __kernel void bgsub_apply(__global const uchar *frames,   /* P * 3 bytes, BGR */
                            * then 4 ints a box: x0, y0, x1, y1 in pixels, exclusive ends; any
                            * values (boxes may reach outside the image) */
                           __global const int *frozen_boxes,
+                          /* P bytes, non-zero inside a box (bgsub_frozen_mask); read only for
+                           * cameras that have boxes */
+                          __global const uchar *frozen_mask,
                           const int width,                /* W */
                           const int camera_pixels,        /* H * W */
                           const int model_camera_stride,  /* H * W rounded up to a multiple of 8 */
@@ -228,25 +232,14 @@ __kernel void bgsub_apply(__global const uchar *frames,   /* P * 3 bytes, BGR */
     /* Membership of the frozen boxes. The camera is the same for every work-item of a work-group
      * (local size (L, 1)), so a camera without boxes skips this in uniform control flow. */
     intv frozen = (intv)(0);
-    const int box_first = frozen_boxes[cam], box_end = frozen_boxes[cam + 1];
-    if (box_end > box_first) {
-        const int row = i_clamped / width;
+    if (frozen_boxes[cam + 1] > frozen_boxes[cam]) {
 #if VEC == 1
-        const intv x = i_clamped - row * width;
-        const intv y = row;
+        frozen = frozen_mask[p] != 0;
+#elif CAMERA_PIXELS_ALIGNED
+        frozen = convert_int8(*(__global const uchar8 *)(frozen_mask + p)) != 0;
 #else
-        /* the 8 pixels may run over the end of the row (over several rows when W < 8) */
-        intv x = (intv)(i_clamped - row * width) + (int8)(0, 1, 2, 3, 4, 5, 6, 7);
-        intv y = (intv)(row);
-        while (ANY(x >= width)) {
-            const intv wrap = x >= width;
-            x = wrap ? x - width : x;
-            y = wrap ? y + 1 : y;
-        }
+        frozen = convert_int8(BYTES8(frozen_mask + p, 0)) != 0;
 #endif
-        __global const int *box = frozen_boxes + get_global_size(1) + 1 + 4 * box_first;
-        for (int j = box_first; j < box_end; ++j, box += 4)
-            frozen = frozen || (x >= box[0] && x < box[2] && y >= box[1] && y < box[3]);
     }
     const intv learn = !frozen;
     /* the learning rate, its complement and the pruning prior of each pixel: 0, 1 and 0 where frozen */
@@ -489,6 +482,27 @@ __kernel void bgsub_apply(__global const uchar *frames,   /* P * 3 bytes, BGR */
             atomic_add(&v_hist[cam * V_BINS + j], count);
     }
 #endif
+}
+
+/* The frozen boxes' raster for bgsub_apply: one work-item per image row (dimension 1 the camera)
+ * sets the bytes of the boxes of its camera that cross the row; the host zeroes the raster first,
+ * so the cost is the boxes' area. Boxes: as bgsub_apply's frozen_boxes (any values, clipped here). */
+__kernel void bgsub_frozen_mask(__global const int *frozen_boxes, __global uchar *frozen_mask,
+                                const int width, const int height)
+{
+    const int y = get_global_id(0);
+    const int cam = get_global_id(1);
+    if (y >= height)
+        return;
+    __global uchar *row = frozen_mask + ((size_t)cam * height + y) * width;
+    __global const int *box = frozen_boxes + get_global_size(1) + 1 + 4 * frozen_boxes[cam];
+    for (int j = frozen_boxes[cam]; j < frozen_boxes[cam + 1]; ++j, box += 4) {
+        if (y < box[1] || y >= box[3])
+            continue;
+        const int x1 = MIN_OF(box[2], width);
+        for (int x = MAX_OF(box[0], 0); x < x1; ++x)
+            row[x] = 1;
+    }
 }
 
 /* The V histogram for CPUs: one work-item per image row, counting into private bins, then one

@@ -312,6 +312,25 @@ def test_boxes_that_cover_no_pixel_change_nothing(device, rng, per_item):
         np.testing.assert_array_equal(boxed.read_model()[key], value, err_msg=key)
 
 
+@pytest.mark.parametrize("cams, h, w", [(3, 27, 33), (1, 5, 7), (2, 16, 24)])
+def test_frozen_mask_paints_every_pixel_of_the_boxes(device, rng, cams, h, w):
+    """The byte raster that the update reads: the pixels of any box of their camera, boxes
+    partly or wholly outside the image, empty, overlapping, at the int32 limits; a camera with
+    none; a second frame with other boxes leaves nothing of the first."""
+    ours = BackgroundSubtractor(device, cams, h, w, BackgroundConfig(modes=3))
+    frame = next(scene_video(rng, cams, h, w, 1))
+    rounds = {3: ([0, 1, 5], [3, 0, 2]), 2: ([0, 4], [2, 0]), 1: ([4], [2])}[cams]
+    for counts in rounds:
+        boxes = random_boxes(rng, counts, h, w)
+        most = int(np.argmax(counts))
+        boxes[most][0] = [-2**31, -2**31, 2**31 - 1, 2]  # the whole width of the top rows
+        boxes[most][1] = [w - 1, h - 1, w + 5, h + 5]     # the last pixel
+        ours.apply(frame, frozen_boxes=boxes)
+        want = boxes_mask(boxes, h, w)
+        assert want.any()
+        np.testing.assert_array_equal(ours.read_frozen_mask(), want)
+
+
 def test_bad_frozen_boxes_are_a_clear_error(device):
     ours = BackgroundSubtractor(device, 2, 4, 5)
     frame = np.zeros((2, 4, 5, 3), np.uint8)

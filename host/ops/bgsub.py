@@ -22,7 +22,8 @@ camera-major then row-major, so pixel (c, y, x) is at index ``(c * H + y) * W + 
 Frozen boxes: :meth:`apply` takes, per camera, a few integer rectangles (the tracked targets'
 regions) inside which the model is not learned: those pixels are classified against their model
 as it is and keep it exactly (see the kernel's header); the rectangles travel as one small int32
-array, the test is done per pixel on the device.
+array and are painted on the device into ``frozen_mask`` (P uint8, non-zero inside a box), which
+the update reads once per pixel, whatever the number of boxes.
 
 The model stays on the device between frames. :meth:`apply` only queues work on the device's
 in-order queue: kernels queued after it (occupancy, hypotheses) see its outputs without a host
@@ -148,10 +149,12 @@ class BackgroundSubtractor:
         self._apply_tail = device.kernel("bgsub", "bgsub_apply", {**defines, "TAIL": 1, "VEC": 1})
         self._reinit = device.kernel("bgsub", "bgsub_reinitialise", defines)
         self._histogram = device.kernel("bgsub", "bgsub_v_histogram", defines)
+        self._paint_frozen = device.kernel("bgsub", "bgsub_frozen_mask", defines)
         self._local = device.local_size_1d(self._apply, 256 if self.pixels_per_item == 1 else 64)
         self._local_tail = device.local_size_1d(self._apply_tail, 64)
         self._local_reinit = device.local_size_1d(self._reinit, 256)
         self._local_histogram = device.local_size_1d(self._histogram, 16)
+        self._local_paint = device.local_size_1d(self._paint_frozen, 16)
         self._scratch = cl.LocalMemory(4 * self.v_bins)
         # Whole work-groups of each camera run without a bounds test; the rest in a tail launch.
         per_group = self._local * self.pixels_per_item
@@ -172,6 +175,7 @@ class BackgroundSubtractor:
         self.grey = device.empty(P)
         self.v_hist = device.empty(4 * self.cameras * self.v_bins)
         self._reinit_mask = device.empty(P)
+        self.frozen_mask = device.empty(P)
         self._tables = device.to_device(hsv_tables())
         self._no_boxes = device.to_device(np.zeros(self.cameras + 1, np.int32))
         self._boxes = self._no_boxes
@@ -209,7 +213,8 @@ class BackgroundSubtractor:
         cl.enqueue_copy(self.device.queue, self.frames, np.ascontiguousarray(frames))
 
     def _frozen_boxes_buffer(self, frozen_boxes) -> cl.Buffer:
-        """The kernel's ``frozen_boxes`` array: M + 1 offsets, then x0, y0, x1, y1 per box."""
+        """The kernel's ``frozen_boxes`` array: M + 1 offsets, then x0, y0, x1, y1 per box; with
+        boxes, ``frozen_mask`` painted from it (queued)."""
         if frozen_boxes is None:
             return self._no_boxes
         if len(frozen_boxes) != self.cameras:
@@ -233,7 +238,13 @@ class BackgroundSubtractor:
         if self._boxes is self._no_boxes or self._boxes.size < data.nbytes:
             self._boxes = self.device.empty(2 * data.nbytes)  # room to grow
         # not blocking: pyopencl keeps ``data`` alive until the copy is done
-        cl.enqueue_copy(self.device.queue, self._boxes, data, is_blocking=False)
+        queue = self.device.queue
+        cl.enqueue_copy(queue, self._boxes, data, is_blocking=False)
+        cl.enqueue_fill_buffer(queue, self.frozen_mask, np.uint8(0), 0, self.pixels)
+        self._paint_frozen.set_args(self._boxes, self.frozen_mask, np.int32(self.width), np.int32(self.height))
+        cl.enqueue_nd_range_kernel(queue, self._paint_frozen,
+                                   (self.device.round_up(self.height, self._local_paint), self.cameras),
+                                   (self._local_paint, 1))
         return self._boxes
 
     def apply(self, frames, learning_rate_override: float | None = None, frozen_boxes=None) -> float:
@@ -260,7 +271,7 @@ class BackgroundSubtractor:
         queue = self.device.queue
         cl.enqueue_fill_buffer(queue, self.v_hist, np.int32(0), 0, self.v_hist.size)
         args = [self.frames, self.model, self.modes_used, self.mask, self.hs_bin, self.grey, self.v_hist,
-                self._tables, boxes, np.int32(self.width), np.int32(self.camera_pixels),
+                self._tables, boxes, self.frozen_mask, np.int32(self.width), np.int32(self.camera_pixels),
                 np.int32(self.model_camera_stride), np.int32(self.model_plane), np.int32(0),
                 prm.alpha, prm.prune, prm.var_threshold, prm.background_ratio, prm.var_threshold_gen,
                 prm.var_init, prm.var_min, prm.var_max, prm.shadow_tau, self._scratch]
@@ -269,7 +280,7 @@ class BackgroundSubtractor:
             cl.enqueue_nd_range_kernel(queue, self._apply, (self._full_pixels // self.pixels_per_item, self.cameras),
                                        (self._local, 1))
         if self._tail_pixels:
-            args[13] = np.int32(self._full_pixels)
+            args[14] = np.int32(self._full_pixels)
             self._apply_tail.set_args(*args)
             cl.enqueue_nd_range_kernel(queue, self._apply_tail,
                                        (self.device.round_up(self._tail_pixels, self._local_tail), self.cameras),
@@ -323,6 +334,11 @@ class BackgroundSubtractor:
     def read_grey(self) -> np.ndarray:
         """(M, H, W) uint8 grey levels."""
         return self._read(self.grey, np.uint8, (self.cameras, self.height, self.width))
+
+    def read_frozen_mask(self) -> np.ndarray:
+        """(M, H, W) bool: the pixels inside the frozen boxes of the last :meth:`apply` that had any
+        (the raster is not cleared by an apply without boxes, which does not read it)."""
+        return self._read(self.frozen_mask, np.uint8, (self.cameras, self.height, self.width)) != 0
 
     def read_v_histogram(self) -> np.ndarray:
         """(M, v_bins) int32: per camera, pixel counts of the V channel's bins (sum = H * W)."""
