@@ -7,7 +7,7 @@ from mhtrack.tracking.detection import Confirmation, candidates, floor_grid
 from mhtrack.tracking.filters import (FilterBank, ParticleFilter, fused_likelihood, proximity_penalty,
                                       systematic_resample)
 from mhtrack.tracking.motion import CWNA, Brownian
-from mhtrack.tracking.tracker import Tracker, expected_motion
+from mhtrack.tracking.tracker import FrameEvents, Tracker, expected_motion
 from tracking_reference import BoxScene, ReferenceObserver
 
 
@@ -200,3 +200,24 @@ def test_vanished_person_is_declared_lost_and_id_freed():
     lost = [e for e in events if e["type"] == "target_lost"]
     assert len(lost) == 1 and 12 + 4 <= lost[0]["frame"] <= 12 + 6 and lost[0]["reason"] == "weak evidence"
     assert not tracker.targets and tracker._free_id() == 1
+
+
+def test_a_candidate_hidden_behind_a_target_is_rejected_before_its_refinement():
+    """Registration on exact geometry: a candidate whose box overlaps a tracked person's in every
+    view fails the clean-view test at once, without the 121-probe refinement; a person apart is
+    refined and registered."""
+    cams = _cameras()
+    cfg = from_dict({"tracker": {"particle_budget": 200}, "flow": {"enabled": False}})
+    a, b = np.array([3.0, 3.0, 0.0]), np.array([1.6, 4.3, 0.0])
+    bins, mask = BoxScene(cams, seed=4).render([(a, (40, 40, 200), (120, 40, 40)), (b, (40, 200, 40), (30, 30, 30))])
+    observer = ReferenceObserver(cams, bins, mask)
+    probes = []
+    measure = observer.occupancy
+    observer.occupancy = lambda positions: probes.append(len(positions)) or measure(positions)
+    tracker = Tracker(cfg, len(cams), fps=25, seed=0)
+    ev = FrameEvents(0)
+    assert tracker._register(0, a, observer, ev) and probes == [121]
+    assert not tracker._register(0, a + [0.15, 0.1, 0.0], observer, ev) and probes == [121]
+    assert tracker._register(0, b + [0.05, -0.04, 0.0], observer, ev) and probes == [121, 121]
+    assert [e["type"] for e in ev.events] == ["target_registered"] * 2
+    assert np.linalg.norm(tracker.targets[2].position[:2] - b[:2]) < 0.1

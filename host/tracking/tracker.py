@@ -30,6 +30,10 @@ from mhtrack.tracking.motion import make_motion_model, speed_adapted_sigma
 from mhtrack.tracking.target import Target
 
 INITIAL_VELOCITY_SPREAD = 0.6  # m/s, standard deviation of a new target's particle velocities
+# A candidate is refined (121 probes) only if its unrefined position passes the clean-view test with
+# this much slack on both visibility thresholds: phantoms among many people fail it by far, and
+# on the thesis's scenarios no candidate whose refined position passes failed it.
+PRETEST_MARGIN = 0.1
 
 
 def expected_motion(states: np.ndarray, owner: np.ndarray, velocities: np.ndarray,
@@ -276,25 +280,35 @@ class Tracker:
         score = np.where(in_view, occupancy, 0.0).sum(axis=1) / np.maximum(in_view.sum(axis=1), 1)
         return probes[int(np.argmax(score))]
 
+    @staticmethod
+    def _clean_views(position, others, alone, observer, thr):
+        """(M,) bool views where a box at ``position`` is visible at least ``thr`` and takes no more
+        than 1 - ``thr`` of the visibility of any of the ``others`` (T, 3), whose visible fractions
+        without it are ``alone`` (T, M) (None when T = 0); and its (M,) visible fractions."""
+        vis = observer.visible_fraction(np.vstack([others, position[None]]))
+        visible = vis[-1] >= thr
+        if alone is not None:
+            visible &= ~np.any(alone - vis[:-1] > 1 - thr, axis=0)
+        return visible, vis[-1]
+
     def _register(self, frame, position, observer, ev) -> bool:
         """Occlusion test at the new position, appearance from the clean views only, at least the
         tracker's ``min_views`` of them (§3.5.3). A view is clean where the new box is visible and hides no
         existing target: a "phantom" where the view cones of people already tracked cross fills
         its box in every view with their pixels, but in no view without overlapping them.
         Returns whether a target was registered."""
+        thr, min_views = self.cfg.occlusion.visibility_threshold, self.cfg.tracker.min_views
+        others = np.array([t.position for t in self.targets.values()]).reshape(-1, 3)
+        alone = observer.visible_fraction(others) if len(others) else None
+        if alone is not None and self._clean_views(position, others, alone, observer,
+                                                   thr - PRETEST_MARGIN)[0].sum() < min_views:
+            return False
         position = self._refine(position, observer)
         if any(np.linalg.norm(t.position[:2] - position[:2]) < self.cfg.detector.exclusion_radius
                for t in self.targets.values()):
             return False
-        thr = self.cfg.occlusion.visibility_threshold
-        others = np.array([t.position for t in self.targets.values()]).reshape(-1, 3)
-        vis = observer.visible_fraction(np.vstack([others, position[None]]))
-        visible = vis[-1] >= thr
-        if len(others):
-            alone = observer.visible_fraction(others)
-            visible &= ~np.any(alone - vis[:-1] > 1 - thr, axis=0)
-        vis = vis[-1]
-        if visible.sum() < self.cfg.tracker.min_views:
+        visible, vis = self._clean_views(position, others, alone, observer, thr)
+        if visible.sum() < min_views:
             return False
         hist, counts = observer.histograms(position[None])
         has_ref = visible & (counts[0] > 0)
