@@ -66,31 +66,32 @@ def claimed_fraction(labels: np.ndarray, cells: np.ndarray, owner: np.ndarray,
 
 
 def _owner_cells(labels, windows, owner, x0, y0, x1, y1) -> np.ndarray:
-    """(P, M) cells of each clipped rectangle that show its owner, from one summed-area table per
-    (target, camera) window, all in one flat array, each rectangle clipped to its owner's window."""
+    """(P, M) cells of each clipped rectangle that show its owner. Each (target, camera) window
+    gets the summed-area table of "shows this target", all tables side by side in the columns of
+    one array (a zero column ahead of each, rows up to the tallest window), built in one pass;
+    each rectangle is clipped to its owner's window and looked up there."""
     M, cy, cx = labels.shape
     T = len(windows)
-    wx0 = np.clip(windows[..., 0], 0, cx)
-    wy0 = np.clip(windows[..., 1], 0, cy)
-    ww = np.maximum(np.clip(windows[..., 2], 0, cx) - wx0, 0)
-    wh = np.maximum(np.clip(windows[..., 3], 0, cy) - wy0, 0)
-    size = (wh + 1) * (ww + 1)
-    offset = np.cumsum(size.ravel()) - size.ravel()
-    flat = np.zeros(int(size.sum()), np.int64)
-    for t in range(T):
-        for m in range(M):
-            if ww[t, m] and wh[t, m]:
-                block = labels[m, wy0[t, m]:wy0[t, m] + wh[t, m], wx0[t, m]:wx0[t, m] + ww[t, m]] == t
-                k = offset[t * M + m]
-                flat[k:k + size[t, m]] = _summed_area(block).ravel()
-    cam = np.arange(M)[None, :]
-    o = owner[:, None]
-    base, row = offset.reshape(T, M)[o, cam], (ww + 1)[o, cam]
-    ox, oy, w, h = wx0[o, cam], wy0[o, cam], ww[o, cam], wh[o, cam]
-    lx0, lx1 = np.clip(x0 - ox, 0, w), np.clip(x1 - ox, 0, w)
+    wx0 = np.clip(windows[..., 0], 0, cx).ravel()
+    wy0 = np.clip(windows[..., 1], 0, cy).ravel()
+    ww = np.maximum(np.clip(windows[..., 2], 0, cx).ravel() - wx0, 0)
+    wh = np.maximum(np.clip(windows[..., 3], 0, cy).ravel() - wy0, 0)
+    columns = ww + 1
+    col0 = np.cumsum(columns) - columns
+    window_of = np.repeat(np.arange(T * M), columns)      # the window of each column
+    c = np.arange(columns.sum()) - col0[window_of] - 1   # column in the window, -1 for its zero column
+    r = np.arange(int(wh.max(initial=0)))[:, None]
+    ys = np.minimum(wy0[window_of] + r, cy - 1)
+    xs = np.clip(wx0[window_of] + c, 0, cx - 1)
+    hits = (labels[window_of % M, ys, xs] == window_of // M) & (c >= 0) & (r < wh[window_of])
+    table = np.zeros((len(r) + 1, len(c)), np.int64)
+    table[1:] = np.cumsum(np.cumsum(hits, axis=0), axis=1)
+    table[1:] -= table[1:, col0[window_of]]              # each window's sums start at its zero column
+    k = owner[:, None] * M + np.arange(M)[None, :]
+    ox, oy, w, h, first = wx0[k], wy0[k], ww[k], wh[k], col0[k]
+    lx0, lx1 = first + np.clip(x0 - ox, 0, w), first + np.clip(x1 - ox, 0, w)
     ly0, ly1 = np.clip(y0 - oy, 0, h), np.clip(y1 - oy, 0, h)
-    return (flat[base + ly1 * row + lx1] - flat[base + ly0 * row + lx1]
-            - flat[base + ly1 * row + lx0] + flat[base + ly0 * row + lx0])
+    return table[ly1, lx1] - table[ly0, lx1] - table[ly1, lx0] + table[ly0, lx0]
 
 
 def _summed_area(mask: np.ndarray) -> np.ndarray:
