@@ -165,7 +165,7 @@ class DeviceObserver:
 
     def visible_fraction(self, positions):
         pos = np.asarray(positions, np.float64)
-        result = self.p.occlusion.compute(pos)
+        result = self.p.occlusion.compute(pos, union_mask=False)
         self._occlusion = (pos.tobytes(), result)
         return result.visible_fraction.astype(np.float64) * self.usable[None, :]
 
@@ -196,7 +196,7 @@ class DeviceObserver:
         pos = np.asarray(positions, np.float64)
         key, result = self._occlusion
         if key != pos.tobytes():
-            result = occ.compute(pos)
+            result = occ.compute(pos, union_mask=False)
         labels = occ.read_labels(result)
         parts = np.asarray(particles, np.float64)
         key, regions = self._regions

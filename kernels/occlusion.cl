@@ -22,12 +22,13 @@ inline int4 cell_rect(__global const int *regions, int i, int ds)
  * target order, keeping in each cell the nearer target (z-buffer on the painted target's distance):
  * the cost is the painted area, not cells x targets, and every row belongs to one work-item.
  * The same work-item writes the union mask of the image rows its raster row covers (255 inside any
- * target's region): where the background update must not learn (thesis §4.5.4). */
+ * target's region): where the background update must not learn (thesis §4.5.4); only when
+ * write_union_mask is set, since it costs as much as the raster (the tracker's tests skip it). */
 __kernel void label_raster(__global const int *regions,    /* T x M x 4 */
                            __global const float *distance,  /* T x M, metres */
                            const int n_targets, const int n_cameras,
                            const int cells_x, const int cells_y, const int downscale,
-                           const int width, const int height,
+                           const int width, const int height, const int write_union_mask,
                            __global int *labels,            /* M x cells_y x cells_x, -1 = none */
                            __global uchar *union_mask)      /* M x H x W */
 {
@@ -49,6 +50,8 @@ __kernel void label_raster(__global const int *regions,    /* T x M x 4 */
                 row[x] = t;
         }
     }
+    if (!write_union_mask)
+        return;
     const int y_end = min((cy + 1) * downscale, height);
     for (int y = cy * downscale; y < y_end; ++y) {
         __global uchar *mask = union_mask + ((size_t)m * height + y) * width;

@@ -46,6 +46,13 @@ def check(device, cameras, positions, ds):
     np.testing.assert_array_equal(occ.read_labels(result), labels)
     np.testing.assert_allclose(result.visible_fraction, fraction, atol=1e-6)
     np.testing.assert_array_equal(occ.read_union_mask(result), union)
+    # without the union mask: the same raster and fractions
+    bare = occ.compute(positions, union_mask=False)
+    np.testing.assert_array_equal(occ.read_labels(bare), labels)
+    np.testing.assert_array_equal(bare.visible_fraction, result.visible_fraction)
+    assert bare.union_mask is None
+    with pytest.raises(ValueError, match="without the union mask"):
+        occ.read_union_mask(bare)
     return result, host
 
 

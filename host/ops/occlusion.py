@@ -4,7 +4,7 @@ The targets' boxes are projected (``kernels/project.cl``), their regions painted
 label raster per camera at ``downscale``, and each target's ``visible_fraction`` in each camera is
 the share of its region's raster cells that show it. A target behind a camera or outside its image
 has visible fraction 0. The union mask of all regions per camera is built on the device for the
-background update, in the same launch as the label raster.
+background update, in the same launch as the label raster, when asked for.
 """
 
 from __future__ import annotations
@@ -24,12 +24,12 @@ from mhtrack.ops.project import BoxProjector, ProjectedBoxes
 class OcclusionResult:
     """visible_fraction: float32 (T, M) in [0, 1]; boxes: the targets' projections (device);
     labels: device int32 (M, cells_y, cells_x), index of the visible target per cell, -1 for none;
-    union_mask: device uint8 (M, H, W), 255 inside any target's region."""
+    union_mask: device uint8 (M, H, W), 255 inside any target's region (None when not asked for)."""
 
     visible_fraction: np.ndarray
     boxes: ProjectedBoxes
     labels: cl.Buffer
-    union_mask: cl.Buffer
+    union_mask: cl.Buffer | None
 
 
 class OcclusionTest:
@@ -56,8 +56,9 @@ class OcclusionTest:
         self._local_fraction = device.local_size_1d(self._k["visible_fraction"], 64)
         self._pool = BufferPool(device)
 
-    def compute(self, positions: np.ndarray) -> OcclusionResult:
-        """Visible fraction of the targets at ``positions`` (T, 3) metres (T may be 0)."""
+    def compute(self, positions: np.ndarray, union_mask: bool = True) -> OcclusionResult:
+        """Visible fraction of the targets at ``positions`` (T, 3) metres (T may be 0); the union
+        mask too if ``union_mask`` (it costs about as much as the rest)."""
         pos = np.asarray(positions, dtype=np.float32).reshape(-1, 3)
         T, M = len(pos), self.n_cameras
         boxes = self.projector.project(pos, prefix="occlusion")
@@ -69,7 +70,8 @@ class OcclusionTest:
         queue, r = self.device.queue, self.device.round_up
         k = self._k["label_raster"]
         k.set_args(regions, distance, np.int32(T), np.int32(M), np.int32(self.cells_x), np.int32(self.cells_y),
-                   np.int32(self.downscale), np.int32(self.width), np.int32(self.height), labels, mask)
+                   np.int32(self.downscale), np.int32(self.width), np.int32(self.height),
+                   np.int32(bool(union_mask)), labels, mask)
         lx, ly = self._local_raster
         cl.enqueue_nd_range_kernel(queue, k, (r(self.cells_y, lx), r(M, ly)), (lx, ly))
         fraction = np.zeros((T, M), np.float32)
@@ -81,7 +83,7 @@ class OcclusionTest:
                        np.int32(self.downscale), out, cl.LocalMemory(4 * local))
             cl.enqueue_nd_range_kernel(self.device.queue, k, (T * M * local,), (local,))
             cl.enqueue_copy(self.device.queue, fraction, out, is_blocking=True)
-        return OcclusionResult(fraction, boxes, labels, mask)
+        return OcclusionResult(fraction, boxes, labels, mask if union_mask else None)
 
     def read_labels(self, result: OcclusionResult) -> np.ndarray:
         """(M, cells_y, cells_x) int32 label raster on the host (for tests and displays)."""
@@ -91,6 +93,8 @@ class OcclusionTest:
 
     def read_union_mask(self, result: OcclusionResult) -> np.ndarray:
         """(M, H, W) uint8 union mask on the host."""
+        if result.union_mask is None:
+            raise ValueError("read_union_mask: the occlusion test was computed without the union mask")
         out = np.empty((self.n_cameras, self.height, self.width), np.uint8)
         cl.enqueue_copy(self.device.queue, out, result.union_mask, is_blocking=True)
         return out
