@@ -30,6 +30,10 @@ from mhtrack.tracking.motion import make_motion_model, speed_adapted_sigma
 from mhtrack.tracking.target import Target
 
 INITIAL_VELOCITY_SPREAD = 0.6  # m/s, standard deviation of a new target's particle velocities
+# A candidate is refined (121 probes) only if its unrefined position passes the clean-view test with
+# this much slack on both visibility thresholds: phantoms among many people fail it by far (in the
+# scenarios of §5.2.1-5.2.3 and §5.4.1 no candidate whose refined position passes failed it).
+PRETEST_MARGIN = 0.1
 
 
 def expected_motion(states: np.ndarray, owner: np.ndarray, velocities: np.ndarray,
@@ -294,6 +298,18 @@ class Tracker:
         score = np.where(in_view, occupancy, 0.0).sum(axis=1) / np.maximum(in_view.sum(axis=1), 1)
         return probes[int(np.argmax(score))]
 
+    def _clean_views(self, position, others, observer, margin: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+        """(M,) bool views where a box at ``position`` is visible at least ``visibility_threshold``
+        and the regions of the ``others`` (T, 3) cover at most ``detector.clean_overlap`` of its
+        region, both with ``margin`` of slack; and its (M,) visible fractions."""
+        vis = observer.visible_fraction(np.vstack([others, position[None]]))[-1]
+        visible = vis >= self.cfg.occlusion.visibility_threshold - margin
+        if len(others):
+            # the candidate's index is none of the others': every cell they show counts
+            covered = observer.claimed_fraction(position[None], np.array([len(others)]), others)[0]
+            visible &= covered <= self.cfg.detector.clean_overlap + margin
+        return visible, vis
+
     def _register(self, frame, position, observer, ev) -> bool:
         """Occlusion test at the new position, appearance from the clean views only, at least the
         tracker's ``min_views`` of them (§3.5.3). A view is clean where the new box is visible and
@@ -301,17 +317,15 @@ class Tracker:
         of it or behind: a "phantom" where the view cones of people already tracked cross fills its
         box in every view with their pixels, but in no view without overlapping them.
         Returns whether a target was registered."""
+        min_views = self.cfg.tracker.min_views
+        others = np.array([t.position for t in self.targets.values()]).reshape(-1, 3)
+        if len(others) and self._clean_views(position, others, observer, PRETEST_MARGIN)[0].sum() < min_views:
+            return False
         position = self._refine(position, observer)
         if position is None:
             return False
-        others = np.array([t.position for t in self.targets.values()]).reshape(-1, 3)
-        vis = observer.visible_fraction(np.vstack([others, position[None]]))[-1]
-        visible = vis >= self.cfg.occlusion.visibility_threshold
-        if len(others):
-            # the candidate's index is none of the others': every cell they show counts
-            covered = observer.claimed_fraction(position[None], np.array([len(others)]), others)[0]
-            visible &= covered <= self.cfg.detector.clean_overlap
-        if visible.sum() < self.cfg.tracker.min_views:
+        visible, vis = self._clean_views(position, others, observer)
+        if visible.sum() < min_views:
             return False
         hist, counts = observer.histograms(position[None])
         has_ref = visible & (counts[0] > 0)
