@@ -163,7 +163,7 @@ class TrackerConfig:
     loss_distance: float = opt(0.8, "fused distance above which the evidence counts as missing",
                                lo=0.0, lo_open=True)
     loss_frames: int = opt(25, "frames of missing evidence after which a target is declared lost", lo=1)
-    vanish_distance: float = opt(0.95, "fused distance at or above which the target's region holds nothing of "
+    vanish_distance: float = opt(0.85, "fused distance at or above which the target's region holds nothing of "
                                  "it in any view it is seen in (the person is gone; a tracked person scores "
                                  "below 0.8 on the thesis scenarios)", lo=0.0, lo_open=True)
     vanish_frames: int = opt(5, "frames at vanish_distance after which a target is declared lost (sooner "
