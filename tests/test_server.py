@@ -201,7 +201,7 @@ def test_set_param_runs_in_the_engine_thread_and_is_validated():
             c.request("set_param", key="server.port", value=1)
         params = c.request("get_params")
         assert params["tracker.penalty"] == "hard" and params["fusion.rule"] == rules
-        assert params["occlusion.visibility_threshold"] == 0.7
+        assert params["occlusion.visibility_threshold"] == Config().occlusion.visibility_threshold  # the bad value left it
     assert calls and all(t == engine.step_thread for t in calls)
 
 
