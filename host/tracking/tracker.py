@@ -31,8 +31,8 @@ from mhtrack.tracking.target import Target
 
 INITIAL_VELOCITY_SPREAD = 0.6  # m/s, standard deviation of a new target's particle velocities
 # A candidate is refined (121 probes) only if its unrefined position passes the clean-view test with
-# this much slack on both visibility thresholds: phantoms among many people fail it by far (in the
-# scenarios of §5.2.1-5.2.3 and §5.4.1 no candidate whose refined position passes failed it).
+# this much slack on the visibility and the coverage: phantoms among many people fail it by far (on
+# §5.2.2 and §5.4.2, 412 attempts, 403 rejected by it, none whose refined position passes).
 PRETEST_MARGIN = 0.1
 
 
