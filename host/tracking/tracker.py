@@ -266,10 +266,8 @@ class Tracker:
         # the whole grid is measured every frame (the same boxes, so their projections can be
         # reused); cells near existing targets are dropped afterwards
         occupancy, in_view = observer.occupancy(cells)
-        if self.targets:
-            pos = np.array([t.position[:2] for t in self.targets.values()])
-            far = np.min(np.linalg.norm(cells[:, None, :2] - pos[None], axis=2), axis=1) >= dcfg.exclusion_radius
-            cells, occupancy, in_view = cells[far], occupancy[far], in_view[far]
+        far = self._clear_of_targets(cells)
+        cells, occupancy, in_view = cells[far], occupancy[far], in_view[far]
         found = candidates(cells, occupancy, in_view, dcfg.occupancy_threshold, dcfg.min_views,
                            dcfg.exclusion_radius)
         for position in self.confirmation.update(frame, found):
@@ -278,22 +276,27 @@ class Tracker:
                 # many people the same phantom would otherwise be refined and refused every frame
                 self.confirmation.forget_near(position, self.confirmation.radius)
 
+    def _clear_of_targets(self, points: np.ndarray) -> np.ndarray:
+        """(n,) bool: the floor points (n, 3) at ``exclusion_radius`` or more from every target."""
+        if not self.targets:
+            return np.ones(len(points), dtype=bool)
+        xy = np.array([t.position[:2] for t in self.targets.values()])
+        d = np.linalg.norm(points[:, None, :2] - xy[None], axis=2)
+        return d.min(axis=1) >= self.cfg.detector.exclusion_radius
+
     def _refine(self, position, observer) -> np.ndarray | None:
         """The position near a detection where the box's silhouette holds the most foreground: the
         appearance model is taken there, and a model taken off-centre would hold the filter
         off-centre for good. Only probes at ``exclusion_radius`` or more from every target count:
         beside a tracked person the most filled silhouette lies between the two. None if no probe
         is that far."""
-        dcfg = self.cfg.detector
-        offsets = np.linspace(-1.5 * dcfg.grid_step, 1.5 * dcfg.grid_step, 11)
+        step = self.cfg.detector.grid_step
+        offsets = np.linspace(-1.5 * step, 1.5 * step, 11)
         gx, gy = np.meshgrid(offsets, offsets, indexing="ij")
         probes = position + np.column_stack([gx.ravel(), gy.ravel(), np.zeros(gx.size)])
-        if self.targets:
-            others = np.array([t.position[:2] for t in self.targets.values()])
-            far = np.min(np.linalg.norm(probes[:, None, :2] - others[None], axis=2), axis=1) >= dcfg.exclusion_radius
-            probes = probes[far]
-            if not len(probes):
-                return None
+        probes = probes[self._clear_of_targets(probes)]
+        if not len(probes):
+            return None
         occupancy, in_view = observer.occupancy(probes)
         score = np.where(in_view, occupancy, 0.0).sum(axis=1) / np.maximum(in_view.sum(axis=1), 1)
         return probes[int(np.argmax(score))]
