@@ -121,7 +121,7 @@ def test_bank_resampling_equals_each_filter_alone(rng):
     for k, f in enumerate(alone):
         got = bank.filters[bank.ids[k]]
         if which[k]:
-            f.resample(f.n, _Offset(offsets[k]))
+            f.resample(_Offset(offsets[k]))
         np.testing.assert_array_equal(got.states, f.states)
         np.testing.assert_array_equal(got.weights, f.weights)
         assert np.shares_memory(got.states, bank.states) and np.shares_memory(got.weights, bank.weights)

@@ -194,16 +194,11 @@ class ParticleFilter:
     def effective_size(self) -> float:
         return 1.0 / float(np.sum(self.weights ** 2))
 
-    def resample(self, n_out: int, rng: np.random.Generator) -> None:
-        """Systematic resampling to ``n_out`` equally weighted particles (a filter of a bank is
-        resampled through the bank, which may change its count)."""
-        idx = systematic_resample(self.weights, n_out, rng)
-        if n_out == self.n:
-            self.states[:] = self.states[idx]
-            self.weights[:] = 1.0 / n_out
-        else:
-            self.states = self.states[idx]
-            self.weights = np.full(n_out, 1.0 / n_out)
+    def resample(self, rng: np.random.Generator) -> None:
+        """Systematic resampling to as many equally weighted particles, in place (the bank
+        resamples its filters itself, and changes their counts there)."""
+        self.states[:] = self.states[systematic_resample(self.weights, self.n, rng)]
+        self.weights[:] = 1.0 / self.n
 
 
 class FilterBank:
