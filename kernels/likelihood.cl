@@ -39,7 +39,7 @@
  */
 #include "mhtrack.h"
 
-#define TILE_INTS 8 /* camera, gx0, gy0, gw, gh (grid cells), offset (elements), channel list, K */
+#define TILE_INTS 9 /* camera, gx0, gy0, gw, gh (grid cells), offset (elements), channel list, K, target */
 #define COLOUR_STRIDE(K) (((K) + CHUNK) / CHUNK * CHUNK) /* K + 1 channels rounded up to CHUNK */
 
 /* ---------------------------------------------------------------------------------------------- */
@@ -47,10 +47,16 @@
  * one pass: row y = row y - 1 + the running row histogram. The explicit channel loop is contiguous
  * in memory and vectorises; the rows of a tile depend on each other, so a tile is one sequence. */
 
+/* With `n_masked` > 0, a pixel whose cell of the occlusion raster `labels` (M x cells_y x cells_x, the
+ * image downscaled by `downscale`, see kernels/occlusion.cl) shows a target s < n_masked with
+ * masked[target * n_masked + s] set (target: the tile's) is left out: another person's pixels are not
+ * evidence of this one's appearance. */
 __kernel void colour_integral(__global const BIN_T *bins, const int width, const int height,
                               const int stride, const int no_bin,
                               __global const int *tiles, const int n_tiles,
-                              __global const int *channel_bins, __global COLOUR_T *integral)
+                              __global const int *channel_bins, __global COLOUR_T *integral,
+                              const int n_masked, __global const uchar *masked, __global const int *labels,
+                              const int cells_x, const int cells_y, const int downscale)
 {
     const int chunk = get_global_id(0), t = get_global_id(1);
     if (t >= n_tiles)
@@ -72,8 +78,12 @@ __kernel void colour_integral(__global const BIN_T *bins, const int width, const
         for (int k = 0; k < CHUNK; ++k)
             out[x * channels + k] = 0;
     __global const BIN_T *image = bins + (size_t)cam * width * height;
+    const int target = tile[8];
     for (int y = 0; y < gh; ++y) {
         __global const BIN_T *src = image + (size_t)(gy0 + y) * stride * width + (size_t)gx0 * stride;
+        /* (no raster is bound without n_masked: stay at its start) */
+        __global const int *label_row =
+            labels + (n_masked ? ((size_t)cam * cells_y + (gy0 + y) * stride / downscale) * cells_x : 0);
         __global const COLOUR_T *prev = out + y * row;
         __global COLOUR_T *cur = out + (y + 1) * row;
         uint acc[CHUNK];
@@ -83,7 +93,11 @@ __kernel void colour_integral(__global const BIN_T *bins, const int width, const
         }
         for (int x = 0; x < gw; ++x) {
             const int b = src[x * stride];
-            const int valid = b < NB && b != no_bin;
+            int valid = b < NB && b != no_bin;
+            if (n_masked) {
+                const int shown = label_row[(gx0 + x) * stride / downscale];
+                valid &= shown < 0 || shown >= n_masked || !masked[target * n_masked + shown];
+            }
             const int cell = (x + 1) * channels;
             for (int k = 0; k < CHUNK; ++k) {
                 acc[k] += valid & ((counts_bin[k] == b) | (counts_bin[k] == NB));

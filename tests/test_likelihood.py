@@ -64,7 +64,10 @@ def random_flow(rng, M, fw, fh, n_dir, min_mag):
     return np.stack([mag * np.cos(angle), mag * np.sin(angle)], axis=-1).astype(np.float32)
 
 
-def reference_colour(hsv, mask, regions, refs, counts, hs_bins, stride):
+def reference_colour(hsv, mask, regions, refs, counts, hs_bins, stride, labels=None, downscale=1, masked=None):
+    """cv2.calcHist + compareHist per region; with ``labels`` (M, cells_y, cells_x), a raster of
+    ``downscale`` pixels per cell, pixels whose cell shows a target s with ``masked[t, s]`` (t: the
+    region's target) are masked out."""
     P, M = regions.shape[:2]
     target_of = np.repeat(np.arange(len(counts)), counts)
     dist = np.ones((P, M))
@@ -77,6 +80,11 @@ def reference_colour(hsv, mask, regions, refs, counts, hs_bins, stride):
             cmask = np.ascontiguousarray(mask[m, gy0:y1:stride, gx0:x1:stride])
             if crop.size == 0:
                 continue
+            if labels is not None:
+                ys, xs = np.arange(gy0, y1, stride) // downscale, np.arange(gx0, x1, stride) // downscale
+                shown = labels[m][ys[:, None], xs[None, :]]
+                known = (shown >= 0) & (shown < len(masked))
+                cmask[known & masked[target_of[p]][np.clip(shown, 0, len(masked) - 1)]] = 0
             hist = cv2.calcHist([crop], [0, 1], cmask, list(hs_bins), [*H_RANGE, *S_RANGE])
             pixels[p, m] = int(hist.sum())
             ref = refs[target_of[p], m].reshape(hs_bins).astype(np.float32)
@@ -154,8 +162,20 @@ def random_regions(rng, counts, M, width, height):
     return r
 
 
+def random_labels(rng, T, M, width, height, downscale):
+    """An occlusion raster (M, ceil(H / ds), ceil(W / ds)) int32: rectangles of targets 0..T-1 painted
+    over -1, some overlapping, one of an index beyond the targets'."""
+    cy, cx = -(-height // downscale), -(-width // downscale)
+    labels = np.full((M, cy, cx), -1, np.int32)
+    for m in range(M):
+        for t in list(range(T)) * 2 + [T + 3]:
+            x0, y0 = rng.integers(0, cx), rng.integers(0, cy)
+            labels[m, y0:y0 + rng.integers(1, cy), x0:x0 + rng.integers(1, max(2, cx // 2))] = t
+    return labels
+
+
 def run_case(device, rng, *, counts, M, width, height, stride, hs_bins=(10, 10), flow_scale=0.5, n_dir=8,
-             min_mag=0.3, workspace_bytes=None, no_bin=255, dtype=np.uint8):
+             min_mag=0.3, workspace_bytes=None, no_bin=255, dtype=np.uint8, labels_downscale=None):
     hsv, mask, bins = random_frames(rng, M, width, height, hs_bins, no_bin, dtype)
     fw, fh = max(1, round(width * flow_scale)), max(1, round(height * flow_scale))
     flow = random_flow(rng, M, fw, fh, n_dir, min_mag)
@@ -174,8 +194,18 @@ def run_case(device, rng, *, counts, M, width, height, stride, hs_bins=(10, 10),
                                flow_direction_bins=n_dir, flow_min_magnitude_px=min_mag, no_bin=no_bin,
                                bin_dtype=dtype, flow_scale=flow_scale, flow_size=(fw, fh), **kwargs)
     boxes = synthetic_boxes(device, regions, motion)
-    got = lik.compute(boxes, counts, device.to_device(bins), refs, device.to_device(flow))
-    ref_c, ref_px = reference_colour(hsv, mask, regions, refs, counts, hs_bins, stride)
+    labels, others, masked = None, None, None
+    if labels_downscale is not None:
+        T = len(counts)
+        labels = random_labels(rng, T, M, width, height, labels_downscale)
+        masked = (rng.random((T, T)) < 0.8) & ~np.eye(T, dtype=bool)
+        others = (device.to_device(labels), labels_downscale, masked)
+    got = lik.compute(boxes, counts, device.to_device(bins), refs, device.to_device(flow), others=others)
+    ref_c, ref_px = reference_colour(hsv, mask, regions, refs, counts, hs_bins, stride, labels,
+                                     labels_downscale or 1, masked)
+    if labels is not None:  # the raster changes the answer
+        plain, _ = reference_colour(hsv, mask, regions, refs, counts, hs_bins, stride)
+        assert np.mean(np.abs(plain - ref_c) > 1e-3) > 0.1
     motion32 = motion.astype(np.float32).astype(np.float64)
     ref_f, ref_n = reference_flow(flow, regions, motion32, flow_scale, n_dir, min_mag)
     np.testing.assert_array_equal(got.colour_pixels, ref_px)
@@ -213,6 +243,13 @@ def test_tiles_split_over_several_launches_give_the_same_result(device, rng, str
 def test_uint16_bins_many_bins_custom_no_bin_and_flow_at_full_scale(device, rng):
     run_case(device, rng, counts=[25, 0, 15], M=1, width=77, height=65, stride=1, hs_bins=(20, 18),
              flow_scale=1.0, n_dir=12, min_mag=0.5, no_bin=65535, dtype=np.uint16)
+
+
+@pytest.mark.parametrize("stride, downscale", [(1, 4), (3, 2), (2, 5)])
+def test_pixels_of_other_targets_in_the_occlusion_raster_are_left_out(device, rng, stride, downscale):
+    # downscales that divide neither the image size nor the stride; tiles split over launches
+    run_case(device, rng, counts=[30, 25, 20], M=2, width=133, height=97, stride=stride,
+             labels_downscale=downscale, workspace_bytes=90_000)
 
 
 def test_identical_region_and_reference_give_zero_distance(device, rng):
@@ -275,6 +312,13 @@ def test_bad_inputs_raise_clear_errors(device, rng):
         lik.compute(boxes, [3], device.to_device(np.zeros(10, np.uint8)), np.ones((1, 2, 100)))
     with pytest.raises(ValueError, match="do not fit uint8"):
         HypothesisLikelihood(device, 1, 10, 10, hs_bins=(16, 16))
+    labels = device.to_device(np.zeros((2, 12, 16), np.int32))  # 4 pixels per cell
+    with pytest.raises(ValueError, match="downscale must be >= 1"):
+        lik.compute(boxes, [3], bins, np.ones((1, 2, 100)), others=(labels, 0, np.zeros((1, 1), bool)))
+    with pytest.raises(ValueError, match="labels buffer holds"):
+        lik.compute(boxes, [3], bins, np.ones((1, 2, 100)), others=(labels, 2, np.zeros((1, 1), bool)))
+    with pytest.raises(ValueError, match=r"masked must be \(T, T\)"):
+        lik.compute(boxes, [3], bins, np.ones((1, 2, 100)), others=(labels, 4, np.zeros((2, 2), bool)))
 
 
 def test_counts_stay_exact_past_16_bits(device, rng):

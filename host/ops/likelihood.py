@@ -39,7 +39,7 @@ from mhtrack.ops._pool import BufferPool
 from mhtrack.ops.project import ProjectedBoxes
 
 CHUNK = 16          # channels per work-item of the integral kernels
-TILE_INTS = 8       # ints per tile record (kernels/likelihood.cl)
+TILE_INTS = 9       # ints per tile record (kernels/likelihood.cl)
 DEFAULT_WORKSPACE_BYTES = 256 << 20
 
 
@@ -126,6 +126,7 @@ def _plan(windows: np.ndarray, channels: np.ndarray, extra: np.ndarray, itemsize
             records[i, :5] = rec[:5]
             records[i, 5] = offset
             records[i, 6:8] = extra[w]
+            records[i, 8] = w // M  # the window's target
             tile_of_window[w] = i
             offset += rec[5]
         plans.append((records, tile_of_window, used, int(max(channels[w] for w, _ in batch))))
@@ -225,7 +226,8 @@ class HypothesisLikelihood:
     # the job ----------------------------------------------------------------------------------
 
     def compute(self, boxes: ProjectedBoxes, particle_counts, bins: cl.Buffer, references: np.ndarray,
-                flow: cl.Buffer | None = None, views: np.ndarray | None = None) -> LikelihoodResult:
+                flow: cl.Buffer | None = None, views: np.ndarray | None = None,
+                others: tuple | None = None) -> LikelihoodResult:
         """Distances of every hypothesis in every camera.
 
         Args:
@@ -237,6 +239,11 @@ class HypothesisLikelihood:
             flow: device buffer (M, H', W', 2) float32, or None (flow distances 1, counts 0).
             views: (T, M) bool, the views to evaluate (e.g. where the target is visible enough); the
                 others get distance 1 and count 0 and cost nothing. None = all.
+            others: (labels, downscale, masked): an occlusion raster of the T targets (device int32
+                (M, ceil(H / downscale), ceil(W / downscale)), the index of the target shown per
+                cell, -1 for none; :class:`mhtrack.ops.occlusion.OcclusionTest`) and (T, T) bool. The
+                colour histogram of a hypothesis of target t then leaves out the pixels whose cell
+                shows a target s with ``masked[t, s]``.
         Returns:
             :class:`LikelihoodResult` on the host.
         """
@@ -275,7 +282,8 @@ class HypothesisLikelihood:
             regions[~views[target_index]] = 0
 
         out = {name: pool.get(name, P * M * 4) for name in ("colour", "colour_pixels", "flow", "flow_vectors")}
-        self._colour(boxes, regions, counts, refs, bins, target_of, out["colour"], out["colour_pixels"])
+        self._colour(boxes, regions, counts, refs, bins, target_of, out["colour"], out["colour_pixels"],
+                     others=others)
 
         if flow is not None:
             fs = np.float32(self.flow_scale)
@@ -331,11 +339,28 @@ class HypothesisLikelihood:
         out[:] = full[..., :self.n_bins]
         return out
 
-    def _colour(self, boxes, regions, counts, refs, bins, target_of, distance, pixels, finalise=True):
+    def _colour(self, boxes, regions, counts, refs, bins, target_of, distance, pixels, finalise=True,
+                others=None):
         """Enqueue the colour launches; with ``finalise`` False the counts of every bin stay in the
-        returned accumulator (P x M x COLOUR_CHANNELS int32, the support being given by ``refs``)."""
+        returned accumulator (P x M x COLOUR_CHANNELS int32, the support being given by ``refs``);
+        ``others``: as for :meth:`compute`."""
         P, M, T = boxes.n_boxes, self.n_cameras, len(counts)
         pool = self._pool
+        if others is None:
+            mask = (np.int32(0), pool.get("no_masked", 4), pool.get("no_labels", 4), np.int32(1), np.int32(1),
+                    np.int32(1))
+        else:
+            labels, ds, masked = others
+            ds = int(ds)
+            if ds < 1:
+                raise ValueError(f"the occlusion raster's downscale must be >= 1, got {ds}")
+            masked = np.asarray(masked, bool)
+            if masked.shape != (T, T):
+                raise ValueError(f"masked must be (T, T) = ({T}, {T}) booleans, got shape {masked.shape}")
+            cells_x, cells_y = -(-self.width // ds), -(-self.height // ds)
+            self._check_buffer("labels", labels, M * cells_y * cells_x * 4)
+            mask = (np.int32(T), pool.upload("masked_pairs", masked.astype(np.uint8)), labels, np.int32(cells_x),
+                    np.int32(cells_y), np.int32(ds))
         mass = refs.sum(axis=2)
         valid = mass > 0
         sqrt_ref = np.sqrt(refs / np.where(valid, mass, 1.0)[..., None]).astype(np.float32)
@@ -356,7 +381,7 @@ class HypothesisLikelihood:
 
         def colour_args(tiles, n_tiles, tile_of_window, integral, first, last, acc):
             return ((bins, np.int32(self.width), np.int32(self.height), np.int32(s), np.int32(self.no_bin),
-                     tiles, np.int32(n_tiles), channel_bins, integral),
+                     tiles, np.int32(n_tiles), channel_bins, integral, *mask),
                     (boxes.regions, np.int32(P), np.int32(M), target_of, np.int32(s), tile_of_window, tiles,
                      integral, ref_buf, valid_buf, window_channels_buf, channel_bins, np.int32(first),
                      np.int32(last), acc, distance, pixels))
