@@ -159,7 +159,13 @@ class TrackerConfig:
                                       length=3, lo=0.01)
     min_views: int = opt(2, "views a target must be visible in to be updated; fewer and it coasts", lo=1)
     claimed_pixels: bool = opt(True, "a hypothesis's pixels that the occlusion raster gives to another target "
-                               "count as background in its likelihood (keeps look-alike targets apart)")
+                               "are left out of its colour histogram; where that target is in front they "
+                               "are left out of its region, else (and always for a look-alike) they count "
+                               "as background (keeps look-alike targets apart)")
+    lookalike_distance: float = opt(0.35, "two targets whose appearance models differ by less than this "
+                                    "(mean Bhattacharyya distance over the views where both have one) look "
+                                    "alike: each one's pixels count as background for the other's hypotheses "
+                                    "in front of it too", lo=0.0, hi=1.0)
     loss_distance: float = opt(0.8, "fused distance above which the evidence counts as missing",
                                lo=0.0, lo_open=True)
     loss_frames: int = opt(25, "frames of missing evidence after which a target is declared lost", lo=1)
@@ -178,7 +184,7 @@ class TrackerConfig:
 class OcclusionConfig:
     visibility_threshold: float = opt(0.5, "visible fraction of a target's region for a view to count (the "
                                       "thesis's 0.7, lowered as §3.5.4 advises where many people share a small "
-                                      "area; the pixels of the targets in front count as background: "
+                                      "area; the pixels of the targets in front are left out: "
                                       "tracker.claimed_pixels)", lo=0.0, hi=1.0)
     downscale: int = opt(4, "the label raster is this many times smaller than the image", lo=1, hi=32)
 

@@ -32,7 +32,7 @@ from mhtrack.robustness.background_update import BackgroundUpdate
 from mhtrack.robustness.lighting import LightChangeDetector, LightingClassifier, normalise_counts
 from mhtrack.snapshot import OnlineParams, Snapshot, TargetState
 from mhtrack.sources import FolderSource, stack_frames
-from mhtrack.tracking.claimed import claimed_fraction, raster_cells
+from mhtrack.tracking.claimed import ClaimedCells, raster_cells
 from mhtrack.tracking.detection import silhouette_strips
 from mhtrack.tracking.tracker import Tracker
 
@@ -158,18 +158,30 @@ class DeviceObserver:
     def __init__(self, processor: FrameProcessor, dt: float, usable: np.ndarray):
         self.p, self.dt, self.usable = processor, dt, np.asarray(usable, bool)
         self.box = processor.cfg.tracker.box_size
-        # (key, value) of the last occlusion test and the last particles' regions, which
-        # claimed_fraction reuses when it is asked about the same positions and particles
-        self._occlusion: tuple = (None, None)
+        # the frame's occlusion tests by positions, each with the claimed-cell tables of its
+        # raster once asked for (the update, the references waiting for a clean view and every
+        # registration test ask about the same few rasters); the device buffers hold the raster
+        # of the last test computed only (the wrapper reuses them)
+        self._occlusion: dict[bytes, list] = {}
+        self._on_device: bytes | None = None
         self._regions: tuple = (None, None)
 
     def visible_fraction(self, positions):
         pos = np.asarray(positions, np.float64)
-        result = self.p.occlusion.compute(pos, union_mask=False)
-        self._occlusion = (pos.tobytes(), result)
-        return result.visible_fraction.astype(np.float64) * self.usable[None, :]
+        return self._occlusion_test(pos)[0].visible_fraction.astype(np.float64) * self.usable[None, :]
 
-    def distances(self, particles, owner, velocities, references, views):
+    def _occlusion_test(self, pos: np.ndarray, on_device: bool = False) -> list:
+        """[occlusion result, ClaimedCells or None] of the boxes at ``pos`` (T, 3), computed once
+        per frame set, or again if ``on_device`` and another test has taken the buffers since."""
+        key = pos.tobytes()
+        test = self._occlusion.get(key)
+        if test is None or (on_device and self._on_device != key):
+            result = self.p.occlusion.compute(pos, union_mask=False)
+            test = self._occlusion[key] = [result, None if test is None else test[1]]
+            self._on_device = key
+        return test
+
+    def distances(self, particles, owner, velocities, references, views, others=None, masked=None):
         p = self.p
         counts = np.bincount(owner, minlength=len(references))
         views = views & self.usable[None, :]
@@ -177,9 +189,17 @@ class DeviceObserver:
         parts = np.asarray(particles, np.float64)
         boxes = hk.projector.project(parts, np.asarray(velocities, np.float64), self.dt)
         flow = p.flow.flow if p.flow_ready else None
-        res = hk.likelihood.compute(boxes, counts, p.bgsub.hs_bin, references[..., :-1], flow, views=views)
-        regions = boxes.read(p.device.queue)["regions"]
-        self._regions = (parts.tobytes(), regions)
+        raster = None
+        if others is not None:
+            T = len(references)
+            masked = ~np.eye(T, dtype=bool) if masked is None else masked
+            raster = (self._occlusion_test(np.asarray(others, np.float64), on_device=True)[0].labels,
+                      p.occlusion.downscale, masked)
+        res = hk.likelihood.compute(boxes, counts, p.bgsub.hs_bin, references[..., :-1], flow, views=views,
+                                    others=raster)
+        projected = boxes.read(p.device.queue)
+        regions = projected["regions"]
+        self._regions = (parts.tobytes(), projected)
         colour = full_region_distance(res.colour, res.colour_pixels,
                                       sampled_pixels(regions, p.cfg.tracker.pixel_stride))
         if flow is None:
@@ -188,23 +208,28 @@ class DeviceObserver:
         # holds less of the moving person scores worse
         return colour, full_region_distance(res.flow, res.flow_vectors, flow_pixels(regions, hk.likelihood))
 
-    def claimed_fraction(self, particles, owner, positions):
-        """The tracker asks right after ``visible_fraction(positions)`` and ``distances(particles,
-        ...)``: their raster and regions are reused rather than computed again."""
+    def claimed_fraction(self, particles, owner, positions, pairs=None, nearer_only: bool = False):
+        """The raster of this frame set's occlusion test at ``positions`` and the projection of
+        the last ``distances(particles, ...)`` are reused rather than computed again.
+        ``pairs`` (T, T) bool: count only the targets b with ``pairs[owner, b]``; ``nearer_only``:
+        only those nearer to the camera than the hypothesis."""
         p = self.p
         occ = p.occlusion
         pos = np.asarray(positions, np.float64)
-        key, result = self._occlusion
-        if key != pos.tobytes():
-            result = occ.compute(pos, union_mask=False)
-        labels = occ.read_labels(result)
+        test = self._occlusion_test(pos)
+        if test[1] is None:
+            test = self._occlusion_test(pos, on_device=True)
+            painted = test[0].boxes.read(p.device.queue)
+            # each target's cells lie in the cells its region touches: the raster's windows
+            windows = raster_cells(painted["regions"], occ.downscale)
+            test[1] = ClaimedCells(occ.read_labels(test[0]), windows, target_depth=painted["distance"])
         parts = np.asarray(particles, np.float64)
-        key, regions = self._regions
+        key, projected = self._regions
         if key != parts.tobytes():
-            regions = p.hypotheses.projector.project(parts, np.zeros_like(parts), self.dt).read(p.device.queue)["regions"]
-        # each target's cells lie in the cells its region touches: the raster's windows
-        windows = raster_cells(result.boxes.read(p.device.queue)["regions"], occ.downscale)
-        return claimed_fraction(labels, raster_cells(regions, occ.downscale), owner, windows) * self.usable[None, :]
+            projected = p.hypotheses.projector.project(parts, np.zeros_like(parts), self.dt).read(p.device.queue)
+        depth = projected["distance"] if nearer_only else None
+        cells = raster_cells(projected["regions"], occ.downscale)
+        return test[1].fraction(cells, owner, depth, pairs) * self.usable[None, :]
 
     def occupancy(self, positions):
         p = self.p

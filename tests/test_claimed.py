@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from mhtrack.tracking.claimed import claimed_distance, claimed_fraction, raster_cells
+from mhtrack.tracking.claimed import claimed_distance, claimed_fraction, raster_cells, unhidden_distance
 
 
 def test_raster_cells_are_the_cells_a_region_touches(rng):
@@ -137,6 +137,8 @@ def test_device_observer_claimed_fraction_matches_numpy(device, rng):
     particles = targets[owner] + np.column_stack([rng.normal(0, 0.3, (300, 2)), np.zeros(300)])
     particles[:5, :2] = [[-3.0, 3.0], [9.0, 9.0], [3.0, -4.0], [0.2, 0.2], [6.5, 3.0]]
     got = observer.claimed_fraction(particles, owner, targets)
+    pairs = rng.random((4, 4)) < 0.7
+    got_nearer = observer.claimed_fraction(particles, owner, targets, pairs=pairs, nearer_only=True)
     # the tracker's order: the occlusion test at the same positions first, whose raster is reused;
     # a test at other positions in between must not be taken for it
     again = DeviceObserver(observer.p, 0.04, np.ones(3, bool))
@@ -146,23 +148,30 @@ def test_device_observer_claimed_fraction_matches_numpy(device, rng):
     np.testing.assert_array_equal(again.claimed_fraction(particles, owner, targets), got)
 
     want = np.zeros((300, 3))
+    want_nearer = np.zeros((300, 3))
     for m, cam in enumerate(cams):
         rects, ok = _kernel_regions(cam, targets)
         labels = np.full((cam.height, cam.width), -1)
-        centres = targets + [0.0, 0.0, 0.9]
-        for i in np.argsort(-np.linalg.norm(centres - cam.centre, axis=1)):
+        depth = np.linalg.norm(targets + [0.0, 0.0, 0.9] - cam.centre, axis=1)  # to the box centres
+        for i in np.argsort(-depth):
             if ok[i]:
                 x0, y0, x1, y1 = rects[i]
                 labels[y0:y1, x0:x1] = i
         prects, pok = _kernel_regions(cam, particles)
+        particle_depth = np.linalg.norm(particles + [0.0, 0.0, 0.9] - cam.centre, axis=1)
         for i in np.flatnonzero(pok):
             x0, y0, x1, y1 = prects[i]
             block = labels[y0:y1, x0:x1]
-            want[i, m] = np.mean((block >= 0) & (block != owner[i]))
+            claimed = (block >= 0) & (block != owner[i])
+            want[i, m] = np.mean(claimed)
+            shown = np.maximum(block, 0)
+            want_nearer[i, m] = np.mean(claimed & (depth[shown] < particle_depth[i]) & pairs[owner[i]][shown])
     assert np.any(want > 0.2) and np.all(want[:3] == 0)
+    assert np.any(want_nearer > 0.2) and np.any(want_nearer < want - 0.2)
     # a projected corner may round to the neighbouring pixel in float32
-    np.testing.assert_allclose(got, want, atol=0.1)
-    assert np.mean(np.abs(got - want) < 1e-9) > 0.95
+    for g, w in ((got, want), (got_nearer, want_nearer)):
+        np.testing.assert_allclose(g, w, atol=0.1)
+        assert np.mean(np.abs(g - w) < 1e-9) > 0.95
 
 
 def test_claimed_fraction_of_a_candidate_counts_every_shown_cell(rng):
@@ -189,3 +198,71 @@ def test_claimed_fraction_of_a_candidate_counts_every_shown_cell(rng):
     assert np.any(want > 0)
     np.testing.assert_allclose(claimed_fraction(labels, cells, owner, windows), want, atol=1e-12)
     np.testing.assert_allclose(claimed_fraction(labels, cells, owner), want, atol=1e-12)
+
+
+def test_claimed_fraction_with_depths_counts_only_targets_nearer_than_the_hypothesis(rng):
+    """With depths, a cell showing another target counts only if that target is nearer to the
+    camera than the hypothesis (it hides whoever stands there); against a direct count over the
+    cells, with and without windows."""
+    M, cy, cx, T, P = 3, 40, 50, 4, 60
+    labels = np.full((M, cy, cx), -1)
+    windows = np.zeros((T, M, 4), int)
+    for t in range(T):
+        for m in range(M):
+            x0, y0 = rng.integers(0, 40), rng.integers(0, 30)
+            x1, y1 = x0 + rng.integers(4, 12), y0 + rng.integers(4, 12)
+            labels[m, y0:y1, x0:x1] = t
+            windows[t, m] = [x0, y0, x1, y1]
+    target_depth = rng.uniform(2.0, 6.0, (T, M))
+    depth = rng.uniform(2.0, 6.0, (P, M))
+    owner = rng.integers(0, T + 1, P)  # index T: a candidate, no window of its own
+    lo = rng.integers(-3, 45, (P, M, 2))
+    cells = np.concatenate([lo, lo + rng.integers(0, 14, (P, M, 2))], axis=-1)
+    want = np.zeros((P, M))
+    for i in range(P):
+        for m in range(M):
+            x0, y0, x1, y1 = np.clip(cells[i, m], 0, [cx, cy, cx, cy])
+            block = labels[m, y0:y1, x0:x1]
+            if block.size:
+                nearer = np.where(block >= 0, target_depth[np.maximum(block, 0), m], np.inf) < depth[i, m]
+                want[i, m] = np.mean((block >= 0) & (block != owner[i]) & nearer)
+    all_targets = claimed_fraction(labels, cells, owner, windows)
+    assert np.any(want > 0.1) and np.any(want < all_targets - 0.1)
+    np.testing.assert_allclose(claimed_fraction(labels, cells, owner, windows, depth, target_depth), want, atol=1e-12)
+    np.testing.assert_allclose(claimed_fraction(labels, cells, owner, None, depth, target_depth), want, atol=1e-12)
+    # only some pairs count: pairs[a, b] for the hypotheses of a (the candidate, no row: all), at
+    # any depth or only nearer
+    pairs = rng.random((T, T)) < 0.5
+    want_pairs = np.zeros((P, M))
+    for i in range(P):
+        for m in range(M):
+            x0, y0, x1, y1 = np.clip(cells[i, m], 0, [cx, cy, cx, cy])
+            block = labels[m, y0:y1, x0:x1]
+            if block.size:
+                shown = np.maximum(block, 0)
+                counts = (block >= 0) & (block != owner[i])
+                if owner[i] < T:
+                    counts &= pairs[owner[i]][shown]
+                want_pairs[i, m] = np.mean(counts)
+                want[i, m] = np.mean(counts & (target_depth[shown, m] < depth[i, m]))
+    assert np.any(want_pairs < all_targets - 0.1) and np.any(want < want_pairs - 0.1)
+    np.testing.assert_allclose(claimed_fraction(labels, cells, owner, windows, pairs=pairs), want_pairs, atol=1e-12)
+    np.testing.assert_allclose(claimed_fraction(labels, cells, owner, windows, depth, target_depth, pairs),
+                               want, atol=1e-12)
+
+
+def test_unhidden_distance_takes_the_hidden_share_out_of_the_region(rng):
+    """Against the distance computed directly from counts: a region of n pixels, n_fg foreground
+    whose histogram matches the reference with coefficient BC_fg, and a hidden share h of the
+    region (none of it foreground); over the n (1 - h) unhidden pixels the foreground share is
+    n_fg / (n (1 - h))."""
+    n = rng.integers(50, 400, 200).astype(float)
+    h = rng.uniform(0.0, 0.8, 200)
+    n_fg = np.floor(rng.uniform(0.0, 1.0, 200) * n * (1 - h))
+    bc_fg = rng.uniform(0.0, 1.0, 200)
+    d_all = np.sqrt(1 - np.sqrt(n_fg / n) * bc_fg)
+    want = np.sqrt(1 - np.sqrt(n_fg / (n * (1 - h))) * bc_fg)
+    np.testing.assert_allclose(unhidden_distance(d_all, h), want, atol=1e-9)
+    np.testing.assert_allclose(unhidden_distance(d_all, np.zeros(200)), d_all, atol=1e-12)
+    np.testing.assert_array_equal(unhidden_distance(np.full(3, 0.4), np.ones(3)), 1.0)
+    assert np.all(unhidden_distance(d_all, h) <= d_all + 1e-12)

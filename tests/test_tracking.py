@@ -8,7 +8,7 @@ from mhtrack.tracking.detection import Confirmation, candidates, floor_grid
 from mhtrack.tracking.filters import (FilterBank, ParticleFilter, fused_likelihood, proximity_penalty,
                                       systematic_resample)
 from mhtrack.tracking.motion import CWNA, Brownian
-from mhtrack.tracking.tracker import FrameEvents, Tracker, expected_motion
+from mhtrack.tracking.tracker import FrameEvents, Tracker, expected_motion, lookalikes
 from tracking_reference import BoxScene, ReferenceObserver, regions
 
 
@@ -38,6 +38,36 @@ def test_expected_motion_is_the_particles_own_only_where_flow_carries_alone(rng)
     for p in range(40):
         want = states[p, 3:] if owner[p] == 1 else velocities[owner[p]]
         np.testing.assert_array_equal(out[p], want)
+
+
+def test_lookalikes_compare_the_models_over_the_views_both_have(rng):
+    """Against cv2.compareHist's Bhattacharyya distance per view, averaged over the shared views:
+    two copies of one model with noise look alike, random models do not, and a target with no view
+    in common with another is alike to none but itself."""
+    import cv2
+    T, M, B = 5, 3, 20
+    refs = rng.random((T, M, B)) ** 3
+    refs[1] = refs[0] * rng.uniform(0.9, 1.1, (M, B))  # a twin
+    refs /= refs.sum(axis=2, keepdims=True)
+    has = np.ones((T, M), bool)
+    has[1, 2] = False
+    has[4] = [False, False, True]
+    has[3, 2] = has[2, 2] = has[0, 2] = False  # target 4 shares no view with 0, 2 and 3
+    want = np.eye(T, dtype=bool)
+    mean = np.full((T, T), np.inf)
+    for a in range(T):
+        for b in range(T):
+            views = np.flatnonzero(has[a] & has[b])
+            if len(views):
+                mean[a, b] = np.mean([cv2.compareHist(refs[a, m].astype(np.float32), refs[b, m].astype(np.float32),
+                                                      cv2.HISTCMP_BHATTACHARYYA) for m in views])
+    for distance in (0.1, 0.35, 0.6):
+        got = lookalikes(refs, has, distance)
+        np.testing.assert_array_equal(got, want | (mean < distance))
+    assert lookalikes(refs, has, 0.35)[0, 1] and not lookalikes(refs, has, 0.35)[0, 2]
+    # at distance 1 every pair that shares a view is alike; target 4 shares none
+    np.testing.assert_array_equal(lookalikes(refs, has, 1.0)[4], np.eye(T, dtype=bool)[4])
+    assert lookalikes(refs, has, 1.0)[:4, :4].all()
 
 
 def test_hold_speed_keeps_heading_and_vertical_part(rng):
@@ -175,6 +205,49 @@ def test_tracks_two_people_on_rendered_boxes():
         assert np.all(err < 0.2), (tid, err.max())
         assert np.sqrt(np.mean(err[10:] ** 2)) < 0.06, tid  # once its velocity is found
     assert not any(e["type"] == "target_lost" for e in events)
+
+
+@pytest.mark.parametrize("offset", [0.2, 0.25])
+def test_a_person_partly_hidden_by_another_is_located_where_they_stand(offset):
+    """Person B partly hidden in one view by A, who stands 0.55 m nearer to that camera and
+    ``offset`` m aside. Over a grid of B's hypotheses in the views where B is visible enough, the
+    tracker's colour evidence is best at B's position: A's pixels are left out of B's histograms and,
+    where A is in front, out of B's regions. If A looks like B, A's pixels count as background
+    instead, which also holds B where it stands, whereas with A's pixels kept as they are the
+    hypotheses are drawn towards A."""
+    from mhtrack.tracking.claimed import claimed_distance, unhidden_distance
+    cams = _cameras()
+    scene = BoxScene(cams, seed=2)
+    b = np.array([3.0, 3.0, 0.0])
+    toward = (cams[0].centre[:2] - b[:2]) / np.linalg.norm(cams[0].centre[:2] - b[:2])
+    a = b.copy()
+    a[:2] += 0.55 * toward + offset * np.array([-toward[1], toward[0]])
+    targets = np.array([a, b])
+    look_a, look_b = ((40, 40, 200), (120, 40, 40)), ((40, 200, 40), (30, 30, 30))
+    alone = ReferenceObserver(cams, *scene.render([(b, *look_b)]))
+    refs = np.zeros((2, len(cams), 101))
+    refs[1] = alone.histograms(b[None])[0][0]
+    g = np.linspace(-0.2, 0.2, 21)
+    hyp = np.array([b + [x, y, 0.0] for x in g for y in g])
+    owner, vel = np.ones(len(hyp), int), np.zeros_like(hyp)
+    others = ~np.eye(2, dtype=bool)
+
+    def best(d):
+        return np.linalg.norm(hyp[np.argmin(np.sum(d ** 2, axis=1))] - b)
+
+    obs = ReferenceObserver(cams, *scene.render([(a, *look_a), (b, *look_b)]))
+    vis = obs.visible_fraction(targets)
+    views = vis >= 0.5
+    assert views[1, 0] and vis[1, 0] < 0.7  # a partly hidden view counts
+    colour = obs.distances(hyp, owner, vel, refs, views, others=targets, masked=others)[0]
+    hidden = obs.claimed_fraction(hyp, owner, targets, pairs=others, nearer_only=True)
+    assert hidden.max() > 0.2
+    assert best(unhidden_distance(colour, hidden)) < 0.01
+
+    twins = ReferenceObserver(cams, *scene.render([(a, *look_b), (b, *look_b)]))
+    kept = twins.distances(hyp, owner, vel, refs, views, others=targets, masked=np.zeros((2, 2), bool))[0]
+    assert best(claimed_distance(kept, twins.claimed_fraction(hyp, owner, targets))) < 0.01
+    assert best(kept) > 0.03
 
 
 def test_no_people_no_targets():

@@ -75,10 +75,18 @@ class ReferenceObserver:
         self.cameras, self.bins, self.mask, self.box, self.stride = cameras, bins, mask, box, stride
         self.n_bins = hs_bins[0] * hs_bins[1]
 
-    def _hist(self, m, r):
-        """Counts over B + 1 bins: the H-S bins of the foreground pixels, then the background."""
+    def _hist(self, m, r, labels=None, owner=-1, masked=None):
+        """Counts over B + 1 bins: the H-S bins of the foreground pixels, then the background; with
+        ``labels`` (H, W), pixels that show a target other than ``owner`` (of those ``masked[owner]``
+        marks) count as background."""
         x0, y0, x1, y1 = r
         b = self.bins[m, y0:y1:self.stride, x0:x1:self.stride].ravel()
+        if labels is not None:
+            shown = labels[y0:y1:self.stride, x0:x1:self.stride].ravel()
+            out = (shown >= 0) & (shown != owner)
+            if masked is not None:
+                out &= masked[owner][np.maximum(shown, 0)]
+            b = np.where(out, self.n_bins, b)
         return np.bincount(np.minimum(b, self.n_bins), minlength=self.n_bins + 1).astype(np.float64)
 
     def histograms(self, positions):
@@ -94,15 +102,18 @@ class ReferenceObserver:
                     out[i, m, :-1] = h[:-1] / counts[i, m]
         return out, counts
 
-    def distances(self, particles, owner, velocities, references, views):
+    def distances(self, particles, owner, velocities, references, views, others=None, masked=None):
         """Bhattacharyya distance between the region's histogram over all its pixels (background
         in its own bin) and the foreground-only reference: a region that holds less of the
-        person scores worse even where its colours match."""
+        person scores worse even where its colours match. With ``others`` (T, 3), the pixels that
+        the raster of boxes there shows as a target s with ``masked[owner, s]`` (default: any
+        other) count as background."""
         colour = np.ones((len(particles), len(self.cameras)))
         for m, cam in enumerate(self.cameras):
             rects, valid, _ = regions(cam, particles, self.box)
+            labels = None if others is None else self._labels(m, others)[0]
             for i in np.flatnonzero(valid & views[owner, m]):
-                h = self._hist(m, rects[i])
+                h = self._hist(m, rects[i], labels, owner[i], masked)
                 if h[:-1].sum() == 0:
                     continue
                 bc = np.sum(np.sqrt(h / h.sum() * references[owner[i], m]))
@@ -136,15 +147,22 @@ class ReferenceObserver:
                 labels[y0:y1, x0:x1] = i
         return labels, rects, valid
 
-    def claimed_fraction(self, particles, owner, positions):
+    def claimed_fraction(self, particles, owner, positions, pairs=None, nearer_only=False):
         out = np.zeros((len(particles), len(self.cameras)))
         for m, cam in enumerate(self.cameras):
             labels, _, _ = self._labels(m, positions)
             rects, valid, _ = regions(cam, particles, self.box)
+            target_depth = np.linalg.norm(positions - cam.centre, axis=1)
             for i in np.flatnonzero(valid):
                 x0, y0, x1, y1 = rects[i]
                 cell = labels[y0:y1, x0:x1]
-                out[i, m] = np.mean((cell >= 0) & (cell != owner[i]))
+                claimed = (cell >= 0) & (cell != owner[i])
+                if nearer_only:
+                    depth = np.linalg.norm(particles[i] - cam.centre)
+                    claimed &= np.where(cell >= 0, target_depth[np.maximum(cell, 0)], np.inf) < depth
+                if pairs is not None:
+                    claimed &= pairs[owner[i]][np.maximum(cell, 0)]
+                out[i, m] = np.mean(claimed)
         return out
 
     def visible_fraction(self, positions):

@@ -65,8 +65,8 @@ class RecordingObserver:
     def __getattr__(self, name):
         return getattr(self.inner, name)
 
-    def distances(self, particles, owner, velocities, references, views):
-        colour, flow = self.inner.distances(particles, owner, velocities, references, views)
+    def distances(self, particles, owner, velocities, references, views, **kwargs):
+        colour, flow = self.inner.distances(particles, owner, velocities, references, views, **kwargs)
         targets = list(self.tracker.targets.values())
         if len(targets) != len(references):
             raise RuntimeError(f"the tracker measured {len(references)} targets but holds {len(targets)}")

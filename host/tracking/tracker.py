@@ -6,11 +6,14 @@ pipeline builds from the kernels' device buffers (and the tests from numpy refer
 
 - ``visible_fraction(positions (T, 3)) -> (T, M)``: occlusion test of boxes at these positions;
 - ``distances(particles (P, 3), owner (P,) int, velocities (P, 3), references (T, M, B),
-  views (T, M) bool) -> (colour (P, M), flow (P, M))``: Bhattacharyya distances in [0, 1]; the
-  velocities are the motion each hypothesis expects in the flow (:func:`expected_motion`);
-- ``claimed_fraction(particles (P, 3), owner (P,) int, positions (T, 3)) -> (P, M)``: share of each
-  particle's region that the occlusion raster of the targets at ``positions`` shows as another
-  target than its owner (:mod:`mhtrack.tracking.claimed`);
+  views (T, M) bool, others=None) -> (colour (P, M), flow (P, M))``: Bhattacharyya distances in
+  [0, 1]; the velocities are the motion each hypothesis expects in the flow
+  (:func:`expected_motion`); ``others`` (T, 3): positions of an occlusion test whose raster's cells
+  of other targets are left out of each hypothesis's colour histogram;
+- ``claimed_fraction(particles (P, 3), owner (P,) int, positions (T, 3), nearer_only=False) ->
+  (P, M)``: share of each particle's region that the occlusion raster of the targets at
+  ``positions`` shows as another target than its owner, or only as one nearer to the camera than
+  the particle (:mod:`mhtrack.tracking.claimed`);
 - ``occupancy(positions (C, 3)) -> (fraction (C, M), in_view (C, M) bool)``;
 - ``histograms(positions (T, 3)) -> (hist (T, M, B) normalised, pixel counts (T, M))``.
 """
@@ -23,7 +26,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from mhtrack.robustness.fusion import colour_usability, flow_usabilities, modality_weights
-from mhtrack.tracking.claimed import claimed_distance
+from mhtrack.tracking.claimed import claimed_distance, unhidden_distance
 from mhtrack.tracking.detection import Confirmation, candidates, floor_grid
 from mhtrack.tracking.filters import FilterBank, fused_distance, fused_likelihood, hold_speed, proximity_penalties
 from mhtrack.tracking.motion import make_motion_model, speed_adapted_sigma
@@ -50,6 +53,22 @@ def expected_motion(states: np.ndarray, owner: np.ndarray, velocities: np.ndarra
         velocities: (T, 3) the targets' estimated velocities, m/s; flow_alone: (T,) bool.
     """
     return np.where(flow_alone[owner][:, None], states[:, 3:], velocities[owner])
+
+
+def lookalikes(references: np.ndarray, has_reference: np.ndarray, distance: float) -> np.ndarray:
+    """(T, T) bool: targets whose appearance models differ by less than ``distance``, the mean
+    Bhattacharyya distance over the views where both have one (none shared: not alike); a target
+    is alike to itself.
+
+    Args:
+        references: (T, M, B) normalised histograms; has_reference: (T, M) bool.
+    """
+    bc = np.einsum("amb,cmb->acm", np.sqrt(references), np.sqrt(references))
+    d = np.sqrt(np.clip(1.0 - bc, 0.0, 1.0))
+    both = has_reference[:, None, :] & has_reference[None, :, :]
+    shared = both.sum(axis=2)
+    mean = np.where(both, d, 0.0).sum(axis=2) / np.maximum(shared, 1)
+    return ((shared > 0) & (mean < distance)) | np.eye(len(references), dtype=bool)
 
 
 @dataclass
@@ -131,12 +150,22 @@ class Tracker:
         owner = bank.segments.owner
         views = np.array([t.views for t in targets])
         refs = np.array([t.reference for t in targets])
+        others = predicted if tcfg.claimed_pixels and len(targets) > 1 else None
+        alike = lookalikes(refs, np.array([t.has_reference for t in targets]), tcfg.lookalike_distance)
         colour, flow = observer.distances(bank.states[:, :3], owner,
-                                          expected_motion(bank.states, owner, velocities, flow_alone), refs, views)
-        claimed = np.zeros_like(colour)
-        if tcfg.claimed_pixels and len(targets) > 1:
-            claimed = observer.claimed_fraction(bank.states[:, :3], owner, predicted)
-
+                                          expected_motion(bank.states, owner, velocities, flow_alone), refs, views,
+                                          others=others, masked=~alike)
+        w_colour, w_flow = np.array([t.weights for t in targets]).T
+        if others is not None:
+            # another person's pixels are left out of each colour histogram, and where that person
+            # stands in front of the hypothesis, hiding it, out of its region: that part says
+            # nothing of it. A look-alike's pixels instead count as background, in front too: they
+            # would match, and draw the filter onto its twin
+            colour = unhidden_distance(colour, observer.claimed_fraction(bank.states[:, :3], owner, predicted,
+                                                                         pairs=~alike, nearer_only=True))
+            if w_flow.any():
+                flow = claimed_distance(flow, observer.claimed_fraction(bank.states[:, :3], owner, predicted,
+                                                                        pairs=~alike))
         updated = np.zeros(len(targets), dtype=bool)  # the others coast on their prediction
         for i, t in enumerate(targets):
             if t.weights == (0.0, 0.0):
@@ -160,11 +189,12 @@ class Tracker:
             t.state = "tracking"
             updated[i] = True
 
-        w_colour, w_flow = np.array([t.weights for t in targets]).T
         d = fused_distance(colour, flow, w_colour[owner, None], w_flow[owner, None])
+        if others is not None and (alike.sum() > len(targets)):
+            d = claimed_distance(d, observer.claimed_fraction(bank.states[:, :3], owner, predicted,
+                                                              pairs=alike & ~np.eye(len(targets), dtype=bool)))
         hypothesis_views = views[owner]
-        lik = fused_likelihood(claimed_distance(d, claimed), hypothesis_views, tcfg.likelihood_lambda,
-                               bank.segments)
+        lik = fused_likelihood(d, hypothesis_views, tcfg.likelihood_lambda, bank.segments)
         lik *= proximity_penalties(bank.states[:, :2], owner, predicted[:, :2], tcfg.penalty,
                                    tcfg.penalty_distance, tcfg.penalty_factor)
         bank.update(lik, updated)
@@ -221,14 +251,19 @@ class Tracker:
         if not todo:
             return
         positions = np.array([targets[i].position for i in todo])
-        covered = np.zeros((len(todo), self.n_cameras))
+        clean = np.array([~targets[i].has_reference & (targets[i].visible_fraction >= thr) for i in todo])
         if len(targets) > 1:
             covered = observer.claimed_fraction(positions, np.array(todo), predicted)
-        hist, counts = observer.histograms(positions)
-        for k, i in enumerate(todo):
+            clean &= covered <= self.cfg.detector.clean_overlap
+        # the histograms only where a view is clean: in a crowd a target can wait for one for
+        # many frames, and the histograms cost an integral-image pass per frame
+        keep = clean.any(axis=1)
+        if not keep.any():
+            return
+        hist, counts = observer.histograms(positions[keep])
+        for k, i in enumerate(np.array(todo)[keep]):
             t = targets[i]
-            new = (~t.has_reference & (t.visible_fraction >= thr) & (covered[k] <= self.cfg.detector.clean_overlap)
-                   & (counts[k] > 0))
+            new = clean[keep][k] & (counts[k] > 0)
             t.reference[new] = hist[k][new]
             t.has_reference |= new
 
