@@ -106,6 +106,8 @@ class Tracker:
         # milliseconds of the last step: "update" (occlusion test, hypotheses, filters, lifecycle)
         # and "detection" (floor scan and registration)
         self.timings_ms: dict[str, float] = {}
+        # (target ids, (T, 3) positions) of the frame's occlusion test, which the observer has ready
+        self._raster: tuple = ((), np.zeros((0, 3)))
 
     # -- the frame --------------------------------------------------------------------------
 
@@ -136,6 +138,7 @@ class Tracker:
         tcfg, ocfg = self.cfg.tracker, self.cfg.occlusion
         bank = self.bank
         predicted = bank.estimate()[:, :3]
+        self._raster = (tuple(bank.ids), predicted)
         vis = observer.visible_fraction(predicted)
         positions = np.array([t.position for t in targets])
         velocities = np.array([t.velocity for t in targets])
@@ -357,7 +360,11 @@ class Tracker:
         Returns whether a target was registered."""
         min_views = self.cfg.tracker.min_views
         others = np.array([t.position for t in self.targets.values()]).reshape(-1, 3)
-        if len(others) and self._clean_views(position, others, observer, PRETEST_MARGIN)[0].sum() < min_views:
+        # the pre-test asks about the frame's occlusion raster, ready in the observer, while it
+        # holds the same targets (their predicted positions, a few centimetres from the estimates)
+        ids, predicted = self._raster
+        near = predicted if ids == tuple(self.bank.ids) else others
+        if len(others) and self._clean_views(position, near, observer, PRETEST_MARGIN)[0].sum() < min_views:
             return False
         position = self._refine(position, observer)
         if position is None:
