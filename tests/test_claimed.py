@@ -174,18 +174,25 @@ def test_device_observer_claimed_fraction_matches_numpy(device, rng):
         assert np.mean(np.abs(g - w) < 1e-9) > 0.95
 
 
-def test_claimed_fraction_of_a_candidate_counts_every_shown_cell(rng):
-    """A hypothesis whose owner index is no painted target's (a new candidate tested against the
-    tracked targets) is claimed wherever the raster shows any target, with or without windows."""
-    M, cy, cx, T = 2, 30, 40, 3
+def _painted_raster(rng, M, cy, cx, T, size):
+    """(M, cy, cx) labels with a rectangle of each of T targets per camera, painted in turn (later
+    ones over earlier ones), sides in [size[0], size[1]) cells; and the (T, M, 4) rectangles."""
     labels = np.full((M, cy, cx), -1)
     windows = np.zeros((T, M, 4), int)
     for t in range(T):
         for m in range(M):
-            x0, y0 = rng.integers(0, 30), rng.integers(0, 20)
-            x1, y1 = x0 + rng.integers(3, 10), y0 + rng.integers(3, 10)
+            x0, y0 = rng.integers(0, cx - 10), rng.integers(0, cy - 10)
+            x1, y1 = x0 + rng.integers(*size), y0 + rng.integers(*size)
             labels[m, y0:y1, x0:x1] = t
             windows[t, m] = [x0, y0, x1, y1]
+    return labels, windows
+
+
+def test_claimed_fraction_of_a_candidate_counts_every_shown_cell(rng):
+    """A hypothesis whose owner index is no painted target's (a new candidate tested against the
+    tracked targets) is claimed wherever the raster shows any target, with or without windows."""
+    M, cy, cx, T = 2, 30, 40, 3
+    labels, windows = _painted_raster(rng, M, cy, cx, T, (3, 10))
     lo = rng.integers(0, 30, (6, M, 2))
     cells = np.concatenate([lo, lo + rng.integers(2, 12, (6, M, 2))], axis=-1)
     owner = np.full(6, T)
@@ -202,53 +209,45 @@ def test_claimed_fraction_of_a_candidate_counts_every_shown_cell(rng):
 
 def test_claimed_fraction_with_depths_counts_only_targets_nearer_than_the_hypothesis(rng):
     """With depths, a cell showing another target counts only if that target is nearer to the
-    camera than the hypothesis (it hides whoever stands there); against a direct count over the
-    cells, with and without windows."""
+    camera than the hypothesis (it hides whoever stands there), and with pairs only the targets
+    they mark for the hypothesis's owner; against a direct count over the cells, with and without
+    windows."""
     M, cy, cx, T, P = 3, 40, 50, 4, 60
-    labels = np.full((M, cy, cx), -1)
-    windows = np.zeros((T, M, 4), int)
-    for t in range(T):
-        for m in range(M):
-            x0, y0 = rng.integers(0, 40), rng.integers(0, 30)
-            x1, y1 = x0 + rng.integers(4, 12), y0 + rng.integers(4, 12)
-            labels[m, y0:y1, x0:x1] = t
-            windows[t, m] = [x0, y0, x1, y1]
+    labels, windows = _painted_raster(rng, M, cy, cx, T, (4, 12))
     target_depth = rng.uniform(2.0, 6.0, (T, M))
     depth = rng.uniform(2.0, 6.0, (P, M))
     owner = rng.integers(0, T + 1, P)  # index T: a candidate, no window of its own
     lo = rng.integers(-3, 45, (P, M, 2))
     cells = np.concatenate([lo, lo + rng.integers(0, 14, (P, M, 2))], axis=-1)
-    want = np.zeros((P, M))
-    for i in range(P):
-        for m in range(M):
-            x0, y0, x1, y1 = np.clip(cells[i, m], 0, [cx, cy, cx, cy])
-            block = labels[m, y0:y1, x0:x1]
-            if block.size:
-                nearer = np.where(block >= 0, target_depth[np.maximum(block, 0), m], np.inf) < depth[i, m]
-                want[i, m] = np.mean((block >= 0) & (block != owner[i]) & nearer)
-    all_targets = claimed_fraction(labels, cells, owner, windows)
-    assert np.any(want > 0.1) and np.any(want < all_targets - 0.1)
-    np.testing.assert_allclose(claimed_fraction(labels, cells, owner, windows, depth, target_depth), want, atol=1e-12)
-    np.testing.assert_allclose(claimed_fraction(labels, cells, owner, None, depth, target_depth), want, atol=1e-12)
-    # only some pairs count: pairs[a, b] for the hypotheses of a (the candidate, no row: all), at
-    # any depth or only nearer
     pairs = rng.random((T, T)) < 0.5
-    want_pairs = np.zeros((P, M))
-    for i in range(P):
-        for m in range(M):
-            x0, y0, x1, y1 = np.clip(cells[i, m], 0, [cx, cy, cx, cy])
-            block = labels[m, y0:y1, x0:x1]
-            if block.size:
+
+    def direct(nearer_only, use_pairs):
+        """The share of each rectangle's cells that show a counted target, cell by cell."""
+        want = np.zeros((P, M))
+        for i in range(P):
+            for m in range(M):
+                x0, y0, x1, y1 = np.clip(cells[i, m], 0, [cx, cy, cx, cy])
+                block = labels[m, y0:y1, x0:x1]
+                if not block.size:
+                    continue
                 shown = np.maximum(block, 0)
                 counts = (block >= 0) & (block != owner[i])
-                if owner[i] < T:
+                if nearer_only:
+                    counts &= target_depth[shown, m] < depth[i, m]
+                if use_pairs and owner[i] < T:  # the candidate has no row: every target counts
                     counts &= pairs[owner[i]][shown]
-                want_pairs[i, m] = np.mean(counts)
-                want[i, m] = np.mean(counts & (target_depth[shown, m] < depth[i, m]))
-    assert np.any(want_pairs < all_targets - 0.1) and np.any(want < want_pairs - 0.1)
-    np.testing.assert_allclose(claimed_fraction(labels, cells, owner, windows, pairs=pairs), want_pairs, atol=1e-12)
-    np.testing.assert_allclose(claimed_fraction(labels, cells, owner, windows, depth, target_depth, pairs),
-                               want, atol=1e-12)
+                want[i, m] = np.mean(counts)
+        return want
+
+    all_targets, nearer, paired, both = (direct(n, p) for n, p in ((0, 0), (1, 0), (0, 1), (1, 1)))
+    assert np.any(nearer > 0.1) and np.any(nearer < all_targets - 0.1)
+    assert np.any(paired < all_targets - 0.1) and np.any(both < paired - 0.1)
+    np.testing.assert_allclose(claimed_fraction(labels, cells, owner, windows), all_targets, atol=1e-12)
+    np.testing.assert_allclose(claimed_fraction(labels, cells, owner, windows, depth, target_depth), nearer, atol=1e-12)
+    np.testing.assert_allclose(claimed_fraction(labels, cells, owner, None, depth, target_depth), nearer, atol=1e-12)
+    np.testing.assert_allclose(claimed_fraction(labels, cells, owner, windows, pairs=pairs), paired, atol=1e-12)
+    np.testing.assert_allclose(claimed_fraction(labels, cells, owner, windows, depth, target_depth, pairs), both,
+                               atol=1e-12)
 
 
 def test_unhidden_distance_takes_the_hidden_share_out_of_the_region(rng):
