@@ -166,6 +166,9 @@ class TrackerConfig:
                                     "(mean Bhattacharyya distance over the views where both have one) look "
                                     "alike: each one's pixels count as background for the other's hypotheses "
                                     "in front of it too", lo=0.0, hi=1.0)
+    lookalike_penalty_distance: float = opt(0.5, "hypotheses closer than this to a target that looks like their "
+                                            "own are weighted by their distance to it over this, on top of the "
+                                            "proximity penalty (m); 0 = off", lo=0.0)
     loss_distance: float = opt(0.8, "fused distance above which the evidence counts as missing",
                                lo=0.0, lo_open=True)
     loss_frames: int = opt(25, "frames of missing evidence after which a target is declared lost", lo=1)

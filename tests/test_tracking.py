@@ -5,8 +5,8 @@ import pytest
 from mhtrack.camera import Camera
 from mhtrack.config import Config, from_dict
 from mhtrack.tracking.detection import Confirmation, candidates, floor_grid
-from mhtrack.tracking.filters import (FilterBank, ParticleFilter, fused_likelihood, proximity_penalty,
-                                      systematic_resample)
+from mhtrack.tracking.filters import (FilterBank, ParticleFilter, fused_likelihood, lookalike_penalties,
+                                      proximity_penalty, systematic_resample)
 from mhtrack.tracking.motion import CWNA, Brownian
 from mhtrack.tracking.tracker import FrameEvents, Tracker, expected_motion, lookalikes
 from tracking_reference import BoxScene, ReferenceObserver, regions
@@ -103,6 +103,29 @@ def test_proximity_penalties():
                                [0.1 / 0.35, np.hypot(0.2, 0.1) / 0.35, 1])
     np.testing.assert_array_equal(proximity_penalty(xy, others, "none", 0.35, 0.35), 1)
     np.testing.assert_array_equal(proximity_penalty(xy, np.empty((0, 2)), "hard", 0.35, 0.35), 1)
+
+
+def test_lookalike_penalties_against_a_direct_loop(rng):
+    """Each hypothesis against every other target that looks like its own: d / D for the nearest
+    within D, else 1; none for unalike pairs, D = 0 or no pair."""
+    targets = rng.uniform(0, 3, (5, 2))
+    alike = np.zeros((5, 5), bool)
+    alike[0, 1] = alike[1, 0] = alike[2, 3] = alike[3, 2] = alike[2, 4] = alike[4, 2] = True
+    alike[np.diag_indices(5)] = True
+    owner = rng.integers(0, 5, 400)
+    xy = targets[owner] + rng.normal(0, 0.4, (400, 2))
+    want = np.ones(400)
+    for i in range(400):
+        for b in range(5):
+            if b != owner[i] and alike[owner[i], b]:
+                d = np.linalg.norm(xy[i] - targets[b])
+                if d < 0.5:
+                    want[i] = min(want[i], d / 0.5)
+    got = lookalike_penalties(xy, owner, targets, alike, 0.5)
+    assert np.sum(want < 1) > 20 and np.all(got[owner == 1] <= 1)
+    np.testing.assert_allclose(got, want, atol=1e-12)
+    np.testing.assert_array_equal(lookalike_penalties(xy, owner, targets, alike, 0.0), 1.0)
+    np.testing.assert_array_equal(lookalike_penalties(xy, owner, targets, np.eye(5, dtype=bool), 0.5), 1.0)
 
 
 def test_motion_models_statistics(rng):

@@ -154,6 +154,28 @@ def proximity_penalties(xy: np.ndarray, owner: np.ndarray, targets_xy: np.ndarra
     return _penalty(d.min(axis=1), mode, distance, factor)
 
 
+def lookalike_penalties(xy: np.ndarray, owner: np.ndarray, targets_xy: np.ndarray, alike: np.ndarray,
+                        distance: float) -> np.ndarray:
+    """An extra linear penalty d / D between targets that look alike (not in the thesis): for two
+    twins nothing in the images holds each filter on its own person, so a hypothesis within
+    ``distance`` D of another target that looks like its own is weighted by its distance d to the
+    nearest such target over D.
+
+    Args:
+        xy: (P, 2) hypothesis floor positions, m; owner: (P,) their targets' rows.
+        targets_xy: (N, 2) every target's predicted floor position, m.
+        alike: (N, N) bool, the pairs that look alike (the diagonal is ignored).
+    Returns:
+        (P,) factors in [0, 1]; 1 where no look-alike is within D (or D is 0).
+    """
+    alike = np.asarray(alike, bool) & ~np.eye(len(targets_xy), dtype=bool)
+    if distance <= 0 or not alike.any():
+        return np.ones(len(xy))
+    d = np.linalg.norm(xy[:, None, :] - targets_xy[None, :, :], axis=2)  # (P, N)
+    d_min = np.where(alike[owner], d, np.inf).min(axis=1)
+    return np.where(d_min < distance, d_min / distance, 1.0)
+
+
 class ParticleFilter:
     """One target's particles ``states`` (n, 6: x y z vx vy vz) and normalised ``weights`` (n,).
 

@@ -28,7 +28,8 @@ import numpy as np
 from mhtrack.robustness.fusion import colour_usability, flow_usabilities, modality_weights
 from mhtrack.tracking.claimed import claimed_distance, unhidden_distance
 from mhtrack.tracking.detection import Confirmation, candidates, floor_grid
-from mhtrack.tracking.filters import FilterBank, fused_distance, fused_likelihood, hold_speed, proximity_penalties
+from mhtrack.tracking.filters import (FilterBank, fused_distance, fused_likelihood, hold_speed, lookalike_penalties,
+                                      proximity_penalties)
 from mhtrack.tracking.motion import make_motion_model, speed_adapted_sigma
 from mhtrack.tracking.target import Target
 
@@ -200,6 +201,8 @@ class Tracker:
         lik = fused_likelihood(d, hypothesis_views, tcfg.likelihood_lambda, bank.segments)
         lik *= proximity_penalties(bank.states[:, :2], owner, predicted[:, :2], tcfg.penalty,
                                    tcfg.penalty_distance, tcfg.penalty_factor)
+        lik *= lookalike_penalties(bank.states[:, :2], owner, predicted[:, :2], alike,
+                                   tcfg.lookalike_penalty_distance)
         bank.update(lik, updated)
         # the evidence that the person is there at all: pixels claimed by a neighbour are theirs
         # too (in a group in contact most of a region can be claimed)
