@@ -6,14 +6,16 @@ pipeline builds from the kernels' device buffers (and the tests from numpy refer
 
 - ``visible_fraction(positions (T, 3)) -> (T, M)``: occlusion test of boxes at these positions;
 - ``distances(particles (P, 3), owner (P,) int, velocities (P, 3), references (T, M, B),
-  views (T, M) bool, others=None) -> (colour (P, M), flow (P, M))``: Bhattacharyya distances in
-  [0, 1]; the velocities are the motion each hypothesis expects in the flow
+  views (T, M) bool, others=None, masked=None) -> (colour (P, M), flow (P, M))``: Bhattacharyya
+  distances in [0, 1]; the velocities are the motion each hypothesis expects in the flow
   (:func:`expected_motion`); ``others`` (T, 3): positions of an occlusion test whose raster's cells
-  of other targets are left out of each hypothesis's colour histogram;
-- ``claimed_fraction(particles (P, 3), owner (P,) int, positions (T, 3), nearer_only=False) ->
-  (P, M)``: share of each particle's region that the occlusion raster of the targets at
-  ``positions`` shows as another target than its owner, or only as one nearer to the camera than
-  the particle (:mod:`mhtrack.tracking.claimed`);
+  of a target s are left out of the colour histograms of target t's hypotheses where ``masked``
+  (T, T) bool marks (t, s) (default: every other target);
+- ``claimed_fraction(particles (P, 3), owner (P,) int, positions (T, 3), pairs=None,
+  nearer_only=False) -> (P, M)``: share of each particle's region that the occlusion raster of the
+  targets at ``positions`` shows as another target than its owner: only those ``pairs`` (T, T)
+  marks for the owner, and only those nearer to the camera than the particle if ``nearer_only``
+  (:mod:`mhtrack.tracking.claimed`);
 - ``occupancy(positions (C, 3)) -> (fraction (C, M), in_view (C, M) bool)``;
 - ``histograms(positions (T, 3)) -> (hist (T, M, B) normalised, pixel counts (T, M))``.
 """
@@ -194,7 +196,7 @@ class Tracker:
             updated[i] = True
 
         d = fused_distance(colour, flow, w_colour[owner, None], w_flow[owner, None])
-        if others is not None and (alike.sum() > len(targets)):
+        if others is not None and alike.sum() > len(targets):
             d = claimed_distance(d, observer.claimed_fraction(bank.states[:, :3], owner, predicted,
                                                               pairs=alike & ~np.eye(len(targets), dtype=bool)))
         hypothesis_views = views[owner]
