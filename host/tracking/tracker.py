@@ -109,8 +109,6 @@ class Tracker:
         # milliseconds of the last step: "update" (occlusion test, hypotheses, filters, lifecycle)
         # and "detection" (floor scan and registration)
         self.timings_ms: dict[str, float] = {}
-        # (target ids, (T, 3) positions) of the frame's occlusion test, which the observer has ready
-        self._raster: tuple = ((), np.zeros((0, 3)))
 
     # -- the frame --------------------------------------------------------------------------
 
@@ -121,27 +119,28 @@ class Tracker:
         tcfg = self.cfg.tracker
         t0 = time.perf_counter()
         targets = [self.targets[i] for i in self.bank.ids]  # the filters' order
+        raster = None  # (target ids, (T, 3) positions) of the frame's occlusion test
         if targets:
             extra = [speed_adapted_sigma(t.speed, self.dt, tcfg.adapt_to_speed) for t in targets]
             self.bank.predict(self.model, self.dt, self.rng, extra)
-            self._update(frame, targets, observer, lighting, ev)
+            raster = (tuple(self.bank.ids), self._update(frame, targets, observer, lighting, ev))
         self._lifecycle(frame, ev)
         t1 = time.perf_counter()
         if self.detection_enabled:
-            self._detect(frame, observer, ev)
+            self._detect(frame, observer, ev, raster)
         for t in self.targets.values():
             t.remember(frame)
         self.timings_ms = {"update": 1e3 * (t1 - t0), "detection": 1e3 * (time.perf_counter() - t1)}
         return ev
 
-    def _update(self, frame, targets, observer, lighting, ev) -> None:
+    def _update(self, frame, targets, observer, lighting, ev) -> np.ndarray:
         """Occlusion test, modality weights, the fused likelihood of every hypothesis (Eq.
         3.12-3.13) with the proximity penalty (Eq. 3.14-3.15), update, estimate (Eq. 3.16) and
-        systematic resampling; each is one pass over the bank's whole particle budget."""
+        systematic resampling; each is one pass over the bank's whole particle budget. Returns the
+        (T, 3) predicted positions of the frame's occlusion test."""
         tcfg, ocfg = self.cfg.tracker, self.cfg.occlusion
         bank = self.bank
         predicted = bank.estimate()[:, :3]
-        self._raster = (tuple(bank.ids), predicted)
         vis = observer.visible_fraction(predicted)
         positions = np.array([t.position for t in targets])
         velocities = np.array([t.velocity for t in targets])
@@ -198,7 +197,7 @@ class Tracker:
         d = fused_distance(colour, flow, w_colour[owner, None], w_flow[owner, None])
         if others is not None and alike.sum() > len(targets):
             d = claimed_distance(d, observer.claimed_fraction(bank.states[:, :3], owner, predicted,
-                                                              pairs=alike & ~np.eye(len(targets), dtype=bool)))
+                                                              pairs=alike))
         hypothesis_views = views[owner]
         lik = fused_likelihood(d, hypothesis_views, tcfg.likelihood_lambda, bank.segments)
         lik *= proximity_penalties(bank.states[:, :2], owner, predicted[:, :2], tcfg.penalty,
@@ -221,6 +220,7 @@ class Tracker:
         bank.resample(updated)
         self._hold_speed(targets, updated & flow_alone)
         self._complete_references(targets, observer, predicted)
+        return predicted
 
     def _hold_speed(self, targets, which: np.ndarray) -> None:
         """The particles of the targets ``which`` (T,) bool keep their headings at the speed of
@@ -303,7 +303,7 @@ class Tracker:
 
     # -- detection ----------------------------------------------------------------------------
 
-    def _detect(self, frame, observer, ev) -> None:
+    def _detect(self, frame, observer, ev, raster=None) -> None:
         dcfg = self.cfg.detector
         cells = floor_grid(self.cfg.areas.detection_area, dcfg.grid_step)
         # the whole grid is measured every frame (the same boxes, so their projections can be
@@ -314,7 +314,7 @@ class Tracker:
         found = candidates(cells, occupancy, in_view, dcfg.occupancy_threshold, dcfg.min_views,
                            dcfg.exclusion_radius)
         for position in self.confirmation.update(frame, found):
-            if not self._register(frame, position, observer, ev):
+            if not self._register(frame, position, observer, ev, raster):
                 # a rejected candidate must be confirmed anew before it is tried again: among
                 # many people the same phantom would otherwise be refined and refused every frame
                 self.confirmation.forget_near(position, self.confirmation.radius)
@@ -356,19 +356,19 @@ class Tracker:
             visible &= covered <= self.cfg.detector.clean_overlap + margin
         return visible, vis
 
-    def _register(self, frame, position, observer, ev) -> bool:
+    def _register(self, frame, position, observer, ev, raster=None) -> bool:
         """Occlusion test at the new position, appearance from the clean views only, at least the
         tracker's ``min_views`` of them (§3.5.3). A view is clean where the new box is visible and
         the tracked targets' regions cover at most ``detector.clean_overlap`` of its region, in front
         of it or behind: a "phantom" where the view cones of people already tracked cross fills its
         box in every view with their pixels, but in no view without overlapping them.
+        ``raster``: (target ids, (T, 3) positions) of the frame's occlusion test, if any.
         Returns whether a target was registered."""
         min_views = self.cfg.tracker.min_views
         others = np.array([t.position for t in self.targets.values()]).reshape(-1, 3)
         # the pre-test asks about the frame's occlusion raster, ready in the observer, while it
         # holds the same targets (their predicted positions, a few centimetres from the estimates)
-        ids, predicted = self._raster
-        near = predicted if ids == tuple(self.bank.ids) else others
+        near = raster[1] if raster is not None and raster[0] == tuple(self.bank.ids) else others
         if len(others) and self._clean_views(position, near, observer, PRETEST_MARGIN)[0].sum() < min_views:
             return False
         position = self._refine(position, observer)
