@@ -123,7 +123,8 @@ class DetectorConfig:
                                      "box regions; people with arms and legs fill about half of the silhouette)",
                                      lo=0.0, hi=1.0, lo_open=True)
     grid_step: float = opt(0.1, "spacing of the floor scan (m)", lo=0.01, hi=1.0)
-    exclusion_radius: float = opt(0.5, "cells closer than this to a target are not scanned (m)", lo=0.0)
+    exclusion_radius: float = opt(0.5, "cells closer than this to a target are not scanned for bodies, only for "
+                                  "heads (contact_radius) (m)", lo=0.0)
     min_views: int = opt(3, "views that must see a candidate's whole box, its occupancy passing in each; "
                          "with fewer, where the view cones of people cross, phantoms pass (registration "
                          "then needs the tracker's min_views clean views)", lo=1)
@@ -133,6 +134,15 @@ class DetectorConfig:
                                "target registers from clean views only, and appearance models come from clean "
                                "views (a phantom where view cones cross is covered in every view)",
                                lo=0.0, hi=1.0)
+    contact_radius: float = opt(0.35, "a person standing closer than exclusion_radius to a tracked one (a group "
+                                "in contact) is looked for by the head boxes (tracker.head_box): at this distance "
+                                "or more from every target; 0 = off", lo=0.0)
+    head_threshold: float = opt(0.4, "foreground fraction of the head box, in every view that sees it whole, "
+                                "that marks a person in contact with a tracked one", lo=0.0, hi=1.0, lo_open=True)
+    head_clear: float = opt(0.5, "largest share of such a candidate's head box that the tracked targets' "
+                            "regions may cover in a view for the view to show a head of its own; it needs "
+                            "tracker.min_views such views (where a group's heads leave a gap, the head box is "
+                            "covered by the people around it in every view)", lo=0.0, hi=1.0)
 
 
 @dataclass(frozen=True)
@@ -169,6 +179,15 @@ class TrackerConfig:
     lookalike_penalty_distance: float = opt(0.5, "hypotheses closer than this to a target that looks like their "
                                             "own are weighted by their distance to it over this, on top of the "
                                             "proximity penalty (m); 0 = off", lo=0.0)
+    head_box: tuple[float, ...] = opt((0.16, 0.16, 0.12), "the head box above each hypothesis: width (x), depth "
+                                      "(y), height (z) (m)", length=3, lo=0.01)
+    head_bottom: float = opt(1.53, "height of the head box's bottom above the floor (m): the heads of people "
+                             "1.65-1.85 m tall fill it, the shoulders below it are wider than the heads",
+                             lo=0.0)
+    head_lambda: float = opt(0.3, "lambda of the head term exp(-sum_m (1 - f_m)^2 / lambda) that weights each "
+                             "hypothesis by the foreground fraction f_m of its head box in its views: from "
+                             "ceiling cameras the heads of a group in contact stand apart where their bodies "
+                             "merge; 0 = off", lo=0.0)
     loss_distance: float = opt(0.8, "fused distance above which the evidence counts as missing",
                                lo=0.0, lo_open=True)
     loss_frames: int = opt(25, "frames of missing evidence after which a target is declared lost", lo=1)

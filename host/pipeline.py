@@ -33,7 +33,7 @@ from mhtrack.robustness.lighting import LightChangeDetector, LightingClassifier,
 from mhtrack.snapshot import OnlineParams, Snapshot, TargetState
 from mhtrack.sources import FolderSource, stack_frames
 from mhtrack.tracking.claimed import ClaimedCells, raster_cells
-from mhtrack.tracking.detection import silhouette_strips
+from mhtrack.tracking.detection import box_rectangles, silhouette_strips
 from mhtrack.tracking.tracker import Tracker
 
 NO_BIN_U16 = 0xFFFF  # bgsub's int16 "no bin" (-1) read as the likelihood kernel's uint16
@@ -94,7 +94,7 @@ class FrameProcessor:
         self.hypotheses = HypothesisKernels(device, cameras, cfg, flow_size=flow_size, no_bin=NO_BIN_U16,
                                             bin_dtype=np.uint16)
         self.frames_seen = 0
-        self._silhouettes: dict[bytes, tuple] = {}
+        self._silhouettes: dict[tuple, tuple] = {}
 
     def process(self, frames: np.ndarray, timings: dict, frozen_boxes=None) -> None:
         """Queue one frame set ((M, H, W, 3) uint8 BGR) through pre-processing, flow and the
@@ -122,17 +122,23 @@ class FrameProcessor:
     def flow_ready(self) -> bool:
         return self.flow is not None and self.frames_seen >= 2
 
-    def silhouettes(self, positions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def silhouettes(self, positions: np.ndarray, head: bool = False) -> tuple[np.ndarray, np.ndarray]:
         """The boxes' silhouette strips in every camera, (M, N * S, 4) int32, and (M, N) whole in
-        view. The floor scan asks for the same grid every frame: the answers for the largest sets
-        of positions asked for (the grid) are kept, not those for a few probes."""
-        key = positions.tobytes()
+        view; with ``head``, of the head boxes above the positions, one strip each (S = 1). The
+        floor scan asks for the same grid every frame: the answers for the largest sets of
+        positions asked for (the grid) are kept, not those for a few probes."""
+        key = (positions.tobytes(), head)
         hit = self._silhouettes.get(key)
         if hit is not None:
             return hit
+        tcfg = self.cfg.tracker
+        if head:
+            positions = positions + np.array([0.0, 0.0, tcfg.head_bottom])
         rects, in_view = [], []
         for cam in self.cameras:
-            r, v = silhouette_strips(cam, positions, self.cfg.tracker.box_size, DETECTION_STRIPS)
+            # a head box is small: its bounding rectangle is its silhouette
+            r, v = (box_rectangles(cam, positions, tcfg.head_box) if head
+                    else silhouette_strips(cam, positions, tcfg.box_size, DETECTION_STRIPS))
             rects.append(r.reshape(-1, 4))
             in_view.append(v)
         answer = (np.array(rects, np.int32), np.array(in_view))
@@ -215,6 +221,27 @@ class DeviceObserver:
         only those nearer to the camera than the hypothesis."""
         p = self.p
         occ = p.occlusion
+        claimed = self._claimed_cells(positions)
+        parts = np.asarray(particles, np.float64)
+        key, projected = self._regions
+        if key != parts.tobytes():
+            projected = p.hypotheses.projector.project(parts, np.zeros_like(parts), self.dt).read(p.device.queue)
+        depth = projected["distance"] if nearer_only else None
+        cells = raster_cells(projected["regions"], occ.downscale)
+        return claimed.fraction(cells, owner, depth, pairs) * self.usable[None, :]
+
+    def head_claimed(self, positions, others):
+        """(N, M) share of the head boxes' rectangles above ``positions`` that the occlusion raster
+        of the targets at ``others`` (K, 3) gives to one of them."""
+        rects, _ = self.p.silhouettes(np.asarray(positions, np.float64).reshape(-1, 3), head=True)
+        cells = raster_cells(rects.transpose(1, 0, 2), self.p.occlusion.downscale)
+        owner = np.full(len(cells), len(others))  # none of theirs: every shown cell counts
+        return self._claimed_cells(others).fraction(cells, owner) * self.usable[None, :]
+
+    def _claimed_cells(self, positions) -> ClaimedCells:
+        """The claimed-cell tables of the occlusion raster of the boxes at ``positions``."""
+        p = self.p
+        occ = p.occlusion
         pos = np.asarray(positions, np.float64)
         test = self._occlusion_test(pos)
         if test[1] is None:
@@ -223,13 +250,13 @@ class DeviceObserver:
             # each target's cells lie in the cells its region touches: the raster's windows
             windows = raster_cells(painted["regions"], occ.downscale)
             test[1] = ClaimedCells(occ.read_labels(test[0]), windows, target_depth=painted["distance"])
-        parts = np.asarray(particles, np.float64)
-        key, projected = self._regions
-        if key != parts.tobytes():
-            projected = p.hypotheses.projector.project(parts, np.zeros_like(parts), self.dt).read(p.device.queue)
-        depth = projected["distance"] if nearer_only else None
-        cells = raster_cells(projected["regions"], occ.downscale)
-        return test[1].fraction(cells, owner, depth, pairs) * self.usable[None, :]
+        return test[1]
+
+    def head_fill(self, positions):
+        """The head boxes' foreground fraction, from the integral images of the frame set."""
+        rects, in_view = self.p.silhouettes(np.asarray(positions, np.float64).reshape(-1, 3), head=True)
+        fraction, _, _ = self.p.occupancy.rectangles(rects)
+        return fraction.T.astype(np.float64), in_view.T & self.usable[None, :]
 
     def occupancy(self, positions):
         p = self.p
@@ -241,14 +268,23 @@ class DeviceObserver:
         fraction = np.where(area > 0, fg / np.maximum(area, 1), 0.0).T
         return fraction, in_view.T & self.usable[None, :]
 
-    def histograms(self, positions):
+    def histograms(self, positions, others=None):
         """Foreground H-S histograms (background bin 0) of the boxes at ``positions``, for new
-        appearance models."""
+        appearance models; with ``others`` (K, 3), the pixels that their occlusion raster gives to
+        one of them are left out."""
         p = self.p
-        pos = np.asarray(positions, np.float64)
+        pos = np.asarray(positions, np.float64).reshape(-1, 3)
         hk = p.hypotheses
         boxes = hk.projector.project(pos, np.zeros_like(pos), self.dt)
-        counts = hk.likelihood.region_histograms(boxes, [len(pos)], p.bgsub.hs_bin).astype(np.float64)
+        counts, raster = [len(pos)], None
+        if others is not None and len(others):
+            others = np.asarray(others, np.float64)
+            K = len(others)
+            masked = np.zeros((K + len(pos),) * 2, dtype=bool)
+            masked[K:, :K] = True
+            raster = (self._occlusion_test(others, on_device=True)[0].labels, p.occlusion.downscale, masked)
+            counts = [0] * K + counts
+        counts = hk.likelihood.region_histograms(boxes, counts, p.bgsub.hs_bin, others=raster).astype(np.float64)
         counts[:, ~self.usable] = 0
         total = counts.sum(axis=2)
         hist = np.zeros(counts.shape[:2] + (counts.shape[2] + 1,))

@@ -174,6 +174,53 @@ def test_device_observer_claimed_fraction_matches_numpy(device, rng):
         assert np.mean(np.abs(g - w) < 1e-9) > 0.95
 
 
+def test_device_observer_head_boxes_match_numpy(device, rng):
+    """The head boxes' foreground fraction (occupancy kernel) and the share the occlusion raster of
+    the targets claims of them, against numpy on a random mask and a raster of the targets' boxes
+    painted far-to-near; points around the targets, some outside the images and one behind a
+    camera's image plane."""
+    from mhtrack.camera import Camera
+    from mhtrack.config import from_dict
+    from mhtrack.pipeline import DeviceObserver, FrameProcessor
+    from tracking_reference import regions
+
+    cams = [Camera.look_at(f"c{i}", pos, (3, 3, 0.8), (161, 117), 85)
+            for i, pos in enumerate([(0.2, 0.2, 2.9), (5.8, 0.2, 2.9), (5.8, 5.8, 2.9)])]
+    cfg = from_dict({"flow": {"enabled": False}, "occlusion": {"downscale": 1}})
+    observer = DeviceObserver(FrameProcessor(device, cams, cfg), 0.04, np.ones(3, bool))
+    mask = np.where(rng.random((3, 117, 161)) < 0.6, 255, 0).astype(np.uint8)
+    mask[:, :40, :60] = 0
+    observer.p.occupancy.integrate(mask)
+    targets = np.column_stack([rng.uniform(2.0, 4.0, (4, 2)), np.zeros(4)])
+    points = np.column_stack([rng.uniform(1.0, 5.0, (60, 2)), np.zeros(60)])
+    points[:3, :2] = [[-3.0, 3.0], [9.0, 9.0], [-1.0, -1.0]]  # the last behind camera 0
+    fill, in_view = observer.head_fill(points)
+    claimed = observer.head_claimed(points, targets)
+    tcfg = cfg.tracker
+    want_fill, want_claimed = np.zeros((60, 3)), np.zeros((60, 3))
+    want_in = np.zeros((60, 3), bool)
+    for m, cam in enumerate(cams):
+        rects, ok = _kernel_regions(cam, targets)
+        labels = np.full((cam.height, cam.width), -1)
+        depth = np.linalg.norm(targets + [0.0, 0.0, 0.9] - cam.centre, axis=1)
+        for i in np.argsort(-depth):
+            if ok[i]:
+                x0, y0, x1, y1 = rects[i]
+                labels[y0:y1, x0:x1] = i
+        heads, valid, want_in[:, m] = regions(cam, points + [0.0, 0.0, tcfg.head_bottom], tcfg.head_box)
+        for i in np.flatnonzero(valid):
+            x0, y0, x1, y1 = heads[i]
+            want_fill[i, m] = np.mean(mask[m, y0:y1, x0:x1] > 0)
+            want_claimed[i, m] = np.mean(labels[y0:y1, x0:x1] >= 0)
+    assert 0.3 < want_in.mean() < 1 and not want_in[2, 0]
+    assert np.any(want_claimed > 0.5) and np.any(want_fill > 0.4) and np.any(want_fill == 0)
+    np.testing.assert_array_equal(in_view, want_in)
+    np.testing.assert_allclose(fill, want_fill, atol=1e-6)
+    # the painted boxes' corners may round to the neighbouring pixel in float32
+    np.testing.assert_allclose(claimed, want_claimed, atol=0.1)
+    assert np.mean(np.abs(claimed - want_claimed) < 1e-9) > 0.95
+
+
 def _painted_raster(rng, M, cy, cx, T, size):
     """(M, cy, cx) labels with a rectangle of each of T targets per camera, painted in turn (later
     ones over earlier ones), sides in [size[0], size[1]) cells; and the (T, M, 4) rectangles."""

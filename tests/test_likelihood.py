@@ -342,15 +342,25 @@ def test_counts_stay_exact_past_16_bits(device, rng):
         np.testing.assert_allclose(got.colour, ref_c, atol=1e-4, rtol=0)
 
 
-@pytest.mark.parametrize("stride, workspace", [(1, None), (2, 150_000)])
-def test_region_histograms_match_calchist(device, rng, stride, workspace):
-    M, width, height, counts = 2, 113, 87, [20, 15]
+@pytest.mark.parametrize("stride, workspace, downscale", [(1, None, None), (2, 150_000, None), (1, None, 3),
+                                                         (3, None, 1)])
+def test_region_histograms_match_calchist(device, rng, stride, workspace, downscale):
+    """With a raster (``downscale``), the pixels whose cell shows a target that the region's own
+    target masks are left out, as for the likelihoods (appearance models taken in a group)."""
+    M, width, height, counts = 2, 113, 87, [20, 15, 0]
     hsv, mask, bins = random_frames(rng, M, width, height, (10, 10))
     regions = random_regions(rng, counts, M, width, height)
     kwargs = {} if workspace is None else {"workspace_bytes": workspace}
     lik = HypothesisLikelihood(device, M, width, height, pixel_stride=stride, **kwargs)
+    others, labels = None, None
+    if downscale is not None:
+        labels = random_labels(rng, len(counts), M, width, height, downscale)
+        masked = (rng.random((3, 3)) < 0.7) & ~np.eye(3, dtype=bool)
+        others = (device.to_device(labels), downscale, masked)
     got = lik.region_histograms(synthetic_boxes(device, regions, np.zeros(regions.shape[:2] + (2,))), counts,
-                                device.to_device(bins))
+                                device.to_device(bins), others=others)
+    target_of = np.repeat(np.arange(len(counts)), counts)
+    left_out = 0
     for p in range(len(regions)):
         for m in range(M):
             x0, y0, x1, y1 = regions[p, m]
@@ -359,6 +369,13 @@ def test_region_histograms_match_calchist(device, rng, stride, workspace):
             if crop.size == 0:
                 assert not got[p, m].any()
                 continue
-            hist = cv2.calcHist([crop], [0, 1], np.ascontiguousarray(mask[m, gy0:y1:stride, gx0:x1:stride]),
-                                [10, 10], [0, 180, 0, 256])
+            cmask = np.ascontiguousarray(mask[m, gy0:y1:stride, gx0:x1:stride])
+            if labels is not None:
+                ys, xs = np.arange(gy0, y1, stride) // downscale, np.arange(gx0, x1, stride) // downscale
+                shown = labels[m][ys[:, None], xs[None, :]]
+                out = (shown >= 0) & (shown < 3) & masked[target_of[p]][np.clip(shown, 0, 2)]
+                left_out += int(np.sum(out & (cmask > 0)))
+                cmask[out] = 0
+            hist = cv2.calcHist([crop], [0, 1], cmask, [10, 10], [0, 180, 0, 256])
             np.testing.assert_array_equal(got[p, m], hist.ravel().astype(np.int32))
+    assert labels is None or left_out > 100  # the raster changes the answer

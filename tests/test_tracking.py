@@ -4,11 +4,12 @@ import pytest
 
 from mhtrack.camera import Camera
 from mhtrack.config import Config, from_dict
-from mhtrack.tracking.detection import Confirmation, candidates, floor_grid
+from mhtrack.tracking.detection import Confirmation, box_rectangles, candidates, floor_grid, silhouette_strips
 from mhtrack.tracking.filters import (FilterBank, ParticleFilter, fused_likelihood, lookalike_penalties,
                                       proximity_penalty, systematic_resample)
 from mhtrack.tracking.motion import CWNA, Brownian
-from mhtrack.tracking.tracker import FrameEvents, Tracker, expected_motion, lookalikes
+from mhtrack.tracking.tracker import (FrameEvents, Tracker, expected_motion, head_likelihood,
+                                     lookalikes)
 from tracking_reference import BoxScene, ReferenceObserver, regions
 
 
@@ -126,6 +127,33 @@ def test_lookalike_penalties_against_a_direct_loop(rng):
     np.testing.assert_allclose(got, want, atol=1e-12)
     np.testing.assert_array_equal(lookalike_penalties(xy, owner, targets, alike, 0.0), 1.0)
     np.testing.assert_array_equal(lookalike_penalties(xy, owner, targets, np.eye(5, dtype=bool), 0.5), 1.0)
+
+
+def test_box_rectangles_are_the_one_strip_silhouettes(rng):
+    """Head boxes at random places, some behind the camera, some partly outside the image: the
+    bounding rectangles of the projected corners, clipped (the numpy reference's regions), and the
+    silhouette cut into one strip."""
+    cam = _cameras(161, 117)[1]
+    positions = np.column_stack([rng.uniform(-3, 9, (400, 2)), rng.uniform(0, 2.5, 400)])
+    rects, in_view = box_rectangles(cam, positions, (0.16, 0.16, 0.12))
+    want, valid, inside = regions(cam, positions, (0.16, 0.16, 0.12))
+    front = cam.project(positions)[1]
+    assert (~front).sum() > 20 and (valid & ~inside).sum() > 2 and inside.sum() > 50
+    np.testing.assert_array_equal(rects[valid], want[valid])
+    assert not rects[~front].any()
+    np.testing.assert_array_equal(in_view, inside)
+    strips, strips_in_view = silhouette_strips(cam, positions, (0.16, 0.16, 0.12), 1)
+    np.testing.assert_array_equal(strips[:, 0], rects)
+    np.testing.assert_array_equal(strips_in_view, in_view)
+
+
+def test_head_likelihood_against_a_direct_loop(rng):
+    fill = rng.random((50, 4))
+    in_view, views = rng.random((50, 4)) < 0.8, rng.random((50, 4)) < 0.7
+    got = head_likelihood(fill, in_view, views, 0.3)
+    want = [np.exp(-sum((1 - fill[i, m]) ** 2 for m in range(4) if in_view[i, m] and views[i, m]) / 0.3)
+            for i in range(50)]
+    np.testing.assert_allclose(got, want, rtol=1e-12)
 
 
 def test_motion_models_statistics(rng):
@@ -388,3 +416,30 @@ def test_a_candidate_hidden_behind_a_target_is_rejected_before_its_refinement():
     assert tracker._register(0, b + [0.05, -0.04, 0.0], observer, ev) and probes == [121, 121]
     assert [e["type"] for e in ev.events] == ["target_registered"] * 2
     assert np.linalg.norm(tracker.targets[2].position[:2] - b[:2]) < 0.1
+
+
+def test_people_stepping_up_to_a_tracked_one_are_registered_by_their_heads():
+    """Two people dressed like a tracked one step up to them one after the other, the three in a
+    triangle 0.45 m apart. Their bodies make one blob on the floor scan, closer to the tracked
+    people than the exclusion radius; their heads stand apart. The last one is registered in
+    contact, where they stand, and the tracker holds all three, with no phantom in the gaps between
+    the heads."""
+    cams = _cameras(400, 300)
+    cfg = from_dict({"tracker": {"particle_budget": 600, "pixel_stride": 1}, "flow": {"enabled": False}})
+    scene = BoxScene(cams, seed=11, head=0.18)
+    people = [np.array([2.85, 2.95, 0.0]), np.array([3.3, 2.95, 0.0]), np.array([3.075, 3.34, 0.0])]
+    look = ((40, 40, 40), (30, 30, 30))
+    tracker = Tracker(cfg, len(cams), fps=25, seed=2)
+    events = []
+    for f in range(24):
+        present = people[2 - (f >= 6) - (f >= 14):]
+        bins, mask = scene.render([(p, *look) for p in present])
+        events += tracker.step(f, ReferenceObserver(cams, bins, mask)).events
+    registered = [e for e in events if e["type"] == "target_registered"]
+    assert len(registered) == 3 and len(tracker.targets) == 3, registered
+    assert registered[-1]["contact"] and registered[-1]["frame"] >= 14
+    estimates = np.array([t.position[:2] for t in tracker.targets.values()])
+    error = np.linalg.norm(estimates[:, None] - np.array(people)[None, :, :2], axis=2)
+    assert sorted(error.argmin(axis=1)) == [0, 1, 2]  # one target per person
+    assert error.min(axis=1).max() < 0.1, error.min(axis=1)
+    assert not any(e["type"] == "target_lost" for e in events)

@@ -36,11 +36,28 @@ def hs_bin(colour_bgr, hs_bins=(10, 10)) -> int:
 
 class BoxScene:
     """People as boxes with a shirt (upper 55 %) and trousers colour, rendered far-to-near as
-    filled convex hulls into per-camera bin images and masks, with bin noise and clutter."""
+    filled convex hulls into per-camera bin images and masks, with bin noise and clutter. With
+    ``head``, the box ends at the shoulders, 1.5 m, and a head box of that width and depth (m), in
+    skin colour, stands on it up to the box's height."""
 
-    def __init__(self, cameras, box=(0.2, 0.3, 1.8), hs_bins=(10, 10), seed=0):
-        self.cameras, self.box, self.hs_bins = cameras, box, hs_bins
+    SKIN = (120, 150, 200)
+
+    def __init__(self, cameras, box=(0.2, 0.3, 1.8), hs_bins=(10, 10), seed=0, head=None):
+        self.cameras, self.box, self.hs_bins, self.head = cameras, box, hs_bins, head
         self.rng = np.random.default_rng(seed)
+
+    def _parts(self, pos, shirt, trousers):
+        """(8, 3) corners and BGR colour of each part of the person at ``pos``."""
+        w, d, h = self.box
+        top = h if self.head is None else 1.5
+        parts = []
+        for z0, z1, colour, size in ((0.0, 0.45 * top, trousers, (w, d)), (0.45 * top, top, shirt, (w, d)),
+                                     (top, h, self.SKIN, (self.head or 0, self.head or 0))):
+            if z1 > z0 and size[0] > 0:
+                corners = box_corners(np.array([pos]), (size[0], size[1], h))[0]
+                corners[:, 2] = np.where(corners[:, 2] > 0, z1, z0)
+                parts.append((corners, colour))
+        return parts
 
     def render(self, people):
         """``people``: list of (position (3,), shirt BGR, trousers BGR). Returns bins (M, H, W)
@@ -50,9 +67,7 @@ class BoxScene:
             img = np.full((cam.height, cam.width), NO_BIN, np.uint8)
             order = sorted(people, key=lambda p: -np.linalg.norm(p[0] - cam.centre))
             for pos, shirt, trousers in order:
-                for z0, z1, colour in ((0.0, 0.45, trousers), (0.45, 1.0, shirt)):
-                    part = box_corners(np.array([pos]), (self.box[0], self.box[1], self.box[2]))[0]
-                    part[:, 2] = np.where(part[:, 2] > 0, z1 * self.box[2], z0 * self.box[2])
+                for part, colour in self._parts(pos, shirt, trousers):
                     px, front = cam.project(part)
                     if not front.all():
                         continue
@@ -71,8 +86,10 @@ class BoxScene:
 class ReferenceObserver:
     """The tracker's observer over numpy bin images and masks (colour only: flow distance 1)."""
 
-    def __init__(self, cameras, bins, mask, box=(0.2, 0.3, 1.8), hs_bins=(10, 10), stride=1):
+    def __init__(self, cameras, bins, mask, box=(0.2, 0.3, 1.8), hs_bins=(10, 10), stride=1,
+                 head=((0.16, 0.16, 0.12), 1.53)):
         self.cameras, self.bins, self.mask, self.box, self.stride = cameras, bins, mask, box, stride
+        self.head = head  # tracker.head_box, tracker.head_bottom
         self.n_bins = hs_bins[0] * hs_bins[1]
 
     def _hist(self, m, r, labels=None, owner=-1, masked=None):
@@ -89,14 +106,16 @@ class ReferenceObserver:
             b = np.where(out, self.n_bins, b)
         return np.bincount(np.minimum(b, self.n_bins), minlength=self.n_bins + 1).astype(np.float64)
 
-    def histograms(self, positions):
-        """Appearance models: (T, M, B + 1) foreground histograms (background bin 0), counts (T, M)."""
+    def histograms(self, positions, others=None):
+        """Appearance models: (T, M, B + 1) foreground histograms (background bin 0), counts (T, M);
+        with ``others`` (K, 3), the pixels that the raster of their boxes shows are left out."""
         out = np.zeros((len(positions), len(self.cameras), self.n_bins + 1))
         counts = np.zeros((len(positions), len(self.cameras)), int)
         for m, cam in enumerate(self.cameras):
             rects, valid, _ = regions(cam, positions, self.box)
+            labels = None if others is None or not len(others) else self._labels(m, np.asarray(others))[0]
             for i in np.flatnonzero(valid):
-                h = self._hist(m, rects[i])
+                h = self._hist(m, rects[i], labels)
                 counts[i, m] = h[:-1].sum()
                 if counts[i, m]:
                     out[i, m, :-1] = h[:-1] / counts[i, m]
@@ -133,6 +152,38 @@ class ReferenceObserver:
                         area += (x1 - x0) * (y1 - y0)
                 frac[i, m] = fg / area if area else 0.0
         return frac, in_view
+
+    def head_boxes(self, positions):
+        """(N, M, 4) bounding rectangles of the head boxes above ``positions``, (N, M) wholly in view."""
+        cfg_box, bottom = self.head
+        lifted = np.asarray(positions, np.float64) + [0.0, 0.0, bottom]
+        rects = np.zeros((len(lifted), len(self.cameras), 4), int)
+        in_view = np.zeros((len(lifted), len(self.cameras)), bool)
+        for m, cam in enumerate(self.cameras):
+            r, valid, in_view[:, m] = regions(cam, lifted, cfg_box)
+            rects[valid, m] = r[valid]
+        return rects, in_view
+
+    def head_claimed(self, positions, others):
+        """(N, M) share of each head box's rectangle that the raster of the boxes at ``others`` shows."""
+        rects, _ = self.head_boxes(positions)
+        out = np.zeros(rects.shape[:2])
+        for m in range(len(self.cameras)):
+            labels = self._labels(m, np.asarray(others))[0]
+            for i in range(len(rects)):
+                x0, y0, x1, y1 = rects[i, m]
+                if x1 > x0 and y1 > y0:
+                    out[i, m] = np.mean(labels[y0:y1, x0:x1] >= 0)
+        return out
+
+    def head_fill(self, positions):
+        """(N, M) foreground fraction of each head box's rectangle, (N, M) wholly in view."""
+        rects, in_view = self.head_boxes(positions)
+        fill = np.zeros(in_view.shape)
+        for i, m in zip(*np.nonzero((rects[..., 2] > rects[..., 0]) & (rects[..., 3] > rects[..., 1]))):
+            x0, y0, x1, y1 = rects[i, m]
+            fill[i, m] = self.mask[m, y0:y1, x0:x1].mean()
+        return fill, in_view
 
     def _labels(self, m, positions):
         """Per-pixel index of the nearest target whose region covers the pixel (-1 for none) in

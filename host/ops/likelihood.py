@@ -315,9 +315,10 @@ class HypothesisLikelihood:
         queue.finish()
         return result
 
-    def region_histograms(self, boxes: ProjectedBoxes, particle_counts, bins: cl.Buffer) -> np.ndarray:
+    def region_histograms(self, boxes: ProjectedBoxes, particle_counts, bins: cl.Buffer, others=None) -> np.ndarray:
         """(P, M, n_bins) int32 H-S histograms of the regions' sampled foreground pixels (the counts
-        that ``cv2.calcHist`` gives on the same samples), e.g. for building appearance models."""
+        that ``cv2.calcHist`` gives on the same samples), e.g. for building appearance models;
+        ``others``: pixels of other targets left out, as for :meth:`compute`."""
         P, M = boxes.n_boxes, self.n_cameras
         counts = np.asarray(particle_counts, dtype=np.int64).reshape(-1)
         if boxes.n_cameras != M or (counts < 0).any() or counts.sum() != P:
@@ -333,7 +334,7 @@ class HypothesisLikelihood:
         target_of = pool.upload("target_of", np.repeat(np.arange(counts.size, dtype=np.int32), counts))
         dense = np.ones((counts.size, M, self.n_bins))  # every bin gets a channel, in bin order
         acc = self._colour(boxes, regions, counts, dense, bins, target_of, pool.get("colour", P * M * 4),
-                           pool.get("colour_pixels", P * M * 4), finalise=False)
+                           pool.get("colour_pixels", P * M * 4), finalise=False, others=others)
         full = np.empty((P, M, self.colour_channels), np.int32)
         cl.enqueue_copy(queue, full, acc, is_blocking=True)
         out[:] = full[..., :self.n_bins]

@@ -73,6 +73,26 @@ def silhouette_strips(camera, positions: np.ndarray, box_size, n_strips: int = 6
     return rects.astype(np.int32).reshape(n, n_strips, 4), inside
 
 
+def box_rectangles(camera, positions: np.ndarray, box_size):
+    """The projected boxes' bounding rectangles, the silhouette as one strip (what
+    :func:`silhouette_strips` gives with ``n_strips=1``, without its per-band clipping).
+
+    Returns:
+        rects: (N, 4) int32 x0, y0, x1, y1 (exclusive ends), clipped to the image; zeros where a
+            corner is behind the camera.
+        in_view: (N,) bool, every corner is in front of the camera and inside the image.
+    """
+    px, front = camera.project(box_corners(positions, box_size))
+    ok = front.all(axis=1)
+    px = np.where(ok[:, None, None], px, 0.0)
+    inside = ok & camera.in_image(px).all(axis=1)
+    rects = np.concatenate([np.floor(px.min(axis=1)), np.ceil(px.max(axis=1))], axis=1)
+    rects[:, [0, 2]] = np.clip(rects[:, [0, 2]], 0, camera.width)
+    rects[:, [1, 3]] = np.clip(rects[:, [1, 3]], 0, camera.height)
+    rects[~ok] = 0
+    return rects.astype(np.int32), inside
+
+
 def candidates(cells: np.ndarray, occupancy: np.ndarray, in_view: np.ndarray, threshold: float,
                min_views: int, suppression_radius: float) -> list[tuple[np.ndarray, float]]:
     """Detections of one frame.

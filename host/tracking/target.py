@@ -30,6 +30,9 @@ class Target:
         missing_frames: consecutive frames with too weak evidence (or no usable modality, or too few views).
         vanished_frames: consecutive updates whose evidence says the region holds nothing of it.
         no_modality: the fusion rules gave both modalities weight 0 this frame.
+        found_in_contact: registered beside a tracked person, in a group in contact: its
+            appearance models come from the views where it is visible, its neighbours' pixels left
+            out, as it may never have a clean view.
         history: recent (frame, x, y) rows.
     """
 
@@ -48,6 +51,7 @@ class Target:
     missing_frames: int = 0
     vanished_frames: int = 0
     no_modality: bool = False
+    found_in_contact: bool = False
     history: list = field(default_factory=list)
 
     def __post_init__(self):

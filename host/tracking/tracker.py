@@ -17,7 +17,12 @@ pipeline builds from the kernels' device buffers (and the tests from numpy refer
   marks for the owner, and only those nearer to the camera than the particle if ``nearer_only``
   (:mod:`mhtrack.tracking.claimed`);
 - ``occupancy(positions (C, 3)) -> (fraction (C, M), in_view (C, M) bool)``;
-- ``histograms(positions (T, 3)) -> (hist (T, M, B) normalised, pixel counts (T, M))``.
+- ``head_fill(positions (C, 3)) -> (fraction (C, M), in_view (C, M) bool)``: foreground fraction of
+  the head box (``tracker.head_box`` from ``tracker.head_bottom`` up) above each position;
+- ``head_claimed(positions (C, 3), others (K, 3)) -> (C, M)``: share of each head box that the
+  occlusion raster of the targets at ``others`` shows as one of them;
+- ``histograms(positions (T, 3), others=None) -> (hist (T, M, B) normalised, pixel counts (T, M))``:
+  with ``others`` (K, 3), the pixels their occlusion raster shows as one of them left out.
 """
 
 from __future__ import annotations
@@ -72,6 +77,14 @@ def lookalikes(references: np.ndarray, has_reference: np.ndarray, distance: floa
     shared = both.sum(axis=2)
     mean = np.where(both, d, 0.0).sum(axis=2) / np.maximum(shared, 1)
     return ((shared > 0) & (mean < distance)) | np.eye(len(references), dtype=bool)
+
+
+def head_likelihood(fill: np.ndarray, in_view: np.ndarray, views: np.ndarray, lam: float) -> np.ndarray:
+    """(P,) exp(-sum_m (1 - f_m)^2 / lam) over the hypothesis's views where its head box is in
+    view. ``fill``: (P, M) foreground fraction of each hypothesis's head box; ``in_view``, ``views``:
+    (P, M) bool."""
+    miss = np.where(in_view & views, 1.0 - fill, 0.0)
+    return np.exp(-np.sum(miss ** 2, axis=1) / lam)
 
 
 @dataclass
@@ -204,6 +217,8 @@ class Tracker:
                                    tcfg.penalty_distance, tcfg.penalty_factor)
         lik *= lookalike_penalties(bank.states[:, :2], owner, predicted[:, :2], alike,
                                    tcfg.lookalike_penalty_distance)
+        if tcfg.head_lambda > 0:
+            lik *= head_likelihood(*observer.head_fill(bank.states[:, :3]), hypothesis_views, tcfg.head_lambda)
         bank.update(lik, updated)
         # the evidence that the person is there at all: pixels claimed by a neighbour are theirs
         # too (in a group in contact most of a region can be claimed)
@@ -252,7 +267,9 @@ class Tracker:
     def _complete_references(self, targets, observer, predicted) -> None:
         """Build the appearance model in views where it was postponed, once the target is seen
         there un-occluded (§3.5.3): visible, and its region in a clean view (``predicted`` (T, 3):
-        the positions of the frame's occlusion test)."""
+        the positions of the frame's occlusion test). A target found in contact may never have a
+        clean view: its models come from the views where it is visible, its neighbours' pixels
+        left out."""
         thr = self.cfg.occlusion.visibility_threshold
         todo = [i for i, t in enumerate(targets)
                 if t.state == "tracking" and np.any(~t.has_reference & (t.visible_fraction >= thr))]
@@ -266,14 +283,22 @@ class Tracker:
         # the histograms only where a view is clean: in a crowd a target can wait for one for
         # many frames, and the histograms cost an integral-image pass per frame
         keep = clean.any(axis=1)
-        if not keep.any():
-            return
-        hist, counts = observer.histograms(positions[keep])
-        for k, i in enumerate(np.array(todo)[keep]):
+        if keep.any():
+            hist, counts = observer.histograms(positions[keep])
+            for k, i in enumerate(np.array(todo)[keep]):
+                self._add_references(targets[i], clean[keep][k], hist[k], counts[k])
+        for k, i in enumerate(todo):
             t = targets[i]
-            new = clean[keep][k] & (counts[k] > 0)
-            t.reference[new] = hist[k][new]
-            t.has_reference |= new
+            if t.found_in_contact and not keep[k]:
+                visible = ~t.has_reference & (t.visible_fraction >= thr)
+                hist, counts = observer.histograms(positions[k:k + 1], others=np.delete(predicted, i, axis=0))
+                self._add_references(t, visible, hist[0], counts[0])
+
+    @staticmethod
+    def _add_references(t: Target, views: np.ndarray, hist: np.ndarray, counts: np.ndarray) -> None:
+        new = views & (counts > 0)
+        t.reference[new] = hist[new]
+        t.has_reference |= new
 
     # -- lifecycle ----------------------------------------------------------------------------
 
@@ -310,38 +335,69 @@ class Tracker:
         # reused); cells near existing targets are dropped afterwards
         occupancy, in_view = observer.occupancy(cells)
         far = self._clear_of_targets(cells)
-        cells, occupancy, in_view = cells[far], occupancy[far], in_view[far]
-        found = candidates(cells, occupancy, in_view, dcfg.occupancy_threshold, dcfg.min_views,
+        found = candidates(cells[far], occupancy[far], in_view[far], dcfg.occupancy_threshold, dcfg.min_views,
                            dcfg.exclusion_radius)
-        for position in self.confirmation.update(frame, found):
-            if not self._register(frame, position, observer, ev, raster):
+        contact = self._contact_candidates(cells, occupancy, in_view, far, observer)
+        confirmed = self.confirmation.update(frame, found + contact)
+        in_contact = [not self._clear_of_targets(p[None])[0] for p in confirmed]
+        for position, beside in zip(confirmed, in_contact):
+            if not beside and not self._clear_of_targets(position[None])[0]:
+                continue  # beside a target registered just now: the head search will look next frame
+            if not self._register(frame, position, observer, ev, raster, beside):
                 # a rejected candidate must be confirmed anew before it is tried again: among
                 # many people the same phantom would otherwise be refined and refused every frame
                 self.confirmation.forget_near(position, self.confirmation.radius)
 
-    def _clear_of_targets(self, points: np.ndarray) -> np.ndarray:
-        """(n,) bool: the floor points (n, 3) at ``exclusion_radius`` or more from every target."""
+    def _contact_candidates(self, cells, occupancy, in_view, far, observer) -> list:
+        """Candidates closer than ``exclusion_radius`` to a target but ``contact_radius`` or more
+        from every one, where the body's silhouette is filled as for any candidate and the head
+        box too, in every view that sees it whole, peaks of the head boxes' fill ``contact_radius``
+        apart: the bodies of a group in contact merge into one blob on the floor scan, their heads
+        do not. Whether the head is one of its own is asked at registration."""
+        dcfg = self.cfg.detector
+        if not self.targets or dcfg.contact_radius <= 0 or dcfg.contact_radius >= dcfg.exclusion_radius:
+            return []
+        near = ~far & self._clear_of_targets(cells, dcfg.contact_radius)
+        # a coasting target's estimate is a guess: its own person would be found beside it
+        coasting = [t.position[:2] for t in self.targets.values() if t.state == "coasting"]
+        if coasting:
+            d = np.linalg.norm(cells[:, None, :2] - np.array(coasting)[None], axis=2)
+            near &= d.min(axis=1) >= dcfg.exclusion_radius
+        body = ((in_view.sum(axis=1) >= dcfg.min_views)
+                & np.all((occupancy >= dcfg.occupancy_threshold) | ~in_view, axis=1))
+        pick = near & body
+        if not pick.any():
+            return []
+        head, head_in = observer.head_fill(cells[pick])
+        return candidates(cells[pick], head, head_in, dcfg.head_threshold, dcfg.min_views, dcfg.contact_radius)
+
+    def _clear_of_targets(self, points: np.ndarray, radius: float | None = None) -> np.ndarray:
+        """(n,) bool: the floor points (n, 3) at ``radius`` (default ``exclusion_radius``) or more
+        from every target."""
         if not self.targets:
             return np.ones(len(points), dtype=bool)
+        radius = self.cfg.detector.exclusion_radius if radius is None else radius
         xy = np.array([t.position[:2] for t in self.targets.values()])
         d = np.linalg.norm(points[:, None, :2] - xy[None], axis=2)
-        return d.min(axis=1) >= self.cfg.detector.exclusion_radius
+        return d.min(axis=1) >= radius
 
-    def _refine(self, position, observer) -> np.ndarray | None:
+    def _refine(self, position, observer, in_contact: bool = False) -> np.ndarray | None:
         """The position near a detection where the box's silhouette holds the most foreground: the
         appearance model is taken there, and a model taken off-centre would hold the filter
         off-centre for good. Only probes at ``exclusion_radius`` or more from every target count:
-        beside a tracked person the most filled silhouette lies between the two. None if no probe
-        is that far."""
-        step = self.cfg.detector.grid_step
+        beside a tracked person the most filled silhouette lies between the two. In contact with
+        a tracked person, the most filled head box among the probes at ``contact_radius`` or more.
+        None if no probe is that far."""
+        dcfg = self.cfg.detector
+        step = dcfg.grid_step
         offsets = np.linspace(-1.5 * step, 1.5 * step, 11)
         gx, gy = np.meshgrid(offsets, offsets, indexing="ij")
         probes = position + np.column_stack([gx.ravel(), gy.ravel(), np.zeros(gx.size)])
-        probes = probes[self._clear_of_targets(probes)]
+        probes = probes[self._clear_of_targets(probes, dcfg.contact_radius if in_contact else None)]
         if not len(probes):
             return None
-        occupancy, in_view = observer.occupancy(probes)
-        score = np.where(in_view, occupancy, 0.0).sum(axis=1) / np.maximum(in_view.sum(axis=1), 1)
+        fill, in_view = observer.head_fill(probes) if in_contact else observer.occupancy(probes)
+        score = np.where(in_view, fill, 0.0).sum(axis=1) / np.maximum(in_view.sum(axis=1), 1)
         return probes[int(np.argmax(score))]
 
     def _clean_views(self, position, others, observer, margin: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
@@ -356,30 +412,48 @@ class Tracker:
             visible &= covered <= self.cfg.detector.clean_overlap + margin
         return visible, vis
 
-    def _register(self, frame, position, observer, ev, raster=None) -> bool:
+    def _register(self, frame, position, observer, ev, raster=None, in_contact: bool = False) -> bool:
         """Occlusion test at the new position, appearance from the clean views only, at least the
         tracker's ``min_views`` of them (§3.5.3). A view is clean where the new box is visible and
         the tracked targets' regions cover at most ``detector.clean_overlap`` of its region, in front
         of it or behind: a "phantom" where the view cones of people already tracked cross fills its
         box in every view with their pixels, but in no view without overlapping them.
         ``raster``: (target ids, (T, 3) positions) of the frame's occlusion test, if any.
+        ``in_contact``: the candidate stands closer than ``exclusion_radius`` to a tracked person,
+        and was found by its head (:meth:`_contact_candidates`). Its region overlaps its
+        neighbours' in most views, so its appearance comes from the views where it is visible,
+        its neighbours' pixels left out.
         Returns whether a target was registered."""
         min_views = self.cfg.tracker.min_views
         others = np.array([t.position for t in self.targets.values()]).reshape(-1, 3)
         # the pre-test asks about the frame's occlusion raster, ready in the observer, while it
         # holds the same targets (their predicted positions, a few centimetres from the estimates)
         near = raster[1] if raster is not None and raster[0] == tuple(self.bank.ids) else others
-        if len(others) and self._clean_views(position, near, observer, PRETEST_MARGIN)[0].sum() < min_views:
+        if (not in_contact and len(others)
+                and self._clean_views(position, near, observer, PRETEST_MARGIN)[0].sum() < min_views):
             return False
-        position = self._refine(position, observer)
+        position = self._refine(position, observer, in_contact)
         if position is None:
             return False
-        visible, vis = self._clean_views(position, others, observer)
-        if visible.sum() < min_views:
-            return False
-        hist, counts = observer.histograms(position[None])
+        if in_contact:
+            # where the heads of a group leave a gap, the head box is filled in every view by the
+            # tracked people around it, in front of it or behind: a head of its own is seen clear
+            # of their regions in at least min_views views
+            fill, fill_in = observer.head_fill(position[None])
+            claimed = observer.head_claimed(position[None], others)
+            dcfg = self.cfg.detector
+            if np.sum(fill_in & (fill >= dcfg.head_threshold) & (claimed <= dcfg.head_clear)) < min_views:
+                return False
+            vis = observer.visible_fraction(np.vstack([others, position[None]]))[-1]
+            visible = vis >= self.cfg.occlusion.visibility_threshold
+            hist, counts = observer.histograms(position[None], others=others)
+        else:
+            visible, vis = self._clean_views(position, others, observer)
+            if visible.sum() < min_views:
+                return False
+            hist, counts = observer.histograms(position[None])
         has_ref = visible & (counts[0] > 0)
-        if has_ref.sum() < self.cfg.tracker.min_views:
+        if has_ref.sum() < min_views:
             return False
         reference = np.zeros((self.n_cameras, self.n_bins))
         reference[has_ref] = hist[0][has_ref]
@@ -390,8 +464,9 @@ class Tracker:
         filt = self.bank.add(tid, position, velocity, spread=self.cfg.detector.grid_step,
                              velocity_spread=INITIAL_VELOCITY_SPREAD if self.cfg.tracker.motion_model == "cwna" else 0.0)
         self.targets[tid] = Target(tid, filt, position.copy(), velocity, reference, has_ref, frame,
-                                   visible_fraction=vis)
-        self.confirmation.forget_near(position, self.cfg.detector.exclusion_radius)
+                                   visible_fraction=vis, found_in_contact=in_contact)
+        dcfg = self.cfg.detector
+        self.confirmation.forget_near(position, dcfg.contact_radius if in_contact else dcfg.exclusion_radius)
         ev.add("target_registered", id=tid, position=[float(v) for v in position[:2]],
-               views=[int(i) for i in np.flatnonzero(has_ref)])
+               views=[int(i) for i in np.flatnonzero(has_ref)], contact=in_contact)
         return True
