@@ -196,6 +196,11 @@ def test_device_observer_head_boxes_match_numpy(device, rng):
     points[:3, :2] = [[-3.0, 3.0], [9.0, 9.0], [-1.0, -1.0]]  # the last behind camera 0
     fill, in_view = observer.head_fill(points)
     claimed = observer.head_claimed(points, targets)
+    # the particles' head boxes are new every frame: none of them is kept
+    kept = len(observer.p._silhouettes)
+    for _ in range(2):
+        observer.head_fill(np.column_stack([rng.uniform(1.0, 5.0, (600, 2)), np.zeros(600)]))
+    assert len(observer.p._silhouettes) == kept
     tcfg = cfg.tracker
     want_fill, want_claimed = np.zeros((60, 3)), np.zeros((60, 3))
     want_in = np.zeros((60, 3), bool)
