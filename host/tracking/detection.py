@@ -93,6 +93,12 @@ def box_rectangles(camera, positions: np.ndarray, box_size):
     return rects.astype(np.int32), inside
 
 
+def filled_in_view(fill: np.ndarray, in_view: np.ndarray, threshold: float, min_views: int) -> np.ndarray:
+    """(C,) bool: at least ``min_views`` views see the box whole, and ``fill`` (C, M) reaches
+    ``threshold`` in every one of them (views that do not see it whole are ignored)."""
+    return (in_view.sum(axis=1) >= min_views) & np.all((fill >= threshold) | ~in_view, axis=1)
+
+
 def candidates(cells: np.ndarray, occupancy: np.ndarray, in_view: np.ndarray, threshold: float,
                min_views: int, suppression_radius: float) -> list[tuple[np.ndarray, float]]:
     """Detections of one frame.
@@ -106,7 +112,7 @@ def candidates(cells: np.ndarray, occupancy: np.ndarray, in_view: np.ndarray, th
         passing cells next to the peak (sub-cell accuracy), score its mean occupancy.
     """
     n_views = in_view.sum(axis=1)
-    passing = (n_views >= min_views) & np.all((occupancy >= threshold) | ~in_view, axis=1)
+    passing = filled_in_view(occupancy, in_view, threshold, min_views)
     if not passing.any():
         return []
     score = np.where(in_view, occupancy, 0.0).sum(axis=1) / np.maximum(n_views, 1)

@@ -34,7 +34,7 @@ import numpy as np
 
 from mhtrack.robustness.fusion import colour_usability, flow_usabilities, modality_weights
 from mhtrack.tracking.claimed import claimed_distance, unhidden_distance
-from mhtrack.tracking.detection import Confirmation, candidates, floor_grid
+from mhtrack.tracking.detection import Confirmation, candidates, filled_in_view, floor_grid
 from mhtrack.tracking.filters import (FilterBank, fused_distance, fused_likelihood, hold_speed, lookalike_penalties,
                                       proximity_penalties)
 from mhtrack.tracking.motion import make_motion_model, speed_adapted_sigma
@@ -363,9 +363,7 @@ class Tracker:
         if coasting:
             d = np.linalg.norm(cells[:, None, :2] - np.array(coasting)[None], axis=2)
             near &= d.min(axis=1) >= dcfg.exclusion_radius
-        body = ((in_view.sum(axis=1) >= dcfg.min_views)
-                & np.all((occupancy >= dcfg.occupancy_threshold) | ~in_view, axis=1))
-        pick = near & body
+        pick = near & filled_in_view(occupancy, in_view, dcfg.occupancy_threshold, dcfg.min_views)
         if not pick.any():
             return []
         head, head_in = observer.head_fill(cells[pick])
