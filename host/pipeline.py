@@ -126,8 +126,9 @@ class FrameProcessor:
         """The boxes' silhouette strips in every camera, (M, N * S, 4) int32, and (M, N) whole in
         view; with ``head``, of the head boxes above the positions, one strip each (S = 1). The
         floor scan asks for the same grid every frame: the answers for the largest sets of
-        positions asked for (the grid) are kept, not those for a few probes, nor the head boxes
-        (asked for the particles, new every frame: kept, they would pile up frame after frame)."""
+        positions asked for (the grid) are kept, not those for a few probes; head boxes only for
+        a set whose bodies are kept (the grid), not for the particles, new every frame: kept,
+        they would pile up frame after frame."""
         key = (positions.tobytes(), head)
         hit = self._silhouettes.get(key)
         if hit is not None:
@@ -143,7 +144,7 @@ class FrameProcessor:
             rects.append(r.reshape(-1, 4))
             in_view.append(v)
         answer = (np.array(rects, np.int32), np.array(in_view))
-        if len(positions) >= SILHOUETTE_CACHE_MIN and not head:
+        if len(positions) >= SILHOUETTE_CACHE_MIN and (not head or (key[0], False) in self._silhouettes):
             self._silhouettes[key] = answer
         return answer
 

@@ -196,11 +196,19 @@ def test_device_observer_head_boxes_match_numpy(device, rng):
     points[:3, :2] = [[-3.0, 3.0], [9.0, 9.0], [-1.0, -1.0]]  # the last behind camera 0
     fill, in_view = observer.head_fill(points)
     claimed = observer.head_claimed(points, targets)
-    # the particles' head boxes are new every frame: none of them is kept
+    # the particles' head boxes are new every frame: none of them is kept; those of the floor grid,
+    # whose bodies are kept, are kept too, and asked for again give the same answer
     kept = len(observer.p._silhouettes)
     for _ in range(2):
         observer.head_fill(np.column_stack([rng.uniform(1.0, 5.0, (600, 2)), np.zeros(600)]))
     assert len(observer.p._silhouettes) == kept
+    grid = np.column_stack([rng.uniform(1.0, 5.0, (600, 2)), np.zeros(600)])
+    observer.occupancy(grid)
+    first = observer.head_fill(grid)
+    assert len(observer.p._silhouettes) == kept + 2
+    for a, b in zip(first, observer.head_fill(grid)):
+        np.testing.assert_array_equal(a, b)
+    assert len(observer.p._silhouettes) == kept + 2
     tcfg = cfg.tracker
     want_fill, want_claimed = np.zeros((60, 3)), np.zeros((60, 3))
     want_in = np.zeros((60, 3), bool)

@@ -180,9 +180,14 @@ class ReferenceObserver:
         """(N, M) foreground fraction of each head box's rectangle, (N, M) wholly in view."""
         rects, in_view = self.head_boxes(positions)
         fill = np.zeros(in_view.shape)
-        for i, m in zip(*np.nonzero((rects[..., 2] > rects[..., 0]) & (rects[..., 3] > rects[..., 1]))):
-            x0, y0, x1, y1 = rects[i, m]
-            fill[i, m] = self.mask[m, y0:y1, x0:x1].mean()
+        for m in range(len(self.cameras)):
+            # a summed-area table: the tracker asks for the whole floor grid's head boxes
+            sat = np.zeros((self.mask.shape[1] + 1, self.mask.shape[2] + 1))
+            sat[1:, 1:] = np.cumsum(np.cumsum(self.mask[m] > 0, axis=0), axis=1)
+            x0, y0, x1, y1 = rects[:, m].T
+            area = np.maximum(x1 - x0, 0) * np.maximum(y1 - y0, 0)
+            fg = sat[y1, x1] - sat[y0, x1] - sat[y1, x0] + sat[y0, x0]
+            fill[:, m] = np.where(area > 0, fg / np.maximum(area, 1), 0.0)
         return fill, in_view
 
     def _labels(self, m, positions):

@@ -334,10 +334,11 @@ class Tracker:
         # the whole grid is measured every frame (the same boxes, so their projections can be
         # reused); cells near existing targets are dropped afterwards
         occupancy, in_view = observer.occupancy(cells)
-        far = self._clear_of_targets(cells)
+        clearance = self._clearance(cells)
+        far = clearance >= dcfg.exclusion_radius
         found = candidates(cells[far], occupancy[far], in_view[far], dcfg.occupancy_threshold, dcfg.min_views,
                            dcfg.exclusion_radius)
-        contact = self._contact_candidates(cells, occupancy, in_view, far, observer)
+        contact = self._contact_candidates(cells, occupancy, in_view, clearance, observer)
         confirmed = self.confirmation.update(frame, found + contact)
         in_contact = [not self._clear_of_targets(p[None])[0] for p in confirmed]
         for position, beside in zip(confirmed, in_contact):
@@ -348,36 +349,44 @@ class Tracker:
                 # many people the same phantom would otherwise be refined and refused every frame
                 self.confirmation.forget_near(position, self.confirmation.radius)
 
-    def _contact_candidates(self, cells, occupancy, in_view, far, observer) -> list:
+    def _contact_candidates(self, cells, occupancy, in_view, clearance, observer) -> list:
         """Candidates closer than ``exclusion_radius`` to a target but ``contact_radius`` or more
         from every one, where the body's silhouette is filled as for any candidate and the head
         box too, in every view that sees it whole, peaks of the head boxes' fill ``contact_radius``
         apart: the bodies of a group in contact merge into one blob on the floor scan, their heads
-        do not. Whether the head is one of its own is asked at registration."""
+        do not. Whether the head is one of its own is asked at registration. ``clearance``: (n,)
+        the cells' distances to the nearest target (:meth:`_clearance`)."""
         dcfg = self.cfg.detector
         if not self.targets or dcfg.contact_radius <= 0 or dcfg.contact_radius >= dcfg.exclusion_radius:
             return []
-        near = ~far & self._clear_of_targets(cells, dcfg.contact_radius)
+        near = (clearance < dcfg.exclusion_radius) & (clearance >= dcfg.contact_radius)
         # a coasting target's estimate is a guess: its own person would be found beside it
-        coasting = [t.position[:2] for t in self.targets.values() if t.state == "coasting"]
+        coasting = [t for t in self.targets.values() if t.state == "coasting"]
         if coasting:
-            d = np.linalg.norm(cells[:, None, :2] - np.array(coasting)[None], axis=2)
-            near &= d.min(axis=1) >= dcfg.exclusion_radius
+            near &= self._clearance(cells, coasting) >= dcfg.exclusion_radius
         pick = near & filled_in_view(occupancy, in_view, dcfg.occupancy_threshold, dcfg.min_views)
         if not pick.any():
             return []
-        head, head_in = observer.head_fill(cells[pick])
-        return candidates(cells[pick], head, head_in, dcfg.head_threshold, dcfg.min_views, dcfg.contact_radius)
+        # the whole grid's head boxes, as its bodies, are projected once and kept: asked for the
+        # cells near the targets only, they would be projected anew every frame, more with more people
+        head, head_in = observer.head_fill(cells)
+        return candidates(cells[pick], head[pick], head_in[pick], dcfg.head_threshold, dcfg.min_views,
+                          dcfg.contact_radius)
+
+    def _clearance(self, points: np.ndarray, targets=None) -> np.ndarray:
+        """(n,) distance on the floor from each point (n, 3) to the nearest of ``targets`` (default
+        all), inf with none."""
+        targets = list(self.targets.values()) if targets is None else targets
+        if not targets:
+            return np.full(len(points), np.inf)
+        xy = np.array([t.position[:2] for t in targets])
+        return np.hypot(points[:, None, 0] - xy[None, :, 0], points[:, None, 1] - xy[None, :, 1]).min(axis=1)
 
     def _clear_of_targets(self, points: np.ndarray, radius: float | None = None) -> np.ndarray:
         """(n,) bool: the floor points (n, 3) at ``radius`` (default ``exclusion_radius``) or more
         from every target."""
-        if not self.targets:
-            return np.ones(len(points), dtype=bool)
         radius = self.cfg.detector.exclusion_radius if radius is None else radius
-        xy = np.array([t.position[:2] for t in self.targets.values()])
-        d = np.linalg.norm(points[:, None, :2] - xy[None], axis=2)
-        return d.min(axis=1) >= radius
+        return self._clearance(points) >= radius
 
     def _refine(self, position, observer, in_contact: bool = False) -> np.ndarray | None:
         """The position near a detection where the box's silhouette holds the most foreground: the
