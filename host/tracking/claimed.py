@@ -85,10 +85,19 @@ class ClaimedCells:
         self.target_depth = None if target_depth is None else np.asarray(target_depth, np.float64).reshape(-1, M)
         if self.target_depth is not None and len(self.target_depth) < n_painted:
             raise ValueError(f"claimed_fraction: {len(self.target_depth)} target depths for {n_painted} targets")
-        # (M, cy + 1, cx + 1) "shows any target", a row and a column of zeros ahead
-        self.any_sat = np.zeros((M, cy + 1, cx + 1), np.int64)
-        self.any_sat[:, 1:, 1:] = np.cumsum(np.cumsum(labels >= 0, axis=1), axis=2)
+        self._labels = labels
+        self._any_sat = None
         self._owner_tables(labels, windows)
+
+    @property
+    def any_sat(self) -> np.ndarray:
+        """(M, cy + 1, cx + 1) summed-area table of "shows any target", a row and a column of zeros
+        ahead; built when first asked for (the questions by pairs or depth do not need it)."""
+        if self._any_sat is None:
+            M, cy, cx = self.shape
+            self._any_sat = np.zeros((M, cy + 1, cx + 1), np.int64)
+            self._any_sat[:, 1:, 1:] = np.cumsum(np.cumsum(self._labels >= 0, axis=1), axis=2)
+        return self._any_sat
 
     def _owner_tables(self, labels, windows) -> None:
         """Each (target, camera) window's summed-area table of "shows this target", all tables side
@@ -190,7 +199,8 @@ class ClaimedCells:
         cells = self._owner_cells(target, x0[rows], y0[rows], x1[rows], y1[rows])
         if depth is not None:
             cells = np.where(self.target_depth[target] < depth[rows], cells, 0)
-        np.add.at(out, rows, cells)
+        for m in range(M):  # a row appears once per pair it is in
+            out[:, m] = np.bincount(rows, weights=cells[:, m], minlength=P)
         return out
 
     def _owner_cells(self, owner, x0, y0, x1, y1) -> np.ndarray:
@@ -200,9 +210,10 @@ class ClaimedCells:
         k = owner[:, None] * M + np.arange(M)[None, :]
         ox, oy, w, h, first = self.wx0[k], self.wy0[k], self.ww[k], self.wh[k], self.col0[k]
         lx0, lx1 = first + np.clip(x0 - ox, 0, w), first + np.clip(x1 - ox, 0, w)
-        ly0, ly1 = np.clip(y0 - oy, 0, h), np.clip(y1 - oy, 0, h)
-        t = self.table
-        return t[ly1, lx1] - t[ly0, lx1] - t[ly1, lx0] + t[ly0, lx0]
+        ncols = self.table.shape[1]
+        r0, r1 = np.clip(y0 - oy, 0, h) * ncols, np.clip(y1 - oy, 0, h) * ncols
+        t = self.table.ravel()  # flat lookups: a fifth of the time of 2-d fancy indexing
+        return t.take(r1 + lx1) - t.take(r0 + lx1) - t.take(r1 + lx0) + t.take(r0 + lx0)
 
 
 def claimed_distance(distance: np.ndarray, claimed: np.ndarray) -> np.ndarray:

@@ -149,7 +149,7 @@ def proximity_penalties(xy: np.ndarray, owner: np.ndarray, targets_xy: np.ndarra
     """
     if mode == "none" or len(targets_xy) < 2:
         return np.ones(len(xy))
-    d = np.linalg.norm(xy[:, None, :] - targets_xy[None, :, :], axis=2)  # (P, N)
+    d = np.hypot(xy[:, None, 0] - targets_xy[None, :, 0], xy[:, None, 1] - targets_xy[None, :, 1])  # (P, N)
     d[np.arange(len(xy)), owner] = np.inf
     return _penalty(d.min(axis=1), mode, distance, factor)
 
@@ -171,7 +171,7 @@ def lookalike_penalties(xy: np.ndarray, owner: np.ndarray, targets_xy: np.ndarra
     alike = np.asarray(alike, bool) & ~np.eye(len(targets_xy), dtype=bool)
     if distance <= 0 or not alike.any():
         return np.ones(len(xy))
-    d = np.linalg.norm(xy[:, None, :] - targets_xy[None, :, :], axis=2)  # (P, N)
+    d = np.hypot(xy[:, None, 0] - targets_xy[None, :, 0], xy[:, None, 1] - targets_xy[None, :, 1])  # (P, N)
     d_min = np.where(alike[owner], d, np.inf).min(axis=1)
     return np.where(d_min < distance, d_min / distance, 1.0)
 
