@@ -33,7 +33,7 @@ from mhtrack.robustness.lighting import LightChangeDetector, LightingClassifier,
 from mhtrack.snapshot import OnlineParams, Snapshot, TargetState
 from mhtrack.sources import FolderSource, stack_frames
 from mhtrack.tracking.claimed import ClaimedCells, raster_cells
-from mhtrack.tracking.detection import box_rectangles, silhouette_strips
+from mhtrack.tracking.detection import box_rectangles, covered_share, silhouette_strips
 from mhtrack.tracking.tracker import Tracker
 
 NO_BIN_U16 = 0xFFFF  # bgsub's int16 "no bin" (-1) read as the likelihood kernel's uint16
@@ -233,12 +233,15 @@ class DeviceObserver:
         return claimed.fraction(cells, owner, depth, pairs) * self.usable[None, :]
 
     def head_claimed(self, positions, others):
-        """(N, M) share of the head boxes' rectangles above ``positions`` that the occlusion raster
-        of the targets at ``others`` (K, 3) gives to one of them."""
-        rects, _ = self.p.silhouettes(np.asarray(positions, np.float64).reshape(-1, 3), head=True)
-        cells = raster_cells(rects.transpose(1, 0, 2), self.p.occlusion.downscale)
-        owner = np.full(len(cells), len(others))  # none of theirs: every shown cell counts
-        return self._claimed_cells(others).fraction(cells, owner) * self.usable[None, :]
+        """(N, M) share of the head boxes' rectangles above ``positions`` that the silhouettes of
+        the targets' boxes at ``others`` (K, 3) cover (their strips, as the floor scan's). Their
+        bounding rectangles, as the occlusion raster paints them, would be too coarse: seen
+        obliquely a box's rectangle is up to half empty, and from the corner cameras it holds the
+        head of a person standing beside it in most views."""
+        heads, _ = self.p.silhouettes(np.asarray(positions, np.float64).reshape(-1, 3), head=True)
+        bodies, _ = self.p.silhouettes(np.asarray(others, np.float64).reshape(-1, 3))
+        covered = np.array([covered_share(heads[m], bodies[m]) for m in range(len(self.p.cameras))]).T
+        return covered.reshape(len(heads[0]), -1) * self.usable[None, :]
 
     def _claimed_cells(self, positions) -> ClaimedCells:
         """The claimed-cell tables of the occlusion raster of the boxes at ``positions``."""

@@ -175,13 +175,16 @@ def test_device_observer_claimed_fraction_matches_numpy(device, rng):
 
 
 def test_device_observer_head_boxes_match_numpy(device, rng):
-    """The head boxes' foreground fraction (occupancy kernel) and the share the occlusion raster of
-    the targets claims of them, against numpy on a random mask and a raster of the targets' boxes
-    painted far-to-near; points around the targets, some outside the images and one behind a
-    camera's image plane."""
+    """The head boxes' foreground fraction (occupancy kernel) and the share of them that the
+    targets' silhouettes cover, against numpy on a random mask and the targets' box hulls filled
+    band by band; points around the targets, some outside the images and one behind a camera's
+    image plane."""
+    import cv2
+
     from mhtrack.camera import Camera
     from mhtrack.config import from_dict
-    from mhtrack.pipeline import DeviceObserver, FrameProcessor
+    from mhtrack.ops.project import box_corners
+    from mhtrack.pipeline import DETECTION_STRIPS, DeviceObserver, FrameProcessor
     from tracking_reference import regions
 
     cams = [Camera.look_at(f"c{i}", pos, (3, 3, 0.8), (161, 117), 85)
@@ -213,25 +216,35 @@ def test_device_observer_head_boxes_match_numpy(device, rng):
     want_fill, want_claimed = np.zeros((60, 3)), np.zeros((60, 3))
     want_in = np.zeros((60, 3), bool)
     for m, cam in enumerate(cams):
-        rects, ok = _kernel_regions(cam, targets)
-        labels = np.full((cam.height, cam.width), -1)
-        depth = np.linalg.norm(targets + [0.0, 0.0, 0.9] - cam.centre, axis=1)
-        for i in np.argsort(-depth):
-            if ok[i]:
-                x0, y0, x1, y1 = rects[i]
-                labels[y0:y1, x0:x1] = i
+        # the targets' silhouettes: their boxes' hulls, filled at 8 times the resolution, each of
+        # the floor scan's bands painted over the columns the hull touches in it
+        painted = np.zeros((cam.height, cam.width), bool)
+        for corners in box_corners(targets, tcfg.box_size):
+            px, front = cam.project(corners)
+            if not front.all():
+                continue
+            hull = np.zeros((8 * cam.height, 8 * cam.width), np.uint8)
+            cv2.fillConvexPoly(hull, cv2.convexHull(np.round(8 * px).astype(np.int32)), 1)
+            top, bottom = np.floor(px[:, 1].min()), np.ceil(px[:, 1].max())
+            bands = np.round(top + (bottom - top) * np.linspace(0, 1, DETECTION_STRIPS + 1)).astype(int)
+            for lo, hi in zip(np.clip(bands[:-1], 0, cam.height), np.clip(bands[1:], 0, cam.height)):
+                cols = np.flatnonzero(hull[8 * lo:8 * hi].any(axis=0)) // 8
+                if len(cols):
+                    painted[lo:hi, cols[0]:cols[-1] + 1] = True
         heads, valid, want_in[:, m] = regions(cam, points + [0.0, 0.0, tcfg.head_bottom], tcfg.head_box)
         for i in np.flatnonzero(valid):
             x0, y0, x1, y1 = heads[i]
             want_fill[i, m] = np.mean(mask[m, y0:y1, x0:x1] > 0)
-            want_claimed[i, m] = np.mean(labels[y0:y1, x0:x1] >= 0)
+            want_claimed[i, m] = np.mean(painted[y0:y1, x0:x1])
     assert 0.3 < want_in.mean() < 1 and not want_in[2, 0]
-    assert np.any(want_claimed > 0.5) and np.any(want_fill > 0.4) and np.any(want_fill == 0)
+    assert np.any(want_claimed > 0.5) and np.any((want_claimed > 0) & (want_claimed < 1))
+    assert np.any(want_fill > 0.4) and np.any(want_fill == 0)
     np.testing.assert_array_equal(in_view, want_in)
     np.testing.assert_allclose(fill, want_fill, atol=1e-6)
-    # the painted boxes' corners may round to the neighbouring pixel in float32
-    np.testing.assert_allclose(claimed, want_claimed, atol=0.1)
-    assert np.mean(np.abs(claimed - want_claimed) < 1e-9) > 0.95
+    # where the hull only grazes a pixel the rasterised hull and the strips' exact extent may
+    # differ by a pixel column or row, of a head box a few pixels wide in these small images
+    np.testing.assert_allclose(claimed, want_claimed, atol=0.2)
+    assert np.mean(np.abs(claimed - want_claimed) < 0.02) > 0.9
 
 
 def _painted_raster(rng, M, cy, cx, T, size):

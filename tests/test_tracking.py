@@ -4,7 +4,8 @@ import pytest
 
 from mhtrack.camera import Camera
 from mhtrack.config import Config, from_dict
-from mhtrack.tracking.detection import Confirmation, box_rectangles, candidates, floor_grid, silhouette_strips
+from mhtrack.tracking.detection import (Confirmation, box_rectangles, candidates, covered_share, floor_grid,
+                                        silhouette_strips)
 from mhtrack.tracking.filters import (FilterBank, ParticleFilter, fused_likelihood, lookalike_penalties,
                                       proximity_penalty, systematic_resample)
 from mhtrack.tracking.motion import CWNA, Brownian
@@ -127,6 +128,30 @@ def test_lookalike_penalties_against_a_direct_loop(rng):
     np.testing.assert_allclose(got, want, atol=1e-12)
     np.testing.assert_array_equal(lookalike_penalties(xy, owner, targets, alike, 0.0), 1.0)
     np.testing.assert_array_equal(lookalike_penalties(xy, owner, targets, np.eye(5, dtype=bool), 0.5), 1.0)
+
+
+def test_covered_share_counts_the_pixels_under_any_cover_rectangle(rng):
+    """Against painting the cover rectangles into one image: rectangles of odd sizes, partly
+    outside the image, empty ones, covers that overlap each other, none for some."""
+    h, w = 61, 87
+    rects = np.column_stack([rng.integers(-10, w, 40), rng.integers(-10, h, 40)])
+    rects = np.column_stack([rects, rects + rng.integers(0, 25, (40, 2))])
+    rects[:3, 2] = rects[:3, 0]  # empty
+    cover = np.column_stack([rng.integers(-20, w, 30), rng.integers(-20, h, 30)])
+    cover = np.column_stack([cover, cover + rng.integers(0, 30, (30, 2))])
+    cover[0] = [100, 100, 120, 130]  # outside every rectangle
+    big = 40  # the image, margins included, so that no index wraps
+    painted = np.zeros((h + 2 * big, w + 2 * big), bool)
+    for x0, y0, x1, y1 in cover:
+        painted[y0 + big:max(y1, y0) + big, x0 + big:max(x1, x0) + big] = True
+    want = np.zeros(len(rects))
+    for i, (x0, y0, x1, y1) in enumerate(rects):
+        if x1 > x0 and y1 > y0:
+            want[i] = painted[y0 + big:y1 + big, x0 + big:x1 + big].mean()
+    got = covered_share(rects, cover)
+    assert np.any(want == 0) and np.any(want == 1) and np.any((want > 0.1) & (want < 0.9))
+    np.testing.assert_allclose(got, want, atol=1e-12)
+    np.testing.assert_array_equal(covered_share(rects, np.zeros((0, 4), int)), 0.0)
 
 
 def test_box_rectangles_are_the_one_strip_silhouettes(rng):

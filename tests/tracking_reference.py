@@ -9,6 +9,7 @@ import numpy as np
 
 from mhtrack.camera import Camera
 from mhtrack.ops.project import box_corners
+from mhtrack.pipeline import DETECTION_STRIPS
 from mhtrack.tracking.detection import silhouette_strips
 
 NO_BIN = 255
@@ -165,15 +166,20 @@ class ReferenceObserver:
         return rects, in_view
 
     def head_claimed(self, positions, others):
-        """(N, M) share of each head box's rectangle that the raster of the boxes at ``others`` shows."""
+        """(N, M) share of each head box's rectangle that the silhouette strips of the boxes at
+        ``others`` cover, painted into a whole image."""
         rects, _ = self.head_boxes(positions)
         out = np.zeros(rects.shape[:2])
-        for m in range(len(self.cameras)):
-            labels = self._labels(m, np.asarray(others))[0]
+        for m, cam in enumerate(self.cameras):
+            painted = np.zeros((cam.height, cam.width), bool)
+            strips, _ = silhouette_strips(cam, np.asarray(others, np.float64).reshape(-1, 3), self.box,
+                                          DETECTION_STRIPS)
+            for x0, y0, x1, y1 in strips.reshape(-1, 4):
+                painted[y0:y1, x0:x1] = True
             for i in range(len(rects)):
                 x0, y0, x1, y1 = rects[i, m]
                 if x1 > x0 and y1 > y0:
-                    out[i, m] = np.mean(labels[y0:y1, x0:x1] >= 0)
+                    out[i, m] = np.mean(painted[y0:y1, x0:x1])
         return out
 
     def head_fill(self, positions):

@@ -93,6 +93,26 @@ def box_rectangles(camera, positions: np.ndarray, box_size):
     return rects.astype(np.int32), inside
 
 
+def covered_share(rects: np.ndarray, cover: np.ndarray) -> np.ndarray:
+    """(N,) share of the pixels of each rectangle ``rects`` (N, 4) x0, y0, x1, y1 (exclusive ends)
+    that lie inside at least one of the rectangles ``cover`` (K, 4), in the same layout; 0 for an
+    empty rectangle. Each rectangle is painted at its own size: meant for a few small ones (a
+    candidate's head boxes against the tracked people's silhouette strips)."""
+    rects, cover = np.asarray(rects, np.int64).reshape(-1, 4), np.asarray(cover, np.int64).reshape(-1, 4)
+    out = np.zeros(len(rects))
+    for i, (x0, y0, x1, y1) in enumerate(rects):
+        if x1 <= x0 or y1 <= y0:
+            continue
+        meets = (cover[:, 0] < x1) & (cover[:, 2] > x0) & (cover[:, 1] < y1) & (cover[:, 3] > y0)
+        if not meets.any():
+            continue
+        painted = np.zeros((y1 - y0, x1 - x0), bool)
+        for cx0, cy0, cx1, cy1 in cover[meets] - [x0, y0, x0, y0]:
+            painted[max(cy0, 0):cy1, max(cx0, 0):cx1] = True
+        out[i] = painted.mean()
+    return out
+
+
 def filled_in_view(fill: np.ndarray, in_view: np.ndarray, threshold: float, min_views: int) -> np.ndarray:
     """(C,) bool: at least ``min_views`` views see the box whole, and ``fill`` (C, M) reaches
     ``threshold`` in every one of them (views that do not see it whole are ignored)."""

@@ -20,7 +20,7 @@ pipeline builds from the kernels' device buffers (and the tests from numpy refer
 - ``head_fill(positions (C, 3)) -> (fraction (C, M), in_view (C, M) bool)``: foreground fraction of
   the head box (``tracker.head_box`` from ``tracker.head_bottom`` up) above each position;
 - ``head_claimed(positions (C, 3), others (K, 3)) -> (C, M)``: share of each head box that the
-  occlusion raster of the targets at ``others`` shows as one of them;
+  silhouettes of the boxes of the targets at ``others`` cover;
 - ``histograms(positions (T, 3), others=None) -> (hist (T, M, B) normalised, pixel counts (T, M))``:
   with ``others`` (K, 3), the pixels their occlusion raster shows as one of them left out.
 """
