@@ -138,11 +138,15 @@ class DetectorConfig:
                                 "in contact) is looked for by the head boxes (tracker.head_box): at this distance "
                                 "or more from every target; 0 = off", lo=0.0)
     head_threshold: float = opt(0.4, "foreground fraction of the head box, in every view that sees it whole, "
-                                "that marks a person in contact with a tracked one", lo=0.0, hi=1.0, lo_open=True)
+                                "that marks a person in contact with a tracked one; at registration also of the "
+                                "part of it that the tracked people's silhouettes leave uncovered",
+                                lo=0.0, hi=1.0, lo_open=True)
     head_clear: float = opt(0.7, "largest share of such a candidate's head box that the tracked targets' "
-                            "regions may cover in a view for the view to show a head of its own; it needs "
-                            "tracker.min_views such views (where a group's heads leave a gap, the head box is "
-                            "covered by the people around it in every view)", lo=0.0, hi=1.0)
+                            "silhouettes (their boxes' strips) may cover in a view for the view to show a head "
+                            "of its own, the rest filled at least head_threshold; it needs tracker.min_views "
+                            "such views (where a group's heads leave a gap, the head box is filled by the "
+                            "people around it in every view, and what they leave of it is floor)",
+                            lo=0.0, hi=1.0)
 
 
 @dataclass(frozen=True)

@@ -33,7 +33,7 @@ from mhtrack.robustness.lighting import LightChangeDetector, LightingClassifier,
 from mhtrack.snapshot import OnlineParams, Snapshot, TargetState
 from mhtrack.sources import FolderSource, stack_frames
 from mhtrack.tracking.claimed import ClaimedCells, raster_cells
-from mhtrack.tracking.detection import box_rectangles, covered_share, silhouette_strips
+from mhtrack.tracking.detection import box_rectangles, silhouette_strips, split_by_cover
 from mhtrack.tracking.tracker import Tracker
 
 NO_BIN_U16 = 0xFFFF  # bgsub's int16 "no bin" (-1) read as the likelihood kernel's uint16
@@ -234,14 +234,27 @@ class DeviceObserver:
 
     def head_claimed(self, positions, others):
         """(N, M) share of the head boxes' rectangles above ``positions`` that the silhouettes of
-        the targets' boxes at ``others`` (K, 3) cover (their strips, as the floor scan's). Their
-        bounding rectangles, as the occlusion raster paints them, would be too coarse: seen
-        obliquely a box's rectangle is up to half empty, and from the corner cameras it holds the
-        head of a person standing beside it in most views."""
-        heads, _ = self.p.silhouettes(np.asarray(positions, np.float64).reshape(-1, 3), head=True)
+        the targets' boxes at ``others`` (K, 3) cover (their strips, as the floor scan's), and
+        (N, M) the foreground fraction of the part they leave uncovered (0 where none is left).
+        The bounding rectangles the occlusion raster paints would be too coarse: seen obliquely a
+        box's rectangle is up to half empty, and from the corner cameras it holds the head of a
+        person standing beside it in most views."""
+        pos = np.asarray(positions, np.float64).reshape(-1, 3)
+        heads, _ = self.p.silhouettes(pos, head=True)
         bodies, _ = self.p.silhouettes(np.asarray(others, np.float64).reshape(-1, 3))
-        covered = np.array([covered_share(heads[m], bodies[m]) for m in range(len(self.p.cameras))]).T
-        return covered.reshape(len(heads[0]), -1) * self.usable[None, :]
+        M, N = heads.shape[:2]
+        pieces = [[split_by_cover(heads[m, i], bodies[m]) for i in range(N)] for m in range(M)]
+        n = max([len(cells) for row in pieces for cells, _ in row] + [1])
+        rects, covered = np.zeros((M, N, n, 4), np.int32), np.zeros((M, N, n), bool)
+        for m, row in enumerate(pieces):
+            for i, (cells, inside) in enumerate(row):
+                rects[m, i, :len(cells)], covered[m, i, :len(cells)] = cells, inside
+        _, fg, area = self.p.occupancy.rectangles(rects.reshape(M, N * n, 4))
+        fg, area = fg.reshape(M, N, n).astype(np.float64), area.reshape(M, N, n).astype(np.float64)
+        total, free = area.sum(axis=2), np.where(covered, 0.0, area).sum(axis=2)
+        claimed = np.where(total > 0, (total - free) / np.maximum(total, 1), 0.0)
+        free_fill = np.where(free > 0, np.where(covered, 0.0, fg).sum(axis=2) / np.maximum(free, 1), 0.0)
+        return claimed.T * self.usable[None, :], free_fill.T * self.usable[None, :]
 
     def _claimed_cells(self, positions) -> ClaimedCells:
         """The claimed-cell tables of the occlusion raster of the boxes at ``positions``."""

@@ -175,10 +175,10 @@ def test_device_observer_claimed_fraction_matches_numpy(device, rng):
 
 
 def test_device_observer_head_boxes_match_numpy(device, rng):
-    """The head boxes' foreground fraction (occupancy kernel) and the share of them that the
-    targets' silhouettes cover, against numpy on a random mask and the targets' box hulls filled
-    band by band; points around the targets, some outside the images and one behind a camera's
-    image plane."""
+    """The head boxes' foreground fraction (occupancy kernel), the share of them that the targets'
+    silhouettes cover and the foreground fraction of the rest, against numpy on a random mask and
+    the targets' box hulls filled band by band; points around the targets, some outside the images
+    and one behind a camera's image plane."""
     import cv2
 
     from mhtrack.camera import Camera
@@ -198,7 +198,7 @@ def test_device_observer_head_boxes_match_numpy(device, rng):
     points = np.column_stack([rng.uniform(1.0, 5.0, (60, 2)), np.zeros(60)])
     points[:3, :2] = [[-3.0, 3.0], [9.0, 9.0], [-1.0, -1.0]]  # the last behind camera 0
     fill, in_view = observer.head_fill(points)
-    claimed = observer.head_claimed(points, targets)
+    claimed, free_fill = observer.head_claimed(points, targets)
     # the particles' head boxes are new every frame: none of them is kept; those of the floor grid,
     # whose bodies are kept, are kept too, and asked for again give the same answer
     kept = len(observer.p._silhouettes)
@@ -213,7 +213,7 @@ def test_device_observer_head_boxes_match_numpy(device, rng):
         np.testing.assert_array_equal(a, b)
     assert len(observer.p._silhouettes) == kept + 2
     tcfg = cfg.tracker
-    want_fill, want_claimed = np.zeros((60, 3)), np.zeros((60, 3))
+    want_fill, want_claimed, want_free = np.zeros((60, 3)), np.zeros((60, 3)), np.zeros((60, 3))
     want_in = np.zeros((60, 3), bool)
     for m, cam in enumerate(cams):
         # the targets' silhouettes: their boxes' hulls, filled at 8 times the resolution, each of
@@ -235,7 +235,10 @@ def test_device_observer_head_boxes_match_numpy(device, rng):
         for i in np.flatnonzero(valid):
             x0, y0, x1, y1 = heads[i]
             want_fill[i, m] = np.mean(mask[m, y0:y1, x0:x1] > 0)
-            want_claimed[i, m] = np.mean(painted[y0:y1, x0:x1])
+            covered = painted[y0:y1, x0:x1]
+            want_claimed[i, m] = np.mean(covered)
+            if not covered.all():
+                want_free[i, m] = np.mean(mask[m, y0:y1, x0:x1][~covered] > 0)
     assert 0.3 < want_in.mean() < 1 and not want_in[2, 0]
     assert np.any(want_claimed > 0.5) and np.any((want_claimed > 0) & (want_claimed < 1))
     assert np.any(want_fill > 0.4) and np.any(want_fill == 0)
@@ -245,6 +248,9 @@ def test_device_observer_head_boxes_match_numpy(device, rng):
     # differ by a pixel column or row, of a head box a few pixels wide in these small images
     np.testing.assert_allclose(claimed, want_claimed, atol=0.2)
     assert np.mean(np.abs(claimed - want_claimed) < 0.02) > 0.9
+    exact = np.abs(claimed - want_claimed) < 1e-9  # the same pixels left uncovered
+    assert np.any(exact & (want_claimed > 0) & (want_claimed < 1))
+    np.testing.assert_allclose(free_fill[exact], want_free[exact], atol=1e-6)
 
 
 def _painted_raster(rng, M, cy, cx, T, size):

@@ -4,8 +4,8 @@ import pytest
 
 from mhtrack.camera import Camera
 from mhtrack.config import Config, from_dict
-from mhtrack.tracking.detection import (Confirmation, box_rectangles, candidates, covered_share, floor_grid,
-                                        silhouette_strips)
+from mhtrack.tracking.detection import (Confirmation, box_rectangles, candidates, floor_grid, silhouette_strips,
+                                        split_by_cover)
 from mhtrack.tracking.filters import (FilterBank, ParticleFilter, fused_likelihood, lookalike_penalties,
                                       proximity_penalty, systematic_resample)
 from mhtrack.tracking.motion import CWNA, Brownian
@@ -130,28 +130,40 @@ def test_lookalike_penalties_against_a_direct_loop(rng):
     np.testing.assert_array_equal(lookalike_penalties(xy, owner, targets, np.eye(5, dtype=bool), 0.5), 1.0)
 
 
-def test_covered_share_counts_the_pixels_under_any_cover_rectangle(rng):
-    """Against painting the cover rectangles into one image: rectangles of odd sizes, partly
-    outside the image, empty ones, covers that overlap each other, none for some."""
-    h, w = 61, 87
+def test_split_by_cover_tiles_a_rectangle_into_covered_and_free_cells(rng):
+    """Against painting the cover rectangles into one image: the cells tile each rectangle without
+    overlap, and each is wholly inside or wholly outside the painted cover, as its flag says;
+    rectangles of odd sizes, partly outside the image, empty ones, covers that overlap each other
+    or are empty, none for some."""
+    h, w, big = 61, 87, 40  # the image and a margin around it, so that no index wraps
     rects = np.column_stack([rng.integers(-10, w, 40), rng.integers(-10, h, 40)])
     rects = np.column_stack([rects, rects + rng.integers(0, 25, (40, 2))])
     rects[:3, 2] = rects[:3, 0]  # empty
     cover = np.column_stack([rng.integers(-20, w, 30), rng.integers(-20, h, 30)])
     cover = np.column_stack([cover, cover + rng.integers(0, 30, (30, 2))])
     cover[0] = [100, 100, 120, 130]  # outside every rectangle
-    big = 40  # the image, margins included, so that no index wraps
+    cover[1, 2] = cover[1, 0]  # empty
     painted = np.zeros((h + 2 * big, w + 2 * big), bool)
     for x0, y0, x1, y1 in cover:
         painted[y0 + big:max(y1, y0) + big, x0 + big:max(x1, x0) + big] = True
-    want = np.zeros(len(rects))
-    for i, (x0, y0, x1, y1) in enumerate(rects):
-        if x1 > x0 and y1 > y0:
-            want[i] = painted[y0 + big:y1 + big, x0 + big:x1 + big].mean()
-    got = covered_share(rects, cover)
-    assert np.any(want == 0) and np.any(want == 1) and np.any((want > 0.1) & (want < 0.9))
-    np.testing.assert_allclose(got, want, atol=1e-12)
-    np.testing.assert_array_equal(covered_share(rects, np.zeros((0, 4), int)), 0.0)
+    shares = []
+    for x0, y0, x1, y1 in rects:
+        cells, covered = split_by_cover((x0, y0, x1, y1), cover)
+        if x1 <= x0 or y1 <= y0:
+            assert len(cells) == 0
+            continue
+        tiled = np.zeros((y1 - y0, x1 - x0), int)
+        for (cx0, cy0, cx1, cy1), inside in zip(cells - [x0, y0, x0, y0], covered):
+            tiled[cy0:cy1, cx0:cx1] += 1
+            patch = painted[cy0 + y0 + big:cy1 + y0 + big, cx0 + x0 + big:cx1 + x0 + big]
+            assert patch.size and (patch.all() if inside else not patch.any())
+        assert (tiled == 1).all()
+        shares.append(painted[y0 + big:y1 + big, x0 + big:x1 + big].mean())
+    shares = np.array(shares)
+    assert np.any(shares == 0) and np.any(shares == 1) and np.any((shares > 0.1) & (shares < 0.9))
+    cells, covered = split_by_cover((3, 4, 10, 9), np.zeros((0, 4), int))
+    np.testing.assert_array_equal(cells, [[3, 4, 10, 9]])
+    assert not covered.any()
 
 
 def test_box_rectangles_are_the_one_strip_silhouettes(rng):
@@ -443,23 +455,30 @@ def test_a_candidate_hidden_behind_a_target_is_rejected_before_its_refinement():
     assert np.linalg.norm(tracker.targets[2].position[:2] - b[:2]) < 0.1
 
 
+def _step_up(people, arrivals, frames):
+    """People dressed alike (box people with heads, four 400 x 300 views), person k present from
+    frame ``arrivals[k]``, tracked for ``frames`` frames; returns the tracker and its events."""
+    cams = _cameras(400, 300)
+    cfg = from_dict({"tracker": {"particle_budget": 600, "pixel_stride": 1}, "flow": {"enabled": False}})
+    scene = BoxScene(cams, seed=11, head=0.18)
+    look = ((40, 40, 40), (30, 30, 30))
+    tracker = Tracker(cfg, len(cams), fps=25, seed=2)
+    events = []
+    for f in range(frames):
+        present = [p for p, start in zip(people, arrivals) if f >= start]
+        bins, mask = scene.render([(p, *look) for p in present])
+        events += tracker.step(f, ReferenceObserver(cams, bins, mask)).events
+    return tracker, events
+
+
 def test_people_stepping_up_to_a_tracked_one_are_registered_by_their_heads():
     """Two people dressed like a tracked one step up to them one after the other, the three in a
     triangle 0.45 m apart. Their bodies make one blob on the floor scan, closer to the tracked
     people than the exclusion radius; their heads stand apart. The last one is registered in
     contact, where they stand, and the tracker holds all three, with no phantom in the gaps between
     the heads."""
-    cams = _cameras(400, 300)
-    cfg = from_dict({"tracker": {"particle_budget": 600, "pixel_stride": 1}, "flow": {"enabled": False}})
-    scene = BoxScene(cams, seed=11, head=0.18)
     people = [np.array([2.85, 2.95, 0.0]), np.array([3.3, 2.95, 0.0]), np.array([3.075, 3.34, 0.0])]
-    look = ((40, 40, 40), (30, 30, 30))
-    tracker = Tracker(cfg, len(cams), fps=25, seed=2)
-    events = []
-    for f in range(24):
-        present = people[2 - (f >= 6) - (f >= 14):]
-        bins, mask = scene.render([(p, *look) for p in present])
-        events += tracker.step(f, ReferenceObserver(cams, bins, mask)).events
+    tracker, events = _step_up(people, arrivals=(14, 6, 0), frames=24)
     registered = [e for e in events if e["type"] == "target_registered"]
     assert len(registered) == 3 and len(tracker.targets) == 3, registered
     assert registered[-1]["contact"] and registered[-1]["frame"] >= 14
@@ -467,4 +486,23 @@ def test_people_stepping_up_to_a_tracked_one_are_registered_by_their_heads():
     error = np.linalg.norm(estimates[:, None] - np.array(people)[None, :, :2], axis=2)
     assert sorted(error.argmin(axis=1)) == [0, 1, 2]  # one target per person
     assert error.min(axis=1).max() < 0.1, error.min(axis=1)
+    assert not any(e["type"] == "target_lost" for e in events)
+
+
+def test_a_head_inside_a_neighbours_rectangle_but_outside_its_silhouette_is_registered():
+    """Near the wall between two corner cameras (§5.4.2's group as it walks in), a third person
+    dressed like two tracked ones steps up beside them. The tracked people's bounding rectangles
+    cover 82-100 % of the newcomer's head box in three views of four, their silhouettes 17 % and
+    45 % in two: the head counts as clear there, and the person is registered in contact where
+    they stand (by the rectangles it was refused frame after frame)."""
+    people = [np.array([1.61, 2.95, 0.0]), np.array([1.09, 2.95, 0.0]), np.array([1.35, 2.5, 0.0])]
+    tracker, events = _step_up(people, arrivals=(0, 6, 14), frames=30)
+    registered = [e for e in events if e["type"] == "target_registered"]
+    assert len(registered) == 3 and len(tracker.targets) == 3, registered
+    last = registered[-1]
+    assert last["contact"] and 14 <= last["frame"] <= 26, last
+    assert np.linalg.norm(np.array(last["position"]) - people[2][:2]) < 0.05
+    estimates = np.array([t.position[:2] for t in tracker.targets.values()])
+    error = np.linalg.norm(estimates[:, None] - np.array(people)[None, :, :2], axis=2)
+    assert sorted(error.argmin(axis=1)) == [0, 1, 2]  # one target per person, no phantom
     assert not any(e["type"] == "target_lost" for e in events)

@@ -167,9 +167,10 @@ class ReferenceObserver:
 
     def head_claimed(self, positions, others):
         """(N, M) share of each head box's rectangle that the silhouette strips of the boxes at
-        ``others`` cover, painted into a whole image."""
+        ``others`` cover, painted into a whole image, and (N, M) the foreground fraction of the
+        rest of it."""
         rects, _ = self.head_boxes(positions)
-        out = np.zeros(rects.shape[:2])
+        claimed, free_fill = np.zeros(rects.shape[:2]), np.zeros(rects.shape[:2])
         for m, cam in enumerate(self.cameras):
             painted = np.zeros((cam.height, cam.width), bool)
             strips, _ = silhouette_strips(cam, np.asarray(others, np.float64).reshape(-1, 3), self.box,
@@ -179,8 +180,11 @@ class ReferenceObserver:
             for i in range(len(rects)):
                 x0, y0, x1, y1 = rects[i, m]
                 if x1 > x0 and y1 > y0:
-                    out[i, m] = np.mean(painted[y0:y1, x0:x1])
-        return out
+                    covered = painted[y0:y1, x0:x1]
+                    claimed[i, m] = np.mean(covered)
+                    if not covered.all():
+                        free_fill[i, m] = np.mean(self.mask[m, y0:y1, x0:x1][~covered] > 0)
+        return claimed, free_fill
 
     def head_fill(self, positions):
         """(N, M) foreground fraction of each head box's rectangle, (N, M) wholly in view."""

@@ -93,24 +93,27 @@ def box_rectangles(camera, positions: np.ndarray, box_size):
     return rects.astype(np.int32), inside
 
 
-def covered_share(rects: np.ndarray, cover: np.ndarray) -> np.ndarray:
-    """(N,) share of the pixels of each rectangle ``rects`` (N, 4) x0, y0, x1, y1 (exclusive ends)
-    that lie inside at least one of the rectangles ``cover`` (K, 4), in the same layout; 0 for an
-    empty rectangle. Each rectangle is painted at its own size: meant for a few small ones (a
-    candidate's head boxes against the tracked people's silhouette strips)."""
-    rects, cover = np.asarray(rects, np.int64).reshape(-1, 4), np.asarray(cover, np.int64).reshape(-1, 4)
-    out = np.zeros(len(rects))
-    for i, (x0, y0, x1, y1) in enumerate(rects):
-        if x1 <= x0 or y1 <= y0:
-            continue
-        meets = (cover[:, 0] < x1) & (cover[:, 2] > x0) & (cover[:, 1] < y1) & (cover[:, 3] > y0)
-        if not meets.any():
-            continue
-        painted = np.zeros((y1 - y0, x1 - x0), bool)
-        for cx0, cy0, cx1, cy1 in cover[meets] - [x0, y0, x0, y0]:
-            painted[max(cy0, 0):cy1, max(cx0, 0):cx1] = True
-        out[i] = painted.mean()
-    return out
+def split_by_cover(rect, cover: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The rectangle ``rect`` (4,) x0, y0, x1, y1 (exclusive ends) cut along the edges of the
+    rectangles ``cover`` (K, 4), same layout, that meet it: (n, 4) int64 disjoint cells that tile
+    it, and (n,) bool whether each lies inside one of the cover rectangles (an empty rectangle
+    gives no cell). For a few small rectangles (a head box against the tracked people's strips):
+    the cells can be measured in the integral images, as rectangles."""
+    x0, y0, x1, y1 = (int(v) for v in rect)
+    cover = np.asarray(cover, np.int64).reshape(-1, 4)
+    if x1 <= x0 or y1 <= y0:
+        return np.zeros((0, 4), np.int64), np.zeros(0, bool)
+    cover = cover[(cover[:, 0] < x1) & (cover[:, 2] > x0) & (cover[:, 1] < y1) & (cover[:, 3] > y0)
+                  & (cover[:, 2] > cover[:, 0]) & (cover[:, 3] > cover[:, 1])]
+    xs = np.unique(np.clip(np.concatenate([[x0, x1], cover[:, 0], cover[:, 2]]), x0, x1))
+    ys = np.unique(np.clip(np.concatenate([[y0, y1], cover[:, 1], cover[:, 3]]), y0, y1))
+    gx0, gy0 = np.meshgrid(xs[:-1], ys[:-1], indexing="ij")
+    gx1, gy1 = np.meshgrid(xs[1:], ys[1:], indexing="ij")
+    cells = np.column_stack([gx0.ravel(), gy0.ravel(), gx1.ravel(), gy1.ravel()])
+    # a cell lies wholly inside or wholly outside each cover rectangle: test its first pixel
+    inside = ((cells[:, None, 0] >= cover[None, :, 0]) & (cells[:, None, 0] < cover[None, :, 2])
+              & (cells[:, None, 1] >= cover[None, :, 1]) & (cells[:, None, 1] < cover[None, :, 3]))
+    return cells, inside.any(axis=1)
 
 
 def filled_in_view(fill: np.ndarray, in_view: np.ndarray, threshold: float, min_views: int) -> np.ndarray:

@@ -19,8 +19,9 @@ pipeline builds from the kernels' device buffers (and the tests from numpy refer
 - ``occupancy(positions (C, 3)) -> (fraction (C, M), in_view (C, M) bool)``;
 - ``head_fill(positions (C, 3)) -> (fraction (C, M), in_view (C, M) bool)``: foreground fraction of
   the head box (``tracker.head_box`` from ``tracker.head_bottom`` up) above each position;
-- ``head_claimed(positions (C, 3), others (K, 3)) -> (C, M)``: share of each head box that the
-  silhouettes of the boxes of the targets at ``others`` cover;
+- ``head_claimed(positions (C, 3), others (K, 3)) -> (claimed (C, M), free_fill (C, M))``: share
+  of each head box that the silhouettes of the boxes of the targets at ``others`` cover, and the
+  foreground fraction of the part they leave uncovered (0 if none);
 - ``histograms(positions (T, 3), others=None) -> (hist (T, M, B) normalised, pixel counts (T, M))``:
   with ``others`` (K, 3), the pixels their occlusion raster shows as one of them left out.
 """
@@ -445,11 +446,12 @@ class Tracker:
         if in_contact:
             # where the heads of a group leave a gap, the head box is filled in every view by the
             # tracked people around it, in front of it or behind: a head of its own is seen clear
-            # of their regions in at least min_views views
+            # of their silhouettes in at least min_views views, and what they leave of it filled
             fill, fill_in = observer.head_fill(position[None])
-            claimed = observer.head_claimed(position[None], others)
+            claimed, free_fill = observer.head_claimed(position[None], others)
             dcfg = self.cfg.detector
-            if np.sum(fill_in & (fill >= dcfg.head_threshold) & (claimed <= dcfg.head_clear)) < min_views:
+            own = fill_in & (fill >= dcfg.head_threshold) & (claimed <= dcfg.head_clear)
+            if np.sum(own & (free_fill >= dcfg.head_threshold)) < min_views:
                 return False
             vis = observer.visible_fraction(np.vstack([others, position[None]]))[-1]
             visible = vis >= self.cfg.occlusion.visibility_threshold
