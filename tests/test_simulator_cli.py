@@ -111,6 +111,25 @@ def test_thesis_scenarios_are_valid_and_as_the_thesis_describes():
     assert all(l.intensity(999) > 3 * l.intensity(1000) for l in light.lights)
 
 
+def test_the_checks_beyond_the_thesis_are_groups_in_black_in_542s_room():
+    """configs/checks: three people dressed as §5.4.2's, side by side 0.5 m apart, or appearing
+    together at one frame 0.45 m apart."""
+    folder = REPO / "configs" / "checks"
+    checks = {p.stem: load_scenario(p) for p in sorted(folder.glob("*.toml"))}
+    black = load_scenario(REPO / "configs" / "scenarios" / "s5_4_2_black_clothing.toml")
+    assert set(checks) == {"row_of_three", "group_appears_at_once"}
+    for name, sc in checks.items():
+        assert sc.scenario.name == name
+        assert [c.position for c in sc.cameras] == [c.position for c in black.cameras], name
+        assert [_appearance(t) for t in sc.targets] == [_appearance(t) for t in black.targets], name
+    row = [np.array(t.path[0][1:]) for t in checks["row_of_three"].targets]
+    assert np.allclose([np.linalg.norm(row[i + 1] - row[i]) for i in range(2)], 0.5)
+    group = checks["group_appears_at_once"].targets
+    assert len({t.path[0][0] for t in group}) == 1
+    start = [np.array(t.path[0][1:]) for t in group]
+    assert np.allclose([np.linalg.norm(a - b) for i, a in enumerate(start) for b in start[i + 1:]], 0.45, atol=0.01)
+
+
 def _appearance(t):
     return (t.shirt, t.trousers, t.skin, t.hair, t.height)
 
