@@ -32,6 +32,23 @@ def floor_grid(area, step: float) -> np.ndarray:
 _EDGES = np.array([(i, j) for i in range(8) for j in range(i + 1, 8)])
 
 
+def _projected_corners(camera, positions: np.ndarray, box_size):
+    """(N, 8, 2) image points of the boxes' corners (zeros for a box with a corner behind the
+    camera), (N,) every corner in front, (N,) every corner in front and inside the image."""
+    px, front = camera.project(box_corners(positions, box_size))
+    ok = front.all(axis=1)
+    px = np.where(ok[:, None, None], px, 0.0)
+    return px, ok, ok & camera.in_image(px).all(axis=1)
+
+
+def _clipped(rects: np.ndarray, camera, ok: np.ndarray) -> np.ndarray:
+    """Rectangles (N, ..., 4) clipped to the image, zeros where ``ok`` (N,) is false; int32."""
+    rects[..., [0, 2]] = np.clip(rects[..., [0, 2]], 0, camera.width)
+    rects[..., [1, 3]] = np.clip(rects[..., [1, 3]], 0, camera.height)
+    rects[~ok] = 0
+    return rects.astype(np.int32)
+
+
 def silhouette_strips(camera, positions: np.ndarray, box_size, n_strips: int = 6):
     """The projected box's silhouette as ``n_strips`` horizontal rectangles per position.
 
@@ -40,11 +57,8 @@ def silhouette_strips(camera, positions: np.ndarray, box_size, n_strips: int = 6
             have x1 <= x0.
         in_view: (N,) bool, every corner is in front of the camera and inside the image.
     """
-    px, front = camera.project(box_corners(positions, box_size))
+    px, ok, inside = _projected_corners(camera, positions, box_size)
     n = len(px)
-    ok = front.all(axis=1)
-    px = np.where(ok[:, None, None], px, 0.0)
-    inside = ok & camera.in_image(px).all(axis=1)
     top, bottom = np.floor(px[..., 1].min(axis=1)), np.ceil(px[..., 1].max(axis=1))
     a, b = px[:, _EDGES[:, 0]], px[:, _EDGES[:, 1]]                     # (N, 28, 2)
     # whole-pixel band limits, so that neighbouring strips share no row
@@ -67,10 +81,7 @@ def silhouette_strips(camera, positions: np.ndarray, box_size, n_strips: int = 6
     xmax = np.where(overlap, np.maximum(x_at0, x_at1), -np.inf).max(axis=1)
     rects = np.stack([np.floor(xmin), lo_y, np.ceil(xmax), hi_y], axis=-1)
     rects = np.where(np.isfinite(rects), rects, 0)
-    rects[..., [0, 2]] = np.clip(rects[..., [0, 2]], 0, camera.width)
-    rects[..., [1, 3]] = np.clip(rects[..., [1, 3]], 0, camera.height)
-    rects[~ok] = 0
-    return rects.astype(np.int32).reshape(n, n_strips, 4), inside
+    return _clipped(rects, camera, ok).reshape(n, n_strips, 4), inside
 
 
 def box_rectangles(camera, positions: np.ndarray, box_size):
@@ -82,15 +93,9 @@ def box_rectangles(camera, positions: np.ndarray, box_size):
             corner is behind the camera.
         in_view: (N,) bool, every corner is in front of the camera and inside the image.
     """
-    px, front = camera.project(box_corners(positions, box_size))
-    ok = front.all(axis=1)
-    px = np.where(ok[:, None, None], px, 0.0)
-    inside = ok & camera.in_image(px).all(axis=1)
+    px, ok, inside = _projected_corners(camera, positions, box_size)
     rects = np.concatenate([np.floor(px.min(axis=1)), np.ceil(px.max(axis=1))], axis=1)
-    rects[:, [0, 2]] = np.clip(rects[:, [0, 2]], 0, camera.width)
-    rects[:, [1, 3]] = np.clip(rects[:, [1, 3]], 0, camera.height)
-    rects[~ok] = 0
-    return rects.astype(np.int32), inside
+    return _clipped(rects, camera, ok), inside
 
 
 def split_by_cover(rect, cover: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -432,7 +432,7 @@ class Tracker:
         neighbours' in most views, so its appearance comes from the views where it is visible,
         its neighbours' pixels left out.
         Returns whether a target was registered."""
-        min_views = self.cfg.tracker.min_views
+        min_views, dcfg = self.cfg.tracker.min_views, self.cfg.detector
         others = np.array([t.position for t in self.targets.values()]).reshape(-1, 3)
         # the pre-test asks about the frame's occlusion raster, ready in the observer, while it
         # holds the same targets (their predicted positions, a few centimetres from the estimates)
@@ -449,7 +449,6 @@ class Tracker:
             # of their silhouettes in at least min_views views, and what they leave of it filled
             fill, fill_in = observer.head_fill(position[None])
             claimed, free_fill = observer.head_claimed(position[None], others)
-            dcfg = self.cfg.detector
             own = fill_in & (fill >= dcfg.head_threshold) & (claimed <= dcfg.head_clear)
             if np.sum(own & (free_fill >= dcfg.head_threshold)) < min_views:
                 return False
@@ -474,7 +473,6 @@ class Tracker:
                              velocity_spread=INITIAL_VELOCITY_SPREAD if self.cfg.tracker.motion_model == "cwna" else 0.0)
         self.targets[tid] = Target(tid, filt, position.copy(), velocity, reference, has_ref, frame,
                                    visible_fraction=vis, found_in_contact=in_contact)
-        dcfg = self.cfg.detector
         self.confirmation.forget_near(position, dcfg.contact_radius if in_contact else dcfg.exclusion_radius)
         ev.add("target_registered", id=tid, position=[float(v) for v in position[:2]],
                views=[int(i) for i in np.flatnonzero(has_ref)], contact=in_contact)
