@@ -24,6 +24,7 @@ import numpy as np
 
 from mhtrack.config import Config
 from mhtrack.ops.bgsub import BackgroundSubtractor
+from mhtrack.ops.claimed import ClaimedCounts, ClaimedTables
 from mhtrack.ops.hypotheses import HypothesisKernels
 from mhtrack.ops.occlusion import OcclusionTest
 from mhtrack.ops.occupancy import Occupancy
@@ -32,7 +33,7 @@ from mhtrack.robustness.background_update import BackgroundUpdate
 from mhtrack.robustness.lighting import LightChangeDetector, LightingClassifier, normalise_counts
 from mhtrack.snapshot import OnlineParams, Snapshot, TargetState
 from mhtrack.sources import FolderSource, stack_frames
-from mhtrack.tracking.claimed import ClaimedCells, raster_cells
+from mhtrack.tracking.claimed import counted_targets
 from mhtrack.tracking.detection import box_rectangles, silhouette_strips, split_by_cover
 from mhtrack.tracking.tracker import Tracker
 
@@ -85,6 +86,7 @@ class FrameProcessor:
                                           v_bins=cfg.lighting.bins, storage=cfg.device.model_storage)
         self.occupancy = Occupancy(device, m, self.height, self.width)
         self.occlusion = OcclusionTest(device, cameras, cfg.occlusion.downscale, cfg.tracker.box_size)
+        self.claimed = ClaimedCounts(device, self.occlusion)
         self.flow = None
         if cfg.flow.enabled:
             from mhtrack.ops.tvl1 import TVL1Flow, params_from_config
@@ -172,14 +174,16 @@ class DeviceObserver:
         # of the last test computed only (the wrapper reuses them)
         self._occlusion: dict[bytes, list] = {}
         self._on_device: bytes | None = None
-        self._regions: tuple = (None, None)
+        # the particles of the last ``distances`` and their projection, kept on the device
+        self._particles: tuple = (None, None)
+        self._claimed: tuple = (None, None)  # (question, counts) of the last _claimed_counts
 
     def visible_fraction(self, positions):
         pos = np.asarray(positions, np.float64)
         return self._occlusion_test(pos)[0].visible_fraction.astype(np.float64) * self.usable[None, :]
 
     def _occlusion_test(self, pos: np.ndarray, on_device: bool = False) -> list:
-        """[occlusion result, ClaimedCells or None] of the boxes at ``pos`` (T, 3), computed once
+        """[occlusion result, ClaimedTables or None] of the boxes at ``pos`` (T, 3), computed once
         per frame set, or again if ``on_device`` and another test has taken the buffers since."""
         key = pos.tobytes()
         test = self._occlusion.get(key)
@@ -195,7 +199,8 @@ class DeviceObserver:
         views = views & self.usable[None, :]
         hk = p.hypotheses
         parts = np.asarray(particles, np.float64)
-        boxes = hk.projector.project(parts, np.asarray(velocities, np.float64), self.dt)
+        boxes = hk.projector.project(parts, np.asarray(velocities, np.float64), self.dt, prefix="particles")
+        self._particles = (parts.tobytes(), boxes)
         flow = p.flow.flow if p.flow_ready else None
         raster = None
         if others is not None:
@@ -205,9 +210,7 @@ class DeviceObserver:
                       p.occlusion.downscale, masked)
         res = hk.likelihood.compute(boxes, counts, p.bgsub.hs_bin, references[..., :-1], flow, views=views,
                                     others=raster)
-        projected = boxes.read(p.device.queue)
-        regions = projected["regions"]
-        self._regions = (parts.tobytes(), projected)
+        regions = boxes.read(p.device.queue)["regions"]
         colour = full_region_distance(res.colour, res.colour_pixels,
                                       sampled_pixels(regions, p.cfg.tracker.pixel_stride))
         if flow is None:
@@ -221,16 +224,40 @@ class DeviceObserver:
         the last ``distances(particles, ...)`` are reused rather than computed again.
         ``pairs`` (T, T) bool: count only the targets b with ``pairs[owner, b]``; ``nearer_only``:
         only those nearer to the camera than the hypothesis."""
+        claimed, nearer, cells = self._claimed_counts(particles, owner, positions, pairs)
+        shown = nearer if nearer_only else claimed
+        return np.where(cells > 0, shown / np.maximum(cells, 1), 0.0) * self.usable[None, :]
+
+    def visible_beside(self, positions, others):
+        """(N, M) visible fraction of a box at each of ``positions`` in an occlusion test with the
+        boxes at ``others`` (K, 3) (``visible_fraction`` of the K + 1 boxes, the last row), each
+        on its own: the share of its cells that no nearer one of them covers, from the raster of
+        ``others`` alone."""
+        pos = np.asarray(positions, np.float64).reshape(-1, 3)
+        others = np.asarray(others, np.float64).reshape(-1, 3)
+        _, nearer, cells = self._claimed_counts(pos, np.full(len(pos), len(others)), others, None)
+        return np.where(cells > 0, 1.0 - nearer / np.maximum(cells, 1), 0.0) * self.usable[None, :]
+
+    def _claimed_counts(self, particles, owner, positions, pairs) -> tuple:
+        """The claimed-cell counts (``ClaimedCounts.counts``) of the boxes at ``particles`` in the
+        raster of ``positions``; the last question is kept, since the tracker asks for both depths
+        of one (the colour and the flow of the particles, the visibility and the coverage of a
+        candidate)."""
         p = self.p
-        occ = p.occlusion
-        claimed = self._claimed_cells(positions)
         parts = np.asarray(particles, np.float64)
-        key, projected = self._regions
-        if key != parts.tobytes():
-            projected = p.hypotheses.projector.project(parts, np.zeros_like(parts), self.dt).read(p.device.queue)
-        depth = projected["distance"] if nearer_only else None
-        cells = raster_cells(projected["regions"], occ.downscale)
-        return claimed.fraction(cells, owner, depth, pairs) * self.usable[None, :]
+        owner = np.asarray(owner, np.int64)
+        pos = np.asarray(positions, np.float64)
+        key = (parts.tobytes(), owner.tobytes(), pos.tobytes(),
+               None if pairs is None else np.asarray(pairs, bool).tobytes())
+        if self._claimed[0] == key:
+            return self._claimed[1]
+        tables = self._claimed_tables(pos)
+        particles_key, boxes = self._particles
+        if particles_key != key[0]:
+            boxes = p.hypotheses.projector.project(parts, prefix="claimed")
+        counts = p.claimed.counts(tables, boxes, owner, counted_targets(owner, pairs, tables.n_targets))
+        self._claimed = (key, counts)
+        return counts
 
     def head_claimed(self, positions, others):
         """(N, M) share of the head boxes' rectangles above ``positions`` that the silhouettes of
@@ -256,18 +283,13 @@ class DeviceObserver:
         free_fill = np.where(free > 0, np.where(covered, 0.0, fg).sum(axis=2) / np.maximum(free, 1), 0.0)
         return claimed.T * self.usable[None, :], free_fill.T * self.usable[None, :]
 
-    def _claimed_cells(self, positions) -> ClaimedCells:
+    def _claimed_tables(self, positions) -> ClaimedTables:
         """The claimed-cell tables of the occlusion raster of the boxes at ``positions``."""
-        p = self.p
-        occ = p.occlusion
         pos = np.asarray(positions, np.float64)
         test = self._occlusion_test(pos)
         if test[1] is None:
             test = self._occlusion_test(pos, on_device=True)
-            painted = test[0].boxes.read(p.device.queue)
-            # each target's cells lie in the cells its region touches: the raster's windows
-            windows = raster_cells(painted["regions"], occ.downscale)
-            test[1] = ClaimedCells(occ.read_labels(test[0]), windows, target_depth=painted["distance"])
+            test[1] = self.p.claimed.tables(test[0])
         return test[1]
 
     def head_fill(self, positions):
@@ -293,7 +315,7 @@ class DeviceObserver:
         p = self.p
         pos = np.asarray(positions, np.float64).reshape(-1, 3)
         hk = p.hypotheses
-        boxes = hk.projector.project(pos, np.zeros_like(pos), self.dt)
+        boxes = hk.projector.project(pos, prefix="histograms")
         counts, raster = [len(pos)], None
         if others is not None and len(others):
             others = np.asarray(others, np.float64)

@@ -344,3 +344,76 @@ def test_unhidden_distance_takes_the_hidden_share_out_of_the_region(rng):
     np.testing.assert_allclose(unhidden_distance(d_all, np.zeros(200)), d_all, atol=1e-12)
     np.testing.assert_array_equal(unhidden_distance(np.full(3, 0.4), np.ones(3)), 1.0)
     assert np.all(unhidden_distance(d_all, h) <= d_all + 1e-12)
+
+
+@pytest.mark.parametrize("downscale, n_targets", [(1, 5), (3, 5), (3, 1), (3, 0)])
+def test_device_claimed_counts_match_numpy(device, rng, downscale, n_targets):
+    """``ClaimedCounts`` (kernels/claimed.cl) against ``claimed_fraction`` on the raster the
+    occlusion kernel painted, read back: odd image and raster sizes, a target behind a camera and
+    one outside every image (empty windows), regions partly outside, an owner with no window (a
+    candidate), random pairs, no targets."""
+    from mhtrack.camera import Camera
+    from mhtrack.ops.claimed import ClaimedCounts
+    from mhtrack.ops.occlusion import OcclusionTest
+    from mhtrack.ops.project import BoxProjector
+    from mhtrack.tracking.claimed import counted_targets
+
+    cams = [Camera.look_at(f"c{i}", pos, (3, 3, 0.8), (161, 117), 85)
+            for i, pos in enumerate([(0.2, 0.2, 2.9), (5.8, 0.2, 2.9), (5.8, 5.8, 2.9)])]
+    occ = OcclusionTest(device, cams, downscale)
+    targets = np.column_stack([rng.uniform(2.0, 4.0, (n_targets, 2)), np.zeros(n_targets)])
+    if n_targets >= 5:
+        targets[1, :2] = targets[0, :2] + [0.3, 0.2]
+        targets[3, :2] = [-1.0, -1.0]   # behind camera 0
+        targets[4, :2] = [30.0, -30.0]  # outside every image, or behind the camera
+    test = occ.compute(targets, union_mask=False)
+    labels = occ.read_labels(test)
+    counter = ClaimedCounts(device, occ)
+    tables = counter.tables(test)
+    painted = test.boxes.read(device.queue)
+    assert tables.n_targets == n_targets
+
+    P = 400
+    owner = rng.integers(0, n_targets + 1, P)  # n_targets: a candidate
+    centre = np.vstack([targets, [[3.0, 3.0, 0.0]]])[owner]
+    particles = centre + np.column_stack([rng.normal(0, 0.3, (P, 2)), np.zeros(P)])
+    particles[:4, :2] = [[-3.0, 3.0], [9.0, 9.0], [0.3, 0.3], [6.5, 3.0]]
+    boxes = BoxProjector(device, cams).project(particles)
+    projected = boxes.read(device.queue)
+    pairs = rng.random((n_targets, n_targets)) < 0.6
+    claimed, nearer, cells = counter.counts(tables, boxes, owner, counted_targets(owner, pairs, n_targets))
+
+    hyp_cells = raster_cells(projected["regions"], downscale)
+    windows = raster_cells(painted["regions"], downscale)
+    want_area = np.clip(hyp_cells[..., 2:], 0, [occ.cells_x, occ.cells_y]) - hyp_cells[..., :2]
+    np.testing.assert_array_equal(cells, np.maximum(want_area[..., 0], 0) * np.maximum(want_area[..., 1], 0))
+    for got, depth in ((claimed, None), (nearer, projected["distance"])):
+        want = claimed_fraction(labels, hyp_cells, owner, windows, depth, painted["distance"], pairs)
+        np.testing.assert_array_equal(np.where(cells > 0, got / np.maximum(cells, 1), 0.0), want)
+    if n_targets >= 5:
+        assert claimed.max() > 20 and np.any(nearer < claimed) and np.any(nearer > 0)
+
+
+def test_device_observer_visible_beside_is_the_visible_fraction_of_a_joint_test(device, rng):
+    """A box's visibility from the raster of the others alone equals its visible fraction in the
+    occlusion test of the others and itself, for boxes among them, behind a camera, outside the
+    images, and with no others."""
+    from mhtrack.camera import Camera
+    from mhtrack.config import from_dict
+    from mhtrack.pipeline import DeviceObserver, FrameProcessor
+
+    cams = [Camera.look_at(f"c{i}", pos, (3, 3, 0.8), (161, 117), 85)
+            for i, pos in enumerate([(0.2, 0.2, 2.9), (5.8, 0.2, 2.9), (5.8, 5.8, 2.9)])]
+    cfg = from_dict({"flow": {"enabled": False}, "occlusion": {"downscale": 3}})
+    observer = DeviceObserver(FrameProcessor(device, cams, cfg), 0.04, np.array([True, True, False]))
+    others = np.column_stack([rng.uniform(2.0, 4.0, (5, 2)), np.zeros(5)])
+    boxes = np.column_stack([rng.uniform(1.5, 4.5, (30, 2)), np.zeros(30)])
+    boxes[:3, :2] = [[-1.0, -1.0], [30.0, -30.0], [0.6, 5.4]]  # behind camera 0; outside every image
+    for near in (others, others[:0]):
+        got = observer.visible_beside(boxes, near)
+        want = np.array([observer.visible_fraction(np.vstack([near, b[None]]))[-1] for b in boxes])
+        np.testing.assert_allclose(got, want, atol=1e-6)
+        assert np.all(got[:, 2] == 0) and np.all(got[1] == 0) and got[0, 0] == 0  # camera 2 not usable
+    assert np.all(got[2:, :2].max(axis=1) == 1)  # alone
+    got = observer.visible_beside(boxes, others)
+    assert np.any((got[:, :2] > 0.05) & (got[:, :2] < 0.95))

@@ -239,3 +239,7 @@ class ReferenceObserver:
                 x0, y0, x1, y1 = rects[i]
                 vis[i, m] = np.mean(labels[y0:y1, x0:x1] == i)
         return vis
+
+    def visible_beside(self, positions, others):
+        others = np.asarray(others, float).reshape(-1, 3)
+        return np.array([self.visible_fraction(np.vstack([others, p[None]]))[-1] for p in np.asarray(positions, float)])

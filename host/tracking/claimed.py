@@ -17,6 +17,9 @@ target A whose region reaches into cells that show another target B would be fed
 
 Counting every claimed cell as background, for everyone, pushed a hypothesis away from any person
 in front of it (§5.2.1: one target's error std 6.1 cm, 3.3 cm with the rules above).
+
+The tracker's counts come from the device (:mod:`mhtrack.ops.claimed`, ``kernels/claimed.cl``);
+:func:`claimed_fraction` here is their CPU reference.
 """
 
 from __future__ import annotations
@@ -31,6 +34,22 @@ def raster_cells(regions: np.ndarray, downscale: int) -> np.ndarray:
     r = np.asarray(regions, np.int64)
     ds = int(downscale)
     return np.concatenate([r[..., :2] // ds, -(-r[..., 2:] // ds)], axis=-1)
+
+
+def counted_targets(owner: np.ndarray, pairs: np.ndarray | None, n_targets: int) -> np.ndarray:
+    """(A, T) bool, A = the largest owner + 1: whether the cells of target b count for a hypothesis
+    of owner a: every target but the owner, of those ``pairs`` (T', T') marks where it has a row
+    (an owner beyond its rows, a candidate tested against the targets, counts every target)."""
+    owner = np.asarray(owner, np.int64)
+    A = int(owner.max(initial=-1)) + 1
+    counted = np.ones((A, n_targets), bool)
+    n = min(A, n_targets)
+    counted[np.arange(n), np.arange(n)] = False
+    if pairs is not None:
+        pairs = np.asarray(pairs, bool)
+        n = min(A, len(pairs))
+        counted[:n] &= pairs[:n, :n_targets]
+    return counted
 
 
 def claimed_fraction(labels: np.ndarray, cells: np.ndarray, owner: np.ndarray,
@@ -61,8 +80,7 @@ def claimed_fraction(labels: np.ndarray, cells: np.ndarray, owner: np.ndarray,
 
 class ClaimedCells:
     """The summed-area tables of one label raster that :func:`claimed_fraction` looks rectangles up
-    in: built once per raster, so that every question about it (the particles, the references
-    waiting for a clean view, the candidates) costs four lookups per rectangle and camera.
+    in, four lookups per rectangle and camera (the layout the device tables follow).
 
     Args:
         labels, windows, target_depth: as for :func:`claimed_fraction`.
@@ -161,13 +179,7 @@ class ClaimedCells:
         if P == 0 or T == 0:
             return out
         A = int(owner.max()) + 1
-        counted = np.ones((A, T), bool)
-        n = min(A, T)
-        counted[np.arange(n), np.arange(n)] = False
-        if pairs is not None:
-            pairs = np.asarray(pairs, bool)
-            n = min(A, len(pairs))
-            counted[:n] &= pairs[:n, :T]
+        counted = counted_targets(owner, pairs, T)
         # each owner's rectangles: bounding cells and the farthest depth per camera
         order = np.argsort(owner, kind="stable")
         first = np.searchsorted(owner[order], np.arange(A))

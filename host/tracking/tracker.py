@@ -5,6 +5,8 @@ The tracker sees the images only through an *observer* of the current frame set,
 pipeline builds from the kernels' device buffers (and the tests from numpy references):
 
 - ``visible_fraction(positions (T, 3)) -> (T, M)``: occlusion test of boxes at these positions;
+- ``visible_beside(positions (N, 3), others (K, 3)) -> (N, M)``: the visible fraction each box at
+  ``positions`` would have in the occlusion test of ``others`` and itself;
 - ``distances(particles (P, 3), owner (P,) int, velocities (P, 3), references (T, M, B),
   views (T, M) bool, others=None, masked=None) -> (colour (P, M), flow (P, M))``: Bhattacharyya
   distances in [0, 1]; the velocities are the motion each hypothesis expects in the flow
@@ -412,7 +414,7 @@ class Tracker:
         """(M,) bool views where a box at ``position`` is visible at least ``visibility_threshold``
         and the regions of the ``others`` (T, 3) cover at most ``detector.clean_overlap`` of its
         region, both with ``margin`` of slack; and its (M,) visible fractions."""
-        vis = observer.visible_fraction(np.vstack([others, position[None]]))[-1]
+        vis = observer.visible_beside(position[None], others)[0]
         visible = vis >= self.cfg.occlusion.visibility_threshold - margin
         if len(others):
             # the candidate's index is none of the others': every cell they show counts
@@ -452,7 +454,7 @@ class Tracker:
             own = fill_in & (fill >= dcfg.head_threshold) & (claimed <= dcfg.head_clear)
             if np.sum(own & (free_fill >= dcfg.head_threshold)) < min_views:
                 return False
-            vis = observer.visible_fraction(np.vstack([others, position[None]]))[-1]
+            vis = observer.visible_beside(position[None], others)[0]
             visible = vis >= self.cfg.occlusion.visibility_threshold
             hist, counts = observer.histograms(position[None], others=others)
         else:
