@@ -292,11 +292,20 @@ class DeviceObserver:
             test[1] = self.p.claimed.tables(test[0])
         return test[1]
 
-    def head_fill(self, positions):
-        """The head boxes' foreground fraction, from the integral images of the frame set."""
+    def head_fill(self, positions, which=None):
+        """The head boxes' foreground fraction, from the integral images of the frame set; with
+        ``which`` (C,) bool, of those positions only (the kept boxes of a floor grid are looked
+        up where the tracker asks, not all of them)."""
         rects, in_view = self.p.silhouettes(np.asarray(positions, np.float64).reshape(-1, 3), head=True)
-        fraction, _, _ = self.p.occupancy.rectangles(rects)
-        return fraction.T.astype(np.float64), in_view.T & self.usable[None, :]
+        if which is None:
+            fraction = self.p.occupancy.rectangles(rects)[0].T
+        else:
+            which = np.asarray(which, bool)
+            fraction = np.zeros(in_view.shape[::-1], np.float32)
+            in_view = in_view & which[None, :]
+            if which.any():
+                fraction[which] = self.p.occupancy.rectangles(rects[:, which])[0].T
+        return fraction.astype(np.float64), in_view.T & self.usable[None, :]
 
     def occupancy(self, positions):
         p = self.p

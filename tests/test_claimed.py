@@ -212,6 +212,13 @@ def test_device_observer_head_boxes_match_numpy(device, rng):
     for a, b in zip(first, observer.head_fill(grid)):
         np.testing.assert_array_equal(a, b)
     assert len(observer.p._silhouettes) == kept + 2
+    # a subset of the kept grid: the same values there, nothing elsewhere
+    which = rng.random(600) < 0.1
+    part = observer.head_fill(grid, which)
+    np.testing.assert_array_equal(part[0][which], first[0][which])
+    np.testing.assert_array_equal(part[1][which], first[1][which])
+    assert not part[0][~which].any() and not part[1][~which].any()
+    assert not observer.head_fill(grid, np.zeros(600, bool))[1].any()
     tcfg = cfg.tracker
     want_fill, want_claimed, want_free = np.zeros((60, 3)), np.zeros((60, 3)), np.zeros((60, 3))
     want_in = np.zeros((60, 3), bool)
