@@ -216,6 +216,36 @@ def register(suite) -> None:
                    lambda s: numpy_projection(s["cameras"], s["particles"]), "numpy vectorised projection",
                    bytes_moved=2000 * 24 + 8000 * 36, repeats=30))
 
+    from mhtrack.config import from_dict
+    tracker_defaults = from_dict({}).tracker
+    head_box, head_bottom = tracker_defaults.head_box, tracker_defaults.head_bottom
+
+    def bounds_setup(rng):
+        from mhtrack.ops.project import BoxProjector
+        state = proj_setup(rng)
+        state["heads"] = BoxProjector(device, state["cameras"], head_box)
+        return state
+
+    def bounds_ours(s):
+        s["heads"].bounds(s["particles"], head_bottom)
+        device.queue.finish()
+
+    def bounds_reference(s):
+        from mhtrack.tracking.detection import box_rectangles
+        raised = s["particles"] + [0.0, 0.0, head_bottom]
+        return [box_rectangles(cam, raised, head_box) for cam in s["cameras"]]
+
+    def bounds_extra(s):
+        got = s["heads"].bounds(s["particles"], head_bottom).read(device.queue)
+        want = bounds_reference(s)
+        same = np.mean([np.all(got["rects"][m] == w[0], axis=1).mean() for m, w in enumerate(want)])
+        return {"rectangles equal": float(same),
+                "in view equal": float(np.mean([(got["in_view"][m] == w[1]).mean() for m, w in enumerate(want)]))}
+
+    suite.add(Case("project_box_bounds (head boxes)", "2000 boxes x 4 cams", bounds_setup, bounds_ours,
+                   bounds_reference, "numpy float64 (box_rectangles)",
+                   bytes_moved=2000 * 12 + 8000 * 17, repeats=30, extra=bounds_extra))
+
     for n_targets in (1, 4):
         for stride in (1, 2):
             def setup(rng, n_targets=n_targets, stride=stride):

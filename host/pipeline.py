@@ -28,13 +28,13 @@ from mhtrack.ops.claimed import ClaimedCounts, ClaimedTables
 from mhtrack.ops.hypotheses import HypothesisKernels
 from mhtrack.ops.occlusion import OcclusionTest
 from mhtrack.ops.occupancy import Occupancy
-from mhtrack.ops.project import REGION_BEHIND, REGION_OUTSIDE
+from mhtrack.ops.project import REGION_BEHIND, REGION_OUTSIDE, BoxProjector, ProjectedBounds
 from mhtrack.robustness.background_update import BackgroundUpdate
 from mhtrack.robustness.lighting import LightChangeDetector, LightingClassifier, normalise_counts
 from mhtrack.snapshot import OnlineParams, Snapshot, TargetState
 from mhtrack.sources import FolderSource, stack_frames
 from mhtrack.tracking.claimed import counted_targets
-from mhtrack.tracking.detection import box_rectangles, silhouette_strips, split_by_cover
+from mhtrack.tracking.detection import silhouette_strips, split_by_cover
 from mhtrack.tracking.tracker import Tracker
 
 NO_BIN_U16 = 0xFFFF  # bgsub's int16 "no bin" (-1) read as the likelihood kernel's uint16
@@ -87,6 +87,7 @@ class FrameProcessor:
         self.occupancy = Occupancy(device, m, self.height, self.width)
         self.occlusion = OcclusionTest(device, cameras, cfg.occlusion.downscale, cfg.tracker.box_size)
         self.claimed = ClaimedCounts(device, self.occlusion)
+        self.head_projector = BoxProjector(device, cameras, cfg.tracker.head_box)
         self.flow = None
         if cfg.flow.enabled:
             from mhtrack.ops.tvl1 import TVL1Flow, params_from_config
@@ -124,31 +125,29 @@ class FrameProcessor:
     def flow_ready(self) -> bool:
         return self.flow is not None and self.frames_seen >= 2
 
-    def silhouettes(self, positions: np.ndarray, head: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    def silhouettes(self, positions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The boxes' silhouette strips in every camera, (M, N * S, 4) int32, and (M, N) whole in
-        view; with ``head``, of the head boxes above the positions, one strip each (S = 1). The
-        floor scan asks for the same grid every frame: the answers for the largest sets of
-        positions asked for (the grid) are kept, not those for a few probes; head boxes only for
-        a set whose bodies are kept (the grid), not for the particles, new every frame: kept,
-        they would pile up frame after frame."""
-        key = (positions.tobytes(), head)
+        view. The floor scan asks for the same grid every frame: the answers for the largest
+        sets of positions asked for (the grid) are kept, not those for a few probes."""
+        key = positions.tobytes()
         hit = self._silhouettes.get(key)
         if hit is not None:
             return hit
-        tcfg = self.cfg.tracker
-        if head:
-            positions = positions + np.array([0.0, 0.0, tcfg.head_bottom])
         rects, in_view = [], []
         for cam in self.cameras:
-            # a head box is small: its bounding rectangle is its silhouette
-            r, v = (box_rectangles(cam, positions, tcfg.head_box) if head
-                    else silhouette_strips(cam, positions, tcfg.box_size, DETECTION_STRIPS))
+            r, v = silhouette_strips(cam, positions, self.cfg.tracker.box_size, DETECTION_STRIPS)
             rects.append(r.reshape(-1, 4))
             in_view.append(v)
         answer = (np.array(rects, np.int32), np.array(in_view))
-        if len(positions) >= SILHOUETTE_CACHE_MIN and (not head or (key[0], False) in self._silhouettes):
+        if len(positions) >= SILHOUETTE_CACHE_MIN:
             self._silhouettes[key] = answer
         return answer
+
+    def head_boxes(self, positions: np.ndarray) -> ProjectedBounds:
+        """The head boxes (``tracker.head_box`` from ``tracker.head_bottom`` up) above ``positions``
+        (N, 3), projected on the device: their bounding rectangles are their silhouettes (they
+        are small), camera-major for the integral images."""
+        return self.head_projector.bounds(positions, self.cfg.tracker.head_bottom)
 
     def foreground_fractions(self) -> np.ndarray:
         """(M,) share of each view's pixels that are foreground (from the integral images)."""
@@ -267,7 +266,7 @@ class DeviceObserver:
         box's rectangle is up to half empty, and from the corner cameras it holds the head of a
         person standing beside it in most views."""
         pos = np.asarray(positions, np.float64).reshape(-1, 3)
-        heads, _ = self.p.silhouettes(pos, head=True)
+        heads = self.p.head_boxes(pos).read(self.p.device.queue)["rects"]
         bodies, _ = self.p.silhouettes(np.asarray(others, np.float64).reshape(-1, 3))
         M, N = heads.shape[:2]
         pieces = [[split_by_cover(heads[m, i], bodies[m]) for i in range(N)] for m in range(M)]
@@ -294,18 +293,19 @@ class DeviceObserver:
 
     def head_fill(self, positions, which=None):
         """The head boxes' foreground fraction, from the integral images of the frame set; with
-        ``which`` (C,) bool, of those positions only (the kept boxes of a floor grid are looked
-        up where the tracker asks, not all of them)."""
-        rects, in_view = self.p.silhouettes(np.asarray(positions, np.float64).reshape(-1, 3), head=True)
-        if which is None:
-            fraction = self.p.occupancy.rectangles(rects)[0].T
-        else:
-            which = np.asarray(which, bool)
-            fraction = np.zeros(in_view.shape[::-1], np.float32)
-            in_view = in_view & which[None, :]
-            if which.any():
-                fraction[which] = self.p.occupancy.rectangles(rects[:, which])[0].T
-        return fraction.astype(np.float64), in_view.T & self.usable[None, :]
+        ``which`` (C,) bool, of those positions only. The boxes are projected and looked up on the
+        device (2000 particles' head boxes in four views took 7 ms projected on the host)."""
+        p = self.p
+        pos = np.asarray(positions, np.float64).reshape(-1, 3)
+        pick = np.ones(len(pos), bool) if which is None else np.asarray(which, bool)
+        fraction = np.zeros((len(pos), len(p.cameras)))
+        in_view = np.zeros((len(pos), len(p.cameras)), bool)
+        n = int(pick.sum())
+        if n:
+            heads = p.head_boxes(pos[pick])
+            fraction[pick] = p.occupancy.rectangles(heads.rects, count=n)[0].T
+            in_view[pick] = heads.read(p.device.queue)["in_view"].T
+        return fraction, in_view & self.usable[None, :]
 
     def occupancy(self, positions):
         p = self.p

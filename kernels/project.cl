@@ -58,3 +58,50 @@ __kernel void project_boxes(__global const float *positions,   /* P x 3, metres 
     motion_px[2 * gid] = ok ? du : 0.0f;
     motion_px[2 * gid + 1] = ok ? dv : 0.0f;
 }
+
+/* Bounding rectangles of small boxes for the integral images (the head boxes of the tracker's head
+ * term; mhtrack.tracking.detection.box_rectangles is the CPU reference): one work-item per (box,
+ * camera). The box stands on (x, y, z + z_offset). Its rectangle is floor(umin), floor(vmin) to
+ * ceil(umax), ceil(vmax) of the 8 projected corners (every pixel the projection touches), clipped
+ * to the image, and (0, 0, 0, 0) when a corner is nearer than MHT_NEAR_M to the image plane or does
+ * not project; written camera-major (M x P x 4, as occupancy.cl's rect_occupancy reads them).
+ * in_view (M x P): every corner in front of the camera and inside the image. */
+__kernel void project_box_bounds(__global const float *positions,   /* P x 3, metres */
+                                 __global const float *cameras,     /* M x MHT_CAMERA_FLOATS */
+                                 const int n_boxes, const int n_cameras,
+                                 const float half_width, const float half_depth, const float height,
+                                 const float z_offset,
+                                 __global int *rects,               /* M x P x 4 */
+                                 __global uchar *in_view)           /* M x P */
+{
+    const int gid = get_global_id(0);
+    if (gid >= n_boxes * n_cameras)
+        return;
+    const int p = gid / n_cameras;
+    const int m = gid - p * n_cameras;
+    __global const float *cam = cameras + m * MHT_CAMERA_FLOATS;
+    const float X = positions[3 * p], Y = positions[3 * p + 1], Z = positions[3 * p + 2] + z_offset;
+    const float w = cam[28], h = cam[29];
+    float umin = INFINITY, umax = -INFINITY, vmin = INFINITY, vmax = -INFINITY;
+    int behind = 0, outside = 0;
+#pragma unroll
+    for (int j = 0; j < 8; ++j) {
+        float u, v, zc;
+        mht_project_scalar(cam, X + ((j & 1) ? half_width : -half_width),
+                           Y + ((j & 2) ? half_depth : -half_depth), Z + ((j & 4) ? height : 0.0f),
+                           MHT_NEAR_M, &u, &v, &zc);
+        behind |= !(zc >= MHT_NEAR_M);
+        outside |= (u < 0.0f) | (u >= w) | (v < 0.0f) | (v >= h);  /* no branch: PoCL vectorises */
+        umin = mht_min(umin, u);
+        umax = mht_max(umax, u);
+        vmin = mht_min(vmin, v);
+        vmax = mht_max(vmax, v);
+    }
+    behind |= !(mht_finite(umin) && mht_finite(umax) && mht_finite(vmin) && mht_finite(vmax));
+    const int out = m * n_boxes + p;
+    rects[4 * out] = behind ? 0 : mht_floor_clamped(umin, 0.0f, w);
+    rects[4 * out + 1] = behind ? 0 : mht_floor_clamped(vmin, 0.0f, h);
+    rects[4 * out + 2] = behind ? 0 : -mht_floor_clamped(-umax, -w, 0.0f);
+    rects[4 * out + 3] = behind ? 0 : -mht_floor_clamped(-vmax, -h, 0.0f);
+    in_view[out] = !behind && !outside;
+}

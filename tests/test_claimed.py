@@ -199,20 +199,9 @@ def test_device_observer_head_boxes_match_numpy(device, rng):
     points[:3, :2] = [[-3.0, 3.0], [9.0, 9.0], [-1.0, -1.0]]  # the last behind camera 0
     fill, in_view = observer.head_fill(points)
     claimed, free_fill = observer.head_claimed(points, targets)
-    # the particles' head boxes are new every frame: none of them is kept; those of the floor grid,
-    # whose bodies are kept, are kept too, and asked for again give the same answer
-    kept = len(observer.p._silhouettes)
-    for _ in range(2):
-        observer.head_fill(np.column_stack([rng.uniform(1.0, 5.0, (600, 2)), np.zeros(600)]))
-    assert len(observer.p._silhouettes) == kept
+    # a subset: the same values there, nothing elsewhere
     grid = np.column_stack([rng.uniform(1.0, 5.0, (600, 2)), np.zeros(600)])
-    observer.occupancy(grid)
     first = observer.head_fill(grid)
-    assert len(observer.p._silhouettes) == kept + 2
-    for a, b in zip(first, observer.head_fill(grid)):
-        np.testing.assert_array_equal(a, b)
-    assert len(observer.p._silhouettes) == kept + 2
-    # a subset of the kept grid: the same values there, nothing elsewhere
     which = rng.random(600) < 0.1
     part = observer.head_fill(grid, which)
     np.testing.assert_array_equal(part[0][which], first[0][which])

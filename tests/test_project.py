@@ -120,3 +120,41 @@ def test_bad_inputs_raise_clear_errors(device, rng):
         projector.project(np.zeros((4, 2)))
     with pytest.raises(ValueError, match="finite"):
         projector.project(np.full((1, 3), np.nan))
+
+
+@pytest.mark.parametrize("n_dist, width, height", [(5, 641, 479), (12, 161, 117), (0, 99, 77)])
+def test_box_bounds_match_box_rectangles(device, rng, n_dist, width, height):
+    """The head boxes' bounding rectangles on the device (camera-major, raised by z_offset) against
+    ``box_rectangles`` in float64: random cameras with distortion at odd sizes, boxes inside, partly
+    outside and behind the cameras; float32 may move a rounded edge by one pixel where a corner
+    falls within its error of a pixel boundary."""
+    from mhtrack.tracking.detection import box_rectangles
+
+    cams = [random_camera(rng, n_dist, width, height) for _ in range(3)]
+    positions = random_points(rng, 500)
+    positions[:, 2] = rng.uniform(0.0, 1.2, 500)
+    positions[0] = cams[0].centre - 2.0 * cams[0].R[2]          # behind camera 0
+    positions[1] = cams[1].centre + 0.02 * cams[1].R[2] - [0, 0, 0.06]  # straddles camera 1's centre
+    box, z_offset = (0.16, 0.16, 0.12), 1.53
+    got = BoxProjector(device, cams, box).bounds(positions - [0, 0, z_offset], z_offset).read(device.queue)
+    assert got["rects"].shape == (3, 500, 4) and got["in_view"].shape == (3, 500)
+    for m, cam in enumerate(cams):
+        want, want_in = box_rectangles(cam, positions, box)
+        assert np.mean(got["in_view"][m] == want_in) > 0.99
+        rects = got["rects"][m]
+        # an empty rectangle is empty wherever it lies (a corner within MHT_NEAR_M of the image
+        # plane gives zeros here, a rectangle clipped to nothing there)
+        empty = (rects[:, 2] <= rects[:, 0]) | (rects[:, 3] <= rects[:, 1])
+        want_empty = (want[:, 2] <= want[:, 0]) | (want[:, 3] <= want[:, 1])
+        np.testing.assert_array_equal(empty, want_empty)
+        assert 0.05 < empty.mean() < 0.95
+        close = np.abs(rects - want)[~empty] <= 1
+        assert close.all() and np.mean(np.all(rects == want, axis=1)[~empty]) > 0.98
+    np.testing.assert_array_equal(got["rects"][0, 0], 0)
+    np.testing.assert_array_equal(got["rects"][1, 1], 0)
+    assert not got["in_view"][0, 0] and not got["in_view"][1, 1]
+    inside = got["in_view"].mean()
+    assert 0.1 < inside < 0.9
+    assert BoxProjector(device, cams, box).bounds(np.zeros((0, 3))).read(device.queue)["rects"].shape == (3, 0, 4)
+    with pytest.raises(ValueError, match="finite"):
+        BoxProjector(device, cams, box).bounds(positions, float("nan"))

@@ -62,6 +62,27 @@ class ProjectedBoxes:
         return out
 
 
+@dataclass
+class ProjectedBounds:
+    """Device results of :meth:`BoxProjector.bounds`, camera-major. rects: int32 (M, P, 4) x0, y0,
+    x1, y1 (pixels, exclusive ends, clipped; zeros where a corner is behind the camera); in_view:
+    uint8 (M, P), every corner in front and inside the image."""
+
+    rects: cl.Buffer
+    in_view: cl.Buffer
+    n_boxes: int
+    n_cameras: int
+
+    def read(self, queue: cl.CommandQueue) -> dict[str, np.ndarray]:
+        """Copy the results to the host: ``rects`` (M, P, 4) int32, ``in_view`` (M, P) bool."""
+        M, P = self.n_cameras, self.n_boxes
+        rects, in_view = np.zeros((M, P, 4), np.int32), np.zeros((M, P), np.uint8)
+        if P * M:
+            cl.enqueue_copy(queue, rects, self.rects, is_blocking=False)
+            cl.enqueue_copy(queue, in_view, self.in_view, is_blocking=True)
+        return {"rects": rects, "in_view": in_view.astype(bool)}
+
+
 class BoxProjector:
     """Projects target boxes of size ``box_size`` (width along x, depth along y, height along z,
     metres) into ``cameras`` (all the same image size is not required here)."""
@@ -78,6 +99,8 @@ class BoxProjector:
         self.cameras_buffer = device.to_device(np.stack([c.packed() for c in self.cameras]))
         self.kernel = device.kernel("project", "project_boxes")
         self.local = device.local_size_1d(self.kernel, 256)
+        self.bounds_kernel = device.kernel("project", "project_box_bounds")
+        self.bounds_local = device.local_size_1d(self.bounds_kernel, 256)
         self._pool = BufferPool(device)
         self._zero_velocities = 0  # bytes of the zero-velocity buffer already cleared
 
@@ -124,4 +147,27 @@ class BoxProjector:
                    result.regions, result.flags, result.distance, result.motion_px)
         cl.enqueue_nd_range_kernel(self.device.queue, k, (self.device.round_up(P * M, self.local),),
                                    (self.local,))
+        return result
+
+    def bounds(self, positions: np.ndarray, z_offset: float = 0.0) -> ProjectedBounds:
+        """Enqueue the bounding rectangles of the boxes standing on ``positions`` (P, 3) metres
+        raised by ``z_offset`` metres (``kernels/project.cl``, ``project_box_bounds``), camera-major
+        for the integral images. Does not wait; the buffers are reused by the next call."""
+        pos = np.ascontiguousarray(positions, dtype=np.float32)
+        if pos.ndim != 2 or pos.shape[1] != 3:
+            raise ValueError(f"positions must be (P, 3), got shape {pos.shape}")
+        if not (np.all(np.isfinite(pos)) and np.isfinite(z_offset)):
+            raise ValueError("positions and z_offset must be finite")
+        P, M = pos.shape[0], self.n_cameras
+        pool = self._pool
+        result = ProjectedBounds(pool.get("bounds_rects", P * M * 16), pool.get("bounds_in_view", P * M), P, M)
+        if P == 0:
+            return result
+        w, d, h = self.box_size
+        k = self.bounds_kernel
+        k.set_args(pool.upload("bounds_positions", pos), self.cameras_buffer, np.int32(P), np.int32(M),
+                   np.float32(w / 2), np.float32(d / 2), np.float32(h), np.float32(z_offset),
+                   result.rects, result.in_view)
+        cl.enqueue_nd_range_kernel(self.device.queue, k, (self.device.round_up(P * M, self.bounds_local),),
+                                   (self.bounds_local,))
         return result

@@ -86,7 +86,9 @@ def silhouette_strips(camera, positions: np.ndarray, box_size, n_strips: int = 6
 
 def box_rectangles(camera, positions: np.ndarray, box_size):
     """The projected boxes' bounding rectangles, the silhouette as one strip (what
-    :func:`silhouette_strips` gives with ``n_strips=1``, without its per-band clipping).
+    :func:`silhouette_strips` gives with ``n_strips=1``, without its per-band clipping): the CPU
+    reference of the head boxes the pipeline projects on the device (``kernels/project.cl``,
+    ``project_box_bounds``).
 
     Returns:
         rects: (N, 4) int32 x0, y0, x1, y1 (exclusive ends), clipped to the image; zeros where a
