@@ -90,6 +90,39 @@ inline int mht_floor_clamped(float x, float lo, float hi)
     return i - ((float)i > c);
 }
 
+/* The 8 projected corners of the box [X +- half_width] x [Y +- half_depth] x [Z, Z + height] in a
+ * camera: their bounding box in pixels, whether a corner is nearer than MHT_NEAR_M to the image
+ * plane or does not project (behind: 1), and whether a corner falls outside the image (outside: 1). */
+inline void mht_box_corners(__global const float *cam, float X, float Y, float Z, float half_width,
+                            float half_depth, float height, float *umin, float *vmin, float *umax,
+                            float *vmax, int *behind, int *outside)
+{
+    const float w = cam[28], h = cam[29];
+    float u0 = INFINITY, u1 = -INFINITY, v0 = INFINITY, v1 = -INFINITY;
+    int back = 0, out = 0;
+#pragma unroll
+    for (int j = 0; j < 8; ++j) {
+        float u, v, zc;
+        mht_project_scalar(cam, X + ((j & 1) ? half_width : -half_width),
+                           Y + ((j & 2) ? half_depth : -half_depth), Z + ((j & 4) ? height : 0.0f),
+                           MHT_NEAR_M, &u, &v, &zc);
+        back |= !(zc >= MHT_NEAR_M);
+        out |= (u < 0.0f) | (u >= w) | (v < 0.0f) | (v >= h);  /* no branch: PoCL vectorises */
+        u0 = mht_min(u0, u);
+        u1 = mht_max(u1, u);
+        v0 = mht_min(v0, v);
+        v1 = mht_max(v1, v);
+    }
+    /* A rational distortion model can divide by ~0 far outside the field of view. */
+    back |= !(mht_finite(u0) && mht_finite(u1) && mht_finite(v0) && mht_finite(v1));
+    *umin = u0;
+    *vmin = v0;
+    *umax = u1;
+    *vmax = v1;
+    *behind = back;
+    *outside = out;
+}
+
 /* The region of the box [X +- half_width] x [Y +- half_depth] x [Z, Z + height] in a camera: the
  * pixels [x0, x1) x [y0, y1) holding its 8 projected corners' bounding rectangle (pixel i covers
  * [i - 0.5, i + 0.5)), clipped to the image. Returns 0, MHT_REGION_BEHIND (some corner nearer than
@@ -98,22 +131,9 @@ inline int mht_floor_clamped(float x, float lo, float hi)
 inline int mht_box_region(__global const float *cam, float X, float Y, float Z, float half_width,
                           float half_depth, float height, int *x0, int *y0, int *x1, int *y1)
 {
-    float umin = INFINITY, umax = -INFINITY, vmin = INFINITY, vmax = -INFINITY;
-    int behind = 0;
-#pragma unroll
-    for (int j = 0; j < 8; ++j) {
-        float u, v, zc;
-        mht_project_scalar(cam, X + ((j & 1) ? half_width : -half_width),
-                           Y + ((j & 2) ? half_depth : -half_depth), Z + ((j & 4) ? height : 0.0f),
-                           MHT_NEAR_M, &u, &v, &zc);
-        behind |= !(zc >= MHT_NEAR_M);
-        umin = mht_min(umin, u);
-        umax = mht_max(umax, u);
-        vmin = mht_min(vmin, v);
-        vmax = mht_max(vmax, v);
-    }
-    /* A rational distortion model can divide by ~0 far outside the field of view. */
-    behind |= !(mht_finite(umin) && mht_finite(umax) && mht_finite(vmin) && mht_finite(vmax));
+    float umin, vmin, umax, vmax;
+    int behind, outside;
+    mht_box_corners(cam, X, Y, Z, half_width, half_depth, height, &umin, &vmin, &umax, &vmax, &behind, &outside);
     const float w = cam[28], h = cam[29];
     const int rx0 = mht_floor_clamped(umin + 0.5f, 0.0f, w);
     const int rx1 = mht_floor_clamped(umax + 0.5f, -1.0f, w - 1.0f) + 1;

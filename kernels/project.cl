@@ -82,22 +82,9 @@ __kernel void project_box_bounds(__global const float *positions,   /* P x 3, me
     __global const float *cam = cameras + m * MHT_CAMERA_FLOATS;
     const float X = positions[3 * p], Y = positions[3 * p + 1], Z = positions[3 * p + 2] + z_offset;
     const float w = cam[28], h = cam[29];
-    float umin = INFINITY, umax = -INFINITY, vmin = INFINITY, vmax = -INFINITY;
-    int behind = 0, outside = 0;
-#pragma unroll
-    for (int j = 0; j < 8; ++j) {
-        float u, v, zc;
-        mht_project_scalar(cam, X + ((j & 1) ? half_width : -half_width),
-                           Y + ((j & 2) ? half_depth : -half_depth), Z + ((j & 4) ? height : 0.0f),
-                           MHT_NEAR_M, &u, &v, &zc);
-        behind |= !(zc >= MHT_NEAR_M);
-        outside |= (u < 0.0f) | (u >= w) | (v < 0.0f) | (v >= h);  /* no branch: PoCL vectorises */
-        umin = mht_min(umin, u);
-        umax = mht_max(umax, u);
-        vmin = mht_min(vmin, v);
-        vmax = mht_max(vmax, v);
-    }
-    behind |= !(mht_finite(umin) && mht_finite(umax) && mht_finite(vmin) && mht_finite(vmax));
+    float umin, vmin, umax, vmax;
+    int behind, outside;
+    mht_box_corners(cam, X, Y, Z, half_width, half_depth, height, &umin, &vmin, &umax, &vmax, &behind, &outside);
     const int out = m * n_boxes + p;
     rects[4 * out] = behind ? 0 : mht_floor_clamped(umin, 0.0f, w);
     rects[4 * out + 1] = behind ? 0 : mht_floor_clamped(vmin, 0.0f, h);
