@@ -74,12 +74,17 @@ def top_view(tracks: dict, area, path, gt: dict | None = None, scale_px_per_m: i
 
 
 def run(input_dir, cfg: Config, out, frames: int | None = None, video: bool | None = None,
-        progress: bool = True, device=None, overwrite: bool = False, seed: int = 0) -> dict:
+        progress: bool = True, device=None, overwrite: bool = False, seed: int = 0, on_engine=None,
+        label: str = "track") -> dict:
     """Track ``input_dir`` into the run folder ``out``; returns the median stage timings (ms).
-    ``seed``: of the particle filters' random numbers."""
+    ``seed``: of the particle filters' random numbers; ``on_engine``: called with the
+    :class:`~mhtrack.pipeline.TrackerEngine` before the first frame (e.g. to wrap its observer);
+    ``label``: of the progress line."""
     from mhtrack.pipeline import TrackerEngine
     source = FolderSource(input_dir, cfg.cameras.names, cfg.cameras.calibration or None)
     engine = TrackerEngine(source, cfg, device=device, seed=seed)
+    if on_engine is not None:
+        on_engine(engine)
     out = Path(out)
     n = len(source) if frames is None else min(int(frames), len(source))
     video = cfg.recorder.video if video is None else video
@@ -106,7 +111,7 @@ def run(input_dir, cfg: Config, out, frames: int | None = None, video: bool | No
                 writer.write(frame)
             if progress:
                 rate = (i + 1) / (time.perf_counter() - t_start)
-                sys.stderr.write(f"\rtrack: frame {i + 1}/{n}  {rate:.1f} frames/s  targets {len(snap.targets)}   ")
+                sys.stderr.write(f"\r{label}: frame {i + 1}/{n}  {rate:.1f} frames/s  targets {len(snap.targets)}   ")
                 sys.stderr.flush()
     if progress:
         sys.stderr.write("\n")

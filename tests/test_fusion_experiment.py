@@ -79,7 +79,7 @@ def test_outputs_and_progress(experiment):
         for name in ("tracks.csv", "events.jsonl", "hypotheses.npz", "likelihood.csv", "eval/metrics.json",
                      "eval/trajectories.png"):
             assert (out / mode / name).is_file(), (mode, name)
-    assert "experiment-fusion: track, fusion on: 76 frames" in run.stderr   # progress of the long parts
+    assert "experiment-fusion: track, fusion on: frame 76/76" in run.stderr   # progress of the long parts
     assert "simulate tiny_fusion: 76 frames" in run.stderr
     assert "whole sequence:" in run.stdout and f"after the light drop (frame {DROP}):" in run.stdout
 

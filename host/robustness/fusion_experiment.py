@@ -165,40 +165,24 @@ def mode_config(cfg, mode: str):
     return from_dict(data, f"{mode} run")
 
 
-def track_mode(sim: Path, cfg, out: Path, frames: int | None, label: str, progress: bool) -> tuple[dict, int]:
-    """Track ``sim`` with ``cfg`` into the run folder ``out``, recording the hypotheses' distances;
-    returns the median stage timings (ms) and the number of frames tracked."""
-    from mhtrack.pipeline import TrackerEngine
-    from mhtrack.recorder import Recorder
-    from mhtrack.simulator.progress import Progress
-    from mhtrack.sources import FolderSource
-    source = FolderSource(sim, cfg.cameras.names, cfg.cameras.calibration or None)
-    engine = TrackerEngine(source, cfg)
+def track_mode(sim: Path, cfg, out: Path, frames: int | None, label: str, progress: bool) -> int:
+    """Track ``sim`` with ``cfg`` into the run folder ``out`` (``mhtrack.track.run``), recording the
+    hypotheses' distances (``hypotheses.npz``, ``likelihood.csv``); returns the number of frames
+    tracked."""
+    from mhtrack import track
     records: list[dict] = []
-    engine.observer_wrapper = lambda obs: RecordingObserver(obs, engine.index, engine.tracker, records)
-    n = len(source) if frames is None else min(int(frames), len(source))
-    bar = Progress(n, f"experiment-fusion: track, {label}", enabled=progress)
-    per_frame = []
-    with Recorder(out, meta={"fps": source.fps, "cameras": source.camera_names, "source": str(sim)},
-                  overwrite=True) as rec:
-        for _ in range(n):
-            snap = engine.step()
-            if snap is None:
-                break
-            rec.write(snap)
-            per_frame.append(snap.timings_ms)
-            bar.update()
-    bar.close()
-    engine.close()
+
+    def record(engine):
+        engine.observer_wrapper = lambda obs: RecordingObserver(obs, engine.index, engine.tracker, records)
+
+    track.run(sim, cfg, out, frames=frames, video=False, progress=progress, overwrite=True, on_engine=record,
+              label=f"experiment-fusion: track, {label}")
     save_records(records, out / "hypotheses.npz")
-    rows = record_rows(records, cfg.tracker.likelihood_lambda)
     with open(out / "likelihood.csv", "w", newline="") as fh:
         w = csv.DictWriter(fh, LIKELIHOOD_HEADER)
         w.writeheader()
-        w.writerows(rows)
-    medians = {k: float(np.median([t.get(k, 0.0) for t in per_frame])) for k in sorted({k for t in per_frame for k in t})}
-    (out / "timings.json").write_text(json.dumps({"median_ms": medians, "per_frame_ms": per_frame}, indent=1))
-    return medians, len(per_frame)
+        w.writerows(record_rows(records, cfg.tracker.likelihood_lambda))
+    return len(json.loads((out / "timings.json").read_text())["per_frame_ms"])
 
 
 def read_table(path: Path) -> dict[str, np.ndarray]:
@@ -421,7 +405,7 @@ def run(out, scenario: str = DEFAULT_SCENARIO, frames: int | None = None, config
     if drop is not None and drop >= n_frames:
         drop = None  # the light changes only after the frames tracked
     for mode, label in MODES.items():
-        n_frames = track_mode(sim, mode_config(cfg, mode), out / mode, frames, label, progress)[1]
+        n_frames = track_mode(sim, mode_config(cfg, mode), out / mode, frames, label, progress)
     return report(out, sim, cfg, drop, n_frames, stretch, seconds=time.perf_counter() - t0)
 
 
