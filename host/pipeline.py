@@ -291,21 +291,17 @@ class DeviceObserver:
             test[1] = self.p.claimed.tables(test[0])
         return test[1]
 
-    def head_fill(self, positions, which=None):
-        """The head boxes' foreground fraction, from the integral images of the frame set; with
-        ``which`` (C,) bool, of those positions only. The boxes are projected and looked up on the
-        device (2000 particles' head boxes in four views took 7 ms projected on the host)."""
+    def head_fill(self, positions):
+        """The head boxes' foreground fraction, from the integral images of the frame set. The
+        boxes are projected and looked up on the device (2000 particles' head boxes in four views
+        took 7 ms projected on the host)."""
         p = self.p
         pos = np.asarray(positions, np.float64).reshape(-1, 3)
-        pick = np.ones(len(pos), bool) if which is None else np.asarray(which, bool)
-        fraction = np.zeros((len(pos), len(p.cameras)))
-        in_view = np.zeros((len(pos), len(p.cameras)), bool)
-        n = int(pick.sum())
-        if n:
-            heads = p.head_boxes(pos[pick])
-            fraction[pick] = p.occupancy.rectangles(heads.rects, count=n)[0].T
-            in_view[pick] = heads.read(p.device.queue)["in_view"].T
-        return fraction, in_view & self.usable[None, :]
+        if not len(pos):
+            return np.zeros((0, len(p.cameras))), np.zeros((0, len(p.cameras)), bool)
+        heads = p.head_boxes(pos)
+        fraction = p.occupancy.rectangles(heads.rects, count=len(pos))[0].T.astype(np.float64)
+        return fraction, heads.read(p.device.queue)["in_view"].T & self.usable[None, :]
 
     def occupancy(self, positions):
         p = self.p

@@ -199,15 +199,14 @@ def test_device_observer_head_boxes_match_numpy(device, rng):
     points[:3, :2] = [[-3.0, 3.0], [9.0, 9.0], [-1.0, -1.0]]  # the last behind camera 0
     fill, in_view = observer.head_fill(points)
     claimed, free_fill = observer.head_claimed(points, targets)
-    # a subset: the same values there, nothing elsewhere
+    # a subset of the positions: the same values
     grid = np.column_stack([rng.uniform(1.0, 5.0, (600, 2)), np.zeros(600)])
     first = observer.head_fill(grid)
     which = rng.random(600) < 0.1
-    part = observer.head_fill(grid, which)
-    np.testing.assert_array_equal(part[0][which], first[0][which])
-    np.testing.assert_array_equal(part[1][which], first[1][which])
-    assert not part[0][~which].any() and not part[1][~which].any()
-    assert not observer.head_fill(grid, np.zeros(600, bool))[1].any()
+    part = observer.head_fill(grid[which])
+    np.testing.assert_array_equal(part[0], first[0][which])
+    np.testing.assert_array_equal(part[1], first[1][which])
+    assert observer.head_fill(grid[:0])[0].shape == (0, 3) and observer.head_fill(grid[:0])[1].shape == (0, 3)
     tcfg = cfg.tracker
     want_fill, want_claimed, want_free = np.zeros((60, 3)), np.zeros((60, 3)), np.zeros((60, 3))
     want_in = np.zeros((60, 3), bool)

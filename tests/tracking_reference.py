@@ -186,12 +186,8 @@ class ReferenceObserver:
                         free_fill[i, m] = np.mean(self.mask[m, y0:y1, x0:x1][~covered] > 0)
         return claimed, free_fill
 
-    def head_fill(self, positions, which=None):
-        """(N, M) foreground fraction of each head box's rectangle, (N, M) wholly in view; only
-        the positions ``which`` marks (the others 0 and False)."""
-        if which is not None:
-            fill, in_view = self.head_fill(positions)
-            return np.where(which[:, None], fill, 0.0), in_view & which[:, None]
+    def head_fill(self, positions):
+        """(N, M) foreground fraction of each head box's rectangle, (N, M) wholly in view."""
         rects, in_view = self.head_boxes(positions)
         fill = np.zeros(in_view.shape)
         for m in range(len(self.cameras)):

@@ -19,9 +19,8 @@ pipeline builds from the kernels' device buffers (and the tests from numpy refer
   marks for the owner, and only those nearer to the camera than the particle if ``nearer_only``
   (:mod:`mhtrack.tracking.claimed`);
 - ``occupancy(positions (C, 3)) -> (fraction (C, M), in_view (C, M) bool)``;
-- ``head_fill(positions (C, 3), which=None) -> (fraction (C, M), in_view (C, M) bool)``: foreground
-  fraction of the head box (``tracker.head_box`` from ``tracker.head_bottom`` up) above each
-  position; with ``which`` (C,) bool, only those positions are measured (the others: 0, False);
+- ``head_fill(positions (C, 3)) -> (fraction (C, M), in_view (C, M) bool)``: foreground fraction of
+  the head box (``tracker.head_box`` from ``tracker.head_bottom`` up) above each position;
 - ``head_claimed(positions (C, 3), others (K, 3)) -> (claimed (C, M), free_fill (C, M))``: share
   of each head box that the silhouettes of the boxes of the targets at ``others`` cover, and the
   foreground fraction of the part they leave uncovered (0 if none);
@@ -371,12 +370,8 @@ class Tracker:
         pick = near & filled_in_view(occupancy, in_view, dcfg.occupancy_threshold, dcfg.min_views)
         if not pick.any():
             return []
-        # the whole grid's head boxes, as its bodies, are projected once and kept: asked for the
-        # cells near the targets only, they would be projected anew every frame, more with more
-        # people; only the picked ones are looked up
-        head, head_in = observer.head_fill(cells, pick)
-        return candidates(cells[pick], head[pick], head_in[pick], dcfg.head_threshold, dcfg.min_views,
-                          dcfg.contact_radius)
+        head, head_in = observer.head_fill(cells[pick])
+        return candidates(cells[pick], head, head_in, dcfg.head_threshold, dcfg.min_views, dcfg.contact_radius)
 
     def _clearance(self, points: np.ndarray, targets=None) -> np.ndarray:
         """(n,) distance on the floor from each point (n, 3) to the nearest of ``targets`` (default
