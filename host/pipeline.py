@@ -209,7 +209,7 @@ class DeviceObserver:
                       p.occlusion.downscale, masked)
         res = hk.likelihood.compute(boxes, counts, p.bgsub.hs_bin, references[..., :-1], flow, views=views,
                                     others=raster)
-        regions = boxes.read(p.device.queue)["regions"]
+        regions = boxes.read(p.device.queue, ("regions",))["regions"]
         colour = full_region_distance(res.colour, res.colour_pixels,
                                       sampled_pixels(regions, p.cfg.tracker.pixel_stride))
         if flow is None:

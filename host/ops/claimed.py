@@ -16,6 +16,7 @@ import pyopencl as cl
 from mhtrack.ops._pool import BufferPool
 from mhtrack.ops.occlusion import OcclusionResult, OcclusionTest
 from mhtrack.ops.project import ProjectedBoxes
+from mhtrack.tracking.claimed import raster_cells
 
 
 @dataclass
@@ -56,10 +57,8 @@ class ClaimedCounts:
         bytes) to size the windows."""
         occ = self.occlusion
         T, M = test.boxes.n_boxes, test.boxes.n_cameras
-        painted = test.boxes.read(self.device.queue)
-        ds = occ.downscale
-        r = painted["regions"].astype(np.int64)
-        windows = np.concatenate([r[..., :2] // ds, -(-r[..., 2:] // ds)], axis=-1)
+        painted = test.boxes.read(self.device.queue, ("regions", "distance"))
+        windows = raster_cells(painted["regions"], occ.downscale)
         windows[..., [0, 2]] = np.clip(windows[..., [0, 2]], 0, occ.cells_x)
         windows[..., [1, 3]] = np.clip(windows[..., [1, 3]], 0, occ.cells_y)
         width = np.maximum(windows[..., 2] - windows[..., 0], 0)

@@ -50,11 +50,14 @@ class ProjectedBoxes:
     n_boxes: int
     n_cameras: int
 
-    def read(self, queue: cl.CommandQueue) -> dict[str, np.ndarray]:
-        """Copy the results to the host: ``regions``, ``flags``, ``distance``, ``motion_px``."""
+    def read(self, queue: cl.CommandQueue,
+             fields=("regions", "flags", "distance", "motion_px")) -> dict[str, np.ndarray]:
+        """Copy the results to the host: those of ``fields`` among ``regions``, ``flags``,
+        ``distance``, ``motion_px``."""
         P, M = self.n_boxes, self.n_cameras
-        out = {"regions": np.empty((P, M, 4), np.int32), "flags": np.empty((P, M), np.int32),
-               "distance": np.empty((P, M), np.float32), "motion_px": np.empty((P, M, 2), np.float32)}
+        shapes = {"regions": ((P, M, 4), np.int32), "flags": ((P, M), np.int32),
+                  "distance": ((P, M), np.float32), "motion_px": ((P, M, 2), np.float32)}
+        out = {key: np.empty(*shapes[key]) for key in fields}
         if P * M:
             for key, arr in out.items():
                 cl.enqueue_copy(queue, arr, getattr(self, key), is_blocking=False)
