@@ -7,6 +7,9 @@ matrices ourselves, since its own distance helpers do not run on NumPy 2. Per ta
 x and y of the matched track give the RMSE and standard deviation that the thesis reports
 (Fig. 5.4), and one plot per target shows them; one summary figure holds a row per target, with
 the frames of the run's events (light changes, background updates, losses, exits) marked (Fig. 5.8).
+The same errors are also split along and across the person's direction of motion: a mean along it
+is a track that trails or leads the person, a mean across it one pulled to a side (the identical
+twins of §5.2.2 are pulled towards each other), which x and y mix as the person turns.
 """
 
 from __future__ import annotations
@@ -94,6 +97,28 @@ def summarise(accs, names) -> dict[str, dict[str, float]]:
     return {name: {k: float(table.loc[name, v]) for k, v in _SUMMARY.items()} for name in table.index}
 
 
+MOVING_M_PER_FRAME = 0.004  # a person who moves less between frames (0.1 m/s at 25 fps) has no direction
+
+
+def motion_directions(frames: np.ndarray, xy: np.ndarray) -> np.ndarray:
+    """(F, 2) unit direction of motion at each frame, from the positions one frame before and one
+    after (central difference); NaN where either is missing or the person moves less than
+    ``MOVING_M_PER_FRAME`` per frame.
+
+    Args:
+        frames: (F,) int, increasing; xy: (F, 2) floor positions, metres.
+    """
+    out = np.full((len(frames), 2), np.nan)
+    if len(frames) < 3:
+        return out
+    both = (frames[2:] - frames[:-2]) == 2
+    step = (xy[2:] - xy[:-2]) / 2.0
+    speed = np.hypot(step[:, 0], step[:, 1])
+    ok = both & (speed >= MOVING_M_PER_FRAME)
+    out[1:-1][ok] = step[ok] / speed[ok, None]
+    return out
+
+
 @dataclass
 class TargetErrors:
     """Per ground-truth target: its frames, true and matched track positions (NaN where unmatched)."""
@@ -116,6 +141,15 @@ class TargetErrors:
                        mean_x_m=float(np.mean(e[:, 0])), mean_y_m=float(np.mean(e[:, 1])))
         else:
             out.update(rmse_x_m=None, rmse_y_m=None, std_x_m=None, std_y_m=None, mean_x_m=None, mean_y_m=None)
+        # along > 0: ahead of the person; across > 0: to the person's left
+        u = motion_directions(self.frames, self.truth_xy)
+        moving = ok & np.isfinite(u[:, 0])
+        along = np.sum(err[moving] * u[moving], axis=1)
+        across = err[moving, 1] * u[moving, 0] - err[moving, 0] * u[moving, 1]
+        out["moving_frames"] = int(moving.sum())
+        for name, v in (("along", along), ("across", across)):
+            out[f"{name}_mean_m"] = float(np.mean(v)) if v.size else None
+            out[f"{name}_std_m"] = float(np.std(v)) if v.size else None
         return out
 
 
@@ -294,7 +328,11 @@ def format_summary(metrics: dict) -> str:
         if t["std_x_m"] is None:
             lines.append(f"  target {t['gt_id']}: never matched ({t['frames']} frames)")
         else:
+            way = ""
+            if t.get("along_mean_m") is not None:
+                way = (f" (along the way mean {100 * t['along_mean_m']:+.1f} std {100 * t['along_std_m']:.1f}, "
+                       f"across {100 * t['across_mean_m']:+.1f} std {100 * t['across_std_m']:.1f} cm)")
             lines.append(f"  target {t['gt_id']}: std x {100 * t['std_x_m']:.1f} cm, y {100 * t['std_y_m']:.1f} cm; "
                          f"rmse x {100 * t['rmse_x_m']:.1f} cm, y {100 * t['rmse_y_m']:.1f} cm; "
-                         f"{t['matched_frames']}/{t['frames']} frames, tracks {t['track_ids']}")
+                         f"{t['matched_frames']}/{t['frames']} frames, tracks {t['track_ids']}{way}")
     return "\n".join(lines)

@@ -101,6 +101,44 @@ def test_floor_metrics_against_independent_count(rng, tmp_path):
     assert all((tmp_path / "eval" / f"target_{g}.png").stat().st_size > 1000 for g in (1, 2, 3))
 
 
+def test_errors_along_and_across_the_way_against_the_paths_own_directions(rng):
+    """A person walks a circle counter-clockwise at 0.8 m/s, stands for 30 frames, then walks a
+    straight line; the track trails them by 6 cm and sits 3 cm to their left, with noise. Against
+    the split on the path's true directions (the circle's tangent, the line's heading); the frames
+    standing still, and the first and last frame, have no direction and are left out."""
+    fps, r, speed = 25.0, 1.5, 0.8
+    n_circle = 150
+    a = np.arange(n_circle) * speed / fps / r
+    circle = np.column_stack([3 + r * np.cos(a), 3 + r * np.sin(a)])
+    tangent = np.column_stack([-np.sin(a), np.cos(a)])
+    stop = np.repeat(circle[-1:], 30, axis=0)
+    line = circle[-1] + np.outer(np.arange(1, 80) * speed / fps, [0.6, -0.8])
+    xy = np.vstack([circle, stop, line])
+    # the last frame standing has the first step ahead: it moves on, at half the speed
+    heading = np.vstack([tangent, np.full((29, 2), np.nan), np.tile([0.6, -0.8], (80, 1))])
+    frames = np.arange(len(xy))
+    left = np.column_stack([-heading[:, 1], heading[:, 0]])
+    noise = rng.normal(0, 0.02, (len(xy), 2))
+    track = xy - 0.06 * np.nan_to_num(heading) + 0.03 * np.nan_to_num(left) + noise
+    gt = np.column_stack([frames, np.ones(len(xy)), xy, np.zeros(len(xy))])
+    tracks = np.column_stack([frames, np.full(len(xy), 7), track, np.zeros(len(xy))])
+    t = evaluate(gt, tracks)[0]["targets"][0]
+    # the central difference along the circle is a chord, within half a step's turn of the tangent
+    moving = np.isfinite(heading[:, 0])
+    moving[[0, len(xy) - 1]] = False  # one neighbour only
+    assert t["moving_frames"] == moving.sum()
+    e = (track - xy)[moving]
+    along = np.sum(e * heading[moving], axis=1)
+    across = np.sum(e * left[moving], axis=1)
+    assert t["along_mean_m"] == pytest.approx(along.mean(), abs=2e-4)
+    assert t["along_std_m"] == pytest.approx(along.std(), abs=2e-4)
+    assert t["across_mean_m"] == pytest.approx(across.mean(), abs=2e-4)
+    assert t["across_std_m"] == pytest.approx(across.std(), abs=2e-4)
+    assert t["along_mean_m"] == pytest.approx(-0.06, abs=0.004) and t["across_mean_m"] == pytest.approx(0.03, abs=0.004)
+    standing = evaluate(gt[n_circle:n_circle + 30], tracks[n_circle:n_circle + 30])[0]["targets"][0]
+    assert standing["moving_frames"] == 0 and standing["along_mean_m"] is None
+
+
 def test_gate_excludes_far_tracks():
     d = floor_distances(np.array([[0, 0], [1, 1]]), np.array([[0.3, 0.4], [3, 3]]), 0.5)
     assert d[0, 0] == pytest.approx(0.5) and np.isnan(d[0, 1]) and np.isnan(d[1]).all()
