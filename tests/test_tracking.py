@@ -251,6 +251,24 @@ def test_candidates_and_confirmation():
     assert conf.update(5, [(p, 1)]) == []  # a gap restarts the count
 
 
+def test_a_refused_candidate_waits_longer_each_time_it_persists():
+    """Refused at registration, a candidate that stays must persist 3 frames again, then 6, and no
+    more; one that vanishes for a frame starts afresh, and one elsewhere is unaffected."""
+    conf = Confirmation(3, 0.25)
+    p, other = np.array([1.0, 1.0, 0.0]), np.array([3.0, 1.0, 0.0])
+    frame, tried = 0, []
+    while frame < 100:
+        frame += 1
+        confirmed = conf.update(frame, [(p, 1.0), (other, 1.0)])
+        assert any(np.allclose(c, other) for c in confirmed) == (frame >= 3)
+        if any(np.allclose(c, p) for c in confirmed):
+            tried.append(frame)
+            conf.refuse(p)
+    assert np.diff(tried).tolist() == [3] + [6] * 15
+    conf.update(frame + 2, [(p, 1.0)])  # a gap: the refusals are forgotten with the candidate
+    assert conf.update(frame + 3, [(p, 1.0)]) == [] and len(conf.update(frame + 4, [(p, 1.0)])) == 1
+
+
 def _cameras(w=200, h=150):
     return [Camera.look_at(f"c{i}", pos, (3, 3, 0.8), (w, h), 85)
             for i, pos in enumerate([(0.2, 0.2, 2.9), (5.8, 0.2, 2.9), (5.8, 5.8, 2.9), (0.2, 5.8, 2.9)])]

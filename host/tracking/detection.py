@@ -161,16 +161,27 @@ def candidates(cells: np.ndarray, occupancy: np.ndarray, in_view: np.ndarray, th
     return out
 
 
+# Longest wait (frames) before a refused candidate that persists is handed over again: a phantom
+# where tracked people's view cones cross persists while they stand, and was tested and refused
+# every third frame (8 people on the bench: 0.95 refusals per frame); a person refused while
+# still hidden waits at most this much longer than before.
+REFUSED_WAIT_MAX = 6
+
+
 @dataclass
 class _Pending:
     position: np.ndarray
     frames: int
     last_frame: int
+    needed: int       # consecutive frames to confirm
+    refusals: int = 0
 
 
 class Confirmation:
     """Keeps candidates across frames; one that reappears within ``radius`` m for ``frames``
-    consecutive frames is confirmed."""
+    consecutive frames is confirmed. One refused at registration (:meth:`refuse`) must persist
+    ``frames`` frames anew, twice as many after each further refusal while it persists (up to
+    ``REFUSED_WAIT_MAX``)."""
 
     def __init__(self, frames: int, radius: float):
         self.frames, self.radius = frames, radius
@@ -184,9 +195,9 @@ class Confirmation:
             match = next((p for p in self.pending if p.last_frame == frame - 1
                           and np.linalg.norm(p.position[:2] - position[:2]) < self.radius), None)
             if match is None:
-                match = _Pending(position, 0, frame)
+                match = _Pending(position, 0, frame, self.frames)
             match.position, match.frames, match.last_frame = position, match.frames + 1, frame
-            if match.frames >= self.frames:
+            if match.frames >= match.needed:
                 confirmed.append(position)
             kept.append(match)  # until registered (forget_near): registration may be postponed
         self.pending = [p for p in kept if p.last_frame == frame]
@@ -194,3 +205,13 @@ class Confirmation:
 
     def forget_near(self, xy: np.ndarray, radius: float) -> None:
         self.pending = [p for p in self.pending if np.linalg.norm(p.position[:2] - xy[:2]) >= radius]
+
+    def refuse(self, xy: np.ndarray) -> None:
+        """The candidates within ``radius`` of ``xy`` were refused at registration: each counts
+        anew, and must persist ``frames`` times 2^(refusals - 1) frames, at most
+        ``REFUSED_WAIT_MAX``."""
+        for p in self.pending:
+            if np.linalg.norm(p.position[:2] - xy[:2]) < self.radius:
+                p.refusals += 1
+                p.frames = 0
+                p.needed = min(REFUSED_WAIT_MAX, self.frames * 2 ** (p.refusals - 1))

@@ -348,9 +348,14 @@ class Tracker:
             if not beside and not self._clear_of_targets(position[None])[0]:
                 continue  # beside a target registered just now: the head search will look next frame
             if not self._register(frame, position, observer, ev, raster, beside):
-                # a rejected candidate must be confirmed anew before it is tried again: among
-                # many people the same phantom would otherwise be refined and refused every frame
-                self.confirmation.forget_near(position, self.confirmation.radius)
+                # a rejected candidate must be confirmed anew before it is tried again: among many
+                # people the same phantom would otherwise be tried every frame. One found by the
+                # body scan waits longer each time (phantoms); a head beside tracked people is
+                # tried again soon (a person stepping up is refused until their head stands clear)
+                if beside:
+                    self.confirmation.forget_near(position, self.confirmation.radius)
+                else:
+                    self.confirmation.refuse(position)
 
     def _contact_candidates(self, cells, occupancy, in_view, clearance, observer) -> list:
         """Candidates closer than ``exclusion_radius`` to a target but ``contact_radius`` or more
