@@ -173,8 +173,7 @@ class _Pending:
     position: np.ndarray
     frames: int
     last_frame: int
-    needed: int       # consecutive frames to confirm
-    refusals: int = 0
+    refusals: int = 0  # at registration, in a row while it persists
 
 
 class Confirmation:
@@ -195,9 +194,9 @@ class Confirmation:
             match = next((p for p in self.pending if p.last_frame == frame - 1
                           and np.linalg.norm(p.position[:2] - position[:2]) < self.radius), None)
             if match is None:
-                match = _Pending(position, 0, frame, self.frames)
+                match = _Pending(position, 0, frame)
             match.position, match.frames, match.last_frame = position, match.frames + 1, frame
-            if match.frames >= match.needed:
+            if match.frames >= self._needed(match.refusals):
                 confirmed.append(position)
             kept.append(match)  # until registered (forget_near): registration may be postponed
         self.pending = [p for p in kept if p.last_frame == frame]
@@ -208,10 +207,13 @@ class Confirmation:
 
     def refuse(self, xy: np.ndarray) -> None:
         """The candidates within ``radius`` of ``xy`` were refused at registration: each counts
-        anew, and must persist ``frames`` times 2^(refusals - 1) frames, at most
-        ``REFUSED_WAIT_MAX``."""
+        anew (:meth:`_needed`)."""
         for p in self.pending:
             if np.linalg.norm(p.position[:2] - xy[:2]) < self.radius:
                 p.refusals += 1
                 p.frames = 0
-                p.needed = min(REFUSED_WAIT_MAX, self.frames * 2 ** (p.refusals - 1))
+
+    def _needed(self, refusals: int) -> int:
+        """Consecutive frames to confirm a candidate refused ``refusals`` times: ``frames``, then
+        ``frames`` times 2^(refusals - 1), at most ``REFUSED_WAIT_MAX``."""
+        return self.frames if refusals == 0 else min(REFUSED_WAIT_MAX, self.frames * 2 ** (refusals - 1))
