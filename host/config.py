@@ -198,7 +198,7 @@ class TrackerConfig:
     vanish_distance: float = opt(0.85, "fused distance at or above which the target's region holds nothing of "
                                  "it in any view it is seen in (the person is gone; a tracked person scores "
                                  "below 0.8 on the thesis scenarios)", lo=0.0, lo_open=True)
-    vanish_frames: int = opt(5, "frames at vanish_distance after which a target is declared lost (sooner "
+    vanish_frames: int = opt(2, "frames at vanish_distance after which a target is declared lost (sooner "
                              "than loss_frames: its estimate would walk on at its last velocity)", lo=1)
     pixel_stride: int = opt(2, "pixel subsampling of the region histograms (1 = every pixel)", lo=1, hi=16)
     flow_direction_bins: int = opt(8, "bins of the flow-direction histogram (Eq. 3.11)", lo=2, hi=64)
