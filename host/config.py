@@ -128,6 +128,10 @@ class DetectorConfig:
     min_views: int = opt(3, "views that must see a candidate's whole box, its occupancy passing in each; "
                          "with fewer, where the view cones of people cross, phantoms pass (registration "
                          "then needs the tracker's min_views clean views)", lo=1)
+    edge_margin: float = opt(0.1, "the scan reaches this far beyond the detection area, towards the tracking "
+                             "area's edges; a person found there, at the edge of the views and of the people "
+                             "walking in behind them, is registered only with one clean view more than "
+                             "tracker.min_views (m); 0 = off", lo=0.0)
     confirm_frames: int = opt(3, "consecutive frames a detection must persist before registration", lo=1)
     clean_overlap: float = opt(0.3, "largest share of a box's region in a view that the regions of the tracked "
                                "targets may cover, in front of it or behind, for the view to be clean: a new "

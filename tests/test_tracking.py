@@ -313,6 +313,41 @@ def test_tracks_two_people_on_rendered_boxes():
     assert not any(e["type"] == "target_lost" for e in events)
 
 
+def _first_registration(cams, margin, frames=40):
+    """(frame, x) of the first registration of one person walking in along +x from the tracking
+    area's west edge at 0.6 m/s, with the detection area 0.5 m inside it and ``margin`` of scan
+    beyond it."""
+    cfg = from_dict({"tracker": {"particle_budget": 200, "pixel_stride": 1}, "flow": {"enabled": False},
+                     "detector": {"min_views": 2, "edge_margin": margin},
+                     "areas": {"tracking_area": [0.5, 0.5, 5.5, 5.5], "detection_area": [1.0, 1.0, 5.0, 5.0]}})
+    scene = BoxScene(cams, seed=4)
+    path = _path((0.55, 3.0), (0.55 + 0.024 * (frames - 1), 3.0), frames)
+    tracker = Tracker(cfg, len(cams), fps=25, seed=2)
+    for f in range(frames):
+        bins, mask = scene.render([(path[f], (40, 40, 200), (120, 40, 40))])
+        for e in tracker.step(f, ReferenceObserver(cams, bins, mask)).events:
+            if e["type"] == "target_registered":
+                return f, e["position"][0], len(e["views"])
+    return None
+
+
+def test_the_edge_margin_registers_a_person_walking_in_only_with_a_view_to_spare():
+    """With the scan reaching 0.4 m beyond the detection area, a person walking in is registered
+    before reaching it when four cameras see them clean (one view more than the two needed), and
+    not before reaching it with only two cameras; without the margin, only inside it."""
+    cams = _cameras()
+    frame, x, views = _first_registration(cams, 0.4)
+    assert 0.6 <= x < 1.0 and views >= 3
+    later, x0, _ = _first_registration(cams, 0.0)
+    assert x0 >= 1.0 - 0.15 and later > frame  # refinement probes reach 1.5 grid steps out
+    _, x2, views2 = _first_registration([cams[0], cams[2]], 0.4)
+    assert x2 >= 1.0 - 0.15 and views2 == 2
+    tracker = Tracker(from_dict({"detector": {"edge_margin": 0.4},
+                                 "areas": {"tracking_area": [0.5, 0.5, 5.5, 5.5],
+                                           "detection_area": [0.75, 1.0, 5.0, 5.3]}}), 4, fps=25)
+    assert tracker._scan_area() == (0.5, 0.6, 5.4, 5.5)  # within the tracking area
+
+
 @pytest.mark.parametrize("offset", [0.2, 0.25])
 def test_a_person_partly_hidden_by_another_is_located_where_they_stand(offset):
     """Person B partly hidden in one view by A, who stands 0.55 m nearer to that camera and

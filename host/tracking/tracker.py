@@ -333,7 +333,7 @@ class Tracker:
 
     def _detect(self, frame, observer, ev, raster=None) -> None:
         dcfg = self.cfg.detector
-        cells = floor_grid(self.cfg.areas.detection_area, dcfg.grid_step)
+        cells = floor_grid(self._scan_area(), dcfg.grid_step)
         # the whole grid is measured every frame (the same boxes, so their projections can be
         # reused); cells near existing targets are dropped afterwards
         occupancy, in_view = observer.occupancy(cells)
@@ -350,12 +350,33 @@ class Tracker:
             if not self._register(frame, position, observer, ev, raster, beside):
                 # a rejected candidate must be confirmed anew before it is tried again: among many
                 # people the same phantom would otherwise be tried every frame. One found by the
-                # body scan waits longer each time (phantoms); a head beside tracked people is
-                # tried again soon (a person stepping up is refused until their head stands clear)
-                if beside:
+                # body scan waits longer each time (phantoms); a head beside tracked people, or a
+                # person in the edge margin, is tried again soon (a person stepping up is refused
+                # until their head stands clear, one walking in until a view more sees them clean)
+                if beside or self._in_margin(position):
                     self.confirmation.forget_near(position, self.confirmation.radius)
                 else:
                     self.confirmation.refuse(position)
+
+    def _scan_area(self) -> tuple:
+        """The detection area grown by ``detector.edge_margin`` on every side, within the tracking
+        area: (xmin, ymin, xmax, ymax)."""
+        m = self.cfg.detector.edge_margin
+        (x0, y0, x1, y1), (t0, u0, t1, u1) = self.cfg.areas.detection_area, self.cfg.areas.tracking_area
+        return max(x0 - m, t0), max(y0 - m, u0), min(x1 + m, t1), min(y1 + m, u1)
+
+    def _in_margin(self, position) -> bool:
+        """Whether the floor point ``position`` (3,) lies in the scan's edge margin, outside the
+        detection area (never with ``detector.edge_margin`` 0)."""
+        x0, y0, x1, y1 = self.cfg.areas.detection_area
+        inside = x0 <= position[0] <= x1 and y0 <= position[1] <= y1
+        return self.cfg.detector.edge_margin > 0 and not inside
+
+    def _views_needed(self, position, in_contact: bool = False) -> int:
+        """Clean views a person found at ``position`` (3,) needs for registration: one more than
+        ``tracker.min_views`` in the edge margin, unless found by the head beside tracked people
+        (``in_contact``)."""
+        return self.cfg.tracker.min_views + int(self._in_margin(position) and not in_contact)
 
     def _contact_candidates(self, cells, occupancy, in_view, clearance, observer) -> list:
         """Candidates closer than ``exclusion_radius`` to a target but ``contact_radius`` or more
@@ -426,7 +447,8 @@ class Tracker:
 
     def _register(self, frame, position, observer, ev, raster=None, in_contact: bool = False) -> bool:
         """Occlusion test at the new position, appearance from the clean views only, at least the
-        tracker's ``min_views`` of them (§3.5.3). A view is clean where the new box is visible and
+        tracker's ``min_views`` of them (§3.5.3), one more in the scan's edge margin
+        (:meth:`_views_needed`). A view is clean where the new box is visible and
         the tracked targets' regions cover at most ``detector.clean_overlap`` of its region, in front
         of it or behind: a "phantom" where the view cones of people already tracked cross fills its
         box in every view with their pixels, but in no view without overlapping them.
@@ -436,7 +458,7 @@ class Tracker:
         neighbours' in most views, so its appearance comes from the views where it is visible,
         its neighbours' pixels left out.
         Returns whether a target was registered."""
-        min_views, dcfg = self.cfg.tracker.min_views, self.cfg.detector
+        min_views, dcfg = self._views_needed(position, in_contact), self.cfg.detector
         others = np.array([t.position for t in self.targets.values()]).reshape(-1, 3)
         # the pre-test asks about the frame's occlusion raster, ready in the observer, while it
         # holds the same targets (their predicted positions, a few centimetres from the estimates)
@@ -447,6 +469,7 @@ class Tracker:
         position = self._refine(position, observer, in_contact)
         if position is None:
             return False
+        min_views = self._views_needed(position, in_contact)
         if in_contact:
             # where the heads of a group leave a gap, the head box is filled in every view by the
             # tracked people around it, in front of it or behind: a head of its own is seen clear
