@@ -184,9 +184,13 @@ class TrackerConfig:
                                     "(mean Bhattacharyya distance over the views where both have one) look "
                                     "alike: each one's pixels count as background for the other's hypotheses "
                                     "in front of it too", lo=0.0, hi=1.0)
-    lookalike_penalty_distance: float = opt(0.5, "hypotheses closer than this to a target that looks like their "
+    lookalike_penalty_distance: float = opt(0.6, "hypotheses closer than this to a target that looks like their "
                                             "own are weighted by their distance to it over this, on top of the "
                                             "proximity penalty (m); 0 = off", lo=0.0)
+    lookalike_pair_radius: float = opt(1.0, "a target with exactly one look-alike closer than this (a pair of "
+                                       "twins, not a group dressed alike) counts the look-alike's pixels as "
+                                       "background only beyond the share they take of its own predicted region, "
+                                       "and weighs its head box with pair_head_lambda (m); 0 = never", lo=0.0)
     head_box: tuple[float, ...] = opt((0.16, 0.16, 0.12), "the head box above each hypothesis: width (x), depth "
                                       "(y), height (z) (m)", length=3, lo=0.01)
     head_bottom: float = opt(1.53, "height of the head box's bottom above the floor (m): the heads of people "
@@ -196,6 +200,10 @@ class TrackerConfig:
                              "hypothesis by the foreground fraction f_m of its head box in its views: from "
                              "ceiling cameras the heads of a group in contact stand apart where their bodies "
                              "merge; 0 = off", lo=0.0)
+    pair_head_lambda: float = opt(0.12, "lambda of the head term for a target with exactly one look-alike "
+                                  "closer than lookalike_pair_radius: nothing in the colour tells twins apart, "
+                                  "their heads stand apart (a group dressed alike keeps head_lambda: in contact "
+                                  "a head box takes in the neighbours' heads)", lo=0.0, lo_open=True)
     loss_distance: float = opt(0.8, "fused distance above which the evidence counts as missing",
                                lo=0.0, lo_open=True)
     loss_frames: int = opt(25, "frames of missing evidence after which a target is declared lost", lo=1)

@@ -10,7 +10,7 @@ from mhtrack.tracking.filters import (FilterBank, ParticleFilter, fused_likeliho
                                       proximity_penalty, systematic_resample)
 from mhtrack.tracking.motion import CWNA, Brownian
 from mhtrack.tracking.tracker import (FrameEvents, Tracker, expected_motion, head_likelihood,
-                                     lookalikes)
+                                     lone_lookalikes, lookalikes)
 from tracking_reference import BoxScene, ReferenceObserver, regions
 
 
@@ -70,6 +70,27 @@ def test_lookalikes_compare_the_models_over_the_views_both_have(rng):
     # at distance 1 every pair that shares a view is alike; target 4 shares none
     np.testing.assert_array_equal(lookalikes(refs, has, 1.0)[4], np.eye(T, dtype=bool)[4])
     assert lookalikes(refs, has, 1.0)[:4, :4].all()
+
+
+def test_lone_lookalikes_are_the_targets_with_exactly_one_twin_near(rng):
+    """Against a direct loop on random positions and look-alike pairs: a twin beside its twin is a
+    pair, a third look-alike near either makes a group, one beyond the radius or a distinct person
+    beside them does not count."""
+    T = 9
+    for _ in range(20):
+        positions = np.c_[rng.uniform(0, 3, (T, 2)), np.zeros(T)]
+        alike = rng.random((T, T)) < 0.4
+        alike = alike | alike.T | np.eye(T, dtype=bool)
+        radius = rng.uniform(0.3, 1.5)
+        want = [sum(1 for b in range(T) if b != a and alike[a, b]
+                    and np.hypot(*(positions[a, :2] - positions[b, :2])) < radius) == 1 for a in range(T)]
+        np.testing.assert_array_equal(lone_lookalikes(alike, positions, radius), want)
+    twins = np.array([[1.0, 1.0, 0.0], [1.5, 1.0, 0.0], [3.0, 3.0, 0.0]])
+    alike = np.ones((3, 3), bool)
+    np.testing.assert_array_equal(lone_lookalikes(alike, twins, 1.0), [True, True, False])
+    np.testing.assert_array_equal(lone_lookalikes(alike, twins, 0.0), [False, False, False])
+    twins[2] = [1.2, 1.4, 0.0]  # a third look-alike joins them: a group
+    np.testing.assert_array_equal(lone_lookalikes(alike, twins, 1.0), [False, False, False])
 
 
 def test_hold_speed_keeps_heading_and_vertical_part(rng):
@@ -191,6 +212,10 @@ def test_head_likelihood_against_a_direct_loop(rng):
     want = [np.exp(-sum((1 - fill[i, m]) ** 2 for m in range(4) if in_view[i, m] and views[i, m]) / 0.3)
             for i in range(50)]
     np.testing.assert_allclose(got, want, rtol=1e-12)
+    lam = rng.uniform(0.1, 0.5, 50)  # one per hypothesis (a pair of twins weighs its heads more)
+    want = [np.exp(-sum((1 - fill[i, m]) ** 2 for m in range(4) if in_view[i, m] and views[i, m]) / lam[i])
+            for i in range(50)]
+    np.testing.assert_allclose(head_likelihood(fill, in_view, views, lam), want, rtol=1e-12)
 
 
 def test_motion_models_statistics(rng):
@@ -354,8 +379,9 @@ def test_a_person_partly_hidden_by_another_is_located_where_they_stand(offset):
     ``offset`` m aside. Over a grid of B's hypotheses in the views where B is visible enough, the
     tracker's colour evidence is best at B's position: A's pixels are left out of B's histograms and,
     where A is in front, out of B's regions. If A looks like B, A's pixels count as background
-    instead, which also holds B where it stands, whereas with A's pixels kept as they are the
-    hypotheses are drawn towards A."""
+    instead, which also holds B where it stands, and so does counting only the share beyond the one
+    A takes of B's own region (the rule for a pair of twins), whereas with A's pixels kept as they
+    are the hypotheses are drawn towards A."""
     from mhtrack.tracking.claimed import claimed_distance, unhidden_distance
     cams = _cameras()
     scene = BoxScene(cams, seed=2)
@@ -387,7 +413,11 @@ def test_a_person_partly_hidden_by_another_is_located_where_they_stand(offset):
 
     twins = ReferenceObserver(cams, *scene.render([(a, *look_b), (b, *look_b)]))
     kept = twins.distances(hyp, owner, vel, refs, views, others=targets, masked=np.zeros((2, 2), bool))[0]
-    assert best(claimed_distance(kept, twins.claimed_fraction(hyp, owner, targets))) < 0.01
+    claimed = twins.claimed_fraction(hyp, owner, targets)
+    assert best(claimed_distance(kept, claimed)) < 0.01
+    own = twins.claimed_fraction(targets, np.arange(2), targets)[1]
+    assert own.max() > 0.1  # A takes part of B's own region in the view where it is in front
+    assert best(claimed_distance(kept, np.maximum(claimed - own, 0.0))) < 0.01
     assert best(kept) > 0.03
 
 

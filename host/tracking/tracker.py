@@ -82,10 +82,22 @@ def lookalikes(references: np.ndarray, has_reference: np.ndarray, distance: floa
     return ((shared > 0) & (mean < distance)) | np.eye(len(references), dtype=bool)
 
 
-def head_likelihood(fill: np.ndarray, in_view: np.ndarray, views: np.ndarray, lam: float) -> np.ndarray:
+def lone_lookalikes(alike: np.ndarray, positions: np.ndarray, radius: float) -> np.ndarray:
+    """(T,) bool: the targets with exactly one look-alike closer than ``radius`` on the floor (a
+    pair of twins, not a group dressed alike); none with ``radius`` 0.
+
+    Args:
+        alike: (T, T) bool, :func:`lookalikes`; positions: (T, 3) metres.
+    """
+    gap = np.hypot(positions[:, None, 0] - positions[None, :, 0], positions[:, None, 1] - positions[None, :, 1])
+    near = np.asarray(alike, bool) & (gap < radius) & ~np.eye(len(positions), dtype=bool)
+    return near.sum(axis=1) == 1
+
+
+def head_likelihood(fill: np.ndarray, in_view: np.ndarray, views: np.ndarray, lam) -> np.ndarray:
     """(P,) exp(-sum_m (1 - f_m)^2 / lam) over the hypothesis's views where its head box is in
     view. ``fill``: (P, M) foreground fraction of each hypothesis's head box; ``in_view``, ``views``:
-    (P, M) bool."""
+    (P, M) bool; ``lam``: a float or (P,) one per hypothesis."""
     miss = np.where(in_view & views, 1.0 - fill, 0.0)
     return np.exp(-np.sum(miss ** 2, axis=1) / lam)
 
@@ -211,9 +223,15 @@ class Tracker:
             updated[i] = True
 
         d = fused_distance(colour, flow, w_colour[owner, None], w_flow[owner, None])
+        pair = lone_lookalikes(alike, predicted, tcfg.lookalike_pair_radius)
         if others is not None and alike.sum() > len(targets):
-            d = claimed_distance(d, observer.claimed_fraction(bank.states[:, :3], owner, predicted,
-                                                              pairs=alike))
+            claimed = observer.claimed_fraction(bank.states[:, :3], owner, predicted, pairs=alike)
+            if pair.any():
+                # a twin walking beside its twin: the share that the twin claims of the target's
+                # own predicted region is theirs to share, only more of it says "wrong place"
+                own = observer.claimed_fraction(predicted, np.arange(len(targets)), predicted, pairs=alike)
+                claimed = np.where(pair[owner, None], np.maximum(claimed - own[owner], 0.0), claimed)
+            d = claimed_distance(d, claimed)
         hypothesis_views = views[owner]
         lik = fused_likelihood(d, hypothesis_views, tcfg.likelihood_lambda, bank.segments)
         lik *= proximity_penalties(bank.states[:, :2], owner, predicted[:, :2], tcfg.penalty,
@@ -221,7 +239,9 @@ class Tracker:
         lik *= lookalike_penalties(bank.states[:, :2], owner, predicted[:, :2], alike,
                                    tcfg.lookalike_penalty_distance)
         if tcfg.head_lambda > 0:
-            lik *= head_likelihood(*observer.head_fill(bank.states[:, :3]), hypothesis_views, tcfg.head_lambda)
+            # nothing in the colour tells twins apart; their heads stand apart
+            head_lambda = np.where(pair, tcfg.pair_head_lambda, tcfg.head_lambda)[owner]
+            lik *= head_likelihood(*observer.head_fill(bank.states[:, :3]), hypothesis_views, head_lambda)
         bank.update(lik, updated)
         # the evidence that the person is there at all: pixels claimed by a neighbour are theirs
         # too (in a group in contact most of a region can be claimed)
