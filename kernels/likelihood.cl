@@ -44,13 +44,24 @@
 
 /* ---------------------------------------------------------------------------------------------- */
 /* Integral histograms. Work-item (chunk, tile) builds channels [chunk * CHUNK, +CHUNK) of one tile in
- * one pass: row y = row y - 1 + the running row histogram. The explicit channel loop is contiguous
- * in memory and vectorises; the rows of a tile depend on each other, so a tile is one sequence. */
+ * one pass: row y = row y - 1 + the running row histogram, a cell's CHUNK channels one vector; the
+ * rows of a tile depend on each other, so a tile is one sequence. */
 
 /* With `n_masked` > 0, a pixel whose cell of the occlusion raster `labels` (M x cells_y x cells_x, the
  * image downscaled by `downscale`, see kernels/occlusion.cl) shows a target s < n_masked with
  * masked[target * n_masked + s] set (target: the tile's) is left out: another person's pixels are not
  * evidence of this one's appearance. */
+#if CHUNK != 16
+#error "the colour integral works on 16 channels a work-item (vector types)"
+#endif
+#define VECTOR16_(type) type##16
+#define VECTOR16(type) VECTOR16_(type)
+#define AS16_(type) as_##type##16
+#define AS16(type) AS16_(type)
+typedef VECTOR16(COLOUR_T) colour16;
+#define ELEMENTS16(a) (a[0], a[1], a[2], a[3], a[4], a[5], a[6], a[7], \
+                       a[8], a[9], a[10], a[11], a[12], a[13], a[14], a[15])
+
 __kernel void colour_integral(__global const BIN_T *bins, const int width, const int height,
                               const int stride, const int no_bin,
                               __global const int *tiles, const int n_tiles,
@@ -67,42 +78,44 @@ __kernel void colour_integral(__global const BIN_T *bins, const int width, const
     if (c0 >= channels)
         return;
     /* the bin each channel counts: a reference bin, NB for the total, -1 (nothing) for padding */
-    int counts_bin[CHUNK];
+    COLOUR_T counts_bin[CHUNK];
     for (int k = 0; k < CHUNK; ++k) {
         const int c = c0 + k;
-        counts_bin[k] = c < K ? channel_bins[tile[6] + c] : (c == K ? NB : -1);
+        counts_bin[k] = (COLOUR_T)(c < K ? channel_bins[tile[6] + c] : (c == K ? NB : -1));
     }
-    __global COLOUR_T *out = integral + tile[5] + c0;
-    const int row = (gw + 1) * channels;
+    /* One cell's 16 channels are one vector: a tile starts at a multiple of 16 elements (every
+     * tile's size is), so they are aligned. Spelled out as vectors, and without builtin calls,
+     * since PoCL's compiler left the channel loop scalar (2.5x slower). Comparisons give all ones
+     * where true, and subtracting all ones adds one (wrapping, as the ushort sums do anyway). */
+    const colour16 bin_of_channel = (colour16)ELEMENTS16(counts_bin);
+    const colour16 counts_all = AS16(COLOUR_T)(bin_of_channel == (colour16)(NB));
+    __global colour16 *out = (__global colour16 *)(integral + tile[5] + c0);
+    const int per_cell = channels / CHUNK, row = (gw + 1) * per_cell;
     for (int x = 0; x <= gw; ++x)
-        for (int k = 0; k < CHUNK; ++k)
-            out[x * channels + k] = 0;
+        out[x * per_cell] = (colour16)(0);
     __global const BIN_T *image = bins + (size_t)cam * width * height;
     const int target = tile[8];
+    __global const uchar *target_masked = masked + (n_masked ? target * n_masked : 0);
     for (int y = 0; y < gh; ++y) {
         __global const BIN_T *src = image + (size_t)(gy0 + y) * stride * width + (size_t)gx0 * stride;
         /* (no raster is bound without n_masked: stay at its start) */
         __global const int *label_row =
             labels + (n_masked ? ((size_t)cam * cells_y + (gy0 + y) * stride / downscale) * cells_x : 0);
-        __global const COLOUR_T *prev = out + y * row;
-        __global COLOUR_T *cur = out + (y + 1) * row;
-        uint acc[CHUNK];
-        for (int k = 0; k < CHUNK; ++k) {
-            acc[k] = 0;
-            cur[k] = 0;
-        }
+        __global const colour16 *prev = out + y * row;
+        __global colour16 *cur = out + (y + 1) * row;
+        colour16 acc = (colour16)(0);
+        cur[0] = acc;
         for (int x = 0; x < gw; ++x) {
             const int b = src[x * stride];
             int valid = b < NB && b != no_bin;
             if (n_masked) {
                 const int shown = label_row[(gx0 + x) * stride / downscale];
-                valid &= shown < 0 || shown >= n_masked || !masked[target * n_masked + shown];
+                valid &= shown < 0 || shown >= n_masked || !target_masked[shown];
             }
-            const int cell = (x + 1) * channels;
-            for (int k = 0; k < CHUNK; ++k) {
-                acc[k] += valid & ((counts_bin[k] == b) | (counts_bin[k] == NB));
-                cur[cell + k] = (COLOUR_T)(prev[cell + k] + acc[k]);  /* wraps for ushort */
-            }
+            const colour16 counted = AS16(COLOUR_T)(bin_of_channel == (colour16)((COLOUR_T)b)) | counts_all;
+            acc -= counted & (colour16)(valid ? (COLOUR_T)(-1) : (COLOUR_T)(0));
+            const int cell = (x + 1) * per_cell;
+            cur[cell] = prev[cell] + acc;
         }
     }
 }
