@@ -6,8 +6,8 @@ from mhtrack.camera import Camera
 from mhtrack.config import Config, from_dict
 from mhtrack.tracking.detection import (Confirmation, box_rectangles, candidates, floor_grid, silhouette_strips,
                                         split_by_cover)
-from mhtrack.tracking.filters import (FilterBank, ParticleFilter, fused_likelihood, lookalike_penalties,
-                                      proximity_penalty, systematic_resample)
+from mhtrack.tracking.filters import (FilterBank, ParticleFilter, distances_to_targets, fused_likelihood,
+                                      lookalike_penalties, proximity_penalty, systematic_resample)
 from mhtrack.tracking.motion import CWNA, Brownian
 from mhtrack.tracking.tracker import (FrameEvents, Tracker, expected_motion, head_likelihood,
                                      lone_lookalikes, lookalikes)
@@ -126,6 +126,13 @@ def test_proximity_penalties():
                                [0.1 / 0.35, np.hypot(0.2, 0.1) / 0.35, 1])
     np.testing.assert_array_equal(proximity_penalty(xy, others, "none", 0.35, 0.35), 1)
     np.testing.assert_array_equal(proximity_penalty(xy, np.empty((0, 2)), "hard", 0.35, 0.35), 1)
+
+
+def test_distances_to_targets_are_the_floor_distances(rng):
+    targets, points = rng.uniform(-3, 3, (7, 2)), rng.uniform(-3, 3, (301, 3))
+    want = np.hypot(targets[:, None, 0] - points[None, :, 0], targets[:, None, 1] - points[None, :, 1])
+    np.testing.assert_allclose(distances_to_targets(targets, points), want, rtol=1e-14)
+    assert distances_to_targets(targets, points[:0]).shape == (7, 0)
 
 
 def test_lookalike_penalties_against_a_direct_loop(rng):
@@ -274,6 +281,36 @@ def test_candidates_and_confirmation():
     assert conf.update(1, [(p, 1)]) == [] and conf.update(2, [(p + 0.05, 1)]) == []
     assert len(conf.update(3, [(p + 0.1, 1)])) == 1
     assert conf.update(5, [(p, 1)]) == []  # a gap restarts the count
+
+
+def test_candidates_against_a_direct_suppression_loop(rng):
+    """Blobs of random occupancy, some within the suppression radius of each other: the peaks are
+    the best passing cells not within the radius of a better peak, each with the occupancy-weighted
+    mean of the passing cells around it (those taken by a better peak too); radius 0 makes every
+    passing cell a peak."""
+    cells = floor_grid((0, 0, 3, 2), 0.1)
+    occ = rng.uniform(0.0, 0.6, (len(cells), 3))
+    for centre in rng.uniform(0.3, 1.7, (6, 2)) * [1.5, 1.0]:
+        blob = np.linalg.norm(cells[:, :2] - centre, axis=1) < 0.25
+        occ[blob] = rng.uniform(0.7, 1.0, (blob.sum(), 3))
+    in_view = rng.random(occ.shape) < 0.9
+    for radius in (0.5, 0.3, 0.0):
+        score = np.where(in_view, occ, 0.0).sum(axis=1) / np.maximum(in_view.sum(axis=1), 1)
+        passing = np.flatnonzero((in_view.sum(axis=1) >= 2) & np.all((occ >= 0.7) | ~in_view, axis=1))
+        passing = passing[np.argsort(-score[passing], kind="stable")]
+        want, suppressed = [], set()
+        for i in passing:
+            if i in suppressed:
+                continue
+            around = [j for j in passing if np.linalg.norm(cells[j, :2] - cells[i, :2]) < radius] or [i]
+            suppressed.update(around)
+            w = score[around] - 0.7 + 1e-6
+            want.append((np.sum(cells[around] * w[:, None], axis=0) / w.sum(), score[i]))
+        got = candidates(cells, occ, in_view, 0.7, 2, radius)
+        assert len(got) == len(want) > (0 if radius == 0 else 3)
+        for (p, s), (q, t) in zip(got, want):
+            np.testing.assert_allclose(p, q, atol=1e-12)
+            assert s == t
 
 
 def test_a_refused_candidate_waits_longer_each_time_it_persists():

@@ -148,16 +148,20 @@ def candidates(cells: np.ndarray, occupancy: np.ndarray, in_view: np.ndarray, th
     score = np.where(in_view, occupancy, 0.0).sum(axis=1) / np.maximum(n_views, 1)
     idx = np.flatnonzero(passing)
     idx = idx[np.argsort(-score[idx], kind="stable")]
-    taken = np.zeros(len(cells), dtype=bool)
+    ranked, ranked_score = cells[idx], score[idx]
+    x, y = ranked[:, 0].copy(), ranked[:, 1].copy()
+    weight = ranked_score - threshold + 1e-6
+    taken = np.zeros(len(idx), dtype=bool)
     out = []
-    for i in idx:
-        if taken[i]:
-            continue
-        d = np.linalg.norm(cells[idx, :2] - cells[i, :2], axis=1)
-        near = idx[d < suppression_radius]
-        taken[near] = True
-        w = score[near] - threshold + 1e-6
-        out.append((np.average(cells[near], axis=0, weights=w), float(score[i])))
+    # one pass per peak, not per passing cell: the best cell not yet taken is the next peak
+    while not taken.all():
+        k = int(np.argmin(taken))
+        dx, dy = x - x[k], y - y[k]
+        near = np.sqrt(dx * dx + dy * dy) < suppression_radius
+        near[k] = True  # (a radius of 0 suppresses nothing)
+        taken |= near
+        w = weight[near][:, None]
+        out.append(((ranked[near] * w).sum(axis=0) / w.sum(axis=0)[0], float(ranked_score[k])))
     return out
 
 

@@ -136,6 +136,15 @@ def proximity_penalty(xy: np.ndarray, others_xy: np.ndarray, mode: str, distance
     return _penalty(d_min, mode, distance, factor)
 
 
+def distances_to_targets(targets_xy: np.ndarray, xy: np.ndarray) -> np.ndarray:
+    """(N, n) floor distances, m, from each of N targets (N, 2) to each of n points (n, 2): the
+    square root of the summed squares (``np.hypot`` is several times slower), targets first so
+    that the nearest target is a reduction over rows."""
+    dx = np.subtract.outer(targets_xy[:, 0], xy[:, 0])
+    dy = np.subtract.outer(targets_xy[:, 1], xy[:, 1])
+    return np.sqrt(dx * dx + dy * dy)
+
+
 def proximity_penalties(xy: np.ndarray, owner: np.ndarray, targets_xy: np.ndarray, mode: str, distance: float,
                         factor: float) -> np.ndarray:
     """:func:`proximity_penalty` of the hypotheses of every filter at once: hypothesis i of target
@@ -149,9 +158,9 @@ def proximity_penalties(xy: np.ndarray, owner: np.ndarray, targets_xy: np.ndarra
     """
     if mode == "none" or len(targets_xy) < 2:
         return np.ones(len(xy))
-    d = np.hypot(xy[:, None, 0] - targets_xy[None, :, 0], xy[:, None, 1] - targets_xy[None, :, 1])  # (P, N)
-    d[np.arange(len(xy)), owner] = np.inf
-    return _penalty(d.min(axis=1), mode, distance, factor)
+    d = distances_to_targets(targets_xy, xy)
+    d[owner, np.arange(len(xy))] = np.inf
+    return _penalty(d.min(axis=0), mode, distance, factor)
 
 
 def lookalike_penalties(xy: np.ndarray, owner: np.ndarray, targets_xy: np.ndarray, alike: np.ndarray,
@@ -171,8 +180,7 @@ def lookalike_penalties(xy: np.ndarray, owner: np.ndarray, targets_xy: np.ndarra
     alike = np.asarray(alike, bool) & ~np.eye(len(targets_xy), dtype=bool)
     if distance <= 0 or not alike.any():
         return np.ones(len(xy))
-    d = np.hypot(xy[:, None, 0] - targets_xy[None, :, 0], xy[:, None, 1] - targets_xy[None, :, 1])  # (P, N)
-    d_min = np.where(alike[owner], d, np.inf).min(axis=1)
+    d_min = np.where(alike[owner].T, distances_to_targets(targets_xy, xy), np.inf).min(axis=0)
     return np.where(d_min < distance, d_min / distance, 1.0)
 
 

@@ -38,8 +38,8 @@ import numpy as np
 from mhtrack.robustness.fusion import colour_usability, flow_usabilities, modality_weights
 from mhtrack.tracking.claimed import claimed_distance, unhidden_distance
 from mhtrack.tracking.detection import Confirmation, candidates, filled_in_view, floor_grid
-from mhtrack.tracking.filters import (FilterBank, fused_distance, fused_likelihood, hold_speed, lookalike_penalties,
-                                      proximity_penalties)
+from mhtrack.tracking.filters import (FilterBank, distances_to_targets, fused_distance, fused_likelihood,
+                                      hold_speed, lookalike_penalties, proximity_penalties)
 from mhtrack.tracking.motion import make_motion_model, speed_adapted_sigma
 from mhtrack.tracking.target import Target
 
@@ -425,8 +425,7 @@ class Tracker:
         targets = list(self.targets.values()) if targets is None else targets
         if not targets:
             return np.full(len(points), np.inf)
-        xy = np.array([t.position[:2] for t in targets])
-        return np.hypot(points[:, None, 0] - xy[None, :, 0], points[:, None, 1] - xy[None, :, 1]).min(axis=1)
+        return distances_to_targets(np.array([t.position[:2] for t in targets]), points).min(axis=0)
 
     def _clear_of_targets(self, points: np.ndarray, radius: float | None = None) -> np.ndarray:
         """(n,) bool: the floor points (n, 3) at ``radius`` (default ``exclusion_radius``) or more
