@@ -173,6 +173,36 @@ def _define_options(defines: dict[str, object] | None) -> list[str]:
     return opts
 
 
+# by-value argument types of the kernels, as clGetKernelArgInfo names them
+_SCALAR_DTYPES = {"char": np.int8, "uchar": np.uint8, "short": np.int16, "ushort": np.uint16, "int": np.int32,
+                  "uint": np.uint32, "long": np.int64, "ulong": np.uint64, "float": np.float32, "double": np.float64}
+_SCALAR_DTYPES.update({f"unsigned {t[1:]}": d for t, d in _SCALAR_DTYPES.items() if t.startswith("u")})
+
+
+def typed_kernel(program: cl.Program, kernel_name: str) -> cl.Kernel:
+    """A new instance of kernel ``kernel_name`` whose scalar arguments have their types from the
+    kernel's argument info, so that pyopencl packs them itself: untyped, pyopencl 2026.1 took
+    13-25 us per scalar argument on PoCL (a frame set sets a few hundred), typed 2 us for eight.
+    Arguments are then checked: a value that does not fit its type raises. Without argument info
+    (a driver may not keep it) or with a vector or struct passed by value, the kernel stays untyped."""
+    kernel = cl.Kernel(program, kernel_name)
+    info, private = cl.kernel_arg_info, cl.kernel_arg_address_qualifier.PRIVATE
+    dtypes = []
+    try:
+        for i in range(kernel.num_args):
+            if kernel.get_arg_info(i, info.ADDRESS_QUALIFIER) != private:
+                dtypes.append(None)  # a buffer or local memory
+                continue
+            dtype = _SCALAR_DTYPES.get(kernel.get_arg_info(i, info.TYPE_NAME).strip())
+            if dtype is None:
+                return kernel
+            dtypes.append(dtype)
+    except cl.Error:
+        return kernel
+    kernel.set_scalar_arg_dtypes(dtypes)
+    return kernel
+
+
 class Device:
     """An OpenCL context and in-order queue on one device, with a program cache.
 
@@ -204,11 +234,11 @@ class Device:
         return self.kernel_from(self.program(name, defines), kernel_name)
 
     def kernel_from(self, program: cl.Program, kernel_name: str) -> cl.Kernel:
-        """A cached kernel instance of a built program."""
+        """A cached kernel instance of a built program (:func:`typed_kernel`)."""
         key = (program.int_ptr, kernel_name)
         kernel = self._kernels.get(key)
         if kernel is None:
-            kernel = self._kernels[key] = cl.Kernel(program, kernel_name)
+            kernel = self._kernels[key] = typed_kernel(program, kernel_name)
         return kernel
 
     def build_file(self, path: str | Path, defines: dict[str, object] | None = None) -> cl.Program:
@@ -220,7 +250,8 @@ class Device:
             raise KernelBuildError(str(path), None, f"cannot read kernel source: {exc}", "", None) from exc
         # The #line directive makes the compiler report errors against the real file name.
         source = f'#line 1 "{path}"\n{body}'
-        options = tuple(["-I", str(kernels_dir()), "-cl-std=CL1.2", *_define_options(defines)])
+        # the argument info types the kernels' scalar arguments (typed_kernel)
+        options = tuple(["-I", str(kernels_dir()), "-cl-std=CL1.2", "-cl-kernel-arg-info", *_define_options(defines)])
         key = (hashlib.sha256(source.encode()).hexdigest(), options)
         with self._lock:
             program = self._programs.get(key)

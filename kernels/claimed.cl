@@ -92,6 +92,8 @@ __kernel void claimed_counts(__global const int *regions,        /* P x M x 4, p
                 continue;
             const int lx0 = clamp(x0 - wx0, 0, width), lx1 = clamp(x1 - wx0, 0, width);
             const int ly0 = clamp(y0 - wy0, 0, height), ly1 = clamp(y1 - wy0, 0, height);
+            if (lx0 == lx1 || ly0 == ly1)
+                continue;  /* the region misses the window: most targets, for most hypotheses */
             __global const int *table = tables + offsets[w];
             const int stride = width + 1;
             const int shown = table[ly1 * stride + lx1] - table[ly0 * stride + lx1] - table[ly1 * stride + lx0]

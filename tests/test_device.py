@@ -7,7 +7,8 @@ import pytest
 
 from camera_helpers import random_camera, random_points
 from conftest import FIXTURES
-from mhtrack.device import Device, DeviceError, KernelBuildError, choose_device, describe, list_devices
+from mhtrack.device import (Device, DeviceError, KernelBuildError, choose_device, describe, list_devices,
+                            typed_kernel)
 
 
 def test_info_lists_pocl_and_the_choice():
@@ -92,6 +93,43 @@ def test_header_projection_matches_numpy_camera(device, rng, n_dist, n):
     np.testing.assert_allclose(out_px[near], ref[near], atol=2e-3 * cam.width, rtol=1e-4)
     assert np.isnan(out_px[~front]).all()
     np.testing.assert_allclose(out_dist, 2 * np.linalg.norm(pts - cam.centre, axis=1), rtol=1e-5)
+
+
+SCALARS_KERNEL = """
+__kernel void scaled(__global float *out, const int n, const float scale, const uint offset)
+{
+    const int i = get_global_id(0);
+    if (i < n)
+        out[i] = scale * (float)(i + offset);
+}
+__kernel void shifted(__global float *out, const float2 shift)
+{
+    out[get_global_id(0)] = shift.x + shift.y;
+}
+"""
+
+
+def test_scalar_arguments_are_typed_from_the_kernel(device, tmp_path, rng):
+    """Python numbers and numpy scalars of any width go to int, float and uint arguments; a value
+    that does not fit its type is refused; a vector by value leaves the kernel untyped, working."""
+    src = tmp_path / "scalars.cl"
+    src.write_text(SCALARS_KERNEL)
+    program = device.build_file(src)
+    k = device.kernel_from(program, "scaled")
+    n, scale, offset = 37, float(rng.uniform(0.5, 2)), int(rng.integers(1, 100))
+    out = cl.Buffer(device.context, cl.mem_flags.READ_WRITE, 4 * 64)
+    for args in ((n, scale, offset), (np.int64(n), np.float64(scale), np.int16(offset))):
+        k(device.queue, (64,), None, out, *args)
+        got = np.zeros(64, np.float32)
+        cl.enqueue_copy(device.queue, got, out)
+        np.testing.assert_array_equal(got[:n], np.float32(scale) * (np.arange(n) + offset).astype(np.float32))
+    with pytest.raises(Exception):
+        k.set_args(out, 1 << 40, scale, offset)
+    vector = typed_kernel(program, "shifted")
+    vector(device.queue, (4,), None, out, cl.cltypes.make_float2(1.5, 2.0))
+    got = np.zeros(4, np.float32)
+    cl.enqueue_copy(device.queue, got, out)
+    np.testing.assert_array_equal(got, 3.5)
 
 
 def test_local_sizes_respect_device_limits(device):

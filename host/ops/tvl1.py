@@ -20,7 +20,7 @@ from dataclasses import dataclass, fields
 import numpy as np
 import pyopencl as cl
 
-from mhtrack.device import Device
+from mhtrack.device import Device, typed_kernel
 
 _RESET_LEVEL, _BEGIN_WARP, _AFTER_ITERATE, _AFTER_MEDIAN = 0, 1, 2, 3
 _MIN_LEVEL_SIZE = 16  # OpenCV stops its pyramid before a side falls under 16 px
@@ -148,8 +148,8 @@ class TVL1Flow:
         median = max(3, params.median_filter)
         prog = device.program("tvl1", {"SRC_T": "float", "MEDIAN": median})
         prog_in = device.program("tvl1", {"SRC_T": src_t, "MEDIAN": median})
-        k = lambda name: cl.Kernel(prog, name)  # noqa: E731 - own instances: arguments stay set
-        self._k_input = cl.Kernel(prog_in, "tvl1_resize")
+        k = lambda name: typed_kernel(prog, name)  # noqa: E731 - own instances: arguments stay set
+        self._k_input = typed_kernel(prog_in, "tvl1_resize")
         self._k_resize, self._k_gradient = k("tvl1_resize"), k("tvl1_gradient")
         self._k_warp, self._k_iterate, self._k_median = k("tvl1_warp"), k("tvl1_iterate"), k("tvl1_median")
         self._k_control, self._k_after_iterate = k("tvl1_control"), k("tvl1_control")
