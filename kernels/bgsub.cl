@@ -270,7 +270,9 @@ __kernel void bgsub_apply(__global const uchar *frames,   /* P * 3 bytes, BGR */
         const intv visit = k < n;
         if (ANY(visit)) {
             floatv weight = alpha1 * w[k] + prune_px;
-            const intv test = visit && !fits;
+            /* A frozen pixel learns nothing: past the first modes that hold TB of the weight, its
+             * modes can no longer make it background, and a match would change nothing. */
+            const intv test = visit && !fits && !(frozen && total_weight >= background_ratio);
             if (ANY(test)) {
                 const floatv mbk = LOAD_PLANE(PLANES_PER_MODE * k + 1, q);
                 const floatv mgk = LOAD_PLANE(PLANES_PER_MODE * k + 2, q);
