@@ -46,6 +46,9 @@ def check(device, cameras, positions, ds):
     np.testing.assert_array_equal(occ.read_labels(result), labels)
     np.testing.assert_allclose(result.visible_fraction, fraction, atol=1e-6)
     np.testing.assert_array_equal(occ.read_union_mask(result), union)
+    # the painted regions come to the host with the fractions
+    np.testing.assert_array_equal(result.regions, host["regions"])
+    np.testing.assert_array_equal(result.distance, host["distance"])
     # without the union mask: the same raster and fractions
     bare = occ.compute(positions, union_mask=False)
     np.testing.assert_array_equal(occ.read_labels(bare), labels)

@@ -53,20 +53,16 @@ class ClaimedCounts:
 
     def tables(self, test: OcclusionResult) -> ClaimedTables:
         """The tables of the raster of ``test``, which must still be the one in the occlusion
-        test's device buffers (the last one computed). Waits for the painted regions (T x M x 16
-        bytes) to size the windows."""
+        test's device buffers (the last one computed); the windows are sized from its painted
+        regions, already on the host."""
         occ = self.occlusion
-        T, M = test.boxes.n_boxes, test.boxes.n_cameras
-        painted = test.boxes.read(self.device.queue, ("regions", "distance"))
-        windows = raster_cells(painted["regions"], occ.downscale)
-        windows[..., [0, 2]] = np.clip(windows[..., [0, 2]], 0, occ.cells_x)
-        windows[..., [1, 3]] = np.clip(windows[..., [1, 3]], 0, occ.cells_y)
-        width = np.maximum(windows[..., 2] - windows[..., 0], 0)
-        height = np.maximum(windows[..., 3] - windows[..., 1], 0)
-        size = ((width + 1) * (height + 1)).ravel()
+        T, M = test.regions.shape[:2]
+        limits = np.array([occ.cells_x, occ.cells_y] * 2)
+        windows = np.clip(raster_cells(test.regions, occ.downscale), 0, limits).astype(np.int32)
+        extent = np.maximum(windows[..., 2:] - windows[..., :2], 0) + 1
+        size = (extent[..., 0] * extent[..., 1]).ravel()
         offsets = (np.cumsum(size) - size).astype(np.int32)
-        windows = windows.astype(np.int32)
-        depth = np.ascontiguousarray(painted["distance"], np.float32)
+        depth = np.ascontiguousarray(test.distance, np.float32)
         dev = self.device
         tables = ClaimedTables(windows, depth, dev.to_device(windows if T else np.zeros(4, np.int32)),
                                dev.to_device(offsets if T else np.zeros(1, np.int32)),

@@ -91,6 +91,20 @@ def _plan(windows: np.ndarray, channels: np.ndarray, extra: np.ndarray, itemsize
     """
     T, M = windows.shape[:2]
     budget = workspace_bytes // itemsize
+    flat = windows.reshape(-1, 4).astype(np.int64)
+    gw, gh = flat[:, 2] - flat[:, 0], flat[:, 3] - flat[:, 1]
+    whole = np.flatnonzero((gw > 0) & (gh > 0))
+    size = (gh[whole] + 1) * (gw[whole] + 1) * np.asarray(channels, np.int64)[whole]
+    if len(whole) and size.sum() <= budget:
+        # the usual case, planned without a loop: every window whole, all in one batch
+        records = np.zeros((len(whole), TILE_INTS), np.int32)
+        records[:, 0], records[:, 1:3] = whole % M, flat[whole, :2]
+        records[:, 3], records[:, 4] = gw[whole], gh[whole]
+        records[:, 5] = np.cumsum(size) - size
+        records[:, 6:8], records[:, 8] = extra[whole], whole // M
+        tile_of_window = np.full(T * M, -1, np.int32)
+        tile_of_window[whole] = np.arange(len(whole))
+        return [(records, tile_of_window, int(size.sum()), int(np.max(np.asarray(channels)[whole])))]
     tiles = []  # (band index, window index, record)
     for w, (x0, y0, x1, y1) in enumerate(windows.reshape(-1, 4)):
         gw, gh = int(x1 - x0), int(y1 - y0)

@@ -24,12 +24,16 @@ from mhtrack.ops.project import BoxProjector, ProjectedBoxes
 class OcclusionResult:
     """visible_fraction: float32 (T, M) in [0, 1]; boxes: the targets' projections (device);
     labels: device int32 (M, cells_y, cells_x), index of the visible target per cell, -1 for none;
-    union_mask: device uint8 (M, H, W), 255 inside any target's region (None when not asked for)."""
+    union_mask: device uint8 (M, H, W), 255 inside any target's region (None when not asked for);
+    regions: int32 (T, M, 4) and distance: float32 (T, M), the painted regions and their distances
+    from the cameras (``ProjectedBoxes``), on the host (read with the visible fractions)."""
 
     visible_fraction: np.ndarray
     boxes: ProjectedBoxes
     labels: cl.Buffer
     union_mask: cl.Buffer | None
+    regions: np.ndarray
+    distance: np.ndarray
 
 
 class OcclusionTest:
@@ -75,6 +79,7 @@ class OcclusionTest:
         lx, ly = self._local_raster
         cl.enqueue_nd_range_kernel(queue, k, (r(self.cells_y, lx), r(M, ly)), (lx, ly))
         fraction = np.zeros((T, M), np.float32)
+        painted, painted_distance = np.zeros((T, M, 4), np.int32), np.zeros((T, M), np.float32)
         if T:
             out = pool.get("fraction", T * M * 4)
             local = self._local_fraction
@@ -82,8 +87,10 @@ class OcclusionTest:
             k.set_args(labels, regions, np.int32(M), np.int32(self.cells_x), np.int32(self.cells_y),
                        np.int32(self.downscale), out, cl.LocalMemory(4 * local))
             cl.enqueue_nd_range_kernel(self.device.queue, k, (T * M * local,), (local,))
-            cl.enqueue_copy(self.device.queue, fraction, out, is_blocking=True)
-        return OcclusionResult(fraction, boxes, labels, mask if union_mask else None)
+            cl.enqueue_copy(queue, painted, regions, is_blocking=False)
+            cl.enqueue_copy(queue, painted_distance, distance, is_blocking=False)
+            cl.enqueue_copy(queue, fraction, out, is_blocking=True)
+        return OcclusionResult(fraction, boxes, labels, mask if union_mask else None, painted, painted_distance)
 
     def read_labels(self, result: OcclusionResult) -> np.ndarray:
         """(M, cells_y, cells_x) int32 label raster on the host (for tests and displays)."""
