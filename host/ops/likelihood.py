@@ -91,20 +91,15 @@ def _plan(windows: np.ndarray, channels: np.ndarray, extra: np.ndarray, itemsize
     """
     T, M = windows.shape[:2]
     budget = workspace_bytes // itemsize
+    channels = np.asarray(channels, np.int64)
     flat = windows.reshape(-1, 4).astype(np.int64)
     gw, gh = flat[:, 2] - flat[:, 0], flat[:, 3] - flat[:, 1]
     whole = np.flatnonzero((gw > 0) & (gh > 0))
-    size = (gh[whole] + 1) * (gw[whole] + 1) * np.asarray(channels, np.int64)[whole]
+    size = (gh[whole] + 1) * (gw[whole] + 1) * channels[whole]
     if len(whole) and size.sum() <= budget:
         # the usual case, planned without a loop: every window whole, all in one batch
-        records = np.zeros((len(whole), TILE_INTS), np.int32)
-        records[:, 0], records[:, 1:3] = whole % M, flat[whole, :2]
-        records[:, 3], records[:, 4] = gw[whole], gh[whole]
-        records[:, 5] = np.cumsum(size) - size
-        records[:, 6:8], records[:, 8] = extra[whole], whole // M
-        tile_of_window = np.full(T * M, -1, np.int32)
-        tile_of_window[whole] = np.arange(len(whole))
-        return [(records, tile_of_window, int(size.sum()), int(np.max(np.asarray(channels)[whole])))]
+        tiles = np.column_stack([whole % M, flat[whole, :2], gw[whole], gh[whole]])
+        return [_batch(whole, tiles, size, channels, extra, T, M)]
     tiles = []  # (band index, window index, record)
     for w, (x0, y0, x1, y1) in enumerate(windows.reshape(-1, 4)):
         gw, gh = int(x1 - x0), int(y1 - y0)
@@ -124,27 +119,31 @@ def _plan(windows: np.ndarray, channels: np.ndarray, extra: np.ndarray, itemsize
     for _, w, rec in tiles:
         size = rec[5]
         if current and (w in members or used + size > budget):
-            batches.append((current, used))
+            batches.append(current)
             current, used, members = [], 0, set()
         current.append((w, rec))
         members.add(w)
         used += size
     if current:
-        batches.append((current, used))
-    plans = []
-    for batch, used in batches:
-        records = np.zeros((len(batch), TILE_INTS), np.int32)
-        tile_of_window = np.full(T * M, -1, np.int32)
-        offset = 0
-        for i, (w, rec) in enumerate(batch):
-            records[i, :5] = rec[:5]
-            records[i, 5] = offset
-            records[i, 6:8] = extra[w]
-            records[i, 8] = w // M  # the window's target
-            tile_of_window[w] = i
-            offset += rec[5]
-        plans.append((records, tile_of_window, used, int(max(channels[w] for w, _ in batch))))
-    return plans
+        batches.append(current)
+    return [_batch(np.array([w for w, _ in batch]), np.array([rec[:5] for _, rec in batch]),
+                   np.array([rec[5] for _, rec in batch], np.int64), channels, extra, T, M)
+            for batch in batches]
+
+
+def _batch(window: np.ndarray, tiles: np.ndarray, size: np.ndarray, channels: np.ndarray, extra: np.ndarray,
+           T: int, M: int):
+    """One launch of :func:`_plan`: its tiles' windows (n,) (window w = target * M + camera), their
+    (n, 5) camera, grid x0, y0, width and height, and their sizes (n,) in elements, laid out one
+    after another in the workspace."""
+    records = np.zeros((len(window), TILE_INTS), np.int32)
+    records[:, :5] = tiles
+    records[:, 5] = np.cumsum(size) - size
+    records[:, 6:8] = extra[window]
+    records[:, 8] = window // M  # the window's target
+    tile_of_window = np.full(T * M, -1, np.int32)
+    tile_of_window[window] = np.arange(len(window))
+    return records, tile_of_window, int(size.sum()), int(channels[window].max())
 
 
 class HypothesisLikelihood:
