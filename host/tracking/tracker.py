@@ -89,7 +89,7 @@ def lone_lookalikes(alike: np.ndarray, positions: np.ndarray, radius: float) -> 
     Args:
         alike: (T, T) bool, :func:`lookalikes`; positions: (T, 3) metres.
     """
-    gap = np.hypot(positions[:, None, 0] - positions[None, :, 0], positions[:, None, 1] - positions[None, :, 1])
+    gap = distances_to_targets(positions, positions)
     near = np.asarray(alike, bool) & (gap < radius) & ~np.eye(len(positions), dtype=bool)
     return near.sum(axis=1) == 1
 
