@@ -229,10 +229,49 @@ def _add_live_options(p) -> None:
     p.add_argument("--standby", action="store_true", help="start in standby (a client's start runs it)")
 
 
+def _range(text: str) -> tuple[int, int]:
+    """``LO-HI`` or ``N`` as an inclusive integer range."""
+    lo, sep, hi = text.partition("-")
+    try:
+        lo, hi = int(lo), int(hi) if sep else int(lo)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected LO-HI or N (integers), got {text!r}") from None
+    if not 0 <= lo <= hi:
+        raise argparse.ArgumentTypeError(f"expected 0 <= LO <= HI, got {text!r}")
+    return lo, hi
+
+
+def _simulate_random(args) -> int:
+    import dataclasses
+    from mhtrack.simulator.random_scenes import Mix, write_random_suite
+    mix = Mix.suite() if args.mix == "suite" else Mix()
+    changes = {k: v for k, v in (("cameras", args.cameras), ("people", args.people),
+                                 ("frames", args.scene_frames)) if v is not None}
+    try:
+        mix = dataclasses.replace(mix, **changes)
+        paths = write_random_suite(args.out, args.random, args.seed, mix, overwrite=args.overwrite)
+    except (ValueError, FileExistsError) as exc:
+        print(f"mhtrack simulate: {exc}", file=sys.stderr)
+        return 2
+    if not args.quiet:
+        print(f"wrote {len(paths)} scenario files to {args.out} (render one with: mhtrack simulate "
+              f"{paths[0]} --out DIR)")
+    return 0
+
+
 def _simulate(args) -> int:
     from mhtrack.simulator.render import SimulatorError
     from mhtrack.simulator.scenario import load_scenario
     from mhtrack.simulator.writer import simulate
+    if args.random is not None:
+        if args.scenario is not None:
+            print("mhtrack simulate: give either SCENARIO.toml or --random N, not both", file=sys.stderr)
+            return 2
+        return _simulate_random(args)
+    if args.scenario is None:
+        print("mhtrack simulate: give a SCENARIO.toml to render, or --random N to write random scenarios",
+              file=sys.stderr)
+        return 2
     scenario = load_scenario(args.scenario)
     try:
         out = simulate(scenario, args.out, args.frames, masks=args.masks, overwrite=args.overwrite,
@@ -409,10 +448,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--compact", action="store_true", help="print the answer on one line")
     p.set_defaults(handler=_client)
 
-    p = sub.add_parser("simulate", help="render a scenario: videos, calibrations, ground truth, lighting")
-    p.add_argument("scenario", type=Path, metavar="SCENARIO.toml", help="scenario file")
+    p = sub.add_parser("simulate", help="render a scenario: videos, calibrations, ground truth, lighting; "
+                       "or write random scenarios (--random)")
+    p.add_argument("scenario", type=Path, nargs="?", metavar="SCENARIO.toml", help="scenario file to render")
     p.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder")
     p.add_argument("--frames", type=int, metavar="N", help="render N frames instead of the scenario's")
+    p.add_argument("--random", type=int, metavar="N", help="write N random scenario files to DIR instead "
+                   "of rendering (rooms, rigs, people, light: docs/simulator.md)")
+    p.add_argument("--seed", type=int, default=0, help="--random: seed of the draw (default 0)")
+    p.add_argument("--mix", choices=("full", "suite"), default="full", help="--random: the ranges drawn from: "
+                   "full (2-8 cameras up to 1280x720, 1-15 people, 250-500 frames) or suite (the fixed suites': "
+                   "2-6 cameras up to 800x600, 1-12 people, 200-300 frames); default full")
+    p.add_argument("--cameras", type=_range, metavar="LO-HI", help="--random: number of cameras")
+    p.add_argument("--people", type=_range, metavar="LO-HI", help="--random: number of people")
+    p.add_argument("--scene-frames", type=_range, metavar="LO-HI", help="--random: frames per scene")
     p.add_argument("--masks", action="store_true", help="also write the target masks (DIR/masks/<camera>/)")
     p.add_argument("--overwrite", action="store_true", help="replace an earlier simulation in DIR")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
