@@ -153,16 +153,15 @@ class TargetErrors:
         return out
 
 
-def evaluate(gt: np.ndarray, tracks: np.ndarray, gate_m: float = 0.5) -> tuple[dict, list[TargetErrors]]:
-    """Match tracks to ground truth per frame and compute the metrics.
+def match(gt: np.ndarray, tracks: np.ndarray, gate_m: float = 0.5) -> tuple[object, dict[tuple[int, int], int]]:
+    """Match tracks to ground truth frame by frame (CLEAR-MOT's rule, see the module docstring).
 
     Args:
         gt, tracks: (N, 5) arrays of frame, id, x, y, z as :func:`read_positions` returns.
         gate_m: largest floor distance of a match, metres.
     Returns:
-        metrics: dict with mota, motp_m (mean matched distance, m), idf1, id_switches,
-            false_positives, misses, rmse_m and ``targets`` (one :meth:`TargetErrors.summary` each).
-        per_target: the :class:`TargetErrors` behind the per-target figures.
+        acc: the py-motmetrics accumulator (its ``mot_events`` hold MATCH, SWITCH, MISS, FP rows).
+        pairs: ``{(frame, gt_id): track_id}`` of every matched pair (MATCH or SWITCH).
     """
     frames = np.union1d(gt[:, 0], tracks[:, 0]).astype(int)
     g_by_f = {f: gt[gt[:, 0] == f] for f in np.unique(gt[:, 0]).astype(int)}
@@ -175,9 +174,25 @@ def evaluate(gt: np.ndarray, tracks: np.ndarray, gate_m: float = 0.5) -> tuple[d
             yield f, g[:, 1], t[:, 1], floor_distances(g[:, 2:4], t[:, 2:4], gate_m)
 
     acc = accumulate(per_frame())
-    metrics = summarise([acc], ["run"])["run"]
     matched = acc.mot_events[acc.mot_events.Type.isin(["MATCH", "SWITCH"])]
     pairs = {(int(fr), int(o)): int(h) for (fr, _), o, h in zip(matched.index, matched.OId, matched.HId)}
+    return acc, pairs
+
+
+def evaluate(gt: np.ndarray, tracks: np.ndarray, gate_m: float = 0.5) -> tuple[dict, list[TargetErrors]]:
+    """Match tracks to ground truth per frame (:func:`match`) and compute the metrics.
+
+    Args:
+        gt, tracks: (N, 5) arrays of frame, id, x, y, z as :func:`read_positions` returns.
+        gate_m: largest floor distance of a match, metres.
+    Returns:
+        metrics: dict with mota, motp_m (mean matched distance, m), idf1, id_switches,
+            false_positives, misses, rmse_m and ``targets`` (one :meth:`TargetErrors.summary` each).
+        per_target: the :class:`TargetErrors` behind the per-target figures.
+    """
+    acc, pairs = match(gt, tracks, gate_m)
+    metrics = summarise([acc], ["run"])["run"]
+    t_by_f = {f: tracks[tracks[:, 0] == f] for f in np.unique(tracks[:, 0]).astype(int)}
 
     per_target, sq = [], []
     for gid in np.unique(gt[:, 1]).astype(int):
