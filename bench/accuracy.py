@@ -1,0 +1,433 @@
+"""``python -m bench accuracy --suite DIR [--jobs N] [--out DIR] [--frames N]``: the accuracy of
+the tracker over a suite of simulated scenes.
+
+A suite is a folder of scenario TOML files (:mod:`mhtrack.simulator.scenario`). Each scene is
+rendered into a temporary folder, tracked with the built-in configuration, and evaluated against
+its ground truth inside the scenario's own tracking area. The rendered images are deleted once
+the scene is tracked; the run folder (tracks, events, timings, a copy of gt.csv) stays in
+``OUT/runs/<scene>/``. Each scene's row is cached in ``OUT/scenes/<scene>.json`` under a key of the
+scenario text, the frame count and the tracker's source, so a rerun only does what changed or was
+never finished. ``OUT/accuracy.json`` and ``OUT/accuracy.md`` hold the rows, the aggregates over
+the suite and the failures broken down by kind (:func:`failure_breakdown`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import hashlib
+import json
+import os
+import platform
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+from multiprocessing import get_context
+from pathlib import Path
+
+import numpy as np
+
+from mhtrack import evaluation, track
+from mhtrack.config import ConfigError, load_config
+from mhtrack.simulator.render import SimulatorError
+from mhtrack.simulator.scenario import Scenario, ScenarioError, load_scenario
+from mhtrack.simulator.writer import simulate
+from mhtrack.snapshot import SourceError
+
+LATE_S = 1.0  # a person first matched more than this long after entering the area registered late
+REPO = Path(__file__).resolve().parents[1]
+# what a bad scene raises while it is rendered, tracked or evaluated: it is skipped, the suite goes on
+SCENE_ERRORS = (ConfigError, SimulatorError, SourceError, evaluation.EvaluationError)
+
+
+class AccuracyError(Exception):
+    """The suite cannot be run at all (no folder, no scenario in it)."""
+
+
+@dataclass(frozen=True)
+class Scene:
+    """One scene to run: ``name`` is the file's stem, unique within the suite folder."""
+
+    name: str
+    path: Path
+    frames: int
+    key: str  # cache key, see cache_key
+
+
+# ---- failure breakdown ------------------------------------------------------------------------
+
+def _entries(gt: np.ndarray, pairs: dict, fps: float) -> dict:
+    """Per ground-truth person: the unmatched frames before and after their first match.
+
+    Args:
+        gt: (N, 5) rows frame, id, x, y, z; pairs: ``{(frame, gt_id): track_id}`` of the matches.
+    """
+    out = {"entry_missed_frames": 0, "never_matched_people": 0, "entry_delays": [], "late_people": 0,
+           "lost_frames": 0}
+    for gid in np.unique(gt[:, 1]).astype(int):
+        frames = np.sort(gt[gt[:, 1] == gid, 0].astype(int))
+        hit = np.array([(int(f), int(gid)) in pairs for f in frames])
+        if not hit.any():
+            out["never_matched_people"] += 1
+            out["entry_missed_frames"] += len(frames)
+            continue
+        first = int(np.argmax(hit))
+        delay = int(frames[first] - frames[0])
+        out["entry_missed_frames"] += first
+        out["lost_frames"] += int(np.count_nonzero(~hit[first:]))
+        out["entry_delays"].append(delay)
+        out["late_people"] += int(delay > LATE_S * fps)
+    return out
+
+
+def _ghosts(tracks: np.ndarray, pairs: dict) -> dict:
+    """Track frames matched to nobody, and the track ids never matched to anyone.
+
+    Args:
+        tracks: (M, 5) rows frame, id, x, y, z; pairs: ``{(frame, gt_id): track_id}`` of the matches.
+    """
+    matched = {(f, t) for (f, _), t in pairs.items()}
+    ids = tracks[:, 1].astype(int)
+    hit = np.array([(int(f), int(t)) in matched for f, t in zip(tracks[:, 0], ids)], dtype=bool)
+    return {"ghost_frames": int(np.count_nonzero(~hit)), "pure_ghost_tracks": len(set(ids) - set(ids[hit]))}
+
+
+def failure_breakdown(gt: np.ndarray, tracks: np.ndarray, fps: float, gate_m: float = 0.5) -> dict:
+    """Where the misses, false positives and identity switches of a run come from.
+
+    Args:
+        gt, tracks: (N, 5) and (M, 5) rows frame, id, x, y, z (m), already cut to the tracking area.
+        fps: frames per second of the scene (for :data:`LATE_S`); gate_m: as :func:`evaluation.match`.
+    Returns:
+        entry_missed_frames: person-frames from a person's first frame until their first match (all
+            the frames of a person never matched); never_matched_people: persons never matched;
+        entry_delays: first matched frame - first frame, per person ever matched (frames, by gt id);
+        late_people: persons whose entry delay exceeds LATE_S seconds;
+        lost_frames: person-frames unmatched after the person's first match;
+        ghost_frames: track frames matched to nobody (py-motmetrics's false positives);
+        pure_ghost_tracks: track ids matched to nobody in any frame;
+        switches: py-motmetrics's identity switches.
+        entry_missed_frames + lost_frames are py-motmetrics's misses.
+    """
+    acc, pairs = evaluation.match(gt, tracks, gate_m)
+    return {**_entries(gt, pairs, fps), **_ghosts(tracks, pairs),
+            "switches": int(np.count_nonzero(acc.mot_events.Type == "SWITCH"))}
+
+
+def total_breakdown(breakdowns: list[dict]) -> dict:
+    """The scenes' breakdowns summed; the entry delays pooled into their median and max (frames)."""
+    delays = [d for b in breakdowns for d in b["entry_delays"]]
+    total = {k: sum(b[k] for b in breakdowns) for k in breakdowns[0] if k != "entry_delays"} if breakdowns else {}
+    total["entry_delay_median"] = float(np.median(delays)) if delays else None
+    total["entry_delay_max"] = max(delays) if delays else None
+    return total
+
+
+# ---- one scene ---------------------------------------------------------------------------------
+
+def _finite(v) -> float | None:
+    """``v`` as a float, None where py-motmetrics gave NaN or inf (a scene with nobody in the area)."""
+    return float(v) if v is not None and np.isfinite(v) else None
+
+
+def worst_sigma(metrics: dict) -> float | None:
+    """The largest per-target standard deviation of the position error, max(σx, σy) over the targets
+    (m); None when no target was ever matched."""
+    sig = [max(t["std_x_m"], t["std_y_m"]) for t in metrics["targets"] if t["std_x_m"] is not None]
+    return max(sig) if sig else None
+
+
+def evaluate_run(run_dir: Path, sc: Scenario) -> tuple[dict, dict]:
+    """The metrics (:func:`evaluation.evaluate`) and :func:`failure_breakdown` of a run folder that
+    holds tracks.csv and gt.csv, inside the scenario's tracking area."""
+    area = sc.room.tracking_area
+    gt = evaluation.within_area(evaluation.read_positions(run_dir / "gt.csv"), area)
+    tracks = evaluation.within_area(evaluation.read_positions(run_dir / "tracks.csv"), area)
+    metrics, _ = evaluation.evaluate(gt, tracks)
+    return metrics, failure_breakdown(gt, tracks, sc.scenario.fps)
+
+
+def scene_row(name: str, sc: Scenario, frames: int, metrics: dict, breakdown: dict, times: dict) -> dict:
+    """One scene's row of the report; ``times``: render_s, track_s (wall seconds) and device."""
+    return {"name": name, "frames": frames, "fps": sc.scenario.fps, "cameras": len(sc.cameras),
+            "resolution": " ".join(sorted({f"{c.resolution[0]}x{c.resolution[1]}" for c in sc.cameras})),
+            "people": int(metrics["gt_targets"]), "room_m": list(sc.room.size),
+            "mota": _finite(metrics["mota"]), "idf1": _finite(metrics["idf1"]),
+            "id_switches": metrics["id_switches"], "false_positives": metrics["false_positives"],
+            "misses": metrics["misses"], "worst_sigma_m": worst_sigma(metrics),
+            "frame_sets_per_s": frames / times["track_s"], **times, "breakdown": breakdown}
+
+
+def run_scene(scene: Scene, out: Path) -> dict:
+    """Render, track and evaluate one scene; the images live only while it is tracked."""
+    from mhtrack.device import default_device
+    sc = load_scenario(scene.path)
+    run_dir = out / "runs" / scene.name
+    with tempfile.TemporaryDirectory(prefix=f"accuracy-{scene.name}-") as tmp:
+        t0 = time.perf_counter()
+        sim = simulate(sc, Path(tmp) / "sim", scene.frames, progress=False)
+        t1 = time.perf_counter()
+        # one device per process: its built programs serve every scene the process runs
+        track.run(sim, load_config(None), run_dir, progress=False, overwrite=True, device=default_device())
+        t2 = time.perf_counter()
+        shutil.copy(sim / "gt.csv", run_dir / "gt.csv")
+    metrics, breakdown = evaluate_run(run_dir, sc)
+    times = {"render_s": t1 - t0, "track_s": t2 - t1, "device": default_device().info.label}
+    return scene_row(scene.name, sc, scene.frames, metrics, breakdown, times)
+
+
+def _attempt(scene: Scene, out: Path) -> tuple[dict | None, str | None]:
+    """:func:`run_scene`'s row, or the one-line reason the scene could not be run."""
+    try:
+        return run_scene(scene, out), None
+    except SCENE_ERRORS as exc:
+        return None, one_line(exc)
+
+
+# ---- cache -------------------------------------------------------------------------------------
+
+def source_hash() -> str:
+    """SHA-256 of what decides a scene's result: the mhtrack package's files (host code, built-in
+    configuration, data), its kernels and this runner."""
+    import mhtrack
+    from mhtrack.device import kernels_dir
+    files = [p for root in (Path(mhtrack.__file__).parent, kernels_dir()) for p in root.rglob("*")
+             if p.is_file() and "__pycache__" not in p.parts] + [Path(__file__)]
+    h = hashlib.sha256()
+    for p in sorted(set(p.resolve() for p in files)):
+        h.update(str(p.relative_to(REPO) if p.is_relative_to(REPO) else p.name).encode() + b"\0")
+        h.update(p.read_bytes())
+    return h.hexdigest()
+
+
+def cache_key(scenario_text: str, frames: int, code: str) -> str:
+    """The key a cached row must carry to be reused: hex SHA-256 of the code hash, frames, scenario."""
+    return hashlib.sha256(f"{code}\n{frames}\n{scenario_text}".encode()).hexdigest()
+
+
+def cached_row(path: Path, key: str) -> dict | None:
+    """The row cached at ``path`` if its key is ``key``; None if absent, stale or unreadable."""
+    try:
+        entry = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    return entry["row"] if isinstance(entry, dict) and entry.get("key") == key else None
+
+
+def store_row(path: Path, key: str, row: dict) -> None:
+    """Write the row atomically, so that a run killed while writing leaves no half file."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps({"key": key, "row": row}, indent=1))
+    os.replace(tmp, path)
+
+
+# ---- the suite ---------------------------------------------------------------------------------
+
+def one_line(exc: Exception) -> str:
+    """An error's message on one line (a ScenarioError lists its problems one a line)."""
+    return "; ".join(part.strip() for part in str(exc).splitlines() if part.strip())
+
+
+def load_suite(suite: Path, frames: int | None, code: str, log) -> tuple[list[Scene], list[dict]]:
+    """The suite's valid scenes, in file-name order, and the skipped files with their reasons."""
+    if not suite.is_dir():
+        raise AccuracyError(f"{suite}: not a folder")
+    files = sorted(suite.glob("*.toml"))
+    if not files:
+        raise AccuracyError(f"{suite}: no scenario files (*.toml) in it")
+    scenes, skipped = [], []
+    for path in files:
+        try:
+            sc = load_scenario(path)
+        except ScenarioError as exc:
+            skipped.append({"name": path.stem, "error": one_line(exc)})
+            log(f"skipped {skipped[-1]['error']}")
+            continue
+        n = frames or sc.scenario.frames
+        scenes.append(Scene(path.stem, path, n, cache_key(sc.source_text, n, code)))
+    return scenes, skipped
+
+
+def _execute(todo: list[Scene], out: Path, jobs: int):
+    """Yield ``(scene, row, error)`` as the scenes finish, ``jobs`` at a time in worker processes."""
+    if jobs == 1:
+        for scene in todo:
+            yield scene, *_attempt(scene, out)
+        return
+    # spawned, not forked: a forked OpenCL or OpenGL context is not to be trusted
+    with ProcessPoolExecutor(jobs, mp_context=get_context("spawn")) as pool:
+        futures = {pool.submit(_attempt, scene, out): scene for scene in todo}
+        for future in as_completed(futures):
+            yield futures[future], *future.result()
+
+
+def _clock(seconds: float) -> str:
+    m, s = divmod(int(round(seconds)), 60)
+    return f"{m // 60}:{m % 60:02d}:{s:02d}" if m >= 60 else f"{m}:{s:02d}"
+
+
+def _mota(row: dict) -> str:
+    return "n/a" if row["mota"] is None else f"{row['mota']:.3f}"
+
+
+def run_scenes(scenes: list[Scene], out: Path, jobs: int, log) -> tuple[dict[str, dict], list[dict]]:
+    """Rows by scene name (cached or run now) and the scenes that failed; one progress line each."""
+    rows, failed = {}, []
+    todo = []
+    for scene in scenes:
+        row = cached_row(out / "scenes" / f"{scene.name}.json", scene.key)
+        if row is None:
+            todo.append(scene)
+        else:
+            rows[scene.name] = row
+            log(f"{scene.name}: cached, MOTA {_mota(row)}")
+    start = time.perf_counter()
+    for done, (scene, row, error) in enumerate(_execute(todo, out, jobs), start=1):
+        elapsed = time.perf_counter() - start
+        eta = elapsed / done * (len(todo) - done)
+        if error is not None:
+            failed.append({"name": scene.name, "error": error})
+            log(f"[{done}/{len(todo)}] {scene.name}: skipped: {error}  ETA {_clock(eta)}")
+            continue
+        store_row(out / "scenes" / f"{scene.name}.json", scene.key, row)
+        rows[scene.name] = row
+        log(f"[{done}/{len(todo)}] {scene.name}: MOTA {_mota(row)}  "
+            f"{_clock(row['render_s'] + row['track_s'])}  ETA {_clock(eta)}")
+    return rows, failed
+
+
+def _stats(values: list[float]) -> dict | None:
+    """Median, 10th percentile and minimum; None for no values."""
+    if not values:
+        return None
+    return {"median": float(np.median(values)), "p10": float(np.percentile(values, 10)), "min": float(min(values))}
+
+
+def aggregate(rows: list[dict]) -> dict:
+    """The suite's figures from its rows (scenes whose MOTA or σ is None left out of those)."""
+    scored = [r for r in rows if r["mota"] is not None]
+    sigmas = [r["worst_sigma_m"] for r in rows if r["worst_sigma_m"] is not None]
+    return {"scenes": len(rows),
+            "mota": _stats([r["mota"] for r in scored]),
+            "idf1": _stats([r["idf1"] for r in rows if r["idf1"] is not None]),
+            "switches_per_scene": float(np.mean([r["id_switches"] for r in rows])) if rows else None,
+            "worst_sigma_m_median": float(np.median(sigmas)) if sigmas else None,
+            "worst_scene": min(scored, key=lambda r: r["mota"])["name"] if scored else None,
+            "frame_sets_per_s_median": float(np.median([r["frame_sets_per_s"] for r in rows])) if rows else None,
+            "render_s": sum(r["render_s"] for r in rows), "track_s": sum(r["track_s"] for r in rows)}
+
+
+def git_commit() -> str | None:
+    """``git describe --always --dirty`` of the checkout, None outside git."""
+    try:
+        return subprocess.run(["git", "describe", "--always", "--dirty"], cwd=REPO, capture_output=True,
+                              text=True, check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return None
+
+
+def machine_line(rows: list[dict]) -> str:
+    """Host, processor, cores, and the OpenCL device(s) the rows were tracked on."""
+    devices = ", ".join(sorted({r["device"] for r in rows})) or "none"
+    return f"{platform.node()} ({platform.processor() or platform.machine()}, {os.cpu_count()} cores); device: {devices}"
+
+
+def run_suite(suite: Path, out: Path, frames: int | None = None, jobs: int = 1, log=None) -> dict:
+    """Run every scene of ``suite`` not yet cached in ``out``; write and return the report.
+
+    ``log``: called with each progress line (default: print to stderr).
+    """
+    log = log or (lambda line: print(line, file=sys.stderr, flush=True))
+    scenes, skipped = load_suite(suite, frames, source_hash(), log)
+    by_name, failed = run_scenes(scenes, out, jobs, log)
+    rows = [by_name[s.name] for s in scenes if s.name in by_name]
+    report = {"suite": str(suite), "date": datetime.datetime.now().isoformat(timespec="seconds"),
+              "commit": git_commit(), "machine": machine_line(rows), "frames": frames,
+              "scenes": rows, "skipped": skipped + failed, "aggregates": aggregate(rows),
+              "breakdown": total_breakdown([r["breakdown"] for r in rows])}
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "accuracy.json").write_text(json.dumps(report, indent=1))
+    (out / "accuracy.md").write_text(markdown(report))
+    return report
+
+
+# ---- output ------------------------------------------------------------------------------------
+
+def _num(v, fmt: str = ".3f", scale: float = 1.0) -> str:
+    return "n/a" if v is None else format(v * scale, fmt)
+
+
+def aggregate_lines(agg: dict) -> list[str]:
+    """The aggregates as a few lines of text (the terminal and the Markdown share them)."""
+    if agg["mota"] is None:
+        return [f"{agg['scenes']} scene(s), none with people to score"]
+    m, i = agg["mota"], agg["idf1"] or {"median": None, "p10": None, "min": None}
+    return [f"{agg['scenes']} scene(s); worst: {agg['worst_scene']}",
+            f"MOTA median {_num(m['median'])}, p10 {_num(m['p10'])}, min {_num(m['min'])}",
+            f"IDF1 median {_num(i['median'])}, p10 {_num(i['p10'])}, min {_num(i['min'])}",
+            f"switches per scene {agg['switches_per_scene']:.2f}; median worst σ "
+            f"{_num(agg['worst_sigma_m_median'], '.1f', 100)} cm; median {agg['frame_sets_per_s_median']:.2f} "
+            f"frame sets/s; render {_clock(agg['render_s'])}, tracking {_clock(agg['track_s'])}"]
+
+
+BREAKDOWN_LABELS = (
+    ("entry_missed_frames", "missed at entry (person-frames before the first match)"),
+    ("never_matched_people", "people never matched"),
+    ("late_people", f"late registrations (entry delay > {LATE_S:g} s)"),
+    ("entry_delay_median", "entry delay, median (frames)"),
+    ("entry_delay_max", "entry delay, max (frames)"),
+    ("ghost_frames", "ghost track frames (false positives)"),
+    ("pure_ghost_tracks", "pure ghost tracks (never matched)"),
+    ("switches", "identity switches"),
+    ("lost_frames", "lost (person-frames unmatched after the first match)"),
+)
+
+
+def markdown(report: dict) -> str:
+    """The report as Markdown: a row per scene, the aggregates, the breakdown, the skipped files."""
+    lines = [f"# Accuracy of {report['suite']}", "",
+             f"{report['date']}, commit {report['commit']}; {report['machine']}", "",
+             "| scene | cameras | resolution | people | room (m) | frames | MOTA | IDF1 | switches | FP | FN "
+             "| worst σ (cm) | frame sets/s |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in report["scenes"]:
+        room = " x ".join(f"{v:g}" for v in r["room_m"][:2])
+        lines.append(f"| {r['name']} | {r['cameras']} | {r['resolution']} | {r['people']} | {room} | {r['frames']} "
+                     f"| {_num(r['mota'])} | {_num(r['idf1'])} | {r['id_switches']} | {r['false_positives']} "
+                     f"| {r['misses']} | {_num(r['worst_sigma_m'], '.1f', 100)} | {r['frame_sets_per_s']:.2f} |")
+    lines += ["", "## Aggregates", ""] + [f"- {line}" for line in aggregate_lines(report["aggregates"])]
+    lines += ["", "## Failures by kind", "", "| kind | count |", "|---|---|"]
+    lines += [f"| {label} | {_num(report['breakdown'].get(key), 'g')} |" for key, label in BREAKDOWN_LABELS]
+    if report["skipped"]:
+        lines += ["", "## Skipped", ""] + [f"- {s['name']}: {s['error']}" for s in report["skipped"]]
+    return "\n".join(lines) + "\n"
+
+
+def _positive(text: str) -> int:
+    n = int(text)
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {n}")
+    return n
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m bench accuracy", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--suite", type=Path, required=True, help="folder of scenario TOML files")
+    parser.add_argument("--jobs", type=_positive, default=1, help="scenes run in parallel processes (default 1)")
+    parser.add_argument("--out", type=Path, help="output and cache folder (default runs/accuracy/<suite name>)")
+    parser.add_argument("--frames", type=_positive, help="frames per scene (default: each scenario's own)")
+    args = parser.parse_args(argv)
+    out = args.out or Path("runs") / "accuracy" / args.suite.resolve().name
+    try:
+        report = run_suite(args.suite, out, args.frames, args.jobs)
+    except AccuracyError as exc:
+        print(f"python -m bench accuracy: {exc}", file=sys.stderr)
+        return 2
+    print("\n".join(aggregate_lines(report["aggregates"])))
+    print(f"wrote {out / 'accuracy.json'} and {out / 'accuracy.md'}")
+    return 1 if report["skipped"] else 0
