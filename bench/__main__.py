@@ -1,4 +1,6 @@
-"""``python -m bench [NAMES ...] [--json FILE]``: run the benchmarks and print a table."""
+"""``python -m bench [NAMES ...] [--json FILE]``: run the benchmarks and print a table.
+
+``python -m bench accuracy --suite DIR ...`` runs the accuracy suite instead (:mod:`bench.accuracy`)."""
 
 import argparse
 import datetime
@@ -17,6 +19,10 @@ def available() -> list[str]:
 
 
 def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if argv[:1] == ["accuracy"]:
+        from bench import accuracy
+        return accuracy.main(argv[1:])
     parser = argparse.ArgumentParser(prog="python -m bench", description=__doc__)
     parser.add_argument("names", nargs="*", help=f"benchmarks to run (default all): {', '.join(available())}")
     parser.add_argument("--json", type=Path, help="write the records to this JSON file")
