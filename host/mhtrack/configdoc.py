@@ -122,7 +122,8 @@ def _allowed(tp, meta) -> str:
         plural = _KIND.get(item, (str(item), str(item)))[1]
         n = meta.get("length")
         words = f"{n} {plural}" if n is not None else f"list of {plural}"
-        return f"{words} in {rng}" if rng else words
+        words = f"{words} in {rng}" if rng else words
+        return f"{words}, or empty" if meta.get("empty_ok") else words
     single = _KIND.get(tp, (getattr(tp, "__name__", str(tp)), ""))[0]
     if tp is bool or tp is str:
         return single
