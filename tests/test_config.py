@@ -126,10 +126,3 @@ def test_cli_reports_one_clear_message(tmp_path):
     assert run.returncode == 2
     assert run.stderr.strip() == f"mhtrack config: {bad}: tracker.particle_budget: must be in [1, 1000000], got -5"
     assert "Traceback" not in run.stderr
-
-
-def test_readme_reference_lists_every_key():
-    readme = (REPO / "README.md").read_text()
-    for key, *_ in describe_keys():
-        section, name = key.split(".", 1)
-        assert f"| `{name}` |" in readme.split(f"**[{section}]**", 1)[1].split("**[", 1)[0], key

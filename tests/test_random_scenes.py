@@ -8,8 +8,9 @@ import pytest
 
 from mhtrack.camera import Camera
 from mhtrack.cli import main
-from mhtrack.simulator.random_scenes import (FLOOR_PER_PERSON_M2, MIN_SEPARATION_M, PERSON_TOP_M, Mix, coverage,
-                                             random_scenario_text, write_random_suite)
+from mhtrack.rig import coverage
+from mhtrack.simulator.random_scenes import (FLOOR_PER_PERSON_M2, MIN_SEPARATION_M, Mix, random_scenario_text,
+                                             write_random_suite)
 from mhtrack.simulator.scenario import load_scenario, loads_scenario
 
 
@@ -62,17 +63,6 @@ def test_people_keep_apart_except_pairs_walking_beside_each_other():
                     pa, pb = a.position(f), b.position(f)
                     if pa is not None and pb is not None:
                         assert np.linalg.norm(pa - pb) >= MIN_SEPARATION_M - 1e-3, (index, a.id, b.id, f)
-
-
-def test_coverage_of_a_camera_looking_straight_down_is_its_footprint_at_head_height():
-    # hfov 90 degrees on a square image: the camera 3 m up sees |dx|, |dy| < (3 - 1.7) m at head height.
-    cam = Camera.look_at("top", (3.0, 3.0, 3.0), (3.0, 3.0, 0.0), (400, 400), 90.0)
-    counts = coverage([cam, cam], (0.0, 0.0, 6.0, 6.0), step_m=0.1)
-    xs = np.arange(0.05, 6.0, 0.1)
-    half = 3.0 - PERSON_TOP_M
-    inside = (np.abs(xs - 3.0) < half - 0.02)[None, :] & (np.abs(xs - 3.0) < half - 0.02)[:, None]
-    outside = (np.abs(xs - 3.0) > half + 0.02)[None, :] | (np.abs(xs - 3.0) > half + 0.02)[:, None]
-    assert np.all(counts[inside] == 2) and np.all(counts[outside] == 0)
 
 
 def test_rigs_see_most_of_the_tracking_area_twice():

@@ -8,6 +8,7 @@ import urllib.request
 import cv2
 import numpy as np
 
+from mhtrack.config import from_dict
 from server_helpers import FakeEngine, running, wait_for
 
 
@@ -32,7 +33,8 @@ def _raw(port, data: bytes) -> bytes:
 
 def test_pages_state_images_and_commands():
     engine = FakeEngine(n_targets=2, fps=50.0, size=(30, 41))
-    with running(engine) as st:
+    lab = from_dict({"areas": {"tracking_area": [0.5, 0.5, 5.5, 5.5], "detection_area": [0.75, 0.75, 5.25, 5.25]}})
+    with running(engine, lab) as st:
         port = st.server.http_address[1]
         assert wait_for(lambda: st.server.service.latest.frame >= 2)
         status, ctype, body = _get(port, "/")

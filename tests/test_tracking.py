@@ -1,9 +1,11 @@
 
+import dataclasses
+
 import numpy as np
 import pytest
 
 from mhtrack.camera import Camera
-from mhtrack.config import Config, from_dict
+from mhtrack.config import AreasConfig, Config, from_dict
 from mhtrack.tracking.detection import (Confirmation, box_rectangles, candidates, floor_grid, silhouette_strips,
                                         split_by_cover)
 from mhtrack.tracking.filters import (FilterBank, ParticleFilter, distances_to_targets, fused_likelihood,
@@ -12,6 +14,14 @@ from mhtrack.tracking.motion import CWNA, Brownian
 from mhtrack.tracking.tracker import (FrameEvents, Tracker, expected_motion, head_likelihood,
                                      lone_lookalikes, lookalikes)
 from tracking_reference import BoxScene, ReferenceObserver, regions
+
+
+def in_lab(cfg: Config) -> Config:
+    """``cfg`` with the areas of the 6 x 6 m lab the box scenes stand in (a tracker takes its areas
+    from the rig; these tests drive it without one), unless it sets its own."""
+    if cfg.areas.tracking_area:
+        return cfg
+    return dataclasses.replace(cfg, areas=AreasConfig((0.5, 0.5, 5.5, 5.5), (0.75, 0.75, 5.25, 5.25)))
 
 
 def test_systematic_resampling_counts_follow_weights(rng):
@@ -352,7 +362,7 @@ def test_tracks_two_people_on_rendered_boxes():
     frames = 60
     paths = {1: _path((1.8, 2.0), (3.8, 2.6), frames), 2: _path((4.0, 4.2), (4.2, 6.3), frames)}
     looks = {1: ((40, 40, 200), (120, 40, 40)), 2: ((40, 200, 40), (30, 30, 30))}
-    tracker = Tracker(cfg, len(cams), fps=25, seed=1)
+    tracker = Tracker(in_lab(cfg), len(cams), fps=25, seed=1)
     estimates, events = {}, []
     for f in range(frames):
         people = [(paths[k][f], *looks[k]) for k in paths if paths[k][f, 1] < 6.0]
@@ -384,7 +394,7 @@ def _first_registration(cams, margin, frames=40):
                      "areas": {"tracking_area": [0.5, 0.5, 5.5, 5.5], "detection_area": [1.0, 1.0, 5.0, 5.0]}})
     scene = BoxScene(cams, seed=4)
     path = _path((0.55, 3.0), (0.55 + 0.024 * (frames - 1), 3.0), frames)
-    tracker = Tracker(cfg, len(cams), fps=25, seed=2)
+    tracker = Tracker(in_lab(cfg), len(cams), fps=25, seed=2)
     for f in range(frames):
         bins, mask = scene.render([(path[f], (40, 40, 200), (120, 40, 40))])
         for e in tracker.step(f, ReferenceObserver(cams, bins, mask)).events:
@@ -393,17 +403,41 @@ def _first_registration(cams, margin, frames=40):
     return None
 
 
+def test_two_cameras_find_a_person_with_the_built_in_detector():
+    """detector.min_views (3) asks for as many views as the rig has of a floor point, at least two:
+    a rig of two cameras registers a person walking where both see them, from both views, and
+    keeps tracking them."""
+    cams = _cameras()
+    pair = [cams[0], cams[2]]
+    cfg = from_dict({"tracker": {"particle_budget": 200, "pixel_stride": 1}, "flow": {"enabled": False}})
+    assert cfg.detector.min_views == 3
+    scene = BoxScene(pair, seed=6)
+    frames = 30
+    path = _path((2.2, 2.6), (3.2, 3.3), frames)
+    tracker = Tracker(in_lab(cfg), len(pair), fps=25, seed=3)
+    registered = None
+    for f in range(frames):
+        bins, mask = scene.render([(path[f], (40, 160, 60), (110, 70, 40))])
+        for e in tracker.step(f, ReferenceObserver(pair, bins, mask)).events:
+            if e["type"] == "target_registered":
+                registered = (f, len(e["views"]))
+    assert registered is not None and registered[0] <= cfg.detector.confirm_frames + 3 and registered[1] == 2
+    (target,) = tracker.targets.values()
+    assert np.linalg.norm(target.position[:2] - path[-1][:2]) < 0.15
+
+
 def test_the_edge_margin_registers_a_person_walking_in_only_with_a_view_to_spare():
     """With the scan reaching 0.4 m beyond the detection area, a person walking in is registered
-    before reaching it when four cameras see them clean (one view more than the two needed), and
-    not before reaching it with only two cameras; without the margin, only inside it."""
+    before reaching it when four cameras see them clean (one view more than the two needed);
+    without the margin, only inside it. A rig of two cameras has no view to spare: it registers
+    in the margin with both."""
     cams = _cameras()
     frame, x, views = _first_registration(cams, 0.4)
     assert 0.6 <= x < 1.0 and views >= 3
     later, x0, _ = _first_registration(cams, 0.0)
     assert x0 >= 1.0 - 0.15 and later > frame  # refinement probes reach 1.5 grid steps out
     _, x2, views2 = _first_registration([cams[0], cams[2]], 0.4)
-    assert x2 >= 1.0 - 0.15 and views2 == 2
+    assert 0.55 <= x2 < 1.0 and views2 == 2
     tracker = Tracker(from_dict({"detector": {"edge_margin": 0.4},
                                  "areas": {"tracking_area": [0.5, 0.5, 5.5, 5.5],
                                            "detection_area": [0.75, 1.0, 5.0, 5.3]}}), 4, fps=25)
@@ -460,7 +494,7 @@ def test_a_person_partly_hidden_by_another_is_located_where_they_stand(offset):
 
 def test_no_people_no_targets():
     cams = _cameras(120, 90)
-    tracker = Tracker(Config(), len(cams), fps=25)
+    tracker = Tracker(in_lab(Config()), len(cams), fps=25)
     scene = BoxScene(cams, seed=0)
     for f in range(5):
         bins, mask = scene.render([])
@@ -476,7 +510,7 @@ def test_vanished_person_is_declared_lost_and_id_freed(keys, reason):
     cams = _cameras(160, 120)
     cfg = from_dict({"tracker": {"particle_budget": 200, **keys}, "flow": {"enabled": False}})
     scene = BoxScene(cams, seed=5)
-    tracker = Tracker(cfg, len(cams), fps=25, seed=2)
+    tracker = Tracker(in_lab(cfg), len(cams), fps=25, seed=2)
     events = []
     for f in range(24):
         people = [(np.array([2.5, 3.0, 0.0]), (200, 40, 40), (40, 40, 120))] if f < 12 else []
@@ -503,7 +537,7 @@ def test_registration_takes_models_from_clean_views_only():
     cams = _cameras(160, 120)
     cfg = from_dict({"tracker": {"particle_budget": 300}, "flow": {"enabled": False}})
     scene = BoxScene(cams, seed=7)
-    tracker = Tracker(cfg, len(cams), fps=25, seed=4)
+    tracker = Tracker(in_lab(cfg), len(cams), fps=25, seed=4)
     a = (np.array([3.0, 3.0, 0.0]), (200, 40, 40), (40, 40, 120))
     b = (np.array([2.4, 2.0, 0.0]), (40, 200, 40), (120, 40, 40))
     found = None
@@ -534,7 +568,7 @@ def test_refinement_stays_clear_of_tracked_people():
     cams = _cameras(160, 120)
     cfg = from_dict({"tracker": {"particle_budget": 200}, "flow": {"enabled": False}})
     scene = BoxScene(cams, seed=8)
-    tracker = Tracker(cfg, len(cams), fps=25, seed=5)
+    tracker = Tracker(in_lab(cfg), len(cams), fps=25, seed=5)
     a = (np.array([3.0, 3.0, 0.0]), (200, 40, 40), (40, 40, 120))
     for f in range(6):
         tracker.step(f, ReferenceObserver(cams, *scene.render([a])))
@@ -566,7 +600,7 @@ def test_a_candidate_hidden_behind_a_target_is_rejected_before_its_refinement():
     probes = []
     measure = observer.occupancy
     observer.occupancy = lambda positions: probes.append(len(positions)) or measure(positions)
-    tracker = Tracker(cfg, len(cams), fps=25, seed=0)
+    tracker = Tracker(in_lab(cfg), len(cams), fps=25, seed=0)
     ev = FrameEvents(0)
     assert tracker._register(0, a, observer, ev) and probes == [121]
     assert not tracker._register(0, a + [0.15, 0.1, 0.0], observer, ev) and probes == [121]
@@ -582,7 +616,7 @@ def _step_up(people, arrivals, frames):
     cfg = from_dict({"tracker": {"particle_budget": 600, "pixel_stride": 1}, "flow": {"enabled": False}})
     scene = BoxScene(cams, seed=11, head=0.18)
     look = ((40, 40, 40), (30, 30, 30))
-    tracker = Tracker(cfg, len(cams), fps=25, seed=2)
+    tracker = Tracker(in_lab(cfg), len(cams), fps=25, seed=2)
     events = []
     for f in range(frames):
         present = [p for p, start in zip(people, arrivals) if f >= start]

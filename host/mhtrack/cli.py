@@ -157,6 +157,8 @@ def _serve(args) -> int:
     except SourceError as exc:
         print(f"mhtrack serve: {exc}", file=sys.stderr)
         return 2
+    for warning in getattr(engine, "warnings", ()):
+        print(f"mhtrack serve: warning: {warning}", file=sys.stderr)
     record = args.record
     if record is None and cfg.recorder.enabled:
         record = Path("runs") / time.strftime("serve-%Y%m%d-%H%M%S")

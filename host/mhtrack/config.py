@@ -29,10 +29,12 @@ class ConfigError(ValueError):
         super().__init__(text)
 
 
-def opt(default, doc: str, *, lo=None, hi=None, lo_open=False, choices=None, length=None, toml_key=None):
-    """Declare a config key: its default, description and allowed values."""
+def opt(default, doc: str, *, lo=None, hi=None, lo_open=False, choices=None, length=None, empty_ok=False,
+        toml_key=None):
+    """Declare a config key: its default, description and allowed values (``empty_ok``: a list of
+    ``length`` values may also be empty)."""
     meta = {"doc": doc, "lo": lo, "hi": hi, "lo_open": lo_open, "choices": choices,
-            "length": length, "toml_key": toml_key}
+            "length": length, "empty_ok": empty_ok, "toml_key": toml_key}
     return field(default=default, metadata=meta)
 
 
@@ -53,12 +55,14 @@ class CamerasConfig:
 
 @dataclass(frozen=True)
 class AreasConfig:
-    tracking_area: tuple[float, ...] = opt((0.5, 0.5, 5.5, 5.5), "xmin, ymin, xmax, ymax of the tracking "
-                                           "area on the floor (m); a target leaving it is dropped", length=4)
-    detection_area: tuple[float, ...] = opt((0.75, 0.75, 5.25, 5.25), "xmin, ymin, xmax, ymax of the floor "
-                                            "area scanned for new targets (m), inside the tracking area with "
-                                            "a margin, so that a person registered at the edge is not "
-                                            "dropped again at once", length=4)
+    tracking_area: tuple[float, ...] = opt((), "xmin, ymin, xmax, ymax of the tracking area on the floor (m); "
+                                           "a target leaving it is dropped; empty = the input's room "
+                                           "(scenario.toml), else the floor that two cameras see",
+                                           length=4, empty_ok=True)
+    detection_area: tuple[float, ...] = opt((), "xmin, ymin, xmax, ymax of the floor area scanned for new "
+                                            "targets (m), inside the tracking area; empty = the tracking area "
+                                            "less 0.25 m on every side, so that a person registered at the "
+                                            "edge is not dropped again at once", length=4, empty_ok=True)
 
 
 @dataclass(frozen=True)
@@ -125,9 +129,10 @@ class DetectorConfig:
     grid_step: float = opt(0.1, "spacing of the floor scan (m)", lo=0.01, hi=1.0)
     exclusion_radius: float = opt(0.5, "cells closer than this to a target are not scanned for bodies, only for "
                                   "heads (contact_radius) (m)", lo=0.0)
-    min_views: int = opt(3, "views that must see a candidate's whole box, its occupancy passing in each; "
-                         "with fewer, where the view cones of people cross, phantoms pass (registration "
-                         "then needs the tracker's min_views clean views)", lo=1)
+    min_views: int = opt(3, "views that must see a candidate's whole box, its occupancy passing in each, "
+                         "where the rig has that many views of the floor point; where it has fewer, all it "
+                         "has, at least 2 (registration then needs the tracker's min_views clean views)",
+                         lo=1, hi=64)
     edge_margin: float = opt(0.1, "the scan reaches this far beyond the detection area, towards the tracking "
                              "area's edges; a person found there, at the edge of the views and of the people "
                              "walking in behind them, is registered only with one clean view more than "
@@ -398,7 +403,7 @@ def _tuple(value, tp, where: str, meta, problems: list[str]):
     if not isinstance(value, list):
         problems.append(f"{where}: expected a list, got {type(value).__name__} {value!r}")
         return None
-    if meta.get("length") is not None and len(value) != meta["length"]:
+    if meta.get("length") is not None and len(value) != meta["length"] and not (meta.get("empty_ok") and not value):
         problems.append(f"{where}: expected a list of {meta['length']} values, got {len(value)}")
         return None
     out = []
@@ -414,11 +419,14 @@ def _tuple(value, tp, where: str, meta, problems: list[str]):
 def _cross_checks(cfg: Config, problems: list[str]) -> None:
     n_before = len(problems)
     for key in ("tracking_area", "detection_area"):
+        if not getattr(cfg.areas, key):
+            continue  # taken from the input (mhtrack.rig.resolve_areas)
         x0, y0, x1, y1 = getattr(cfg.areas, key)
         if not (x0 < x1 and y0 < y1):
             problems.append(f"areas.{key}: needs xmin < xmax and ymin < ymax, got {[x0, y0, x1, y1]}")
     t, d = cfg.areas.tracking_area, cfg.areas.detection_area
-    if len(problems) == n_before and not (t[0] <= d[0] and t[1] <= d[1] and d[2] <= t[2] and d[3] <= t[3]):
+    if (len(problems) == n_before and t and d
+            and not (t[0] <= d[0] and t[1] <= d[1] and d[2] <= t[2] and d[3] <= t[3])):
         problems.append(f"areas.detection_area: must lie inside areas.tracking_area {list(t)}, got {list(d)}")
     b = cfg.background
     if not b.var_min <= b.var_init <= b.var_max:

@@ -21,29 +21,20 @@ def scenario_path(name: str) -> Path:
     return shipped
 
 
-def areas_of(scenario):
-    """The default configuration with the scenario's tracking area, and a detection area 0.25 m
-    inside it (as the defaults have for the 6 x 6 m lab)."""
-    from mhtrack.config import from_dict
-    x0, y0, x1, y1 = scenario.room.tracking_area
-    m = min(0.25, (x1 - x0) / 4, (y1 - y0) / 4)
-    return from_dict({"areas": {"tracking_area": [x0, y0, x1, y1],
-                                "detection_area": [x0 + m, y0 + m, x1 - m, y1 - m]}})
-
-
 def run(out, scenario: str = DEFAULT_SCENARIO, frames: int | None = None, config=None,
         progress: bool = True) -> dict:
     """Simulate ``scenario`` into ``out/sim``, track it into ``out/run``, evaluate into
-    ``out/eval``; returns the metrics. Without ``config``: the defaults with the scenario's areas."""
+    ``out/eval`` inside the tracking area in force (the scenario's, unless ``config`` sets one);
+    returns the metrics. Without ``config``: the built-in one."""
     from mhtrack import evaluation, track
+    from mhtrack.config import Config, load_config
     from mhtrack.simulator.scenario import load_scenario
     from mhtrack.simulator.writer import simulate
     out = Path(out)
     sc = load_scenario(scenario_path(scenario))
     sim = simulate(sc, out / "sim", frames, overwrite=True, progress=progress)
-    cfg = config or areas_of(sc)
-    track.run(sim, cfg, out / "run", progress=progress, overwrite=True)
-    area = cfg.areas.tracking_area
+    track.run(sim, config or Config(), out / "run", progress=progress, overwrite=True)
+    area = load_config(out / "run" / "config.toml").areas.tracking_area
     gt = evaluation.within_area(evaluation.read_positions(sim / "gt.csv"), area)
     tracks = evaluation.within_area(evaluation.read_positions(out / "run" / "tracks.csv"), area)
     metrics, per_target = evaluation.evaluate(gt, tracks)

@@ -18,6 +18,7 @@ image has its background black, which lands in one bin in the same way).
 
 from __future__ import annotations
 
+import dataclasses
 import time
 
 import numpy as np
@@ -29,6 +30,7 @@ from mhtrack.ops.hypotheses import HypothesisKernels
 from mhtrack.ops.occlusion import OcclusionTest
 from mhtrack.ops.occupancy import Occupancy
 from mhtrack.ops.project import REGION_BEHIND, REGION_OUTSIDE, BoxProjector, ProjectedBounds
+from mhtrack.rig import Areas, coverage_warning, resolve_areas, room_tracking_area
 from mhtrack.robustness.background_update import BackgroundUpdate
 from mhtrack.robustness.lighting import LightChangeDetector, LightingClassifier, normalise_counts
 from mhtrack.snapshot import OnlineParams, Snapshot, TargetState
@@ -337,14 +339,29 @@ class DeviceObserver:
         return hist, total.astype(int)
 
 
+def areas_in_force(source: FolderSource, cfg: Config) -> tuple[Config, Areas, list[str]]:
+    """``cfg`` with the tracking and detection areas of ``source``'s rig in force
+    (:func:`mhtrack.rig.resolve_areas`), the areas, and warnings where the rig sees part of the
+    tracking area with too few cameras."""
+    areas = resolve_areas(cfg.areas.tracking_area, cfg.areas.detection_area, room_tracking_area(source.folder),
+                          source.cameras)
+    cfg = dataclasses.replace(cfg, areas=dataclasses.replace(cfg.areas, tracking_area=areas.tracking,
+                                                             detection_area=areas.detection))
+    warning = coverage_warning(source.cameras, areas.tracking)
+    return cfg, areas, [warning] if warning else []
+
+
 class TrackerEngine:
     """Source -> frame processor -> tracker -> :class:`~mhtrack.snapshot.Snapshot`, one frame set
-    per :meth:`step`; the engine the live service and ``mhtrack track`` drive."""
+    per :meth:`step`; the engine the live service and ``mhtrack track`` drive. ``cfg``'s areas,
+    where empty, are taken from the source's rig: :attr:`cfg` holds those in force, :attr:`areas`
+    says where they came from and :attr:`warnings` where the rig falls short."""
 
     def __init__(self, source: FolderSource, cfg: Config, device=None, seed: int = 0):
         if device is None:
             from mhtrack.device import Device
             device = Device(cfg.device.name if cfg.device.name != "auto" else None)
+        cfg, self.areas, self.warnings = areas_in_force(source, cfg)
         self.source, self.cfg, self.device = source, cfg, device
         self.cameras = tuple(source.camera_names)
         self.fps = source.fps

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import collections
 import csv
+import dataclasses
 import json
 import math
 import tomllib
@@ -298,6 +299,17 @@ def _source_fps(run_dir: Path, input_dir: Path | None) -> float | None:
     return None
 
 
+def _recorded_areas(run_dir: Path, cfg: _config.Config) -> _config.Config:
+    """``cfg`` with the areas the recording was made with (``RUN/config.toml``) where it sets none."""
+    recorded = run_dir / "config.toml"
+    if cfg.areas.tracking_area or not recorded.is_file():
+        return cfg
+    try:
+        return dataclasses.replace(cfg, areas=_config.load_config(recorded).areas)
+    except _config.ConfigError:
+        return cfg  # an unreadable recorded config: the dashboard spans the targets instead
+
+
 class ReplayEngine:
     """Replays a recording (``RUN/tracks.csv``, ``RUN/events.jsonl``) as if it were live.
 
@@ -324,6 +336,7 @@ class ReplayEngine:
         if not tracks.is_file():
             raise SourceError(f"{self.run_dir}: not a recording (no tracks.csv)")
         self._params = OnlineParams(config or _config.Config())
+        self.cfg = _recorded_areas(self.run_dir, config or _config.Config())
         self._rows = _read_tracks(tracks)
         self._events = _read_events(self.run_dir / "events.jsonl")
         self.input_dir = Path(input_dir) if input_dir is not None else None

@@ -2,7 +2,7 @@
 
 Writes ``RUN/tracks.csv`` and ``RUN/events.jsonl`` as it goes (flushed every frame, through
 :class:`mhtrack.recorder.Recorder`), ``RUN/timings.json`` (per-stage milliseconds: per frame and
-their medians), ``RUN/config.toml`` (the configuration in force) and, if asked, ``RUN/top_view.png``
+their medians), ``RUN/config.toml`` (the configuration in force, with the areas taken from the input) and, if asked, ``RUN/top_view.png``
 (trajectories on the floor) and ``RUN/annotated.mkv`` (all views with each target's box).
 """
 
@@ -83,6 +83,9 @@ def run(input_dir, cfg: Config, out, frames: int | None = None, video: bool | No
     from mhtrack.pipeline import TrackerEngine
     source = FolderSource(input_dir, cfg.cameras.names, cfg.cameras.calibration or None)
     engine = TrackerEngine(source, cfg, device=device, seed=seed)
+    cfg = engine.cfg
+    for warning in engine.warnings:
+        sys.stderr.write(f"mhtrack {label}: warning: {warning}\n")
     if on_engine is not None:
         on_engine(engine)
     out = Path(out)
@@ -92,8 +95,10 @@ def run(input_dir, cfg: Config, out, frames: int | None = None, video: bool | No
     per_frame: list[dict] = []
     trajectories: dict[int, list] = {}
     t_start = time.perf_counter()
-    with Recorder(out, meta={"fps": source.fps, "cameras": source.camera_names, "source": str(input_dir)},
-                  overwrite=overwrite) as rec:
+    meta = {"fps": source.fps, "cameras": source.camera_names, "source": str(input_dir),
+            "tracking_area": list(engine.areas.tracking), "areas_from": engine.areas.origin,
+            "warnings": engine.warnings}
+    with Recorder(out, meta=meta, overwrite=overwrite) as rec:
         (out / "config.toml").write_text(dump_toml(cfg))
         for i in range(n):
             snap = engine.step()

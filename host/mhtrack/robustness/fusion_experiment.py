@@ -212,15 +212,16 @@ def _section(gt, tracks, events, area, start: int | None):
             "targets": [{k: t[k] for k in keep} for t in metrics["targets"]]}, metrics, per_target
 
 
-def evaluate_mode(sim: Path, run: Path, cfg, drop: int | None, n_frames: int) -> dict:
+def evaluate_mode(sim: Path, run: Path, drop: int | None, n_frames: int) -> dict:
     """Whole-sequence and after-the-drop metrics of a run of ``n_frames`` frames (inside the
     tracking area), and its ``eval/`` folder (metrics.json, per-target plots, trajectories.png
     with the events)."""
+    from mhtrack.config import load_config
     from mhtrack.evaluation import read_events, read_positions, write_report
     gt, tracks = read_positions(sim / "gt.csv"), read_positions(run / "tracks.csv")
     gt = gt[gt[:, 0] < n_frames]
     events = read_events(run / "events.jsonl")
-    area = cfg.areas.tracking_area
+    area = load_config(run / "config.toml").areas.tracking_area  # in force: the scenario's unless cfg sets one
     whole, metrics, per_target = _section(gt, tracks, events, area, None)
     metrics["area"] = list(area)
     write_report(metrics, per_target, run / "eval", events)
@@ -381,11 +382,12 @@ def run(out, scenario: str = DEFAULT_SCENARIO, frames: int | None = None, config
     Args:
         scenario: a shipped scenario name or a scenario file (rendered into ``out/sim``).
         frames: frames to render and track (default: the scenario's, or all of ``sim``).
-        config: base configuration (default: the built-in one with the scenario's areas).
+        config: base configuration (default: the built-in one; the areas are the scenario's).
         sim: an existing simulator output folder to track instead of rendering ``scenario``.
         stretch: frames of each lighting stretch of ``likelihood.png``.
     """
-    from mhtrack.demo import areas_of, scenario_path
+    from mhtrack.config import Config
+    from mhtrack.demo import scenario_path
     from mhtrack.simulator.scenario import load_scenario
     from mhtrack.simulator.writer import simulate
     from mhtrack.sources import FolderSource
@@ -397,8 +399,7 @@ def run(out, scenario: str = DEFAULT_SCENARIO, frames: int | None = None, config
         sim = simulate(sc, out / "sim", frames, overwrite=True, progress=progress)
     else:
         sim = Path(sim)
-        sc = load_scenario(sim / "scenario.toml")
-    cfg = config or areas_of(sc)
+    cfg = config or Config()
     n_frames = len(FolderSource(sim, cfg.cameras.names, cfg.cameras.calibration or None))
     n_frames = n_frames if frames is None else min(n_frames, int(frames))
     drop = light_drop_frame(sim)
@@ -406,13 +407,13 @@ def run(out, scenario: str = DEFAULT_SCENARIO, frames: int | None = None, config
         drop = None  # the light changes only after the frames tracked
     for mode, label in MODES.items():
         n_frames = track_mode(sim, mode_config(cfg, mode), out / mode, frames, label, progress)
-    return report(out, sim, cfg, drop, n_frames, stretch, seconds=time.perf_counter() - t0)
+    return report(out, sim, drop, n_frames, stretch, seconds=time.perf_counter() - t0)
 
 
-def report(out, sim, cfg, drop: int | None, n_frames: int, stretch: int = STRETCH_FRAMES,
+def report(out, sim, drop: int | None, n_frames: int, stretch: int = STRETCH_FRAMES,
            seconds: float | None = None) -> dict:
     """Evaluate the runs in ``out/fusion`` and ``out/colour`` of ``n_frames`` frames of ``sim``
-    (``cfg``: the base configuration, ``drop``: the light-drop frame or None), draw the plots and
+    (``drop``: the light-drop frame or None), draw the plots and
     write ``summary.json``; returns the summary."""
     from mhtrack.evaluation import read_events
     from mhtrack.simulator.scenario import load_scenario
@@ -422,7 +423,7 @@ def report(out, sim, cfg, drop: int | None, n_frames: int, stretch: int = STRETC
     spans = stretches(drop, n_frames, stretch)
     rows = {}
     for mode in MODES:
-        summary["runs"][mode] = evaluate_mode(sim, out / mode, mode_config(cfg, mode), drop, n_frames)
+        summary["runs"][mode] = evaluate_mode(sim, out / mode, drop, n_frames)
         summary["median_ms"][mode] = json.loads((out / mode / "timings.json").read_text())["median_ms"]
         rows[mode] = read_table(out / mode / "likelihood.csv")
         summary["likelihood"][mode] = stretch_means(rows[mode], spans)

@@ -128,7 +128,7 @@ class DashboardServer:
     async def dashboard_state(self) -> dict:
         s = self.service
         images = await asyncio.to_thread(s.engine.latest_images)
-        cfg = s.config
+        cfg = getattr(s.engine, "cfg", s.config)  # a tracker engine holds the areas of its rig
         return {"state": s.state_dict(), "snapshot": s.latest.to_dict(),
                 "zones": [z.to_json() for z in s.zones.zones()],
                 "intruding": [{"zone": z, "id": i} for z, i in s.zones.intruding()],

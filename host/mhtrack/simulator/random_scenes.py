@@ -6,7 +6,7 @@ validates and ``mhtrack simulate`` renders. What a scene is made of:
 * a room of 3 x 3 to 12 x 10 m, its tracking area 0.4-0.8 m inside the walls;
 * 2-8 cameras at 2.2-4.5 m on the walls, in the corners or on the ceiling, 60-100 degrees of
   field of view, 640 x 400 to 1280 x 720 pixels; a rig is kept only if it sees most of the
-  tracking area from two cameras at least (:func:`coverage`), else it is drawn again, with more
+  tracking area from two cameras at least (:func:`mhtrack.rig.coverage`), else it is drawn again, with more
   cameras if need be;
 * 1-15 people (at most one per ``FLOOR_PER_PERSON_M2`` of tracking area), present in the first
   frame or entering from a wall, walking between random points at 0.5-1.4 m/s, standing for up to
@@ -27,12 +27,12 @@ from pathlib import Path
 import numpy as np
 
 from mhtrack.camera import Camera
+from mhtrack.rig import coverage
 from mhtrack.simulator.scenario import loads_scenario
 
 MIN_SEPARATION_M = 0.5      # closest centre distance of two people (shoulder to shoulder)
 FLOOR_PER_PERSON_M2 = 2.5   # the densest crowd drawn
 LAB_LIGHT = 0.35            # the thesis lab's light intensity, the unit of a scene's light level
-PERSON_TOP_M = 1.7          # a floor point counts as seen where a camera sees it and 1.7 m above it
 RESOLUTIONS = ((640, 400), (752, 480), (800, 600), (960, 540), (1024, 576), (1280, 720))
 CLOTHES = ((200, 40, 40), (40, 90, 200), (230, 200, 40), (40, 160, 60), (30, 30, 30), (240, 240, 240),
            (120, 120, 120), (110, 70, 40), (150, 40, 150), (240, 130, 40), (40, 40, 140), (90, 60, 40),
@@ -75,30 +75,6 @@ class Mix:
             problems.append("cameras >= 1, people >= 0 and frames >= 2 are needed")
         if problems:
             raise ValueError("; ".join(problems))
-
-
-def coverage(cameras: list[Camera], area, step_m: float = 0.25) -> np.ndarray:
-    """Cameras that see each floor point of ``area`` (xmin, ymin, xmax, ymax) whole: the point and
-    the point ``PERSON_TOP_M`` above it inside the image and in front of the camera.
-
-    Returns:
-        (ny, nx) int array of camera counts over a grid of ``step_m`` spacing (cell centres).
-    """
-    x0, y0, x1, y1 = area
-    xs = np.arange(x0 + step_m / 2, x1, step_m)
-    ys = np.arange(y0 + step_m / 2, y1, step_m)
-    gx, gy = np.meshgrid(xs, ys)
-    counts = np.zeros(gx.shape, np.int32)
-    for cam in cameras:
-        seen = np.ones(gx.shape, bool)
-        for z in (0.0, PERSON_TOP_M):
-            pts = np.stack([gx, gy, np.full_like(gx, z)], axis=-1)
-            px, front = cam.project(pts)
-            with np.errstate(invalid="ignore"):
-                seen &= front & (px[..., 0] >= 0) & (px[..., 0] < cam.width) & \
-                    (px[..., 1] >= 0) & (px[..., 1] < cam.height)
-        counts += seen
-    return counts
 
 
 def _camera_spec(rng, kind: str, size, area, height_m: float) -> tuple[tuple, tuple]:

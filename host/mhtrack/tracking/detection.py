@@ -123,20 +123,22 @@ def split_by_cover(rect, cover: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return cells, inside.any(axis=1)
 
 
-def filled_in_view(fill: np.ndarray, in_view: np.ndarray, threshold: float, min_views: int) -> np.ndarray:
-    """(C,) bool: at least ``min_views`` views see the box whole, and ``fill`` (C, M) reaches
-    ``threshold`` in every one of them (views that do not see it whole are ignored)."""
+def filled_in_view(fill: np.ndarray, in_view: np.ndarray, threshold: float, min_views) -> np.ndarray:
+    """(C,) bool: at least ``min_views`` (an int, or (C,) ints per cell) views see the box whole,
+    and ``fill`` (C, M) reaches ``threshold`` in every one of them (views that do not see it whole
+    are ignored)."""
     return (in_view.sum(axis=1) >= min_views) & np.all((fill >= threshold) | ~in_view, axis=1)
 
 
 def candidates(cells: np.ndarray, occupancy: np.ndarray, in_view: np.ndarray, threshold: float,
-               min_views: int, suppression_radius: float) -> list[tuple[np.ndarray, float]]:
+               min_views, suppression_radius: float) -> list[tuple[np.ndarray, float]]:
     """Detections of one frame.
 
     Args:
         cells: (C, 3) scanned positions, m.
         occupancy: (C, M) foreground fraction of each cell's box in each view.
         in_view: (C, M) bool, the box lies wholly inside that view.
+        min_views: views that must see a cell's box whole, an int or (C,) ints.
     Returns:
         [(position (3,), score)] best first; position is the occupancy-weighted mean of the
         passing cells next to the peak (sub-cell accuracy), score its mean occupancy.

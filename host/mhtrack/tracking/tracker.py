@@ -35,6 +35,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from mhtrack.rig import MIN_VIEWS_TO_LOCATE
 from mhtrack.robustness.fusion import colour_usability, flow_usabilities, modality_weights
 from mhtrack.tracking.claimed import claimed_distance, unhidden_distance
 from mhtrack.tracking.detection import Confirmation, candidates, filled_in_view, floor_grid
@@ -124,6 +125,9 @@ class Tracker:
     """
 
     def __init__(self, cfg, n_cameras: int, fps: float, seed: int = 0):
+        if not (cfg.areas.tracking_area and cfg.areas.detection_area):
+            raise ValueError("the tracker needs its tracking and detection areas: take them from the rig "
+                             "(mhtrack.pipeline.areas_in_force) or set [areas]")
         self.cfg = cfg
         self.n_cameras = n_cameras
         self.dt = 1.0 / fps
@@ -359,8 +363,8 @@ class Tracker:
         occupancy, in_view = observer.occupancy(cells)
         clearance = self._clearance(cells)
         far = clearance >= dcfg.exclusion_radius
-        found = candidates(cells[far], occupancy[far], in_view[far], dcfg.occupancy_threshold, dcfg.min_views,
-                           dcfg.exclusion_radius)
+        found = candidates(cells[far], occupancy[far], in_view[far], dcfg.occupancy_threshold,
+                           self._views_to_detect(in_view[far]), dcfg.exclusion_radius)
         contact = self._contact_candidates(cells, occupancy, in_view, clearance, observer)
         confirmed = self.confirmation.update(frame, found + contact)
         in_contact = [not self._clear_of_targets(p[None])[0] for p in confirmed]
@@ -392,11 +396,22 @@ class Tracker:
         inside = x0 <= position[0] <= x1 and y0 <= position[1] <= y1
         return self.cfg.detector.edge_margin > 0 and not inside
 
-    def _views_needed(self, position, in_contact: bool = False) -> int:
-        """Clean views a person found at ``position`` (3,) needs for registration: one more than
-        ``tracker.min_views`` in the edge margin, unless found by the head beside tracked people
-        (``in_contact``)."""
-        return self.cfg.tracker.min_views + int(self._in_margin(position) and not in_contact)
+    def _views_to_detect(self, in_view: np.ndarray) -> np.ndarray:
+        """(C,) views whose silhouettes a candidate at each cell must fill, from the (C, M) views
+        that see its box whole: ``detector.min_views`` where the rig has that many views of the
+        cell, else all it has, never fewer than ``MIN_VIEWS_TO_LOCATE`` (a floor point that two
+        cameras see is found with two)."""
+        return np.maximum(np.minimum(self.cfg.detector.min_views, in_view.sum(axis=1)), MIN_VIEWS_TO_LOCATE)
+
+    def _views_needed(self, position, observer, in_contact: bool = False) -> int:
+        """Clean views a person found at ``position`` (3,) needs for registration:
+        ``tracker.min_views``, and in the edge margin one more where the rig sees the position from
+        that many cameras, unless found by the head beside tracked people (``in_contact``)."""
+        need = self.cfg.tracker.min_views
+        if self._in_margin(position) and not in_contact:
+            seen = int(observer.occupancy(position[None])[1].sum())
+            need = max(need, min(need + 1, seen))
+        return need
 
     def _contact_candidates(self, cells, occupancy, in_view, clearance, observer) -> list:
         """Candidates closer than ``exclusion_radius`` to a target but ``contact_radius`` or more
@@ -413,11 +428,12 @@ class Tracker:
         coasting = [t for t in self.targets.values() if t.state == "coasting"]
         if coasting:
             near &= self._clearance(cells, coasting) >= dcfg.exclusion_radius
-        pick = near & filled_in_view(occupancy, in_view, dcfg.occupancy_threshold, dcfg.min_views)
+        pick = near & filled_in_view(occupancy, in_view, dcfg.occupancy_threshold, self._views_to_detect(in_view))
         if not pick.any():
             return []
         head, head_in = observer.head_fill(cells[pick])
-        return candidates(cells[pick], head, head_in, dcfg.head_threshold, dcfg.min_views, dcfg.contact_radius)
+        return candidates(cells[pick], head, head_in, dcfg.head_threshold, self._views_to_detect(head_in),
+                          dcfg.contact_radius)
 
     def _clearance(self, points: np.ndarray, targets=None) -> np.ndarray:
         """(n,) distance on the floor from each point (n, 3) to the nearest of ``targets`` (default
@@ -477,7 +493,7 @@ class Tracker:
         neighbours' in most views, so its appearance comes from the views where it is visible,
         its neighbours' pixels left out.
         Returns whether a target was registered."""
-        min_views, dcfg = self._views_needed(position, in_contact), self.cfg.detector
+        min_views, dcfg = self._views_needed(position, observer, in_contact), self.cfg.detector
         others = np.array([t.position for t in self.targets.values()]).reshape(-1, 3)
         # the pre-test asks about the frame's occlusion raster, ready in the observer, while it
         # holds the same targets (their predicted positions, a few centimetres from the estimates)
@@ -488,7 +504,7 @@ class Tracker:
         position = self._refine(position, observer, in_contact)
         if position is None:
             return False
-        min_views = self._views_needed(position, in_contact)
+        min_views = self._views_needed(position, observer, in_contact)
         if in_contact:
             # where the heads of a group leave a gap, the head box is filled in every view by the
             # tracked people around it, in front of it or behind: a head of its own is seen clear

@@ -98,8 +98,15 @@ function drawCameras(data) {
 function drawTopView(data) {
   const view = $("topview");
   view.replaceChildren();
-  const [ax0, ay0, ax1, ay1] = data.areas.tracking;
-  let [x0, y0, x1, y1] = [ax0, ay0, ax1, ay1];
+  // the areas come from the rig; without them (a replay of an old recording) the view spans the
+  // targets and zones
+  const hasAreas = data.areas.tracking.length === 4;
+  let [x0, y0, x1, y1] = hasAreas ? data.areas.tracking : [Infinity, Infinity, -Infinity, -Infinity];
+  for (const t of data.snapshot.targets) {
+    x0 = Math.min(x0, t.position[0]); x1 = Math.max(x1, t.position[0]);
+    y0 = Math.min(y0, t.position[1]); y1 = Math.max(y1, t.position[1]);
+  }
+  if (!Number.isFinite(x0)) [x0, y0, x1, y1] = [0, 0, 1, 1];
   for (const z of data.zones) for (const [x, y] of z.polygon) {
     x0 = Math.min(x0, x - z.safety_distance); x1 = Math.max(x1, x + z.safety_distance);
     y0 = Math.min(y0, y - z.safety_distance); y1 = Math.max(y1, y + z.safety_distance);
@@ -111,8 +118,10 @@ function drawTopView(data) {
   const Y = (y) => (y1 - y) * scale;  // floor y points up on the screen
   const rect = (a, cls) => svg("rect", {x: X(a[0]), y: Y(a[3]), width: (a[2] - a[0]) * scale,
                                         height: (a[3] - a[1]) * scale, class: cls}, view);
-  rect(data.areas.tracking, "tracking-area");
-  rect(data.areas.detection, "detection-area");
+  if (hasAreas) {
+    rect(data.areas.tracking, "tracking-area");
+    rect(data.areas.detection, "detection-area");
+  }
   const intruded = new Set(data.intruding.map((i) => i.zone));
   for (const z of data.zones) {
     const points = z.polygon.map(([x, y]) => `${X(x)},${Y(y)}`).join(" ");

@@ -1,0 +1,157 @@
+"""The rig: the cameras and the floor they watch.
+
+The tracker takes its tracking and detection areas from the input, never from a built-in room:
+
+1. the configuration's ``[areas]``, where it sets them (an installation that tracks part of a room);
+2. else the room of the input: ``scenario.toml`` beside a simulator output (its ``[room]
+   tracking_area``);
+3. else the floor the rig sees: the bounding box of the floor points that ``MIN_VIEWS_TO_LOCATE``
+   cameras see whole.
+
+Where no detection area is given, it is the tracking area less ``DETECTION_INSET_M`` on every side,
+so that a person registered at the edge is not dropped again at once.
+
+:func:`coverage` counts the cameras that see a person standing at each floor point; the tracker
+asks for as many views as the rig has there (never fewer than ``MIN_VIEWS_TO_LOCATE``), and
+:func:`coverage_warning` says at start where part of the tracking area has fewer.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from mhtrack.camera import Camera
+from mhtrack.snapshot import SourceError
+
+MIN_VIEWS_TO_LOCATE = 2     # one view gives a ray, two a position on the floor
+PERSON_TOP_M = 1.7          # a floor point counts as seen where a camera sees it and 1.7 m above it
+DETECTION_INSET_M = 0.25
+SEEN_FLOOR_LIMIT_M = 50.0   # the search for the seen floor stops this far from the cameras
+SEEN_FLOOR_STEP_M = 0.1
+
+
+class RigError(SourceError):
+    """The rig leaves nothing to track (no floor that two cameras see, an area nobody sees)."""
+
+
+@dataclass(frozen=True)
+class Areas:
+    """Floor rectangles (xmin, ymin, xmax, ymax) in metres, and where the tracking area came from."""
+
+    tracking: tuple[float, float, float, float]
+    detection: tuple[float, float, float, float]
+    origin: str
+
+
+def coverage(cameras: list[Camera], area, step_m: float = 0.25) -> np.ndarray:
+    """Cameras that see each floor point of ``area`` (xmin, ymin, xmax, ymax) whole: the point and
+    the point ``PERSON_TOP_M`` above it inside the image and in front of the camera.
+
+    Returns:
+        (ny, nx) int32 camera counts over a grid of ``step_m`` spacing (cell centres).
+    """
+    x0, y0, x1, y1 = area
+    gx, gy = np.meshgrid(np.arange(x0 + step_m / 2, x1, step_m), np.arange(y0 + step_m / 2, y1, step_m))
+    counts = np.zeros(gx.shape, np.int32)
+    for cam in cameras:
+        seen = np.ones(gx.shape, bool)
+        for z in (0.0, PERSON_TOP_M):
+            px, front = cam.project(np.stack([gx, gy, np.full_like(gx, z)], axis=-1))
+            with np.errstate(invalid="ignore"):
+                seen &= front & (px[..., 0] >= 0) & (px[..., 0] < cam.width) & \
+                    (px[..., 1] >= 0) & (px[..., 1] < cam.height)
+        counts += seen
+    return counts
+
+
+def _floor_hits(cam: Camera) -> np.ndarray:
+    """(k, 2) floor points (z = 0) seen at the image's border and centre lines, within
+    ``SEEN_FLOOR_LIMIT_M`` of the camera: a bound on the floor that ``cam`` can see."""
+    u = np.linspace(0, cam.width, 17)
+    v = np.linspace(0, cam.height, 17)
+    pix = np.stack(np.meshgrid(u, v), -1).reshape(-1, 2)
+    kinv = np.linalg.inv(cam.K)
+    rays = (np.column_stack([pix, np.ones(len(pix))]) @ kinv.T) @ cam.R  # world directions
+    centre = cam.centre
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = -centre[2] / rays[:, 2]
+    hits = centre[None, :2] + s[:, None] * rays[:, :2]
+    keep = (s > 0) & np.all(np.abs(hits - centre[None, :2]) < SEEN_FLOOR_LIMIT_M, axis=1)
+    # rays above the horizon see the floor up to the limit, in their direction
+    far = (s <= 0) | ~keep
+    flat = rays[far, :2] / np.maximum(np.linalg.norm(rays[far, :2], axis=1, keepdims=True), 1e-12)
+    return np.concatenate([hits[keep], centre[None, :2] + SEEN_FLOOR_LIMIT_M * flat])
+
+
+def seen_floor(cameras: list[Camera], views: int = MIN_VIEWS_TO_LOCATE) -> tuple[float, float, float, float]:
+    """The bounding box (xmin, ymin, xmax, ymax) of the floor points that ``views`` cameras see
+    whole (:func:`coverage`), on a ``SEEN_FLOOR_STEP_M`` grid. Raises :class:`RigError` if none."""
+    hits = np.concatenate([_floor_hits(c) for c in cameras])
+    lo, hi = hits.min(axis=0), hits.max(axis=0)
+    step = max(SEEN_FLOOR_STEP_M, float(np.max(hi - lo)) / 800)  # at most 800 x 800 points
+    counts = coverage(cameras, (lo[0], lo[1], hi[0], hi[1]), step)
+    iy, ix = np.nonzero(counts >= views)
+    if not len(ix):
+        raise RigError(f"no floor point is seen by {views} of the {len(cameras)} cameras "
+                       f"({', '.join(c.name for c in cameras)}): nothing can be tracked")
+    return (round(float(lo[0] + ix.min() * step), 2), round(float(lo[1] + iy.min() * step), 2),
+            round(float(lo[0] + (ix.max() + 1) * step), 2), round(float(lo[1] + (iy.max() + 1) * step), 2))
+
+
+def room_tracking_area(folder) -> tuple[float, ...] | None:
+    """The tracking area of the room described beside a source folder (``scenario.toml``'s
+    ``[room] tracking_area``), or None where the folder describes no room."""
+    path = Path(folder) / "scenario.toml"
+    if not path.is_file():
+        return None
+    try:
+        room = tomllib.loads(path.read_text()).get("room", {})
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise RigError(f"{path}: cannot read the room ({exc})") from None
+    area = room.get("tracking_area")
+    if area is None:
+        return None
+    if not (isinstance(area, list) and len(area) == 4 and all(isinstance(v, (int, float)) for v in area)
+            and area[0] < area[2] and area[1] < area[3]):
+        raise RigError(f"{path}: room.tracking_area must be [xmin, ymin, xmax, ymax], got {area!r}")
+    return tuple(float(v) for v in area)
+
+
+def inset(area, margin_m: float) -> tuple[float, float, float, float]:
+    """``area`` less ``margin_m`` on every side (at most a quarter of its width and depth)."""
+    x0, y0, x1, y1 = area
+    m = min(margin_m, (x1 - x0) / 4, (y1 - y0) / 4)
+    return (x0 + m, y0 + m, x1 - m, y1 - m)
+
+
+def resolve_areas(tracking_area, detection_area, room_area, cameras: list[Camera]) -> Areas:
+    """The areas in force: the configured ones where given (non-empty), else the room's
+    (``room_area``, may be None), else the floor the rig sees (:func:`seen_floor`)."""
+    if tracking_area:
+        tracking, origin = tuple(tracking_area), "the configuration"
+    elif room_area is not None:
+        tracking, origin = tuple(room_area), "the input's room (scenario.toml)"
+    else:
+        tracking, origin = seen_floor(cameras), f"the floor that {MIN_VIEWS_TO_LOCATE} cameras see"
+    detection = tuple(detection_area) if detection_area else inset(tracking, DETECTION_INSET_M)
+    t, d = tracking, detection
+    if not (t[0] <= d[0] and t[1] <= d[1] and d[2] <= t[2] and d[3] <= t[3]):
+        raise RigError(f"the detection area {list(d)} must lie inside the tracking area {list(t)} "
+                       f"(from {origin})")
+    return Areas(tuple(map(float, t)), tuple(map(float, d)), origin)
+
+
+def coverage_warning(cameras: list[Camera], area, views: int = MIN_VIEWS_TO_LOCATE) -> str | None:
+    """A one-line warning where part of ``area`` is seen whole by fewer than ``views`` cameras
+    (nobody is tracked there), or None."""
+    counts = coverage(cameras, area, 0.1)
+    short = float(np.mean(counts < views)) if counts.size else 1.0
+    if short <= 0.005:
+        return None
+    unseen = float(np.mean(counts == 0)) if counts.size else 1.0
+    return (f"{short:.0%} of the tracking area {list(area)} is seen whole by fewer than {views} of the "
+            f"{len(cameras)} cameras ({unseen:.0%} by none): nobody can be tracked there")

@@ -1,0 +1,95 @@
+"""The rig drives the tracker: areas from the input, coverage counts and the warning at start."""
+
+import numpy as np
+import pytest
+
+from mhtrack.camera import Camera
+from mhtrack.config import from_dict, load_config
+from mhtrack.rig import (DETECTION_INSET_M, PERSON_TOP_M, RigError, coverage, coverage_warning, resolve_areas,
+                         room_tracking_area, seen_floor)
+
+
+def _down(name, x, y, z=3.0, hfov=90.0):
+    """A camera straight above (x, y) on a square image: at head height it sees |dx|, |dy| < z - 1.7."""
+    return Camera.look_at(name, (x, y, z), (x, y, 0.0), (400, 400), hfov)
+
+
+def test_coverage_of_a_camera_looking_straight_down_is_its_footprint_at_head_height():
+    cam = _down("top", 3.0, 3.0)
+    counts = coverage([cam, cam], (0.0, 0.0, 6.0, 6.0), step_m=0.1)
+    xs = np.arange(0.05, 6.0, 0.1)
+    half = 3.0 - PERSON_TOP_M
+    near = np.abs(xs - 3.0)
+    inside = (near < half - 0.02)[None, :] & (near < half - 0.02)[:, None]
+    outside = (near > half + 0.02)[None, :] | (near > half + 0.02)[:, None]
+    assert np.all(counts[inside] == 2) and np.all(counts[outside] == 0)
+
+
+def test_seen_floor_is_where_two_footprints_overlap():
+    half = 3.0 - PERSON_TOP_M
+    area = seen_floor([_down("a", 2.0, 3.0), _down("b", 3.0, 3.0)])
+    np.testing.assert_allclose(area, (3.0 - half, 3.0 - half, 2.0 + half, 3.0 + half), atol=0.11)
+    with pytest.raises(RigError, match="no floor point is seen by 2"):
+        seen_floor([_down("a", 0.0, 0.0), _down("b", 9.0, 0.0)])
+
+
+def test_areas_come_from_the_configuration_else_the_room_else_the_seen_floor():
+    cams = [_down("a", 2.0, 3.0), _down("b", 3.0, 3.0)]
+    given = resolve_areas((1.0, 1.0, 4.0, 4.0), (), (0.5, 0.5, 8.5, 6.5), cams)
+    assert given.tracking == (1.0, 1.0, 4.0, 4.0) and given.origin == "the configuration"
+    assert given.detection == pytest.approx((1.0 + DETECTION_INSET_M, 1.0 + DETECTION_INSET_M,
+                                             4.0 - DETECTION_INSET_M, 4.0 - DETECTION_INSET_M))
+    room = resolve_areas((), (), (0.5, 0.5, 8.5, 6.5), cams)
+    assert room.tracking == (0.5, 0.5, 8.5, 6.5) and "scenario.toml" in room.origin
+    assert room.detection == (0.75, 0.75, 8.25, 6.25)
+    seen = resolve_areas((), (), None, cams)
+    assert seen.tracking == seen_floor(cams) and "cameras see" in seen.origin
+    with pytest.raises(RigError, match="inside the tracking area"):
+        resolve_areas((), (0.0, 0.0, 9.0, 9.0), (0.5, 0.5, 8.5, 6.5), cams)
+
+
+def test_the_room_is_read_beside_the_source(tmp_path):
+    assert room_tracking_area(tmp_path) is None
+    (tmp_path / "scenario.toml").write_text("[room]\nsize = [9.0, 7.0, 3.0]\ntracking_area = [0.5, 0.6, 8.5, 6.4]\n")
+    assert room_tracking_area(tmp_path) == (0.5, 0.6, 8.5, 6.4)
+    (tmp_path / "scenario.toml").write_text("[room]\ntracking_area = [3, 1, 2]\n")
+    with pytest.raises(RigError, match="tracking_area"):
+        room_tracking_area(tmp_path)
+
+
+def test_coverage_warning_gives_the_share_seen_by_too_few_cameras():
+    cams = [_down("a", 2.0, 3.0), _down("b", 3.0, 3.0)]
+    half = 3.0 - PERSON_TOP_M
+    both = (3.0 - half, 3.0 - half, 2.0 + half, 3.0 + half)
+    assert coverage_warning(cams, both) is None
+    # twice as wide: the half beyond camera b's footprint is seen by one camera or none
+    wide = (both[0], both[1], both[2] + (both[2] - both[0]), both[3])
+    text = coverage_warning(cams, wide)
+    share = int(text.split("%")[0])
+    assert 45 <= share <= 55 and "fewer than 2 of the 2 cameras" in text
+
+
+def test_empty_areas_validate_and_given_ones_are_checked():
+    assert load_config(None).areas.tracking_area == ()
+    assert from_dict({"areas": {"tracking_area": [0, 0, 3, 3]}}).areas.detection_area == ()
+    with pytest.raises(ValueError, match="inside areas.tracking_area"):
+        from_dict({"areas": {"tracking_area": [0, 0, 3, 3], "detection_area": [0, 0, 4, 4]}})
+    with pytest.raises(ValueError, match="4 values"):
+        from_dict({"areas": {"tracking_area": [0, 0, 3]}})
+
+
+def test_track_takes_the_room_from_the_input_and_warns_where_few_cameras_see(tmp_path, capsys):
+    from mhtrack import track
+    from mhtrack.simulator.scenario import loads_scenario
+    from mhtrack.simulator.writer import simulate
+    from test_simulator import tiny
+    # a 7 x 4 m room, two cameras watching its west half only
+    text = tiny().replace("size = [4.0, 4.0, 3.0]", "size = [7.0, 4.0, 3.0]").replace(
+        "tracking_area = [0.5, 0.5, 3.5, 3.5]", "tracking_area = [0.5, 0.5, 6.5, 3.5]")
+    sim = simulate(loads_scenario(text), tmp_path / "sim", 3, progress=False)
+    cfg = from_dict({"flow": {"enabled": False}, "lighting": {"enabled": False}})
+    track.run(sim, cfg, tmp_path / "run", progress=False)
+    err = capsys.readouterr().err
+    assert "warning:" in err and "of the tracking area [0.5, 0.5, 6.5, 3.5] is seen whole by fewer than 2" in err
+    ran = load_config(tmp_path / "run" / "config.toml").areas
+    assert ran.tracking_area == (0.5, 0.5, 6.5, 3.5) and ran.detection_area == (0.75, 0.75, 6.25, 3.25)
