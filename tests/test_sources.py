@@ -76,3 +76,30 @@ def test_only_calibrated_cameras_with_frames(tmp_path, rng):
     assert FolderSource(tmp_path).camera_names == ["cam0", "cam1"]
     with pytest.raises(SourceError, match="no frames for camera 'cam9'"):
         FolderSource(tmp_path, camera_names=["cam0", "cam9"])
+
+
+def test_cameras_of_different_sizes_are_processed_at_one_size(tmp_path, rng):
+    """Each view is resized to the smallest width and height, its calibration with it: a floor
+    point projects where the resized image shows it (u' = (u + 0.5) * sx - 0.5)."""
+    sizes = {"cam0": (80, 60), "cam1": (120, 70)}
+    native = {}
+    for name, (w, h) in sizes.items():
+        cam = Camera.look_at(name, (0.2, 0.3, 2.8), (2.0, 2.0, 0.5), (w, h), 80.0)
+        native[name] = cam
+        save_calibration(cam, tmp_path / "calibration" / f"{name}.yml")
+        (tmp_path / name).mkdir()
+        for i in range(2):
+            cv2.imwrite(str(tmp_path / name / f"{i:06d}.png"), rng.integers(0, 256, (h, w, 3), dtype=np.uint8))
+    src = FolderSource(tmp_path)
+    assert [(c.width, c.height) for c in src.cameras] == [(80, 60), (80, 60)]
+    assert len(src.notes) == 1 and "80x60" in src.notes[0] and "cam1 from 120x70" in src.notes[0]
+    fs = src.read(1)
+    assert fs.complete and all(img.shape == (60, 80, 3) for img in fs.images)
+    expected = cv2.resize(cv2.imread(str(tmp_path / "cam1" / "000001.png")), (80, 60), interpolation=cv2.INTER_AREA)
+    np.testing.assert_array_equal(fs.images[1], expected)
+    points = rng.uniform([0.5, 0.5, 0.0], [3.5, 3.5, 1.8], (20, 3))
+    u_native, front = native["cam1"].project(points)
+    u_resampled, front2 = src.cameras[1].project(points)
+    scale = np.array([80 / 120, 60 / 70])
+    np.testing.assert_allclose(u_resampled, (u_native + 0.5) * scale - 0.5, atol=1e-9)
+    assert np.array_equal(front, front2)

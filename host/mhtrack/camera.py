@@ -99,6 +99,16 @@ class Camera:
         """(3,) Rodrigues rotation vector of R."""
         return cv2.Rodrigues(self.R)[0].ravel()
 
+    def resampled(self, width: int, height: int) -> "Camera":
+        """The same camera seen through its images resized to ``width`` x ``height`` (cv2.resize):
+        pixel centres map as u' = (u + 0.5) * sx - 0.5, so the focal lengths scale and the
+        principal point moves with the centres; distortion acts before K and is unchanged."""
+        sx, sy = width / self.width, height / self.height
+        K = self.K.copy()
+        K[0, 0], K[0, 2] = K[0, 0] * sx, (K[0, 2] + 0.5) * sx - 0.5
+        K[1, 1], K[1, 2] = K[1, 1] * sy, (K[1, 2] + 0.5) * sy - 0.5
+        return Camera(self.name, K, self.dist.copy(), self.R.copy(), self.t.copy(), int(width), int(height))
+
     def to_camera(self, points: np.ndarray) -> np.ndarray:
         """World points (..., 3) -> camera-frame points (..., 3), metres."""
         p = np.asarray(points, dtype=np.float64)

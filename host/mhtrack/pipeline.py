@@ -348,7 +348,7 @@ def areas_in_force(source: FolderSource, cfg: Config) -> tuple[Config, Areas, li
     cfg = dataclasses.replace(cfg, areas=dataclasses.replace(cfg.areas, tracking_area=areas.tracking,
                                                              detection_area=areas.detection))
     warning = coverage_warning(source.cameras, areas.tracking)
-    return cfg, areas, [warning] if warning else []
+    return cfg, areas, source.notes + ([warning] if warning else [])
 
 
 class TrackerEngine:

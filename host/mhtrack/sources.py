@@ -130,6 +130,9 @@ class FolderSource:
         self._failures = [0] * len(self.cameras)
         self._pool = ThreadPoolExecutor(max_workers=min(8, len(self.cameras)), thread_name_prefix="mhtrack-read")
         self._check_sizes()
+        self.notes: list[str] = []
+        self._native = list(self.cameras)
+        self._resample_to_one_size()
 
     def _reader(self, name: str):
         folder = self.folder / name
@@ -164,6 +167,19 @@ class FolderSource:
                                           f"images but is calibrated for {cam.width}x{cam.height}")
                     break
 
+    def _resample_to_one_size(self) -> None:
+        """The kernels process all views at one image size: where the cameras differ, every view
+        is resized to the smallest width and the smallest height among them (the cheapest size
+        that enlarges none), each calibration with its images (:meth:`Camera.resampled`)."""
+        sizes = {(c.width, c.height) for c in self.cameras}
+        if len(sizes) == 1:
+            return
+        w, h = min(s[0] for s in sizes), min(s[1] for s in sizes)
+        changed = [f"{c.name} from {c.width}x{c.height}" for c in self.cameras if (c.width, c.height) != (w, h)]
+        self.cameras = [c.resampled(w, h) if (c.width, c.height) != (w, h) else c for c in self.cameras]
+        self.notes.append(f"the cameras differ in image size; every view is processed at {w}x{h} "
+                          f"({', '.join(changed)})")
+
     @property
     def camera_names(self) -> list[str]:
         return [c.name for c in self.cameras]
@@ -175,9 +191,12 @@ class FolderSource:
             return reader.read(index) if index < reader.count else (None, "past its last frame")
         results = list(self._pool.map(one, self._readers))
         images, problems = [], []
-        for k, (cam, (img, problem)) in enumerate(zip(self.cameras, results)):
-            if img is not None and img.shape[:2] != (cam.height, cam.width):
-                img, problem = None, f"frame {index} is {img.shape[1]}x{img.shape[0]}, not {cam.width}x{cam.height}"
+        for k, (cam, native, (img, problem)) in enumerate(zip(self.cameras, self._native, results)):
+            if img is not None and img.shape[:2] != (native.height, native.width):
+                img, problem = None, (f"frame {index} is {img.shape[1]}x{img.shape[0]}, "
+                                      f"not {native.width}x{native.height}")
+            elif img is not None and native is not cam:
+                img = cv2.resize(img, (cam.width, cam.height), interpolation=cv2.INTER_AREA)
             if img is None:
                 self._failures[k] += 1
                 note = " (camera stopped)" if self._failures[k] == STOPPED_AFTER else ""
