@@ -32,7 +32,8 @@ from mhtrack.ops.occupancy import Occupancy
 from mhtrack.ops.project import REGION_BEHIND, REGION_OUTSIDE, BoxProjector, ProjectedBounds
 from mhtrack.rig import Areas, coverage_warning, resolve_areas, room_tracking_area
 from mhtrack.robustness.background_update import BackgroundUpdate
-from mhtrack.robustness.lighting import LightChangeDetector, LightingClassifier, normalise_counts
+from mhtrack.robustness.lighting import (LightChangeDetector, LightingClassifier, StableClasses, median_brightness,
+                                         normalise_counts)
 from mhtrack.snapshot import OnlineParams, Snapshot, TargetState
 from mhtrack.sources import FolderSource, stack_frames
 from mhtrack.tracking.claimed import counted_targets
@@ -42,8 +43,11 @@ from mhtrack.tracking.tracker import Tracker
 NO_BIN_U16 = 0xFFFF  # bgsub's int16 "no bin" (-1) read as the likelihood kernel's uint16
 DETECTION_STRIPS = 6
 # A view more than this share foreground has lost its background model (a light change not yet
-# classified, a camera knocked): detection pauses rather than register what the mask makes up.
+# confirmed, a camera knocked): it leaves detection rather than register what the mask makes up.
 FOREGROUND_FLOOD = 0.35
+# A view whose background model is being rebuilt leaves detection for this long (s); the rest of the
+# rebuild (the pixels the targets still hide) goes on while it detects again.
+REBUILD_S = 1.0
 SILHOUETTE_CACHE_MIN = 500  # position sets this large (floor grids) keep their silhouettes
 
 
@@ -371,6 +375,8 @@ class TrackerEngine:
         self.params = OnlineParams(cfg)
         self.lighting_model = LightingClassifier.load(cfg.lighting.model) if cfg.lighting.enabled else None
         self.light_changes = LightChangeDetector(len(source.cameras), cfg.lighting.stability_frames)
+        self.light_classes = StableClasses(len(source.cameras), cfg.lighting.stability_frames)
+        self._rebuild_started = np.full(len(source.cameras), -np.inf)
         self.lighting = {name: "good" for name in self.cameras}
         self.background_update = BackgroundUpdate(len(source.cameras), self.processor.height, self.processor.width)
         self.index = 0
@@ -384,6 +390,8 @@ class TrackerEngine:
         self.processor = FrameProcessor(self.device, self.source.cameras, self.cfg)
         self.tracker = Tracker(self.cfg, len(self.source.cameras), self.fps, seed=self.seed)
         self.light_changes = LightChangeDetector(len(self.source.cameras), self.cfg.lighting.stability_frames)
+        self.light_classes = StableClasses(len(self.source.cameras), self.cfg.lighting.stability_frames)
+        self._rebuild_started = np.full(len(self.source.cameras), -np.inf)
         self.background_update = BackgroundUpdate(len(self.source.cameras), self.processor.height,
                                                   self.processor.width)
 
@@ -406,8 +414,8 @@ class TrackerEngine:
         changed = self._classify_lighting(events)
         self._update_background(frames, changed, events)
         flooded = self.processor.foreground_fractions() > FOREGROUND_FLOOD
-        self.tracker.detection_enabled = (self.cfg.detector.enabled and not self.background_update.active
-                                          and not flooded[usable].any())
+        rebuilding = self.index - self._rebuild_started < REBUILD_S * self.fps
+        self.tracker.detection_views = usable & ~flooded & ~rebuilding
         t1 = time.perf_counter()
         observer = DeviceObserver(self.processor, 1.0 / self.fps, usable)
         if self.observer_wrapper is not None:
@@ -426,15 +434,19 @@ class TrackerEngine:
         """Classify the views' lighting every few frames; returns the cameras whose class changed."""
         if self.lighting_model is None or self.index % self.cfg.lighting.every_n_frames:
             return []
-        classes = self.lighting_model.predict(self.processor.v_histograms())
-        changed = []
-        for m, old, new in self.light_changes.update(classes):
-            events.append({"type": "lighting_change", "frame": self.index, "camera": self.cameras[m],
-                           "from": old, "to": new})
-            changed.append(m)
-        for m, state in enumerate(self.light_changes.state):
+        histograms = self.processor.v_histograms()
+        before = dict(self.lighting)
+        self.light_classes.update(self.lighting_model.predict(histograms))
+        for m, state in enumerate(self.light_classes.state):
             if state is not None:
                 self.lighting[self.cameras[m]] = state
+        changed = []
+        for m, level, now in self.light_changes.update(median_brightness(histograms)):
+            name = self.cameras[m]
+            events.append({"type": "lighting_change", "frame": self.index, "camera": name,
+                           "from": before[name], "to": self.lighting[name],
+                           "brightness_from": round(level, 4), "brightness_to": round(now, 4)})
+            changed.append(m)
         return changed
 
     def _regions_per_camera(self) -> list[np.ndarray]:
@@ -464,6 +476,7 @@ class TrackerEngine:
         regions = self._regions_per_camera()
         mask, finished = bmu.step(regions)  # pixels exposed in the cameras already updating
         if new:
+            self._rebuild_started[new] = self.index
             start = bmu.start(new, regions)
             mask = start if mask is None else np.maximum(mask, start)
             events.append({"type": "background_update", "frame": self.index, "state": "updating",

@@ -7,9 +7,13 @@ insufficient / good / saturated, or bad / ok / good in the variant of §4.5.3. T
 is stored as plain JSON (classes, scaler, weights): no pickled code is ever loaded, and a model
 file made by another scikit-learn version still loads as the same numbers.
 
-The change detector turns each camera's class sequence into events with a stability window: a new
-class must be seen ``stability_frames`` classifications in a row before it counts, so a lamp
-that takes seconds to settle, or flickers on a class boundary, gives one change, not several.
+A light change is a change of the image over time, not of its class: :class:`LightChangeDetector`
+follows each camera's median brightness and reports a change where it moves by more than
+``LIGHT_CHANGE_LOG`` (in log) from the level it settled at and stays away for ``stability_frames``
+readings. Steady light gives no change at any level, however close to a class boundary, and a
+lamp that flickers for less than the window none; a drop gives one. :class:`StableClasses` keeps
+each camera's lighting class, which the fusion reads, with the same window, so that a view whose
+brightness sits on a class boundary does not flip its class at every frame.
 """
 
 from __future__ import annotations
@@ -227,11 +231,61 @@ def format_confusion(m: np.ndarray, classes) -> str:
     return "\n".join(lines)
 
 
-class LightChangeDetector:
-    """Per-camera light-change events with a stability window.
+LIGHT_CHANGE_LOG = 0.2  # a change of the median brightness by more than ~22 % is a change of light
 
-    ``update(classes)`` takes one class name per camera and returns the changes confirmed now as
-    ``(camera index, old class, new class)``. A class becomes the camera's state only after
+
+def median_brightness(histograms: np.ndarray) -> np.ndarray:
+    """(M,) median V in (0, 1] of (M, N) normalised V histograms (bin k holds V in [k/N, (k+1)/N)),
+    interpolated within the median's bin: people who cover less than half of a view barely move it."""
+    h = np.asarray(histograms, np.float64)
+    n = h.shape[1]
+    cum = np.cumsum(h, axis=1) / np.maximum(h.sum(axis=1, keepdims=True), 1e-12)
+    k = np.minimum(np.argmax(cum >= 0.5, axis=1), n - 1)
+    below = np.where(k > 0, np.take_along_axis(cum, np.maximum(k - 1, 0)[:, None], 1)[:, 0], 0.0)
+    inside = np.take_along_axis(h, k[:, None], 1)[:, 0] / np.maximum(h.sum(axis=1), 1e-12)
+    frac = np.where(inside > 0, (0.5 - below) / np.maximum(inside, 1e-12), 0.5)
+    return np.maximum((k + np.clip(frac, 0.0, 1.0)) / n, 0.5 / n)
+
+
+class LightChangeDetector:
+    """Per-camera light changes from the median brightness over time.
+
+    ``update(brightness)`` takes each camera's median V (:func:`median_brightness`) and returns the
+    changes confirmed now as ``(camera index, level before, level now)``. The first reading is a
+    camera's level; a reading more than ``LIGHT_CHANGE_LOG`` from it in log starts a candidate
+    change, confirmed once ``stability_frames`` readings in a row stay that far on the same side;
+    the level is then the last reading. A slow ramp gives one change per ~22 % of brightness.
+    """
+
+    def __init__(self, n_cameras: int, stability_frames: int):
+        self.stability = int(stability_frames)
+        self.level: list[float | None] = [None] * n_cameras
+        self._run = [0] * n_cameras
+        self._side = [0] * n_cameras
+
+    def update(self, brightness) -> list[tuple[int, float, float]]:
+        changes = []
+        for m, b in enumerate(np.asarray(brightness, np.float64)):
+            if self.level[m] is None:
+                self.level[m] = float(b)
+                continue
+            d = float(np.log(b / self.level[m]))
+            side = int(np.sign(d)) if abs(d) > LIGHT_CHANGE_LOG else 0
+            if side == 0 or side != self._side[m]:
+                self._side[m], self._run[m] = side, int(side != 0)
+            else:
+                self._run[m] += 1
+            if self._run[m] >= self.stability:
+                changes.append((m, self.level[m], float(b)))
+                self.level[m], self._side[m], self._run[m] = float(b), 0, 0
+        return changes
+
+
+class StableClasses:
+    """Per-camera lighting classes with a stability window.
+
+    ``update(classes)`` takes one class name per camera and returns the class changes confirmed now
+    as ``(camera index, old class, new class)``. A class becomes the camera's state only after
     ``stability_frames`` consecutive identical classifications; the first stable class of a camera
     is its initial state, not a change.
     """

@@ -137,6 +137,9 @@ class Tracker:
         self.targets: dict[int, Target] = {}
         self.confirmation = Confirmation(cfg.detector.confirm_frames, radius=2.5 * cfg.detector.grid_step)
         self.detection_enabled = cfg.detector.enabled
+        # (M,) bool views the floor scan and registration may use (None: all); a view whose
+        # background model is being rebuilt leaves detection while the others carry on
+        self.detection_views: np.ndarray | None = None
         self.n_bins = cfg.background.hs_bins[0] * cfg.background.hs_bins[1] + 1  # + background
         # milliseconds of the last step: "update" (occlusion test, hypotheses, filters, lifecycle)
         # and "detection" (floor scan and registration)
@@ -361,6 +364,7 @@ class Tracker:
         # the whole grid is measured every frame (the same boxes, so their projections can be
         # reused); cells near existing targets are dropped afterwards
         occupancy, in_view = observer.occupancy(cells)
+        in_view = self._detecting(in_view)
         clearance = self._clearance(cells)
         far = clearance >= dcfg.exclusion_radius
         found = candidates(cells[far], occupancy[far], in_view[far], dcfg.occupancy_threshold,
@@ -396,6 +400,10 @@ class Tracker:
         inside = x0 <= position[0] <= x1 and y0 <= position[1] <= y1
         return self.cfg.detector.edge_margin > 0 and not inside
 
+    def _detecting(self, views: np.ndarray) -> np.ndarray:
+        """(..., M) bool ``views`` less those that detection may not use (:attr:`detection_views`)."""
+        return views if self.detection_views is None else views & self.detection_views
+
     def _views_to_detect(self, in_view: np.ndarray) -> np.ndarray:
         """(C,) views whose silhouettes a candidate at each cell must fill, from the (C, M) views
         that see its box whole: ``detector.min_views`` where the rig has that many views of the
@@ -409,7 +417,7 @@ class Tracker:
         that many cameras, unless found by the head beside tracked people (``in_contact``)."""
         need = self.cfg.tracker.min_views
         if self._in_margin(position) and not in_contact:
-            seen = int(observer.occupancy(position[None])[1].sum())
+            seen = int(self._detecting(observer.occupancy(position[None])[1]).sum())
             need = max(need, min(need + 1, seen))
         return need
 
@@ -432,6 +440,7 @@ class Tracker:
         if not pick.any():
             return []
         head, head_in = observer.head_fill(cells[pick])
+        head_in = self._detecting(head_in)
         return candidates(cells[pick], head, head_in, dcfg.head_threshold, self._views_to_detect(head_in),
                           dcfg.contact_radius)
 
@@ -465,6 +474,7 @@ class Tracker:
         if not len(probes):
             return None
         fill, in_view = observer.head_fill(probes) if in_contact else observer.occupancy(probes)
+        in_view = self._detecting(in_view)
         score = np.where(in_view, fill, 0.0).sum(axis=1) / np.maximum(in_view.sum(axis=1), 1)
         return probes[int(np.argmax(score))]
 
@@ -473,7 +483,7 @@ class Tracker:
         and the regions of the ``others`` (T, 3) cover at most ``detector.clean_overlap`` of its
         region, both with ``margin`` of slack; and its (M,) visible fractions."""
         vis = observer.visible_beside(position[None], others)[0]
-        visible = vis >= self.cfg.occlusion.visibility_threshold - margin
+        visible = self._detecting(vis >= self.cfg.occlusion.visibility_threshold - margin)
         if len(others):
             # the candidate's index is none of the others': every cell they show counts
             covered = observer.claimed_fraction(position[None], np.array([len(others)]), others)[0]
@@ -510,12 +520,13 @@ class Tracker:
             # tracked people around it, in front of it or behind: a head of its own is seen clear
             # of their silhouettes in at least min_views views, and what they leave of it filled
             fill, fill_in = observer.head_fill(position[None])
+            fill_in = self._detecting(fill_in)
             claimed, free_fill = observer.head_claimed(position[None], others)
             own = fill_in & (fill >= dcfg.head_threshold) & (claimed <= dcfg.head_clear)
             if np.sum(own & (free_fill >= dcfg.head_threshold)) < min_views:
                 return False
             vis = observer.visible_beside(position[None], others)[0]
-            visible = vis >= self.cfg.occlusion.visibility_threshold
+            visible = self._detecting(vis >= self.cfg.occlusion.visibility_threshold)
             hist, counts = observer.histograms(position[None], others=others)
         else:
             visible, vis = self._clean_views(position, others, observer)
