@@ -196,8 +196,9 @@ def test_trajectories_figure_draws_what_metrics_report(rng, tmp_path):
                {"type": "target_exited", "frame": 90, "id": 2}, {"type": "target_exited", "frame": 90, "id": 3}]
     (tmp_path / "events.jsonl").write_text("".join(json.dumps(e) + "\n" for e in events))
     assert read_events(tmp_path / "events.jsonl") == events
-    assert [m[:2] for m in event_marks(events)] == [(40, "light change"), (41, "background update"),
-                                                     (80, "target lost"), (90, "target exited")]
+    assert [m[:2] for m in event_marks(events)] == [(3, "target registered"), (40, "light change"),
+                                                     (41, "background update"), (80, "target lost"),
+                                                     (90, "target exited")]
     metrics, per_target = evaluate(read_positions(tmp_path / "gt.csv"), read_positions(tmp_path / "tracks.csv"))
     for te, summary in zip(per_target, metrics["targets"]):
         s = error_series(te)
@@ -222,3 +223,62 @@ def test_trajectories_figure_draws_what_metrics_report(rng, tmp_path):
                           "--tracks", str(tmp_path / "tracks.csv"), "--out", str(tmp_path / "ev"),
                           "--events", str(tmp_path / "bad.jsonl")], capture_output=True, text=True)
     assert bad.returncode == 2 and "bad.jsonl:2: not an event" in bad.stderr and "Traceback" not in bad.stderr
+
+
+def _target(gt_id, track_ids):
+    from mhtrack.evaluation import TargetErrors
+    n = len(track_ids)
+    xy = np.zeros((n, 2))
+    return TargetErrors(gt_id, np.arange(n), xy, np.where(np.array(track_ids)[:, None] >= 0, xy, np.nan),
+                        np.array(track_ids))
+
+
+def test_a_tracks_events_go_on_its_targets_row_only_the_runs_on_every_row():
+    """trajectories.png: registered / lost / exited (with a track ``id``) on the row of the target
+    that track was matched to; light changes, background updates, camera problems on all rows."""
+    from mhtrack.evaluation import target_event_marks
+    one = _target(1, [5, 5, -1, 7, 7])   # target 1: track 5, then (after a miss) track 7
+    two = _target(2, [6, 6, 6, 6, 6])
+    events = [{"type": "target_registered", "frame": 0, "id": 5}, {"type": "target_registered", "frame": 0, "id": 6},
+              {"type": "target_lost", "frame": 2, "id": 5}, {"type": "target_registered", "frame": 3, "id": 7},
+              {"type": "target_exited", "frame": 4, "id": 6}, {"type": "target_lost", "frame": 4, "id": 99},
+              {"type": "lighting_change", "frame": 1, "camera": "cam0"},
+              {"type": "lighting_change", "frame": 1, "camera": "cam1"},
+              {"type": "background_update", "frame": 2, "state": "updating"},
+              {"type": "camera_problem", "frame": 3, "message": "camera cam1: no frame"},
+              {"type": "state", "frame": 4, "state": "standby"}]
+    rows = target_event_marks(events, [one, two])
+    assert [m[:2] for m in rows[0]] == [(0, "target registered"), (1, "light change"), (2, "background update"),
+                                        (2, "target lost"), (3, "camera problem"), (3, "target registered")]
+    assert [m[:2] for m in rows[1]] == [(0, "target registered"), (1, "light change"), (2, "background update"),
+                                        (3, "camera problem"), (4, "target exited")]
+    assert target_event_marks([], [one, two]) == [[], []]
+
+
+def test_plot_trajectories_draws_each_row_with_its_own_marks(monkeypatch, tmp_path):
+    from mhtrack import evaluation
+    drawn = []
+    monkeypatch.setattr(evaluation, "_draw_target", lambda axes, te, marks=(): drawn.append((te.gt_id, marks)))
+    events = [{"type": "target_lost", "frame": 3, "id": 6}, {"type": "lighting_change", "frame": 1}]
+    evaluation.plot_trajectories([_target(1, [5] * 5), _target(2, [6] * 5)], tmp_path / "t.png", events)
+    assert [(gid, [m[:2] for m in marks]) for gid, marks in drawn] == [
+        (1, [(1, "light change")]), (2, [(1, "light change"), (3, "target lost")])]
+    assert (tmp_path / "t.png").stat().st_size > 1000
+
+
+def test_a_run_of_consecutive_marks_is_one_line_and_a_span():
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from mhtrack.evaluation import event_marks, mark_events
+    events = [{"type": "camera_problem", "frame": f, "message": "m"} for f in (10, 11, 12, 13, 30)]
+    events += [{"type": "lighting_change", "frame": 12}]
+    fig, ax = plt.subplots()
+    labelled = set()
+    mark_events(ax, event_marks(events), labelled)
+    assert sorted(line.get_xdata()[0] for line in ax.lines) == [10, 12, 30]
+    spans = [p.get_patch_transform().transform(p.get_path().vertices)[:, 0] for p in ax.patches]  # x in frames
+    assert len(spans) == 1 and (spans[0].min(), spans[0].max()) == (10, 13)
+    assert [line.get_label() for line in ax.lines if not line.get_label().startswith("_")] == \
+        ["camera problem", "light change"] and labelled == {"camera problem", "light change"}
+    plt.close(fig)

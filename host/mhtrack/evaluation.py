@@ -233,9 +233,12 @@ def error_series(te: TargetErrors) -> dict:
             "std_m": std, "matched_frames": s["matched_frames"]}
 
 
-# event type -> (label, colour) of the vertical lines in the summary figure
+# event type -> (label, colour) of the vertical lines in the summary figure; the events with an
+# ``id`` (a track's) go on the row of the target that track was matched to, the others on every row
 EVENT_MARKS = {"lighting_change": ("light change", "tab:orange"),
                "background_update": ("background update", "tab:green"),
+               "camera_problem": ("camera problem", "tab:brown"),
+               "target_registered": ("target registered", "tab:cyan"),
                "target_lost": ("target lost", "black"),
                "target_exited": ("target exited", "tab:purple")}
 
@@ -268,12 +271,39 @@ def event_marks(events) -> list[tuple[int, str, str]]:
     return sorted(marks)
 
 
+def target_event_marks(events, per_target: list[TargetErrors]) -> list[list[tuple[int, str, str]]]:
+    """The :func:`event_marks` of each target's row of trajectories.png, in ``per_target``'s order:
+    the events of a track (with an ``id``: registered, lost, exited) on the rows of the targets
+    that track was ever matched to, and only there (a false track's on none); the events of the
+    whole run (no ``id``: light changes, background updates, camera problems) on every row."""
+    rows = []
+    for te in per_target:
+        mine = {int(i) for i in te.track_ids[te.track_ids >= 0]}
+        rows.append(event_marks([e for e in events if e.get("id") is None
+                                 or (isinstance(e["id"], int) and e["id"] in mine)]))
+    return rows
+
+
 def mark_events(ax, marks, labelled: set) -> None:
     """Vertical lines at ``marks`` (frame, label, colour) on ``ax``; a label not yet in ``labelled``
-    goes into the legend once (and is added to it)."""
-    for frame, label, colour in marks:
-        ax.axvline(frame, color=colour, lw=0.8, ls="--", label=None if label in labelled else label)
+    goes into the legend once (and is added to it). A run of one kind on consecutive frames (a
+    camera that fails for a while) is one line at its start and a shaded span to its end."""
+    for first, last, label, colour in _runs(marks):
+        ax.axvline(first, color=colour, lw=0.8, ls="--", label=None if label in labelled else label)
+        if last > first:
+            ax.axvspan(first, last, color=colour, alpha=0.15, lw=0)
         labelled.add(label)
+
+
+def _runs(marks) -> list[tuple[int, int, str, str]]:
+    """(first, last, label, colour) of each run of ``marks`` of one kind on consecutive frames."""
+    runs: list[tuple[int, int, str, str]] = []
+    for frame, label, colour in sorted(set(marks), key=lambda m: (m[1], m[2], m[0])):
+        if runs and runs[-1][2:] == (label, colour) and frame == runs[-1][1] + 1:
+            runs[-1] = (runs[-1][0], int(frame), label, colour)
+        else:
+            runs.append((int(frame), int(frame), label, colour))
+    return sorted(runs)
 
 
 def _draw_target(axes, te: TargetErrors, marks=()) -> None:
@@ -293,6 +323,7 @@ def _draw_target(axes, te: TargetErrors, marks=()) -> None:
     for k, ax in enumerate(axes):
         mark_events(ax, marks, set() if k == 0 else {m[1] for m in marks})  # the events named once a row
         ax.legend(loc="best", fontsize=7)
+    axes[2].set_xlim(axes[0].get_xlim())  # the errors over the same frames, where unmatched too
 
 
 def plot_target(te: TargetErrors, path: str | Path) -> None:
@@ -309,14 +340,14 @@ def plot_target(te: TargetErrors, path: str | Path) -> None:
 
 def plot_trajectories(per_target: list[TargetErrors], path: str | Path, events=()) -> None:
     """The summary figure like the thesis's Fig. 5.8: one row per target (X, Y, errors), the
-    frames of ``events`` (see :func:`event_marks`) as vertical lines."""
+    frames of ``events`` as vertical lines: a track's events on its target's row only, the run's
+    on every row (see :func:`target_event_marks`)."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    marks = event_marks(events)
     rows = max(1, len(per_target))
     fig, axes = plt.subplots(rows, 3, figsize=(13, 3.0 * rows), constrained_layout=True, squeeze=False)
-    for row, te in zip(axes, per_target):
+    for row, te, marks in zip(axes, per_target, target_event_marks(events, per_target)):
         _draw_target(row, te, marks)
     fig.savefig(path, dpi=90)
     plt.close(fig)
