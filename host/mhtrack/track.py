@@ -10,13 +10,13 @@ from __future__ import annotations
 
 import json
 import sys
-import time
 from pathlib import Path
 
 import cv2
 import numpy as np
 
 from mhtrack.config import Config, dump_toml
+from mhtrack.progress import Progress
 from mhtrack.recorder import Recorder
 from mhtrack.sources import FolderSource
 
@@ -94,12 +94,12 @@ def run(input_dir, cfg: Config, out, frames: int | None = None, video: bool | No
     writer = None
     per_frame: list[dict] = []
     trajectories: dict[int, list] = {}
-    t_start = time.perf_counter()
     meta = {"fps": source.fps, "cameras": source.camera_names, "source": str(input_dir),
             "tracking_area": list(engine.areas.tracking), "areas_from": engine.areas.origin,
             "warnings": engine.warnings}
     with Recorder(out, meta=meta, overwrite=overwrite) as rec:
         (out / "config.toml").write_text(dump_toml(cfg))
+        bar = Progress(n, label, enabled=progress)
         for i in range(n):
             snap = engine.step()
             if snap is None:
@@ -114,12 +114,8 @@ def run(input_dir, cfg: Config, out, frames: int | None = None, video: bool | No
                     writer = cv2.VideoWriter(str(out / "annotated.mkv"), cv2.VideoWriter_fourcc(*"MJPG"),
                                              source.fps, (frame.shape[1], frame.shape[0]))
                 writer.write(frame)
-            if progress:
-                rate = (i + 1) / (time.perf_counter() - t_start)
-                sys.stderr.write(f"\r{label}: frame {i + 1}/{n}  {rate:.1f} frames/s  targets {len(snap.targets)}   ")
-                sys.stderr.flush()
-    if progress:
-        sys.stderr.write("\n")
+            bar.update(note=f"targets {len(snap.targets)}")
+        bar.close()
     if writer is not None:
         writer.release()
     stages = sorted({k for t in per_frame for k in t})

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mhtrack.simulator.progress import Progress
+from mhtrack.progress import Progress
 from mhtrack.simulator.render import (INSUFFICIENT_BELOW, LIGHTING_LABELS, SATURATED_ABOVE, Renderer,
                                       SimulatorError, create_context, lighting_label)
 from mhtrack.simulator.scenario import from_dict

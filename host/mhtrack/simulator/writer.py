@@ -19,7 +19,7 @@ from pathlib import Path
 import cv2
 
 from mhtrack.camera import save_calibration
-from mhtrack.simulator.progress import Progress
+from mhtrack.progress import Progress
 from mhtrack.simulator.render import Renderer, SimulatorError, lighting_label
 from mhtrack.simulator.scenario import Scenario
 
