@@ -53,24 +53,81 @@ def annotate(images: dict, snapshot, names) -> np.ndarray:
     return np.vstack(rows)
 
 
+GT_GREY = "0.6"  # the ground truth's colour in top_view.png
+
+
 def top_view(tracks: dict, area, path, gt: dict | None = None, scale_px_per_m: int = 100) -> None:
-    """Trajectories on the floor: each track in its colour (ground truth in grey if given)."""
-    x0, y0, x1, y1 = area
-    margin = 0.5
-    w, h = int((x1 - x0 + 2 * margin) * scale_px_per_m), int((y1 - y0 + 2 * margin) * scale_px_per_m)
-    img = np.full((h, w, 3), 255, np.uint8)
+    """Trajectories on the floor, in metres: each track in its colour with a circle at its start,
+    a cross at its end and its id; the ground truth, if given, in grey underneath; the tracking
+    area ``area`` (xmin, ymin, xmax, ymax) outlined.
 
-    def px(x, y):
-        return int((x - x0 + margin) * scale_px_per_m), int(h - (y - y0 + margin) * scale_px_per_m)
+    Args:
+        tracks, gt: ``{id: [(x, y), ...]}`` in the order walked, metres.
+        scale_px_per_m: pixels per metre of floor, unless that makes the floor under 400 or over
+            1400 pixels across.
+    """
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Rectangle
 
-    cv2.rectangle(img, px(x0, y1), px(x1, y0), (200, 120, 0), 2)
-    for pts in (gt or {}).values():
-        cv2.polylines(img, [np.array([px(x, y) for x, y in pts], np.int32)], False, (170, 170, 170), 3)
-    for tid, pts in tracks.items():
-        c = target_colour(tid)
-        cv2.polylines(img, [np.array([px(x, y) for x, y in pts], np.int32)], False, c, 2)
-        cv2.putText(img, str(tid), px(*pts[-1]), cv2.FONT_HERSHEY_SIMPLEX, 0.6, c, 2)
-    cv2.imwrite(str(path), img)
+    paths = {k: np.asarray(v, float).reshape(-1, 2) for k, v in tracks.items()}
+    truth = {k: np.asarray(v, float).reshape(-1, 2) for k, v in (gt or {}).items()}
+    points = [p for p in (*paths.values(), *truth.values()) if len(p)]
+    if len(area) == 4:
+        points.append(np.reshape(area, (2, 2)))
+    xy = np.concatenate(points) if points else np.zeros((1, 2))
+    margin = 0.3
+    (lx, ly), (hx, hy) = xy.min(axis=0) - margin, xy.max(axis=0) + margin
+    longest = max(hx - lx, hy - ly)
+    scale = float(np.clip(scale_px_per_m, 400 / longest, 1400 / longest))  # the floor 400-1400 px across
+    fig = plt.figure(figsize=((hx - lx) * scale / 100, (hy - ly) * scale / 100))
+    ax = fig.add_axes((0, 0, 1, 1))  # the floor fills the figure; labels and legend are added around it
+    handles = []
+    if len(area) == 4:
+        x0, y0, x1, y1 = area
+        ax.add_patch(Rectangle((x0, y0), x1 - x0, y1 - y0, fill=False, ec="tab:blue", lw=1.2, ls="--"))
+        handles.append(Line2D([], [], color="tab:blue", lw=1.2, ls="--", label="tracking area"))
+    for pts in truth.values():
+        ax.plot(pts[:, 0], pts[:, 1], color=GT_GREY, lw=4, solid_capstyle="round", zorder=1)
+    if truth:
+        handles.append(Line2D([], [], color=GT_GREY, lw=4, label="ground truth"))
+    palette = plt.get_cmap("tab10" if len(paths) <= 10 else "tab20").colors
+    for k, (tid, pts) in enumerate(sorted(paths.items())):
+        if not len(pts):
+            continue
+        colour = palette[k % len(palette)]
+        ax.plot(pts[:, 0], pts[:, 1], color=colour, lw=1.4, zorder=2)
+        ax.plot(*pts[0], "o", ms=7, mfc="white", mec=colour, mew=1.8, zorder=3)
+        ax.plot(*pts[-1], "x", ms=8, color=colour, mew=2.2, zorder=3)
+        ax.annotate(str(tid), pts[-1], xytext=(5, 4), textcoords="offset points", color=colour,
+                    fontsize=9, fontweight="bold", zorder=4)
+    handles += [Line2D([], [], ls="", marker="o", ms=7, mfc="white", mec="0.2", mew=1.8, label="track start"),
+                Line2D([], [], ls="", marker="x", ms=8, color="0.2", mew=2.2, label="track end (id)")]
+    ax.set(xlim=(lx, hx), ylim=(ly, hy), xlabel="x (m)", ylabel="y (m)",
+           title=f"{len(paths)} tracks" + (f", {len(truth)} ground-truth targets" if truth else ""))
+    ax.set_aspect("equal")
+    ax.grid(color="0.92", lw=0.6)
+    ax.set_axisbelow(True)
+    ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1), fontsize=8, frameon=False)
+    fig.savefig(path, dpi=100, bbox_inches="tight")  # the legend beside the axes included
+    plt.close(fig)
+
+
+def ground_truth_paths(input_dir, frames: int) -> dict | None:
+    """The floor paths ``{id: [(x, y), ...]}`` of ``input_dir/gt.csv`` (simulator output) over its
+    first ``frames`` frames, for :func:`top_view`; None where there is none or it is unreadable."""
+    from mhtrack.evaluation import EvaluationError, read_positions
+    path = Path(input_dir) / "gt.csv"
+    if not path.is_file():
+        return None
+    try:
+        rows = read_positions(path)
+    except EvaluationError:
+        return None
+    rows = rows[rows[:, 0] < frames]
+    return {int(i): rows[rows[:, 1] == i, 2:4] for i in np.unique(rows[:, 1])} or None
 
 
 def run(input_dir, cfg: Config, out, frames: int | None = None, video: bool | None = None,
@@ -122,6 +179,7 @@ def run(input_dir, cfg: Config, out, frames: int | None = None, video: bool | No
     medians = {k: float(np.median([t.get(k, 0.0) for t in per_frame])) for k in stages}
     (out / "timings.json").write_text(json.dumps({"median_ms": medians, "per_frame_ms": per_frame}, indent=1))
     if cfg.recorder.top_view and trajectories:
-        top_view(trajectories, cfg.areas.tracking_area, out / "top_view.png")
+        top_view(trajectories, cfg.areas.tracking_area, out / "top_view.png",
+                 gt=ground_truth_paths(input_dir, len(per_frame)))
     engine.close()
     return medians
