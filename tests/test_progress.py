@@ -30,9 +30,10 @@ def test_not_a_terminal_a_line_every_tenth_and_a_summary(clock):
     bar.close()
     lines = out.getvalue().splitlines()
     assert "\r" not in out.getvalue()
-    assert [line.split(",")[0] for line in lines[:-1]] == [f"track: {2 * k}/20 frames ({10 * k} %)"
-                                                           for k in range(1, 10)]
-    assert lines[0] == "track: 2/20 frames (10 %), 2.0 frames/s, ETA 9 s, targets 1"
+    assert [line.split(",")[0] for line in lines[:-1]] == [f"track: frame {2 * k}/20 ({10 * k} %)"
+                                                           for k in range(1, 11)]
+    assert lines[0] == "track: frame 2/20 (10 %), 2.0 frames/s, ETA 9 s, targets 1"
+    assert lines[-2] == "track: frame 20/20 (100 %), 2.0 frames/s, done, targets 1"
     assert lines[-1] == "track: 20 frames in 10.0 s (targets 1)"
 
 
@@ -42,8 +43,16 @@ def test_not_a_terminal_a_line_every_ten_seconds_of_a_slow_job(clock):
     for _ in range(3):
         clock[0] += 11
         bar.update()
-    assert out.getvalue().splitlines() == [f"simulate s: {k}/1000 frames (0 %), {1 / 11:.1f} frames/s, "
+    assert out.getvalue().splitlines() == [f"simulate s: frame {k}/1000 (0 %), {1 / 11:.1f} frames/s, "
                                            f"ETA {(1000 - k) * 11} s" for k in (1, 2, 3)]
+
+
+def test_not_a_terminal_names_the_unit_of_a_step(clock):
+    out = io.StringIO()
+    bar = Progress(2, "simulate-lighting", unit="images", stream=out)
+    clock[0] += 1
+    bar.update()
+    assert out.getvalue() == "simulate-lighting: image 1/2 (50 %), 1.0 images/s, ETA 1 s\n"
 
 
 def test_on_a_terminal_one_line_redrawn_then_the_summary(clock):

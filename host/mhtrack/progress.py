@@ -1,9 +1,9 @@
 """Progress of a long job (rendering, tracking) on stderr, the one mechanism of every command.
 
 On a terminal, one bar redrawn in place (at most five times a second); elsewhere (a log file, a
-pipe, CI), plain lines, one every 10 % of the job or every 10 seconds, whichever comes first, so
-that a log shows the job advancing without a line per frame. Either way :meth:`Progress.close`
-ends with one summary line ``LABEL: N UNIT in S s``.
+pipe, CI), plain lines ``LABEL: frame 8/75 (10 %), ...``, one every 10 % of the job or every 10
+seconds, whichever comes first, so that a log shows the job advancing without a line per frame.
+Either way :meth:`Progress.close` ends with one summary line ``LABEL: N UNIT in S s``.
 
     bar = Progress(len(frames), "track", enabled=not quiet)
     for frame in frames:
@@ -41,22 +41,24 @@ class Progress:
         elapsed = time.perf_counter() - self.start
         return self.done / elapsed if elapsed > 0 else 0.0
 
-    def _counts(self, percent: bool = False) -> str:
+    def _rest(self) -> str:
         rate = self._rate()
         left = self.total - self.done
         eta = f"ETA {left / rate:.0f} s" if rate > 0 and left > 0 else ("done" if left <= 0 else "ETA ?")
-        share = f" ({100 * self.done // self.total} %)" if percent else ""
         note = f", {self.note}" if self.note else ""
-        return f"{self.done}/{self.total} {self.unit}{share}, {rate:.1f} {self.unit}/s, {eta}{note}"
+        return f"{rate:.1f} {self.unit}/s, {eta}{note}"
 
     def bar(self, width: int = 30) -> str:
         """The terminal's line: ``LABEL [####......] done/total UNIT, rate, ETA[, note]``."""
         filled = min(width, width * self.done // self.total)
-        return f"{self.label} [{'#' * filled}{'.' * (width - filled)}] {self._counts()}"
+        return f"{self.label} [{'#' * filled}{'.' * (width - filled)}] {self.done}/{self.total} {self.unit}, " \
+               f"{self._rest()}"
 
     def line(self) -> str:
-        """A log's line: ``LABEL: done/total UNIT (P %), rate, ETA[, note]``."""
-        return f"{self.label}: {self._counts(percent=True)}"
+        """A log's line: ``LABEL: frame done/total (P %), rate, ETA[, note]`` (``frame``: the unit,
+        singular), as ``track`` wrote it before, so that what reads logs for it still finds it."""
+        item = self.unit[:-1] if self.unit.endswith("s") else self.unit
+        return f"{self.label}: {item} {self.done}/{self.total} ({100 * self.done // self.total} %), {self._rest()}"
 
     def update(self, n: int = 1, note: str | None = None) -> None:
         """``n`` more steps done; ``note`` (e.g. ``"targets 3"``) is shown from now on."""
@@ -72,8 +74,6 @@ class Progress:
                 self.stream.write("\r" + self.bar() + "\x1b[K")  # erase what a longer line left
                 self.stream.flush()
             return
-        if self.done >= self.total:
-            return  # close() writes the summary
         if 100 * self.done >= self._next_percent * self.total or now - self._last >= LINE_EVERY_S:
             self._last = now
             while 100 * self.done >= self._next_percent * self.total:
