@@ -179,3 +179,18 @@ def test_simulate_lighting_writes_labelled_balanced_images(tmp_path):
                  "--seed", "3", "--quiet"]) == 0
     assert _rows(again / "labels.csv") == rows
     assert np.array_equal(cv2.imread(str(again / rows[5][0])), cv2.imread(str(out / rows[5][0])))
+
+
+def test_simulate_takes_a_shipped_scenario_by_name_and_as_an_option(tmp_path, capsys):
+    """``--scenario NAME`` as demo and experiment-fusion take it; the positional file still works."""
+    name = "s5_2_3_three_targets_small_area"
+    out = tmp_path / "sim"
+    assert main(["simulate", "--scenario", name, "--out", str(out), "--frames", "1", "--quiet"]) == 0
+    assert (out / "scenario.toml").read_text() == (REPO / "configs" / "scenarios" / f"{name}.toml").read_text()
+    assert sorted(p.name for p in (out / "cam0").iterdir()) == ["000000.png"]
+    assert main(["simulate", "--scenario", "no_such_scene", "--out", str(tmp_path / "x")]) == 2
+    err = capsys.readouterr().err
+    assert "no scenario 'no_such_scene'; shipped: " in err and name in err and "Traceback" not in err
+    with pytest.raises(SystemExit) as exc:  # two different scenarios: a usage error
+        main(["simulate", "other.toml", "--scenario", name, "--out", str(tmp_path / "y")])
+    assert exc.value.code == 2 and "SCENARIO given twice" in capsys.readouterr().err

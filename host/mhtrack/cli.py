@@ -220,17 +220,6 @@ def _client(args) -> int:
     return 0
 
 
-def _add_live_options(p) -> None:
-    p.add_argument("--config", type=Path, metavar="CFG", help="TOML configuration")
-    p.add_argument("--host", help="address to bind (default: [server] host, 127.0.0.1)")
-    p.add_argument("--port", type=int, help="TCP port of the target server (default: [server] port, 7700)")
-    p.add_argument("--http-port", type=int, help="dashboard port (default: [server] http_port, 7701; 0 = none)")
-    p.add_argument("--token", help="token for control commands (default: [server] token)")
-    p.add_argument("--images", type=Path, metavar="DIR",
-                   help="simulator output folder with the camera images of a recorded run")
-    p.add_argument("--standby", action="store_true", help="start in standby (a client's start runs it)")
-
-
 def _range(text: str) -> tuple[int, int]:
     """``LO-HI`` or ``N`` as an inclusive integer range."""
     lo, sep, hi = text.partition("-")
@@ -267,14 +256,24 @@ def _simulate(args) -> int:
     from mhtrack.simulator.writer import simulate
     if args.random is not None:
         if args.scenario is not None:
-            print("mhtrack simulate: give either SCENARIO.toml or --random N, not both", file=sys.stderr)
+            print("mhtrack simulate: give either SCENARIO or --random N, not both", file=sys.stderr)
             return 2
         return _simulate_random(args)
     if args.scenario is None:
-        print("mhtrack simulate: give a SCENARIO.toml to render, or --random N to write random scenarios",
+        print("mhtrack simulate: give a SCENARIO to render, or --random N to write random scenarios",
               file=sys.stderr)
         return 2
-    scenario = load_scenario(args.scenario)
+    path = args.scenario
+    if not path.exists():  # a shipped scenario's name, as demo --scenario takes it
+        from mhtrack.demo import scenario_path
+        try:
+            path = scenario_path(str(path))
+        except FileNotFoundError as exc:
+            if path.suffix != ".toml":
+                print(f"mhtrack simulate: {exc}", file=sys.stderr)
+                return 2
+            # a file name: load_scenario says what is wrong with it
+    scenario = load_scenario(path)
     try:
         out = simulate(scenario, args.out, args.frames, masks=args.masks, overwrite=args.overwrite,
                        progress=not args.quiet)
@@ -351,152 +350,398 @@ def _flow(args) -> int:
     return 0
 
 
+DESCRIPTION = """\
+mhtrack tracks people in 3D from calibrated cameras that watch a floor area (a shared workspace of
+people and robots): it finds everyone who walks in and keeps each one's identity and position
+through occlusion, look-alike clothing and changes of light, with OpenCL kernels on a GPU or the
+CPU. It also simulates such scenes with exact ground truth, scores runs against it, and serves the
+targets live to robots over TCP and to people through a web dashboard.
+
+Start with 'mhtrack demo'; 'mhtrack COMMAND --help' describes a command, what it writes and its
+options with their defaults."""
+
+# (group, command, one line): the epilog of 'mhtrack --help', in this order
+COMMANDS = (
+    ("start here", "demo", "simulate the lab, track it and evaluate the tracks"),
+    ("offline", "simulate", "render a scenario with its ground truth (or --random)"),
+    ("offline", "track", "track the people of a source folder, record the run"),
+    ("offline", "evaluate", "score tracks against ground truth: metrics and plots"),
+    ("live", "serve", "track live and serve the targets (TCP, dashboard)"),
+    ("live", "replay", "serve a recorded run as if it were live"),
+    ("live", "client", "send one command to a target server, print the answer"),
+    ("set-up and tools", "info", "list the OpenCL devices and the one mhtrack would use"),
+    ("set-up and tools", "config", "validate a configuration or print the defaults"),
+    ("set-up and tools", "simulate-lighting", "render labelled images for the lighting classifier"),
+    ("set-up and tools", "train-light", "train the lighting classifier on (simulated) images"),
+    ("set-up and tools", "flow", "TV-L1 optical flow of two frames, as a .flo file"),
+    ("experiments", "experiment-fusion", "thesis 5.5: a light drop, fusion vs colour only"),
+)
+
+
+def _epilog() -> str:
+    width = max(len(name) for _, name, _ in COMMANDS) + 2
+    lines, group = ["commands:"], None
+    for g, name, summary in COMMANDS:
+        if g != group:
+            lines.append(f"  {g}:")
+            group = g
+        lines.append(f"    {name:<{width}}{summary}")
+    return "\n".join(lines)
+
+
+def version() -> str:
+    """The installed package's version; the source tree's ``mhtrack.__version__`` when mhtrack
+    runs uninstalled (``pyproject.toml`` takes its version from there: one source)."""
+    from importlib import metadata
+    try:
+        return metadata.version("mhtrack")
+    except metadata.PackageNotFoundError:
+        from mhtrack import __version__
+        return __version__
+
+
+class HelpFormatter(argparse.HelpFormatter):
+    """Help text of every command: descriptions in paragraphs (blank lines between them; lines
+    that start with a space, like examples, as they are), and each option's default appended as
+    ``(default: X)`` unless it has none (None, a flag's False) or its help already names it."""
+
+    def __init__(self, prog: str):
+        import shutil
+        width = min(100, shutil.get_terminal_size().columns - 2)
+        super().__init__(prog, max_help_position=32, width=max(60, width))
+
+    def _fill_text(self, text: str, width: int, indent: str) -> str:
+        import textwrap
+        paragraphs = []
+        for para in text.strip("\n").split("\n\n"):
+            if para.startswith(" ") or "\n " in para:  # a list or examples: as written
+                paragraphs.append("\n".join(indent + line for line in para.splitlines()))
+            else:
+                paragraphs.append(textwrap.fill(" ".join(para.split()), width, initial_indent=indent,
+                                                subsequent_indent=indent, break_on_hyphens=False))
+        return "\n\n".join(paragraphs)
+
+    def _get_help_string(self, action) -> str:
+        text = action.help or ""
+        default = action.default
+        if (default is None or default is False or default is argparse.SUPPRESS or "default" in text
+                or not action.option_strings):
+            return text
+        shown = " ".join(map(str, default)) if isinstance(default, (list, tuple)) else str(default)
+        return f"{text} (default: {shown.replace('%', '%%')})"
+
+
+class _Parser(argparse.ArgumentParser):
+    """An argument parser whose sub-command parsers are at hand (``commands``) for their errors."""
+
+    def __init__(self, *args, **kwargs):
+        kwargs.setdefault("formatter_class", HelpFormatter)
+        super().__init__(*args, **kwargs)
+        self.commands: dict[str, argparse.ArgumentParser] = {}
+
+
+def _command(sub, name: str, description: str, handler, examples: str = "") -> argparse.ArgumentParser:
+    summary = next(s for _, n, s in COMMANDS if n == name)
+    p = sub.add_parser(name, help=summary, description=description,
+                       epilog=f"examples:\n{examples}" if examples else None, formatter_class=HelpFormatter)
+    p.set_defaults(handler=handler)
+    return p
+
+
+def _add_quiet(p) -> None:
+    p.add_argument("-q", "--quiet", action="store_true", help="print no progress")
+
+
+def _add_live_options(p) -> None:
+    p.add_argument("--config", type=Path, metavar="CONFIG", help="TOML configuration (default: built-in)")
+    p.add_argument("--host", help="address to bind (default: [server] host, 127.0.0.1)")
+    p.add_argument("--port", type=int, help="TCP port of the target server (default: [server] port, 7700)")
+    p.add_argument("--http-port", type=int, help="dashboard port (default: [server] http_port, 7701; 0 = none)")
+    p.add_argument("--token", help="token for control commands (default: [server] token)")
+    p.add_argument("--images", type=Path, metavar="DIR",
+                   help="simulator output folder with the camera images of a recorded run")
+    p.add_argument("--standby", action="store_true", help="start in standby (a client's start runs it)")
+
+
+def _positional_or_option(p, name: str, option: str, metavar: str, required: bool, **kwargs) -> None:
+    """A value that may be given positionally (the older form) or as ``--option`` (the one style of
+    the other commands); :func:`parse_args` merges the two into ``option``'s name."""
+    p.add_argument(f"_{name}", nargs="?", metavar=metavar, **kwargs)
+    p.add_argument(f"--{option}", dest=option, metavar=metavar, type=kwargs.get("type"),
+                   help=f"the same as {metavar}")
+    p.set_defaults(_positional=(f"_{name}", option, metavar, required))
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="mhtrack", description=__doc__.splitlines()[0])
-    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    parser = _Parser(prog="mhtrack", description=DESCRIPTION, epilog=_epilog(),
+                     usage="mhtrack [-h] [--version] COMMAND [OPTIONS]")
+    parser.add_argument("--version", action="version", version=f"mhtrack {version()}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", help=argparse.SUPPRESS, prog="mhtrack",
+                                parser_class=argparse.ArgumentParser)
 
-    p = sub.add_parser("info", help="list OpenCL platforms and devices and the one mhtrack would use")
-    p.set_defaults(handler=_info)
+    p = _command(sub, "demo", """\
+The simulated lab end to end: render a scenario of the thesis (by default §5.2.1: four people
+entering two at a time under four ceiling cameras) into OUT/sim, track it into OUT/run and
+evaluate the tracks against the exact ground truth inside the tracking area into OUT/eval
+(metrics.json, a plot per person, trajectories.png). Prints the CLEAR-MOT metrics and a line per
+person. A minute or two on a 2-core CPU.""", _demo, """\
+  mhtrack demo
+  mhtrack demo --scenario s5_3_1_light_drop --frames 1200 --out runs/light""")
+    p.add_argument("--out", type=Path, default=Path("runs") / "demo", metavar="DIR",
+                   help="folder for sim/, run/ and eval/")
+    p.add_argument("--scenario", default="s5_2_1_four_targets", metavar="NAME|FILE",
+                   help="a shipped scenario (configs/scenarios/NAME.toml) or a scenario file")
+    p.add_argument("--frames", type=int, default=450, metavar="N", help="frames to simulate and track")
+    p.add_argument("--config", type=Path, metavar="CONFIG", help="tracker configuration (default: built-in "
+                   "with the scenario's areas)")
+    _add_quiet(p)
 
-    p = sub.add_parser("config", help="validate a configuration file or print the documented defaults")
-    p.add_argument("--check", type=Path, metavar="FILE", help="TOML file to validate")
-    p.add_argument("--defaults", action="store_true", help="print configs/default.toml")
-    p.add_argument("--show", action="store_true", help="print the configuration in force")
-    p.set_defaults(handler=_config)
+    p = _command(sub, "simulate", """\
+Render a scenario (a TOML file of room, cameras, people and lights: docs/simulator.md) into a
+folder that track, serve and experiment-fusion read: DIR/calibration/<camera>.yml,
+DIR/<camera>/000000.png ... (lossless frames), DIR/gt.csv (the exact floor position of every
+person per frame), DIR/lighting.csv (the true light class per camera and frame), a copy
+DIR/scenario.toml and, with --masks, DIR/masks/<camera>/ (which person each pixel shows).
 
-    p = sub.add_parser("evaluate", help="match tracks to ground truth on the floor and write metrics and plots")
-    p.add_argument("--gt", type=Path, required=True, help="ground truth CSV (frame,id,x,y,z)")
-    p.add_argument("--tracks", type=Path, required=True, help="tracks CSV (frame,id,x,y,z,...)")
-    p.add_argument("--out", type=Path, required=True, help="folder for metrics.json and target_<id>.png")
-    p.add_argument("--gate", type=float, default=0.5, help="largest matching distance on the floor (m)")
-    p.add_argument("--area", type=float, nargs=4, metavar=("XMIN", "YMIN", "XMAX", "YMAX"),
-                   help="count only positions inside this floor area (m), e.g. the tracking area")
-    p.add_argument("--events", type=Path, metavar="EVENTS", help="a run's events.jsonl: light changes, "
-                   "background updates, losses and exits marked in trajectories.png")
-    p.set_defaults(handler=_evaluate)
+With --random N, write N random scenario files to DIR instead of rendering (rooms, rigs, people
+and light drawn from ranges; the draw is a function of --seed).""", _simulate, """\
+  mhtrack simulate --scenario s5_2_1_four_targets --out sim --frames 200
+  mhtrack simulate my_scene.toml --out sim
+  mhtrack simulate --random 20 --seed 1 --out scenes""")
+    _positional_or_option(p, "scenario", "scenario", "SCENARIO", False, type=Path,
+                          help="scenario file to render, or a shipped scenario's name (configs/scenarios/)")
+    p.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder")
+    p.add_argument("--frames", type=int, metavar="N", help="render N frames (default: the scenario's)")
+    p.add_argument("--masks", action="store_true", help="also write the person masks (DIR/masks/<camera>/)")
+    p.add_argument("--overwrite", action="store_true", help="replace an earlier simulation in DIR")
+    p.add_argument("--random", type=int, metavar="N", help="write N random scenario files to DIR instead "
+                   "of rendering (docs/simulator.md)")
+    p.add_argument("--seed", type=int, default=0, help="--random: seed of the draw")
+    p.add_argument("--mix", choices=("full", "suite"), default="full", help="--random: the ranges drawn from: "
+                   "full (2-8 cameras up to 1280x720, 1-15 people, 250-500 frames) or suite (the fixed suites': "
+                   "2-6 cameras up to 800x600, 1-12 people, 200-300 frames)")
+    p.add_argument("--cameras", type=_range, metavar="LO-HI", help="--random: number of cameras (default: the mix's)")
+    p.add_argument("--people", type=_range, metavar="LO-HI", help="--random: number of people (default: the mix's)")
+    p.add_argument("--scene-frames", type=_range, metavar="LO-HI",
+                   help="--random: frames per scene (default: the mix's)")
+    _add_quiet(p)
 
-    p = sub.add_parser("demo", help="simulate the lab, track it, evaluate against the exact ground truth")
-    p.add_argument("--out", type=Path, default=Path("runs") / "demo", help="folder for sim/, run/ and eval/")
-    p.add_argument("--scenario", default="s5_2_1_four_targets",
-                   help="a shipped scenario (configs/scenarios/<name>.toml) or a scenario file")
-    p.add_argument("--frames", type=int, default=450, help="frames to simulate (default 450)")
-    p.add_argument("--config", type=Path, metavar="CFG", help="tracker configuration (default: built-in)")
-    p.add_argument("--quiet", action="store_true", help="no progress")
-    p.set_defaults(handler=_demo)
-
-    p = sub.add_parser("experiment-fusion", help="thesis 5.5: track a light drop with fusion and with colour "
-                       "only, plot distances, likelihoods and weights, compare the errors")
-    p.add_argument("--out", type=Path, required=True, metavar="DIR", help="folder for the runs, plots and summary.json")
-    p.add_argument("--scenario", default="s5_3_1_light_drop",
-                   help="a shipped scenario (configs/scenarios/<name>.toml) or a scenario file to render")
-    p.add_argument("--input", type=Path, metavar="SIM", help="track this simulator output instead of rendering")
-    p.add_argument("--frames", type=int, metavar="N", help="frames to render and track (default: all)")
-    p.add_argument("--config", type=Path, metavar="CFG", help="base tracker configuration (default: built-in "
-                   "with the scenario's areas); [fusion] and [flow] enabled are set per run")
-    p.add_argument("--stretch", type=int, default=100, metavar="F",
-                   help="frames of the good- and bad-light stretches in likelihood.png (default 100)")
-    p.add_argument("--quiet", action="store_true", help="no progress")
-    p.set_defaults(handler=_experiment_fusion)
-
-    p = sub.add_parser("track", help="track the people of a source folder and record the run")
+    p = _command(sub, "track", """\
+Track the people seen by the cameras of a source folder (the simulator's output, or your own:
+calibration/<camera>.yml and one video or image folder per camera; docs/own_cameras.md) and
+record the run: RUN/tracks.csv (a row per target and frame: position, velocity, cue weights),
+RUN/events.jsonl (registrations, losses, exits, light changes, background updates, camera
+problems), RUN/timings.json (milliseconds per stage and frame), RUN/config.toml (the configuration
+in force, with the areas taken from the input), RUN/run.json and RUN/top_view.png (the tracks on
+the floor, with the ground truth in grey when the source has gt.csv); with --video also
+RUN/annotated.mkv. Prints the median time per frame of each stage.""", _track, """\
+  mhtrack track --input sim --out run
+  mhtrack evaluate --gt sim/gt.csv --tracks run/tracks.csv --out eval \\
+      --events run/events.jsonl""")
     p.add_argument("--input", type=Path, required=True, metavar="DIR",
                    help="simulator output or any folder of per-camera videos/image sequences with calibration/")
-    p.add_argument("--config", type=Path, metavar="CFG", help="TOML configuration (default: built-in)")
     p.add_argument("--out", type=Path, required=True, metavar="RUN", help="run folder to write")
-    p.add_argument("--frames", type=int, help="stop after this many frame sets")
+    p.add_argument("--config", type=Path, metavar="CONFIG", help="TOML configuration (default: built-in)")
+    p.add_argument("--frames", type=int, metavar="N", help="stop after N frame sets (default: all)")
     p.add_argument("--video", action="store_true", help="also write RUN/annotated.mkv")
     p.add_argument("--overwrite", action="store_true", help="replace an earlier run in RUN")
     p.add_argument("--seed", type=int, default=0, help="seed of the particle filters' random numbers")
-    p.add_argument("--quiet", action="store_true", help="no progress line")
-    p.set_defaults(handler=_track)
+    _add_quiet(p)
 
-    p = sub.add_parser("train-light", help="train the lighting classifier on labelled images (simulated by default)")
-    p.add_argument("--out", type=Path, required=True, metavar="MODEL", help="model file to write (JSON)")
-    p.add_argument("--data", type=Path, metavar="DIR", help="folder with labels.csv and images "
-                   "(default: render --count images with the simulator)")
-    p.add_argument("--count", type=int, default=1500, help="images to render when no --data is given")
-    p.add_argument("--seed", type=int, default=0, help="seed of the rendering and of the held-out split")
-    p.add_argument("--bins", type=int, default=32, help="bins N of the V histogram (lighting.bins)")
-    p.add_argument("--variant", choices=("three", "bad-ok-good"), default="three",
-                   help="insufficient/good/saturated, or the bad/ok/good variant of thesis 4.5.3")
-    p.add_argument("--holdout", type=float, default=0.25, help="share of the images held out for the test")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.set_defaults(handler=_train_light)
+    p = _command(sub, "evaluate", """\
+Match the tracks of a run to the ground truth frame by frame on the floor (CLEAR-MOT: a track
+within --gate metres of a person, kept from the last frame or assigned by the Hungarian method)
+and report MOTA, MOTP, IDF1, identity switches, false positives and misses, and per person the
+RMSE and standard deviation of the error in x and y. Writes OUT/metrics.json, OUT/target_<id>.png
+(a person's X, Y and error over time) and OUT/trajectories.png (a row per person; with --events,
+the events of a track on its person's row and the run's own events, such as light changes, on
+every row). Prints the metrics and a line per person.""", _evaluate, """\
+  mhtrack evaluate --gt sim/gt.csv --tracks run/tracks.csv --out eval \\
+      --events run/events.jsonl
+  mhtrack evaluate --gt sim/gt.csv --tracks run/tracks.csv --out eval \\
+      --area 0.5 0.5 5.5 4.5""")
+    p.add_argument("--gt", type=Path, required=True, metavar="CSV", help="ground truth CSV (frame,id,x,y,z)")
+    p.add_argument("--tracks", type=Path, required=True, metavar="CSV", help="tracks CSV (frame,id,x,y,z,...)")
+    p.add_argument("--out", type=Path, required=True, metavar="DIR",
+                   help="folder for metrics.json, target_<id>.png and trajectories.png")
+    p.add_argument("--gate", type=float, default=0.5, metavar="M", help="largest matching distance on the floor (m)")
+    p.add_argument("--area", type=float, nargs=4, metavar=("XMIN", "YMIN", "XMAX", "YMAX"),
+                   help="count only positions inside this floor area (m), e.g. the tracking area "
+                   "(default: everywhere)")
+    p.add_argument("--events", type=Path, metavar="JSONL", help="a run's events.jsonl: registrations, losses, "
+                   "exits, light changes, background updates and camera problems marked in trajectories.png")
 
-    p = sub.add_parser("serve", help="run the tracker live on a source and serve its targets (TCP + dashboard)")
+    p = _command(sub, "serve", """\
+Run the tracker live on a source folder and serve its targets: newline-delimited JSON over TCP
+(--port; commands, floor zones, safety distances: docs/protocol.md) and a web dashboard over HTTP
+(--http-port). A recorded run folder (one with tracks.csv) is replayed instead, as replay does.
+Records what it serves to --record RUN (tracks.csv, events.jsonl, run.json), or to
+runs/serve-<time> when the configuration's [recorder] enabled is set. Runs until Ctrl-C.""", _serve, """\
+  mhtrack serve --input sim --token secret
+  mhtrack client get_targets --port 7700""")
     p.add_argument("--input", required=True, metavar="SOURCE",
-                   help="recorded run folder, simulator output folder, video file or camera index")
+                   help="recorded run folder, simulator output folder or folder of per-camera videos")
     _add_live_options(p)
     p.add_argument("--record", type=Path, metavar="RUN",
                    help="run folder to record to (default: runs/serve-<time> when [recorder] enabled)")
-    p.set_defaults(handler=_serve)
 
-    p = sub.add_parser("replay", help="serve a recorded run (RUN/tracks.csv, RUN/events.jsonl) as if live")
-    p.add_argument("input", type=Path, metavar="RUN", help="the recorded run folder")
+    p = _command(sub, "replay", """\
+Serve a recorded run (RUN/tracks.csv, RUN/events.jsonl, as track and serve write them) as if it
+were live, at the run's frame rate: the same TCP server and dashboard as serve, without
+tracking, to develop and test clients against a known run. With --images, the dashboard shows
+the camera images of the simulator folder the run was tracked from. Writes nothing unless
+--record is given. Runs until Ctrl-C.""", _replay, """\
+  mhtrack replay run --loop
+  mhtrack replay --input run --images sim --port 7710""")
+    _positional_or_option(p, "run", "input", "RUN", True, type=Path, help="the recorded run folder")
     _add_live_options(p)
     p.add_argument("--fps", type=float, help="frame rate (default: RUN/run.json's, else 25)")
     p.add_argument("--loop", action="store_true", help="start again after the last frame")
     p.add_argument("--record", type=Path, metavar="RUN2", help="record what is served to this run folder")
-    p.set_defaults(handler=_replay)
 
-    p = sub.add_parser("client", help="send one command to a target server and print the answer")
-    p.add_argument("cmd", metavar="CMD", help="command name or number (mhtrack client commands lists them)")
-    p.add_argument("args", nargs="*", metavar="KEY=VALUE", help="arguments; values are JSON or plain strings")
-    p.add_argument("--host", default="127.0.0.1")
-    p.add_argument("--port", type=int, default=7700)
-    p.add_argument("--token", default="", help="token for control commands")
-    p.add_argument("--timeout", type=float, default=5.0, help="seconds to wait for each answer")
-    p.add_argument("--count", type=int, default=10, help="subscribe: updates to print before exiting")
+    p = _command(sub, "client", """\
+Send one command to a target server (mhtrack serve or replay) and print its JSON answer; with
+subscribe, then print --count updates, one per line. Arguments are KEY=VALUE, the values JSON or
+plain strings; 'mhtrack client commands' lists the commands, their numbers and arguments
+(docs/protocol.md). Options may come before or after the command. Exit status 1 when the server
+answers with an error or does not answer in time, 2 when it cannot be reached.""", _client, """\
+  mhtrack client get_targets --port 7700
+  mhtrack client --compact get_targets 'fields=["id", "position"]' ids=[2]
+  mhtrack client subscribe events=false --count 50
+  mhtrack client standby --token secret""")
+    p.add_argument("cmd", metavar="CMD", help="command name or number")
+    p.add_argument("args", nargs="*", metavar="KEY=VALUE", help="arguments of the command")
+    p.add_argument("--host", default="127.0.0.1", help="address of the server")
+    p.add_argument("--port", type=int, default=7700, help="TCP port of the server")
+    p.add_argument("--token", default="", help="token for control commands (default: none)")
+    p.add_argument("--timeout", type=float, default=5.0, metavar="S", help="seconds to wait for each answer")
+    p.add_argument("--count", type=int, default=10, metavar="N", help="subscribe: updates to print before exiting")
     p.add_argument("--compact", action="store_true", help="print the answer on one line")
-    p.set_defaults(handler=_client)
 
-    p = sub.add_parser("simulate", help="render a scenario: videos, calibrations, ground truth, lighting; "
-                       "or write random scenarios (--random)")
-    p.add_argument("scenario", type=Path, nargs="?", metavar="SCENARIO.toml", help="scenario file to render")
-    p.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder")
-    p.add_argument("--frames", type=int, metavar="N", help="render N frames instead of the scenario's")
-    p.add_argument("--random", type=int, metavar="N", help="write N random scenario files to DIR instead "
-                   "of rendering (rooms, rigs, people, light: docs/simulator.md)")
-    p.add_argument("--seed", type=int, default=0, help="--random: seed of the draw (default 0)")
-    p.add_argument("--mix", choices=("full", "suite"), default="full", help="--random: the ranges drawn from: "
-                   "full (2-8 cameras up to 1280x720, 1-15 people, 250-500 frames) or suite (the fixed suites': "
-                   "2-6 cameras up to 800x600, 1-12 people, 200-300 frames); default full")
-    p.add_argument("--cameras", type=_range, metavar="LO-HI", help="--random: number of cameras")
-    p.add_argument("--people", type=_range, metavar="LO-HI", help="--random: number of people")
-    p.add_argument("--scene-frames", type=_range, metavar="LO-HI", help="--random: frames per scene")
-    p.add_argument("--masks", action="store_true", help="also write the target masks (DIR/masks/<camera>/)")
-    p.add_argument("--overwrite", action="store_true", help="replace an earlier simulation in DIR")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.set_defaults(handler=_simulate)
+    p = _command(sub, "info", """\
+List the OpenCL platforms and devices of this machine and the one mhtrack would use: the
+configuration's [device] name, or the MHTRACK_DEVICE environment variable, which overrides it.
+Writes nothing.""", _info)
 
-    p = sub.add_parser("simulate-lighting", help="render labelled training images for the lighting classifier")
+    p = _command(sub, "config", """\
+Check a TOML configuration file (unknown sections or keys and out-of-range values are errors,
+with a suggestion for a misspelt key), or print the documented defaults to start a site's file
+from (docs/configuration.md). Writes nothing; --defaults and --show print TOML on stdout.""", _config, """\
+  mhtrack config --defaults > site.toml
+  mhtrack config --check site.toml --show""")
+    p.add_argument("--check", type=Path, metavar="FILE", help="TOML file to validate (default: the built-in "
+                   "configuration)")
+    p.add_argument("--defaults", action="store_true", help="print configs/default.toml, every key documented")
+    p.add_argument("--show", action="store_true", help="print the configuration in force")
+
+    p = _command(sub, "simulate-lighting", """\
+Render labelled training images for the lighting classifier: the lab under many light levels,
+clothing colours, camera placements and gains, balanced across the classes insufficient, good and
+saturated. Writes DIR/images/*.png, DIR/labels.csv (file, label, true intensity, light scale,
+gain, noise gain) and DIR/scenario.toml (the arguments); train-light --input DIR trains on
+them.""", _simulate_lighting, """\
+  mhtrack simulate-lighting --out light --count 3000
+  mhtrack train-light --input light --out lighting.json""")
     p.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder")
-    p.add_argument("--count", type=int, default=3000, metavar="N", help="number of images (default 3000)")
-    p.add_argument("--seed", type=int, default=0, help="seed of all randomness (default 0)")
-    p.add_argument("--resolution", type=int, nargs=2, default=(376, 240), metavar=("W", "H"),
-                   help="image size (default 376 240)")
+    p.add_argument("--count", type=int, default=3000, metavar="N", help="number of images")
+    p.add_argument("--seed", type=int, default=0, help="seed of all randomness")
+    p.add_argument("--resolution", type=int, nargs=2, default=(376, 240), metavar=("W", "H"), help="image size")
     p.add_argument("--overwrite", action="store_true", help="replace earlier images in DIR")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.set_defaults(handler=_simulate_lighting)
+    _add_quiet(p)
 
-    p = sub.add_parser("flow", help="TV-L1 optical flow of two frames, written as a Middlebury .flo file")
+    p = _command(sub, "train-light", """\
+Train the lighting classifier (thesis §4.5: a histogram of the V channel of a camera's image,
+classified as insufficient, good or saturated) on labelled images, by default --count images
+rendered by the simulator, test it on a held-out share and write the model (JSON) that the
+configuration's [lighting] model loads. Prints the confusion matrix on the held-out images.""",
+                 _train_light, """\
+  mhtrack train-light --out lighting.json
+  mhtrack train-light --input light --variant bad-ok-good --out lighting.json""")
+    p.add_argument("--out", type=Path, required=True, metavar="MODEL", help="model file to write (JSON)")
+    p.add_argument("--input", "--data", dest="data", type=Path, metavar="DIR", help="folder with labels.csv and "
+                   "images, as simulate-lighting writes it (default: render --count images with the simulator)")
+    p.add_argument("--count", type=int, default=1500, metavar="N", help="images to render when no --input is given")
+    p.add_argument("--seed", type=int, default=0, help="seed of the rendering and of the held-out split")
+    p.add_argument("--bins", type=int, default=32, metavar="N", help="bins of the V histogram ([lighting] bins)")
+    p.add_argument("--variant", choices=("three", "bad-ok-good"), default="three",
+                   help="insufficient/good/saturated, or the bad/ok/good variant of thesis 4.5.3")
+    p.add_argument("--holdout", type=float, default=0.25, metavar="SHARE",
+                   help="share of the images held out for the test")
+    _add_quiet(p)
+
+    p = _command(sub, "flow", """\
+Compute the TV-L1 optical flow from FRAME1 to FRAME2 with mhtrack's OpenCL kernels (the flow cue
+of the tracker) and write it as a Middlebury .flo file (two float32 per pixel: u, v in pixels, at
+FRAME1's resolution); with --vis also its Middlebury colour coding. Prints the mean and largest
+displacement and the iterations run.""", _flow, """\
+  mhtrack flow a.png b.png --out ab.flo --vis ab.png""")
     p.add_argument("frame1", type=Path, metavar="FRAME1", help="first image (any format OpenCV reads; "
                    "converted to grey)")
     p.add_argument("frame2", type=Path, metavar="FRAME2", help="second image, same size")
-    p.add_argument("--out", type=Path, required=True, metavar="FLOW.flo", help="flow from FRAME1 to FRAME2, "
-                   "pixels, at FRAME1's resolution")
+    p.add_argument("--out", type=Path, required=True, metavar="FLOW.flo", help="flow from FRAME1 to FRAME2")
     p.add_argument("--vis", type=Path, metavar="FLOW.png", help="also write the Middlebury colour coding")
     p.add_argument("--preset", choices=("opencv", "realtime"), help="parameters (default: opencv, or the "
                    "[flow] section of --config)")
-    p.add_argument("--config", type=Path, metavar="FILE", help="TOML configuration ([device], [flow])")
+    p.add_argument("--config", type=Path, metavar="CONFIG", help="TOML configuration ([device], [flow]; "
+                   "default: built-in)")
     p.add_argument("--image-scale", type=float, metavar="S", help="compute on the frames resampled by S "
-                   "in (0, 1] (default 1); the flow is rescaled to FRAME1's resolution")
-    p.set_defaults(handler=_flow)
+                   "in (0, 1] (default: 1); the flow is rescaled to FRAME1's resolution")
+
+    p = _command(sub, "experiment-fusion", """\
+The thesis's §5.5 experiment in one command: render a light-drop sequence (by default §5.3.1: two
+people, the lamps drop to the insufficient class at frame 1000), track it twice, with fusion of
+the colour and flow cues and with colour only, and compare. Writes OUT/sim/ (unless --input names
+a simulator folder), OUT/fusion/ and OUT/colour/ (per mode the run, the recorded distances,
+likelihoods and an evaluation), OUT/likelihood.png, OUT/weights.png and OUT/summary.json; prints
+a table of the errors, losses and exits of both modes.""", _experiment_fusion, """\
+  mhtrack experiment-fusion --out runs/fusion
+  mhtrack experiment-fusion --input sim --frames 600 --out runs/fusion""")
+    p.add_argument("--out", type=Path, required=True, metavar="DIR", help="folder for the runs, plots and summary.json")
+    p.add_argument("--scenario", default="s5_3_1_light_drop", metavar="NAME|FILE",
+                   help="a shipped scenario (configs/scenarios/NAME.toml) or a scenario file to render")
+    p.add_argument("--input", type=Path, metavar="SIM", help="track this simulator output instead of rendering")
+    p.add_argument("--frames", type=int, metavar="N", help="frames to render and track (default: all)")
+    p.add_argument("--config", type=Path, metavar="CONFIG", help="base tracker configuration (default: built-in "
+                   "with the scenario's areas); [fusion] and [flow] enabled are set per run")
+    p.add_argument("--stretch", type=int, default=100, metavar="F",
+                   help="frames of the good- and bad-light stretches in likelihood.png")
+    _add_quiet(p)
+
+    parser.commands = dict(sub.choices)
     return parser
 
 
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    """``argv`` parsed by :func:`build_parser`'s parser, and then: the arguments of ``client``
+    gathered from wherever they stand among its options (``client get_targets --port P ids=[2]``),
+    and a value given positionally or by its option (``replay RUN``, ``replay --input RUN``)
+    merged. Usage errors exit with status 2, as argparse's do."""
+    parser = build_parser()
+    args, extras = parser.parse_known_args(argv)
+    command = parser.commands.get(args.command, parser)
+    if extras:
+        if args.command == "client" and not any(x.startswith("-") for x in extras):
+            args.args += extras
+        else:
+            command.error(f"unrecognized arguments: {' '.join(extras)}")
+    if hasattr(args, "_positional"):
+        positional, option, metavar, required = args._positional
+        given, by_option = getattr(args, positional), getattr(args, option)
+        if given is not None and by_option is not None and given != by_option:
+            command.error(f"{metavar} given twice, as {given} and as --{option} {by_option}")
+        setattr(args, option, by_option if by_option is not None else given)
+        if required and getattr(args, option) is None:
+            command.error(f"the following arguments are required: {metavar} (or --{option} {metavar})")
+        delattr(args, positional)
+        delattr(args, "_positional")
+    return args
+
+
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    args = parse_args(argv)
+    if args.command is None:
+        build_parser().print_help(sys.stderr)
+        return 2
     from mhtrack.camera import CalibrationError
     from mhtrack.config import ConfigError
     from mhtrack.evaluation import EvaluationError

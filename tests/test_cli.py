@@ -1,0 +1,151 @@
+"""The ``mhtrack`` command line: help, version, and the argument forms (no server, no OpenCL)."""
+
+import socket
+from importlib import metadata
+from pathlib import Path
+
+import pytest
+
+import mhtrack
+from mhtrack import cli
+
+
+def _flat(text: str) -> str:
+    """``text`` with its line wrapping undone (help is wrapped to the terminal's width)."""
+    return " ".join(text.split())
+
+
+def _help(capsys, *argv) -> str:
+    with pytest.raises(SystemExit) as exc:
+        cli.main([*argv, "--help"])
+    assert exc.value.code == 0
+    return capsys.readouterr().out
+
+
+def test_top_level_help_is_whole_and_lists_every_command_once(capsys):
+    text = _help(capsys)
+    flat = _flat(text)
+    assert text.startswith("usage: mhtrack [-h] [--version] COMMAND [OPTIONS]")
+    assert _flat(cli.DESCRIPTION) in flat  # the whole description, not its first line cut mid-sentence
+    assert flat.count("mhtrack tracks people in 3D") == 1 and "options with their defaults." in flat
+    listed = [line.split()[0] for line in text.split("\ncommands:\n")[1].splitlines()
+              if line.startswith("    ")]
+    assert listed == [name for _, name, _ in cli.COMMANDS] and listed[0] == "demo"
+    assert sorted(listed) == sorted(cli.build_parser().commands)
+    for _, name, summary in cli.COMMANDS:
+        assert f"    {name}" in text and summary in text
+
+
+# per command, a default its help must show
+DEFAULTS = {"demo": "(default: 450)", "simulate": "(default: full)", "track": "(default: built-in)",
+            "evaluate": "(default: 0.5)", "serve": "(default: [server] port, 7700)",
+            "replay": "(default: RUN/run.json's, else 25)", "client": "(default: 7700)",
+            "config": "(default: the built-in configuration)", "simulate-lighting": "(default: 376 240)",
+            "train-light": "(default: 1500)", "flow": "(default: 1)", "experiment-fusion": "(default: 100)"}
+
+
+@pytest.mark.parametrize("name", [name for _, name, _ in cli.COMMANDS])
+def test_every_command_has_a_description_and_shows_its_defaults(name, capsys):
+    parser = cli.build_parser().commands[name]
+    text = _help(capsys, name)
+    flat = _flat(text)
+    assert text.startswith(f"usage: mhtrack {name} [-h]")
+    assert len(parser.description) > 150 and _flat(parser.description) in flat
+    assert "default: None" not in flat and "default: False" not in flat and "default: ''" not in flat
+    if name == "info":  # no options: nothing to default
+        assert [a.dest for a in parser._actions] == ["help"]
+    else:
+        assert DEFAULTS[name] in flat
+        assert flat.count("(default:") >= 2 or name == "config"
+
+
+def test_writes_are_named_in_the_descriptions():
+    commands = cli.build_parser().commands
+    for name, what in {"track": ["RUN/tracks.csv", "RUN/events.jsonl", "RUN/top_view.png"],
+                       "evaluate": ["OUT/metrics.json", "OUT/trajectories.png"],
+                       "simulate": ["DIR/gt.csv", "DIR/calibration/"], "demo": ["OUT/sim", "OUT/eval"],
+                       "info": ["Writes nothing"], "replay": ["Writes nothing unless --record"]}.items():
+        for w in what:
+            assert w in _flat(commands[name].description), (name, w)
+
+
+def test_version_is_the_package_version(capsys):
+    with pytest.raises(SystemExit) as exc:
+        cli.main(["--version"])
+    assert exc.value.code == 0
+    assert capsys.readouterr().out == f"mhtrack {metadata.version('mhtrack')}\n"
+    assert metadata.version("mhtrack") == mhtrack.__version__  # pyproject.toml takes it from there
+
+
+def test_version_falls_back_to_the_source_tree(monkeypatch):
+    def missing(name):
+        raise metadata.PackageNotFoundError(name)
+    monkeypatch.setattr(metadata, "version", missing)
+    assert cli.version() == mhtrack.__version__
+
+
+def test_no_command_prints_the_help_and_exits_2(capsys):
+    assert cli.main([]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("usage: mhtrack") and "\ncommands:\n" in err
+
+
+@pytest.mark.parametrize("argv", [
+    ["client", "get_targets", "ids=[2]", "fields=x", "--port", "7", "--compact"],  # the forms of before
+    ["client", "--port", "7", "--compact", "get_targets", "ids=[2]", "fields=x"],
+    ["client", "get_targets", "--port", "7", "ids=[2]", "--compact", "fields=x"],  # options among them
+    ["client", "--port=7", "get_targets", "ids=[2]", "--compact", "fields=x"],
+])
+def test_client_options_go_before_or_after_the_command(argv):
+    args = cli.parse_args(argv)
+    assert (args.cmd, args.args, args.port, args.compact, args.host) == \
+        ("get_targets", ["ids=[2]", "fields=x"], 7, True, "127.0.0.1")
+
+
+def test_client_still_refuses_unknown_options(capsys):
+    with pytest.raises(SystemExit) as exc:
+        cli.parse_args(["client", "ping", "verbose=1", "--verbose"])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert err.startswith("usage: mhtrack client") and "unrecognized arguments: --verbose" in err
+    with pytest.raises(SystemExit):
+        cli.parse_args(["track", "--input", "a", "--out", "b", "extra"])
+    assert "mhtrack track: error: unrecognized arguments: extra" in capsys.readouterr().err
+
+
+def test_client_with_options_after_the_command_reaches_the_network(capsys):
+    s = socket.socket()
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()  # nobody listens there now
+    code = cli.main(["client", "get_targets", "--port", str(port), "ids=[2]", "--timeout", "2", "--compact"])
+    err = capsys.readouterr().err
+    assert code == 2 and err.startswith("mhtrack client: connection: cannot connect to 127.0.0.1:")
+    assert "usage" not in err
+
+
+def test_replay_takes_its_run_positionally_or_as_input(capsys):
+    assert cli.parse_args(["replay", "runs/a", "--loop"]).input == Path("runs/a")
+    args = cli.parse_args(["replay", "--input", "runs/a", "--loop"])
+    assert args.input == Path("runs/a") and args.loop and "_run" not in vars(args)
+    assert cli.parse_args(["replay", "runs/a", "--input", "runs/a"]).input == Path("runs/a")
+    with pytest.raises(SystemExit) as exc:
+        cli.parse_args(["replay", "runs/a", "--input", "runs/b"])
+    assert exc.value.code == 2 and "RUN given twice" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exc:
+        cli.parse_args(["replay", "--loop"])
+    assert exc.value.code == 2 and "required: RUN (or --input RUN)" in capsys.readouterr().err
+
+
+def test_one_style_with_the_old_forms_kept():
+    assert cli.parse_args(["simulate", "s.toml", "--out", "o"]).scenario == Path("s.toml")
+    assert cli.parse_args(["simulate", "--scenario", "s5_3_1_light_drop", "--out", "o"]).scenario == \
+        Path("s5_3_1_light_drop")
+    assert cli.parse_args(["simulate", "--random", "3", "--out", "o"]).scenario is None
+    for flag in ("--input", "--data"):
+        assert cli.parse_args(["train-light", flag, "imgs", "--out", "m.json"]).data == Path("imgs")
+    for command in (["track", "--input", "a", "--out", "b"], ["demo"], ["simulate", "s.toml", "--out", "o"],
+                    ["simulate-lighting", "--out", "o"], ["train-light", "--out", "m"],
+                    ["experiment-fusion", "--out", "o"]):
+        assert cli.parse_args([*command, "-q"]).quiet and cli.parse_args([*command, "--quiet"]).quiet
+        assert not cli.parse_args(command).quiet
