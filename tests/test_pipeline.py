@@ -175,3 +175,29 @@ def test_track_seed_sets_the_filters_random_numbers(tiny_run, tmp_path):
         runs[name] = (out / "tracks.csv").read_text()
     assert runs["a"] == runs["b"]
     assert runs["a"] != runs["c"] and runs["c"].count("\n") > 20
+
+
+@pytest.mark.slow
+def test_people_present_at_start_leave_no_ghost_when_they_walk_away(tmp_path):
+    """Two people stand in the room from the first frame, so the background model learns them;
+    when they walk away, the floor they hid shows as foreground. That floor matches its
+    surroundings: it is refused as a ghost and re-learned, and no track stays behind."""
+    from mhtrack.simulator.scenario import from_dict as scenario_from_dict
+    from mhtrack.simulator.writer import simulate
+    from mhtrack.track import run
+    data = _scenario(frames=110, res=(376, 240))
+    starts = {1: (2.0, 2.0), 2: (4.0, 1.5)}
+    data["target"][0]["path"] = [[0, *starts[1]], [40, *starts[1]], [109, 4.2, 3.8]]
+    data["target"][1]["path"] = [[0, *starts[2]], [25, *starts[2]], [109, 1.6, 4.4]]
+    sim = simulate(scenario_from_dict(data), tmp_path / "sim", progress=False)
+    run(sim, from_dict({"flow": {"enabled": False}}), tmp_path / "run", progress=False)
+    events = [json.loads(line) for line in (tmp_path / "run" / "events.jsonl").read_text().splitlines()]
+    ghosts = [e for e in events if e["type"] == "ghost_removed"]
+    assert ghosts and all(min(np.hypot(*np.subtract(e["position"], s)) for s in starts.values()) < 0.5
+                          for e in ghosts)
+    tracks = read_positions(tmp_path / "run" / "tracks.csv")
+    gt = read_positions(sim / "gt.csv")
+    late = tracks[tracks[:, 0] >= 80]
+    metrics, _ = evaluate(gt[gt[:, 0] >= 80], late)
+    # once both walk, each is tracked by one track and nothing else is
+    assert metrics["false_positives"] == 0 and metrics["misses"] <= 5 and len(set(late[:, 1])) == 2

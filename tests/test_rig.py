@@ -93,3 +93,14 @@ def test_track_takes_the_room_from_the_input_and_warns_where_few_cameras_see(tmp
     assert "warning:" in err and "of the tracking area [0.5, 0.5, 6.5, 3.5] is seen whole by fewer than 2" in err
     ran = load_config(tmp_path / "run" / "config.toml").areas
     assert ran.tracking_area == (0.5, 0.5, 6.5, 3.5) and ran.detection_area == (0.75, 0.75, 6.25, 3.25)
+
+
+def test_a_person_too_small_in_the_image_is_not_seen():
+    """Far along the optical axis a person shrinks below MIN_PERSON_PX: that floor is not covered."""
+    from mhtrack.rig import MIN_PERSON_PX
+    cam = Camera.look_at("far", (0.0, 0.0, 3.0), (10.0, 0.0, 0.85), (200, 150), 60.0)
+    f = cam.K[0, 0]
+    x_limit = f * PERSON_TOP_M / MIN_PERSON_PX  # where a person stands MIN_PERSON_PX tall, roughly
+    counts = coverage([cam], (1.0, -0.5, 3 * x_limit, 0.5), step_m=0.5)[0]
+    xs = np.arange(1.25, 3 * x_limit, 0.5)
+    assert counts[xs > 1.3 * x_limit].sum() == 0 and counts[(xs > 6) & (xs < 0.7 * x_limit)].all()

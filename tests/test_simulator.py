@@ -2,6 +2,7 @@
 160x120, a few frames)."""
 
 import math
+import tomllib
 
 import cv2
 import numpy as np
@@ -463,3 +464,15 @@ def test_dark_pixels_get_exact_poisson_counts():
     assert np.mean((values - mean) ** 3) == pytest.approx(mean, rel=0.3)
     assert np.mean(values == 0) == pytest.approx(math.exp(-mean), abs=0.015)
     assert np.all(values == np.round(values))
+
+
+def test_a_scenario_built_in_code_is_written_as_toml_that_reads_back():
+    """``mhtrack simulate`` writes the scenario's text beside its output; one built from a dict
+    gets every key spelled out, so that the room and the rig read back equal."""
+    from mhtrack.simulator.scenario import from_dict
+    sc = from_dict(tomllib.loads(tiny(TWO_TARGETS)))
+    assert sc.source_text  # from the parsed dict, not from the text
+    back = loads_scenario(tiny(TWO_TARGETS))
+    again = loads_scenario(from_dict(tomllib.loads(tiny(TWO_TARGETS)), text="").source_text)
+    for part in ("scenario", "room", "cameras", "lights", "targets"):
+        assert getattr(again, part) == getattr(back, part), part

@@ -140,6 +140,11 @@ class ReferenceObserver:
                 colour[i, m] = np.sqrt(max(0.0, 1 - bc))
         return colour, np.ones_like(colour)
 
+    def background_match(self, positions, others=None):
+        """(N, M) ones: a box scene's background carries no colour (its pixels hold no bin), so
+        nothing matches the surroundings and no candidate is taken for a ghost."""
+        return np.ones((len(positions), len(self.cameras)))
+
     def occupancy(self, positions):
         frac = np.zeros((len(positions), len(self.cameras)))
         in_view = np.zeros_like(frac, dtype=bool)

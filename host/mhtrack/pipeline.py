@@ -31,13 +31,14 @@ from mhtrack.ops.occlusion import OcclusionTest
 from mhtrack.ops.occupancy import Occupancy
 from mhtrack.ops.project import REGION_BEHIND, REGION_OUTSIDE, BoxProjector, ProjectedBounds
 from mhtrack.rig import Areas, coverage_warning, resolve_areas, room_tracking_area
-from mhtrack.robustness.background_update import BackgroundUpdate
+from mhtrack.robustness.background_update import BackgroundUpdate, region_mask
 from mhtrack.robustness.lighting import (LightChangeDetector, LightingClassifier, StableClasses, median_brightness,
                                          normalise_counts)
 from mhtrack.snapshot import OnlineParams, Snapshot, TargetState
 from mhtrack.sources import FolderSource, stack_frames
 from mhtrack.tracking.claimed import counted_targets
 from mhtrack.tracking.detection import silhouette_strips, split_by_cover
+from mhtrack.tracking.ghosts import surroundings_distance
 from mhtrack.tracking.tracker import Tracker
 
 NO_BIN_U16 = 0xFFFF  # bgsub's int16 "no bin" (-1) read as the likelihood kernel's uint16
@@ -111,6 +112,7 @@ class FrameProcessor:
         rectangles where the background model is not learned (``BackgroundSubtractor.apply``)."""
         q = self.device.queue
         t0 = time.perf_counter()
+        self.frames = frames  # the host's copy, for the rare questions about colours (ghosts)
         self.bgsub.apply(frames, frozen_boxes=frozen_boxes)
         q.finish()
         t1 = time.perf_counter()
@@ -182,6 +184,27 @@ class DeviceObserver:
         # the particles of the last ``distances`` and their projection, kept on the device
         self._particles: tuple = (None, None)
         self._claimed: tuple = (None, None)  # (question, counts) of the last _claimed_counts
+        self._mask = None  # the foreground masks on the host, read once asked for
+
+    def background_match(self, positions, others=None):
+        """(N, M) :func:`~mhtrack.tracking.ghosts.surroundings_distance` of the boxes at
+        ``positions`` (N, 3) in every usable view that sees them (1 elsewhere), the regions of
+        the boxes at ``others`` (K, 3) left out; asked at registration only, so the masks are read
+        back and the colours compared on the host."""
+        p = self.p
+        pos = np.asarray(positions, np.float64).reshape(-1, 3)
+        others = np.zeros((0, 3)) if others is None else np.asarray(others, np.float64).reshape(-1, 3)
+        out = np.ones((len(pos), len(p.cameras)))
+        if self._mask is None:
+            self._mask = p.bgsub.read_mask()
+        boxes = p.hypotheses.projector.project(np.concatenate([pos, others]), None, 0.0,
+                                               prefix="ghosts").read(p.device.queue)
+        flags, rects = boxes["flags"], boxes["regions"]
+        for i in range(len(pos)):
+            for m in np.flatnonzero(self.usable & (flags[i] == 0)):
+                near = rects[len(pos):, m][flags[len(pos):, m] == 0]
+                out[i, m] = surroundings_distance(p.frames[m], self._mask[m], rects[i, m], near)
+        return out
 
     def visible_fraction(self, positions):
         pos = np.asarray(positions, np.float64)
@@ -421,6 +444,8 @@ class TrackerEngine:
         if self.observer_wrapper is not None:
             observer = self.observer_wrapper(observer)
         ev = self.tracker.step(self.index, observer, [self.lighting[c] for c in self.cameras])
+        if self.tracker.ghosts:
+            self._forget_ghosts(frames, self.tracker.ghosts)
         timings["tracker"] = 1e3 * (time.perf_counter() - t1)
         timings.update(self.tracker.timings_ms)
         timings["total"] = 1e3 * (time.perf_counter() - t0)
@@ -466,6 +491,24 @@ class TrackerEngine:
             return None
         grow = np.array([-1, -1, 1, 1]) * bg.freeze_margin_px
         return [r.astype(np.int64) + grow for r in self._regions_per_camera()]
+
+    def _forget_ghosts(self, frames, ghosts: list[np.ndarray]) -> None:
+        """Re-learn the background model from this frame set in the regions of the ghosts the
+        tracker refused (positions (3,)), enlarged by ``background.freeze_margin_px`` as a frozen
+        region is, except where tracked targets' regions lie: the floor they showed is background."""
+        boxes = self.processor.hypotheses.projector.project(np.array(ghosts), None, 0.0, prefix="ghosts").read(
+            self.device.queue)
+        _, h, w = self.background_update.shape
+        grow = np.array([-1, -1, 1, 1]) * self.cfg.background.freeze_margin_px
+        targets = self._regions_per_camera()
+        mask = np.zeros((len(self.cameras), h, w), np.uint8)
+        for m in range(len(self.cameras)):
+            seen = boxes["flags"][:, m] == 0
+            if not seen.any():
+                continue
+            mask[m][region_mask(boxes["regions"][seen, m].astype(np.int64) + grow, h, w)] = 255
+            mask[m][region_mask(targets[m], h, w)] = 0
+        self.processor.bgsub.reinitialise(frames, mask)
 
     def _update_background(self, frames, changed: list[int], events: list) -> None:
         """The background model update procedure (§4.5.4) around the tracked targets."""

@@ -29,6 +29,7 @@ from mhtrack.snapshot import SourceError
 
 MIN_VIEWS_TO_LOCATE = 2     # one view gives a ray, two a position on the floor
 PERSON_TOP_M = 1.7          # a floor point counts as seen where a camera sees it and 1.7 m above it
+MIN_PERSON_PX = 20          # ... and a person standing there is at least this tall in its image
 DETECTION_INSET_M = 0.25
 SEEN_FLOOR_LIMIT_M = 50.0   # the search for the seen floor stops this far from the cameras
 SEEN_FLOOR_STEP_M = 0.1
@@ -49,7 +50,9 @@ class Areas:
 
 def coverage(cameras: list[Camera], area, step_m: float = 0.25) -> np.ndarray:
     """Cameras that see each floor point of ``area`` (xmin, ymin, xmax, ymax) whole: the point and
-    the point ``PERSON_TOP_M`` above it inside the image and in front of the camera.
+    the point ``PERSON_TOP_M`` above it inside the image and in front of the camera, and near
+    enough that a person there spans ``MIN_PERSON_PX`` (its height over its distance, times the
+    focal length; farther away a person is too small to track).
 
     Returns:
         (ny, nx) int32 camera counts over a grid of ``step_m`` spacing (cell centres).
@@ -64,6 +67,9 @@ def coverage(cameras: list[Camera], area, step_m: float = 0.25) -> np.ndarray:
             with np.errstate(invalid="ignore"):
                 seen &= front & (px[..., 0] >= 0) & (px[..., 0] < cam.width) & \
                     (px[..., 1] >= 0) & (px[..., 1] < cam.height)
+        middle = np.stack([gx, gy, np.full_like(gx, PERSON_TOP_M / 2)], axis=-1)
+        distance = np.linalg.norm(middle - cam.centre, axis=-1)
+        seen &= min(cam.K[0, 0], cam.K[1, 1]) * PERSON_TOP_M >= MIN_PERSON_PX * distance
         counts += seen
     return counts
 

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from mhtrack.camera import Camera
-from mhtrack.config import ConfigError, _build, opt, read_toml
+from mhtrack.config import ConfigError, _build, _toml_value, opt, read_toml
 
 MAX_TARGETS = 250  # target labels are stored in an 8-bit render target, 0 = no target
 
@@ -226,7 +226,23 @@ def from_dict(data: dict, source: str = "scenario", text: str = "") -> Scenario:
     _cross_checks(sc, problems)
     if problems:
         raise ScenarioError(problems, source)
-    return sc
+    return sc if text else dataclasses.replace(sc, source_text=scenario_toml(sc))
+
+
+def scenario_toml(sc: Scenario) -> str:
+    """TOML text of a scenario, every key spelled out, that :func:`loads_scenario` reads back into
+    an equal scenario (the text ``mhtrack simulate`` writes beside a scenario built in code)."""
+    lines = []
+    for name, table in (("scenario", sc.scenario), ("room", sc.room)):
+        lines.append(f"[{name}]")
+        lines += [f"{k} = {_toml_value(v)}" for k, v in dataclasses.asdict(table).items()]
+        lines.append("")
+    for name, items in (("camera", sc.cameras), ("light", sc.lights), ("target", sc.targets)):
+        for item in items:
+            lines.append(f"[[{name}]]")
+            lines += [f"{k} = {_toml_value(v)}" for k, v in dataclasses.asdict(item).items()]
+            lines.append("")
+    return "\n".join(lines)
 
 
 def load_scenario(path: str | Path) -> Scenario:

@@ -25,7 +25,12 @@ pipeline builds from the kernels' device buffers (and the tests from numpy refer
   of each head box that the silhouettes of the boxes of the targets at ``others`` cover, and the
   foreground fraction of the part they leave uncovered (0 if none);
 - ``histograms(positions (T, 3), others=None) -> (hist (T, M, B) normalised, pixel counts (T, M))``:
-  with ``others`` (K, 3), the pixels their occlusion raster shows as one of them left out.
+  with ``others`` (K, 3), the pixels their occlusion raster shows as one of them left out;
+- ``background_match(positions (N, 3), others=None) -> (N, M)``: distance in [0, 1] between the
+  colours of the foreground pixels of each box's region and those of the background around it (1
+  where either is missing), the regions of the boxes at ``others`` (K, 3) left out: a "ghost", the
+  floor revealed where a person stood while the background model learned, matches its
+  neighbourhood; a person does not (:mod:`mhtrack.tracking.ghosts`).
 """
 
 from __future__ import annotations
@@ -39,6 +44,7 @@ from mhtrack.rig import MIN_VIEWS_TO_LOCATE
 from mhtrack.robustness.fusion import colour_usability, flow_usabilities, modality_weights
 from mhtrack.tracking.claimed import claimed_distance, unhidden_distance
 from mhtrack.tracking.detection import Confirmation, candidates, filled_in_view, floor_grid
+from mhtrack.tracking.ghosts import GHOST_DISTANCE
 from mhtrack.tracking.filters import (FilterBank, distances_to_targets, fused_distance, fused_likelihood,
                                       hold_speed, lookalike_penalties, proximity_penalties)
 from mhtrack.tracking.motion import make_motion_model, speed_adapted_sigma
@@ -140,6 +146,8 @@ class Tracker:
         # (M,) bool views the floor scan and registration may use (None: all); a view whose
         # background model is being rebuilt leaves detection while the others carry on
         self.detection_views: np.ndarray | None = None
+        # floor positions of the ghosts refused this frame: the engine re-learns the background there
+        self.ghosts: list[np.ndarray] = []
         self.n_bins = cfg.background.hs_bins[0] * cfg.background.hs_bins[1] + 1  # + background
         # milliseconds of the last step: "update" (occlusion test, hypotheses, filters, lifecycle)
         # and "detection" (floor scan and registration)
@@ -152,6 +160,7 @@ class Tracker:
         class per camera (colour usability), if known."""
         ev = FrameEvents(frame)
         tcfg = self.cfg.tracker
+        self.ghosts = []
         t0 = time.perf_counter()
         targets = [self.targets[i] for i in self.bank.ids]  # the filters' order
         raster = None  # (target ids, (T, 3) positions) of the frame's occlusion test
@@ -536,6 +545,15 @@ class Tracker:
         has_ref = visible & (counts[0] > 0)
         if has_ref.sum() < min_views:
             return False
+        match = observer.background_match(position[None], others)[0]
+        if match[has_ref].mean() < GHOST_DISTANCE:
+            # its clean views show it as the floor around it: the background revealed where
+            # someone stood while the model learned, not a person
+            self.ghosts.append(position.copy())
+            ev.add("ghost_removed", position=[float(v) for v in position[:2]],
+                   views=[int(i) for i in np.flatnonzero(has_ref)],
+                   background_match=[round(float(v), 3) for v in match[has_ref]])
+            return False
         reference = np.zeros((self.n_cameras, self.n_bins))
         reference[has_ref] = hist[0][has_ref]
         tid = self._free_id()
@@ -548,5 +566,6 @@ class Tracker:
                                    visible_fraction=vis, found_in_contact=in_contact)
         self.confirmation.forget_near(position, dcfg.contact_radius if in_contact else dcfg.exclusion_radius)
         ev.add("target_registered", id=tid, position=[float(v) for v in position[:2]],
-               views=[int(i) for i in np.flatnonzero(has_ref)], contact=in_contact)
+               views=[int(i) for i in np.flatnonzero(has_ref)], contact=in_contact,
+               background_match=[round(float(v), 3) for v in match[has_ref]])
         return True
