@@ -16,7 +16,7 @@ import urllib.request
 import pytest
 
 from mhtrack.config import from_dict
-from mhtrack.snapshot import ReplayEngine, project_box
+from mhtrack.replay import ReplayEngine, project_box
 from server_helpers import FakeEngine, fake_position, make_scene, record_fake, running, wait_for
 
 websockets_sync = pytest.importorskip("websockets.sync.client",

@@ -10,7 +10,8 @@ import pytest
 
 from conftest import REPO
 from mhtrack.recorder import TRACKS_HEADER, Recorder
-from mhtrack.snapshot import ReplayEngine, Snapshot, SourceError, TargetState
+from mhtrack.replay import ReplayEngine
+from mhtrack.snapshot import Snapshot, SourceError, TargetState
 from server_helpers import FakeEngine, fake_position, record_fake
 
 

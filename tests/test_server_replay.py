@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 from mhtrack.config import from_dict
-from mhtrack.snapshot import ReplayEngine, SourceError
+from mhtrack.replay import ReplayEngine
+from mhtrack.snapshot import SourceError
 from server_helpers import FakeEngine, fake_position, make_scene, record_fake
 
 FPS = 20.0

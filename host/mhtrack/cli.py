@@ -166,7 +166,8 @@ def _serve(args) -> int:
 
 
 def _replay(args) -> int:
-    from mhtrack.snapshot import ReplayEngine, SourceError
+    from mhtrack.replay import ReplayEngine
+    from mhtrack.snapshot import SourceError
     cfg = _serve_config(args)
     try:
         engine = ReplayEngine(args.input, args.images, cfg, fps=args.fps, loop=args.loop)

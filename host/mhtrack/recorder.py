@@ -5,7 +5,7 @@
 ``RUN/events.jsonl``: one JSON object per event (each with ``type`` and ``frame``).
 ``RUN/run.json``: optional metadata given at creation (``fps``, ``cameras``, ``source``).
 Both files are flushed after every frame, so a crash loses at most the frame in flight.
-:class:`mhtrack.snapshot.ReplayEngine` reads a recording back.
+:class:`mhtrack.replay.ReplayEngine` reads a recording back.
 """
 
 from __future__ import annotations

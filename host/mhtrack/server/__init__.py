@@ -12,12 +12,13 @@ import threading
 from pathlib import Path
 
 from mhtrack.config import Config
-from mhtrack.snapshot import ReplayEngine, SourceError
+from mhtrack.replay import ReplayEngine
+from mhtrack.snapshot import SourceError
 
 
 def open_engine(source, config: Config, images=None, loop: bool = False):
     """The engine for ``source``: a recorded run folder (with ``tracks.csv``) is replayed with a
-    :class:`~mhtrack.snapshot.ReplayEngine` (``images``: the simulator folder it was made from); a
+    :class:`~mhtrack.replay.ReplayEngine` (``images``: the simulator folder it was made from); a
     source folder (``calibration/`` and per-camera videos or image sequences, as the simulator
     writes) is tracked live by a :class:`~mhtrack.pipeline.TrackerEngine`."""
     path = Path(str(source))
