@@ -8,6 +8,8 @@ import pytest
 from mhtrack.config import from_dict
 from mhtrack.evaluation import read_positions
 
+pytestmark = [pytest.mark.slow, pytest.mark.render]
+
 EMPTY, STOP, FRAMES = 15, 30, 100  # the empty room, walking until STOP, then standing still
 LEARNING_RATE = 0.01  # 5x the default, so that a standing person is absorbed in about 10 frames
 

@@ -36,6 +36,7 @@ def _hand_made_run():
     return gt, tracks
 
 
+@pytest.mark.slow
 def test_failure_breakdown_counts_each_kind():
     gt, tracks = _hand_made_run()
     b = accuracy.failure_breakdown(gt, tracks, FPS)
@@ -91,6 +92,7 @@ def scenario_text(name: str, seed: int, paths: list[list[list[float]]], frames: 
 
 
 @pytest.mark.slow
+@pytest.mark.render
 def test_tiny_suite_end_to_end_then_from_the_cache(tmp_path, monkeypatch):
     suite = tmp_path / "suite"
     suite.mkdir()

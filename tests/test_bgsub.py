@@ -39,6 +39,7 @@ def assert_models_close(ours, ref, atol):
 @pytest.mark.parametrize("storage, modes, shadows, per_item", [
     ("float32", 5, True, 8), ("float32", 3, False, 8), ("float16", 4, True, 8), ("float32", 5, True, 1),
     ("float16", 2, False, 1)])
+@pytest.mark.slow
 def test_matches_numpy_reference_over_200_frames(device, rng, storage, modes, shadows, per_item):
     """Both code paths (8 pixels per work-item for CPUs, 1 for GPUs; whole work-groups and the
     tail launch: 891 pixels a camera) and both storage precisions."""
@@ -131,6 +132,7 @@ def test_hsv_of_every_colour_class(device, rng):
     np.testing.assert_array_equal(hist[0], v_histogram(frame[0], 256))
 
 
+@pytest.mark.slow
 def test_hsv_tables_reproduce_cv2_on_all_colours():
     """The fixed-point formula the kernel uses, over all 2^24 colours (in slices of 2^20), against
     cv2."""

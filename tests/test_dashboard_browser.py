@@ -19,6 +19,8 @@ from mhtrack.config import from_dict
 from mhtrack.replay import ReplayEngine, project_box
 from server_helpers import FakeEngine, fake_position, make_scene, record_fake, running, wait_for
 
+pytestmark = [pytest.mark.slow, pytest.mark.browser, pytest.mark.server, pytest.mark.render]
+
 websockets_sync = pytest.importorskip("websockets.sync.client",
                                       reason="the browser test drives Chromium with the websockets package")
 

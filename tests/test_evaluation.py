@@ -67,6 +67,7 @@ def _scene(rng, frames=200):
     return np.array(gt)
 
 
+@pytest.mark.slow
 def test_floor_metrics_against_independent_count(rng, tmp_path):
     gt = _scene(rng)
     noise = rng.normal(0, 0.03, (len(gt), 2))
@@ -155,6 +156,7 @@ def test_bad_files(tmp_path):
         read_positions(tmp_path / "none.csv")
 
 
+@pytest.mark.slow
 def test_cli_evaluate(tmp_path, rng):
     gt = _scene(rng, 30)
     _write(tmp_path / "gt.csv", gt)
@@ -178,6 +180,7 @@ def test_area_restricts_both_sides():
     np.testing.assert_array_equal(within_area(rows, (0.5, 0.5, 5.5, 5.5))[:, :2], [[0, 2], [1, 2]])
 
 
+@pytest.mark.slow
 def test_trajectories_figure_draws_what_metrics_report(rng, tmp_path):
     """The summary figure (thesis Fig. 5.8): one row per target; its series are the truth, the
     matched track and their difference, and the printed standard deviations are metrics.json's."""

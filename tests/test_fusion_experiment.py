@@ -11,6 +11,8 @@ import pytest
 from mhtrack.evaluation import evaluate, read_events, read_positions, within_area
 from mhtrack.robustness.fusion_experiment import RecordingObserver, load_records, read_table
 
+pytestmark = [pytest.mark.slow, pytest.mark.render]
+
 LAMBDA = 0.05  # the built-in tracker.likelihood_lambda, which the test's config keeps
 DROP = 40      # first frame of the dark light
 

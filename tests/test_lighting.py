@@ -28,6 +28,7 @@ def _images(rng, n):
     return np.array(feats), np.array(labels)
 
 
+@pytest.mark.slow
 def test_svm_separates_the_three_classes(rng, tmp_path):
     x, y = _images(rng, 900)
     model = train(x[:600], y[:600], seed=1)
@@ -73,6 +74,8 @@ def test_class_flicker_shorter_than_the_window_is_no_change():
     assert det.state == ["good"]
 
 
+@pytest.mark.slow
+@pytest.mark.render
 def test_shipped_model_on_fresh_simulated_images(tmp_path):
     """The shipped model (mhtrack train-light --count 3000 --seed 0) on 400 images of other scenes
     (seed 99): at least 97 % right."""
@@ -85,6 +88,7 @@ def test_shipped_model_on_fresh_simulated_images(tmp_path):
     assert np.trace(m) / m.sum() >= 0.97, m
 
 
+@pytest.mark.slow
 def test_bad_ok_good_variant_trains(tmp_path):
     from mhtrack.robustness.lighting import read_training_set, train_and_evaluate
     from mhtrack.simulator.lighting import generate_lighting_images

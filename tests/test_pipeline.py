@@ -9,6 +9,8 @@ import pytest
 from mhtrack.config import from_dict
 from mhtrack.evaluation import evaluate, read_positions
 
+pytestmark = [pytest.mark.slow, pytest.mark.render]
+
 
 EMPTY = 15  # frames of the empty room first, for the background model
 

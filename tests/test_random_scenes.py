@@ -6,7 +6,6 @@ import tomllib
 import numpy as np
 import pytest
 
-from mhtrack.camera import Camera
 from mhtrack.cli import main
 from mhtrack.rig import coverage
 from mhtrack.simulator.random_scenes import (FLOOR_PER_PERSON_M2, MIN_SEPARATION_M, Mix, random_scenario_text,
@@ -93,6 +92,7 @@ def test_cli_writes_a_suite_of_scenarios_that_load(tmp_path, capsys):
     assert main(["simulate", "--random", "0", "--out", str(tmp_path / "none")]) == 2
 
 
+@pytest.mark.render
 def test_a_random_scene_renders(tmp_path):
     from mhtrack.simulator.writer import simulate
     path, = write_random_suite(tmp_path / "suite", 1, 4, Mix(resolutions=((160, 100),), people=(2, 3),

@@ -78,6 +78,7 @@ def test_empty_areas_validate_and_given_ones_are_checked():
         from_dict({"areas": {"tracking_area": [0, 0, 3]}})
 
 
+@pytest.mark.render
 def test_track_takes_the_room_from_the_input_and_warns_where_few_cameras_see(tmp_path, capsys):
     from mhtrack import track
     from mhtrack.simulator.scenario import loads_scenario

@@ -17,6 +17,8 @@ from mhtrack.server.protocol import COMMANDS, COMMANDS_BY_ID
 from mhtrack.snapshot import ONLINE_PARAMS, TARGET_FIELDS, SourceError
 from server_helpers import FakeEngine, RawClient, fake_position, record_fake, running, wait_for
 
+pytestmark = pytest.mark.server
+
 
 def _port(st):
     return st.server.tcp_address[1]

@@ -11,6 +11,8 @@ import pytest
 
 from server_helpers import FakeEngine, fake_position, record_fake
 
+pytestmark = pytest.mark.server
+
 MHTRACK = [sys.executable, "-m", "mhtrack"]
 
 
@@ -42,6 +44,7 @@ def _interrupt(proc):
     return proc.returncode, err
 
 
+@pytest.mark.slow
 def test_replay_and_client_commands(tmp_path):
     fps = 25.0
     record_fake(tmp_path / "run", FakeEngine(n_targets=2, fps=fps), 2000)

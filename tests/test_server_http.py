@@ -7,9 +7,12 @@ import urllib.request
 
 import cv2
 import numpy as np
+import pytest
 
 from mhtrack.config import from_dict
 from server_helpers import FakeEngine, running, wait_for
+
+pytestmark = pytest.mark.server
 
 
 def _get(port, path, data=None, method=None):

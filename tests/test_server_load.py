@@ -7,9 +7,12 @@ import socket
 import time
 
 import numpy as np
+import pytest
 
 from mhtrack.config import from_dict
 from server_helpers import FakeEngine, running
+
+pytestmark = pytest.mark.server
 
 FPS = 40.0
 RUN_S = 3.0
@@ -100,6 +103,7 @@ async def _load(port, rng):
     return stalled, start, results
 
 
+@pytest.mark.slow
 def test_fifty_subscribers_a_stalled_client_and_garbage(rng):
     cfg = from_dict({"server": {"token": "t", "queue_length": 16, "max_clients": 64}})
     engine = FakeEngine(n_targets=5, fps=FPS)

@@ -11,6 +11,8 @@ from mhtrack.replay import ReplayEngine
 from mhtrack.snapshot import SourceError
 from server_helpers import FakeEngine, fake_position, make_scene, record_fake
 
+pytestmark = pytest.mark.server
+
 FPS = 20.0
 BOX = (0.2, 0.3, 1.8)
 

@@ -10,6 +10,8 @@ from mhtrack.config import ConfigError, from_dict
 from mhtrack.server.zones import Zone, ZoneError, ZoneMonitor
 from mhtrack.snapshot import TargetState
 
+pytestmark = pytest.mark.server
+
 
 def _random_polygon(rng, n):
     """A star-shaped (simple, possibly concave) polygon around a random centre."""

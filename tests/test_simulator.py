@@ -13,6 +13,8 @@ from mhtrack.simulator.render import (INSUFFICIENT_BELOW, NOISE_DN_PER_ELECTRON,
                                       lighting_label, poisson_table)
 from mhtrack.simulator.scenario import ScenarioError, loads_scenario
 
+pytestmark = pytest.mark.render
+
 W, H = 160, 120
 
 

@@ -15,6 +15,8 @@ from mhtrack.simulator.render import INSUFFICIENT_BELOW, SATURATED_ABOVE, Render
 from mhtrack.simulator.scenario import load_scenario
 from test_simulator import TWO_TARGETS, tiny
 
+pytestmark = pytest.mark.render
+
 
 def _rows(path):
     with open(path, newline="") as fh:

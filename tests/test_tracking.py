@@ -351,6 +351,7 @@ def _path(start, end, frames):
     return np.column_stack([(1 - a) * np.array(start) + a * np.array(end), np.zeros(frames)])
 
 
+@pytest.mark.slow
 def test_tracks_two_people_on_rendered_boxes():
     """End to end on exact geometry: two people walk, get registered, keep their identities, and
     one walks out of the tracking area."""
@@ -403,6 +404,7 @@ def _first_registration(cams, margin, frames=40):
     return None
 
 
+@pytest.mark.slow
 def test_two_cameras_find_a_person_with_the_built_in_detector():
     """detector.min_views (3) asks for as many views as the rig has of a floor point, at least two:
     a rig of two cameras registers a person walking where both see them, from both views, and
@@ -426,6 +428,7 @@ def test_two_cameras_find_a_person_with_the_built_in_detector():
     assert np.linalg.norm(target.position[:2] - path[-1][:2]) < 0.15
 
 
+@pytest.mark.slow
 def test_the_edge_margin_registers_a_person_walking_in_only_with_a_view_to_spare():
     """With the scan reaching 0.4 m beyond the detection area, a person walking in is registered
     before reaching it when four cameras see them clean (one view more than the two needed);
@@ -492,6 +495,7 @@ def test_a_person_partly_hidden_by_another_is_located_where_they_stand(offset):
     assert best(kept) > 0.03
 
 
+@pytest.mark.slow
 def test_no_people_no_targets():
     cams = _cameras(120, 90)
     tracker = Tracker(in_lab(Config()), len(cams), fps=25)
@@ -504,6 +508,7 @@ def test_no_people_no_targets():
 
 @pytest.mark.parametrize("keys, reason", [({"loss_frames": 25, "vanish_frames": 5}, "vanished"),
                                           ({"loss_frames": 5, "vanish_frames": 50}, "weak evidence")])
+@pytest.mark.slow
 def test_vanished_person_is_declared_lost_and_id_freed(keys, reason):
     """A person gone from every view leaves regions with nothing of them: lost after vanish_frames,
     long before loss_frames; with vanishing set slower, the weak-evidence rule drops it."""
@@ -529,6 +534,7 @@ def _covered(rect_b, rect_a) -> float:
     return w * h / max(1, (rect_b[2] - rect_b[0]) * (rect_b[3] - rect_b[1]))
 
 
+@pytest.mark.slow
 def test_registration_takes_models_from_clean_views_only():
     """A person who appears 1.2 m from a tracked one is registered with appearance models only in
     the views where the tracked person's region covers at most detector.clean_overlap of theirs,
@@ -562,6 +568,7 @@ def test_registration_takes_models_from_clean_views_only():
     np.testing.assert_array_equal(has_reference, clean)
 
 
+@pytest.mark.slow
 def test_refinement_stays_clear_of_tracked_people():
     """Beside a tracked person the most filled silhouette lies between the two: the refined position
     of a detection is the most filled probe at exclusion_radius or more from every target."""
@@ -625,6 +632,7 @@ def _step_up(people, arrivals, frames):
     return tracker, events
 
 
+@pytest.mark.slow
 def test_people_stepping_up_to_a_tracked_one_are_registered_by_their_heads():
     """Two people dressed like a tracked one step up to them one after the other, the three in a
     triangle 0.45 m apart. Their bodies make one blob on the floor scan, closer to the tracked
@@ -643,6 +651,7 @@ def test_people_stepping_up_to_a_tracked_one_are_registered_by_their_heads():
     assert not any(e["type"] == "target_lost" for e in events)
 
 
+@pytest.mark.slow
 def test_a_head_inside_a_neighbours_rectangle_but_outside_its_silhouette_is_registered():
     """Near the wall between two corner cameras (§5.4.2's group as it walks in), a third person
     dressed like two tracked ones steps up beside them. The tracked people's bounding rectangles

@@ -202,6 +202,7 @@ def test_bad_input_is_refused_clearly(device):
         TVL1Flow(device, 1, 20, 20, TVL1Params(median_filter=7))
 
 
+@pytest.mark.slow
 def test_cli_writes_flo_and_picture(tmp_path, rng):
     f0, f1 = shifted_pair(rng, 48, 64, 1.0, 0.5)
     a, b = tmp_path / "a.png", tmp_path / "b.png"
