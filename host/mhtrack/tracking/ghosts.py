@@ -8,7 +8,9 @@ foreground pixels of a box's region with those of the background pixels in a rin
 hue-saturation and in brightness (a person in black on a white floor differs in brightness
 alone). The tracker refuses a candidate whose mean distance to its surroundings over its clean views is
 under ``GHOST_DISTANCE``, and the engine re-learns the background there, so that the ghost is gone
-the next frame. (On a first scene of two people present at start, 2026-12-22: ghosts 0.42-0.56,
+the next frame. A ghost registered beside the person who walked away from it matched less well
+while they stood close; targets standing still are checked again every half second, and dropped as
+ghosts where they match their surroundings. (On a first scene of two people present at start, 2026-12-22: ghosts 0.42-0.56,
 people 0.61-0.87.)
 """
 
@@ -20,6 +22,8 @@ import cv2
 import numpy as np
 
 GHOST_DISTANCE = 0.57   # largest mean distance, over its clean views, of a ghost's colours to its surroundings
+GHOST_CHECK_S = 0.5     # targets standing still are checked this often (s) ...
+STILL_SPEED = 0.15      # ... those slower than this over that time (m/s)
 RING_SHARE = 0.5        # the ring around a region is this share of its width (height) wide
 MIN_PIXELS = 30         # fewer foreground or ring pixels than this tell nothing
 HS_BINS = (10, 10)

@@ -44,7 +44,7 @@ from mhtrack.rig import MIN_VIEWS_TO_LOCATE
 from mhtrack.robustness.fusion import colour_usability, flow_usabilities, modality_weights
 from mhtrack.tracking.claimed import claimed_distance, unhidden_distance
 from mhtrack.tracking.detection import Confirmation, candidates, filled_in_view, floor_grid
-from mhtrack.tracking.ghosts import GHOST_DISTANCE
+from mhtrack.tracking.ghosts import GHOST_CHECK_S, GHOST_DISTANCE, STILL_SPEED
 from mhtrack.tracking.filters import (FilterBank, distances_to_targets, fused_distance, fused_likelihood,
                                       hold_speed, lookalike_penalties, proximity_penalties)
 from mhtrack.tracking.motion import make_motion_model, speed_adapted_sigma
@@ -169,6 +169,8 @@ class Tracker:
             self.bank.predict(self.model, self.dt, self.rng, extra)
             raster = (tuple(self.bank.ids), self._update(frame, targets, observer, lighting, ev))
         self._lifecycle(frame, ev)
+        if self.targets and frame % max(1, round(GHOST_CHECK_S / self.dt)) == 0:
+            self._drop_ghosts(frame, observer, ev)
         t1 = time.perf_counter()
         if self.detection_enabled:
             self._detect(frame, observer, ev, raster)
@@ -353,6 +355,28 @@ class Tracker:
                 reason = ("no usable modality" if t.no_modality else "too few views" if t.state == "coasting"
                           else "vanished" if vanished else "weak evidence")
                 ev.add("target_lost", id=t.id, position=[float(x), float(y)], reason=reason)
+                self._drop(t.id)
+
+    def _drop_ghosts(self, frame, observer, ev) -> None:
+        """Targets standing still (under ``STILL_SPEED`` over the last ``GHOST_CHECK_S``) whose
+        regions look like the floor around them in the views that show them are ghosts registered
+        beside the person who walked away from them: dropped, their regions re-learned
+        (:attr:`ghosts`)."""
+        frames = max(2, round(GHOST_CHECK_S / self.dt))
+        still = [t for t in self.targets.values()
+                 if frame - t.first_frame >= frames and t.track_speed(self.dt, frames) < STILL_SPEED]
+        if not still:
+            return
+        positions = np.array([t.position for t in still])
+        match = observer.background_match(positions, np.array([t.position for t in self.targets.values()
+                                                               if t not in still]).reshape(-1, 3))
+        for t, m in zip(still, match):
+            shown = t.views & (m < 1.0)
+            if shown.sum() >= self.cfg.tracker.min_views and m[shown].mean() < GHOST_DISTANCE:
+                ev.add("ghost_removed", id=t.id, position=[float(v) for v in t.position[:2]],
+                       views=[int(i) for i in np.flatnonzero(shown)],
+                       background_match=[round(float(v), 3) for v in m[shown]])
+                self.ghosts.append(t.position.copy())
                 self._drop(t.id)
 
     def _drop(self, target_id: int) -> None:
