@@ -18,6 +18,7 @@ FPS = 40.0
 RUN_S = 3.0
 N_SUBSCRIBERS = 50
 REQUESTS_EACH = 5
+SUBSCRIPTIONS = 16  # of the stalled client: [server] max_subscriptions
 
 
 async def _subscriber(port, k, stop_at):
@@ -94,7 +95,7 @@ async def _load(port, rng):
     stalled = socket.socket()
     stalled.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
     stalled.connect(("127.0.0.1", port))
-    for n in range(20):  # many subscriptions with every field: lots of traffic it never reads
+    for n in range(SUBSCRIPTIONS):  # as many subscriptions as allowed, every field: lots it never reads
         stalled.sendall(json.dumps({"id": n, "cmd": "subscribe"}).encode() + b"\n")
     start = time.monotonic()
     stop_at = start + RUN_S
@@ -105,7 +106,8 @@ async def _load(port, rng):
 
 @pytest.mark.slow
 def test_fifty_subscribers_a_stalled_client_and_garbage(rng):
-    cfg = from_dict({"server": {"token": "t", "queue_length": 16, "max_clients": 64}})
+    cfg = from_dict({"server": {"token": "t", "queue_length": 16, "max_clients": 64,
+                                "max_subscriptions": SUBSCRIPTIONS}})
     engine = FakeEngine(n_targets=5, fps=FPS)
     with running(engine, cfg) as st:
         service = st.server.service
@@ -115,7 +117,7 @@ def test_fifty_subscribers_a_stalled_client_and_garbage(rng):
         *subscribers, garbage_errors, bad_codes = results
         published = [t for t in service.publish_times if start + 0.5 <= t <= end - 0.2]
         rate = (len(published) - 1) / (published[-1] - published[0])
-        stalled_session = next(s for s in service.sessions if len(s.subscriptions) == 20)
+        stalled_session = next(s for s in service.sessions if len(s.subscriptions) == SUBSCRIPTIONS)
         stalled_dropped = stalled_session.dropped
         stalled.close()
 

@@ -299,6 +299,8 @@ class ServerConfig:
     http_port: int = opt(7701, "HTTP port of the dashboard; 0 = no dashboard", lo=0, hi=65535)
     token: str = opt("", "token that control commands must carry; empty = none needed")
     max_clients: int = opt(64, "simultaneous clients", lo=1)
+    max_subscriptions: int = opt(16, "subscriptions per client; one more is refused with "
+                                 "too_many_subscriptions", lo=1, hi=1024)
     queue_length: int = opt(256, "updates queued per subscriber before the oldest are dropped", lo=1)
     max_line_bytes: int = opt(65536, "longest accepted request line", lo=64)
     zone: tuple[ZoneConfig, ...] = opt((), "named floor zones [[server.zone]] {name, polygon, "

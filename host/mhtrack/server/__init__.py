@@ -50,8 +50,7 @@ class LiveServer:
         sc = config.server
         self.service = Service(engine, config, recorder=recorder, state=state)
         host = sc.host if host is None else host
-        self.tcp = TcpServer(self.service, host, sc.port if port is None else port, sc.max_clients,
-                             sc.queue_length, sc.max_line_bytes)
+        self.tcp = TcpServer(self.service, host, sc.port if port is None else port, sc)
         if http_port is None:
             http_port = sc.http_port
             dashboard = dashboard and http_port != 0

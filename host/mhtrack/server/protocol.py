@@ -28,9 +28,10 @@ UNAUTHORIZED = "unauthorized"        # a control command without the right token
 NOT_FOUND = "not_found"              # no such target, zone or subscription
 INVALID_VALUE = "invalid_value"      # a parameter or zone the configuration rules refuse
 TOO_MANY_CLIENTS = "too_many_clients"
+TOO_MANY_SUBSCRIPTIONS = "too_many_subscriptions"  # the client holds [server] max_subscriptions already
 INTERNAL = "internal"                # a bug on the server's side; the connection stays usable
 ERROR_CODES = (BAD_JSON, BAD_REQUEST, UNKNOWN_COMMAND, BAD_ARGUMENT, LINE_TOO_LONG, UNAUTHORIZED, NOT_FOUND,
-               INVALID_VALUE, TOO_MANY_CLIENTS, INTERNAL)
+               INVALID_VALUE, TOO_MANY_CLIENTS, TOO_MANY_SUBSCRIPTIONS, INTERNAL)
 
 
 class ProtocolError(Exception):

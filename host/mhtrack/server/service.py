@@ -49,6 +49,38 @@ class Subscription:
         return (self.ids, self.fields, self.zone)
 
 
+class _UpdateBodies:
+    """One frame's update bodies, shared by every subscriber: each target is serialised once per
+    distinct field set and each body once per distinct selection (ids, fields, zone), so that the
+    cost of a frame grows with what the subscribers ask for, not with how many ask it."""
+
+    def __init__(self, service: Service, snapshot: Snapshot):
+        self.service = service
+        self.snapshot = snapshot
+        head = json.dumps({"frame": snapshot.frame, "timestamp": snapshot.timestamp, "state": service.state},
+                          separators=(",", ":"))
+        self.head = head[1:-1].encode() + b',"targets":['
+        self._targets: dict = {}  # fields -> {target id: its JSON}
+        self._bodies: dict = {}   # Subscription.key() -> body
+
+    def body(self, sub: Subscription) -> bytes:
+        """The update's JSON after ``{"type":...,"sub":...,"dropped":...,`` (with its newline)."""
+        body = self._bodies.get(sub.key())
+        if body is None:
+            body = self._bodies[sub.key()] = self._build(sub)
+        return body
+
+    def _build(self, sub: Subscription) -> bytes:
+        texts = self._targets.setdefault(sub.fields, {})
+        parts = []
+        for t in self.service.select(self.snapshot, sub.ids, sub.zone):
+            text = texts.get(t.id)
+            if text is None:
+                text = texts[t.id] = json.dumps(t.to_dict(sub.fields), separators=(",", ":")).encode()
+            parts.append(text)
+        return self.head + b",".join(parts) + b"]}\n"
+
+
 @dataclass(eq=False)
 class Session:
     """A client's subscriptions; the transport gives ``push`` (bounded, drops the oldest)."""
@@ -64,7 +96,7 @@ class Service:
 
     Args:
         engine: an object following :class:`mhtrack.snapshot.Engine`.
-        config: the configuration ([server] token and zones, [areas] for the dashboard).
+        config: the configuration ([server] token, zones and max_subscriptions, [areas] for the dashboard).
         recorder: optional :class:`mhtrack.recorder.Recorder` that gets every snapshot and event.
         state: the state to begin in (running, standby or stopped).
     """
@@ -216,36 +248,29 @@ class Service:
         if published_at is not None:
             self.publish_times.append(published_at)
         now = time.monotonic()
-        bodies: dict = {}
+        bodies = _UpdateBodies(self, snapshot)
         for session in list(self.sessions):
             for sub in list(session.subscriptions.values()):
                 if published_at is not None and now - sub.last_sent < sub.every_s - 1e-3:
                     continue
                 sub.last_sent = now
-                body = bodies.get(sub.key())
-                if body is None:
-                    body = bodies[sub.key()] = self._targets_body(snapshot, sub)
-                session.push(b'{"type":"targets","sub":%d,"dropped":%d,%s' % (sub.number, session.dropped, body))
+                session.push(b'{"type":"targets","sub":%d,"dropped":%d,%s'
+                             % (sub.number, session.dropped, bodies.body(sub)))
         self._publish_events(snapshot.events)
 
     def _publish_events(self, events) -> None:
         if not events:
             return
         self.events.extend(events)
+        texts = [json.dumps(e, default=str).encode() for e in events]  # once, whoever subscribes
         for session in list(self.sessions):
             for sub in list(session.subscriptions.values()):
                 if sub.events:
-                    for e in events:
-                        session.push(b'{"type":"event","sub":%d,"event":%s}\n'
-                                     % (sub.number, json.dumps(e, default=str).encode()))
+                    for text in texts:
+                        session.push(b'{"type":"event","sub":%d,"event":%s}\n' % (sub.number, text))
 
-    def _targets_body(self, snapshot: Snapshot, sub: Subscription) -> bytes:
-        targets = self._select(snapshot, sub.ids, sub.zone)
-        text = json.dumps({"frame": snapshot.frame, "timestamp": snapshot.timestamp, "state": self._state,
-                           "targets": [t.to_dict(sub.fields) for t in targets]}, separators=(",", ":"))
-        return text[1:].encode() + b"\n"
-
-    def _select(self, snapshot: Snapshot, ids, zone_name):
+    def select(self, snapshot: Snapshot, ids, zone_name):
+        """The targets of ``snapshot`` with an id in ``ids`` (None = all) relevant to the zone."""
         targets = snapshot.targets
         if ids is not None:
             wanted = set(ids)
@@ -268,14 +293,17 @@ class Service:
     async def execute(self, request: P.Request, session: Session | None):
         """Run one request (the function mapper); raises :class:`ProtocolError` for an error answer."""
         cmd = request.command
-        if cmd.control and self.token and not hmac.compare_digest((request.token or "").encode(),
-                                                                   self.token.encode()):
+        if cmd.control and not self.token_ok(request.token):
             raise P.ProtocolError(P.UNAUTHORIZED, f"{cmd.name} needs the server's token", request.id)
         try:
             return await self._handlers[cmd.name](request.args, session)
         except P.ProtocolError as exc:
             exc.request_id = request.id
             raise
+
+    def token_ok(self, token: str | None) -> bool:
+        """Whether ``token`` is the server's (compared in constant time); any is when it has none."""
+        return not self.token or hmac.compare_digest((token or "").encode(), self.token.encode())
 
     async def _in_engine(self, fn):
         return await asyncio.wait_for(asyncio.wrap_future(self.call_in_engine(fn)), ENGINE_CALL_TIMEOUT_S)
@@ -301,7 +329,7 @@ class Service:
 
     async def _cmd_get_targets(self, args, session):
         s = self.latest
-        targets = self._select(s, args.get("ids"), args.get("zone"))
+        targets = self.select(s, args.get("ids"), args.get("zone"))
         if "zone" in args and self.zones.get(args["zone"]) is None:
             raise P.ProtocolError(P.NOT_FOUND, f"no zone named {args['zone']!r}")
         return {"frame": s.frame, "timestamp": s.timestamp,
@@ -319,6 +347,10 @@ class Service:
             raise P.ProtocolError(P.BAD_REQUEST, "subscribe needs a TCP connection")
         if "zone" in args and self.zones.get(args["zone"]) is None:
             raise P.ProtocolError(P.NOT_FOUND, f"no zone named {args['zone']!r}")
+        limit = self.config.server.max_subscriptions
+        if len(session.subscriptions) >= limit:  # each one costs every frame: bounded per client
+            raise P.ProtocolError(P.TOO_MANY_SUBSCRIPTIONS, f"a client may hold {limit} subscriptions; "
+                                  "unsubscribe one first")
         sub = Subscription(number=session.next_number, every_s=float(args.get("every_ms", 0.0)) / 1000.0,
                            ids=tuple(args["ids"]) if "ids" in args else None,
                            fields=tuple(args["fields"]) if "fields" in args else None,

@@ -4,7 +4,8 @@ Per client, answers and pushed updates are queued separately: answers are never 
 that sends requests without reading the answers is simply not read from once ``ANSWER_BACKLOG``
 answers wait), pushed updates sit in a bounded queue whose oldest entries are dropped and counted
 when the client does not keep up. Each client has its own writer task, so a stalled client delays
-nobody else, and the engine runs in its own thread.
+nobody else, and the engine runs in its own thread. A client's requests are handled one per turn
+of the loop, so that a flooding client takes its share of the loop, not all of it.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ import asyncio
 import collections
 import logging
 
+from mhtrack.config import ServerConfig
 from mhtrack.server import protocol as P
 from mhtrack.server.service import Service, Session
 
@@ -26,13 +28,13 @@ READ_CHUNK = 65536
 class Connection:
     """One client: reads request lines, answers them in order, forwards its subscriptions."""
 
-    def __init__(self, service: Service, reader, writer, queue_length: int, max_line_bytes: int):
+    def __init__(self, service: Service, reader, writer, limits: ServerConfig):
         self.service = service
         self.reader = reader
         self.writer = writer
-        self.max_line_bytes = max_line_bytes
+        self.max_line_bytes = limits.max_line_bytes
         self.answers: collections.deque = collections.deque()
-        self.updates: collections.deque = collections.deque(maxlen=queue_length)
+        self.updates: collections.deque = collections.deque(maxlen=limits.queue_length)
         self.session = Session(push=self.push)
         self._wake = asyncio.Event()
         self._room = asyncio.Event()
@@ -73,38 +75,38 @@ class Connection:
             self.close()
 
     async def read_loop(self) -> None:
-        buf = b""
-        discarding = False  # inside an over-long line: skip to its end
+        partial = bytearray()  # the start of the next line: appended to, not copied anew at each read
+        skipping = False       # inside an over-long line: the rest of it is dropped
         try:
             while not self.closed:
                 chunk = await self.reader.read(READ_CHUNK)
                 if not chunk:
                     return
-                buf += chunk
-                while not self.closed:
-                    end = buf.find(b"\n")
-                    if end < 0:
-                        if not discarding and len(buf) > self.max_line_bytes:
-                            self._answer(P.error(None, P.LINE_TOO_LONG,
-                                                 f"request line longer than {self.max_line_bytes} bytes"))
-                            discarding = True
-                        if discarding:
-                            buf = b""
-                        break
-                    line, buf = buf[:end], buf[end + 1:]
-                    if discarding:
-                        discarding = False
-                        continue
-                    if len(line) > self.max_line_bytes:
-                        self._answer(P.error(None, P.LINE_TOO_LONG,
-                                             f"request line longer than {self.max_line_bytes} bytes"))
-                        continue
-                    await self._room.wait()
+                *lines, rest = chunk.split(b"\n")
+                if lines:
+                    lines[0] = b"" if skipping else bytes(partial) + lines[0]
+                    partial, skipping = bytearray(), False
+                if not skipping:
+                    partial += rest
+                for line in lines:
+                    if self.closed:
+                        return
                     await self._handle_line(line)
+                    await asyncio.sleep(0)  # one request per turn: a flood shares the loop with the others
+                if not skipping and len(partial) > self.max_line_bytes:
+                    self._answer(self._too_long())
+                    partial, skipping = bytearray(), True
         except (ConnectionError, OSError):
             return
 
+    def _too_long(self) -> bytes:
+        return P.error(None, P.LINE_TOO_LONG, f"request line longer than {self.max_line_bytes} bytes")
+
     async def _handle_line(self, line: bytes) -> None:
+        await self._room.wait()
+        if len(line) > self.max_line_bytes:
+            self._answer(self._too_long())
+            return
         line = line.strip()
         if not line:
             return
@@ -130,15 +132,12 @@ class Connection:
 
 
 class TcpServer:
-    """Accepts clients (at most ``max_clients``) and runs a :class:`Connection` for each."""
+    """Accepts clients (at most [server] max_clients of ``limits``) and runs a :class:`Connection` for each."""
 
-    def __init__(self, service: Service, host: str, port: int, max_clients: int, queue_length: int,
-                 max_line_bytes: int):
+    def __init__(self, service: Service, host: str, port: int, limits: ServerConfig):
         self.service = service
         self.host, self.port = host, port
-        self.max_clients = max_clients
-        self.queue_length = queue_length
-        self.max_line_bytes = max_line_bytes
+        self.limits = limits
         self.connections: set[Connection] = set()
         self._handlers: set[asyncio.Task] = set()
         self._server: asyncio.AbstractServer | None = None
@@ -159,15 +158,15 @@ class TcpServer:
             self._handlers.discard(task)
 
     async def _serve_client(self, reader, writer) -> None:
-        if len(self.connections) >= self.max_clients:
+        if len(self.connections) >= self.limits.max_clients:
             try:
-                writer.write(P.error(None, P.TOO_MANY_CLIENTS, f"the server takes {self.max_clients} clients"))
+                writer.write(P.error(None, P.TOO_MANY_CLIENTS, f"the server takes {self.limits.max_clients} clients"))
                 writer.close()  # a FIN after the answer, so that the client reads it
                 await asyncio.wait_for(writer.wait_closed(), 1.0)
             except (ConnectionError, OSError, asyncio.TimeoutError):
                 writer.transport.abort()
             return
-        conn = Connection(self.service, reader, writer, self.queue_length, self.max_line_bytes)
+        conn = Connection(self.service, reader, writer, self.limits)
         self.connections.add(conn)
         self.service.sessions.add(conn.session)
         writer_task = asyncio.create_task(conn.write_loop())
