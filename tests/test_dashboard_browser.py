@@ -208,3 +208,23 @@ def test_dashboard_shows_processing_stages_lighting_and_timings(browser):
         browser.click("#btn-start")
         assert wait_for(lambda: st.server.service.state == "running", timeout_s=10)
         assert engine.resets == 1
+
+
+def test_another_page_in_the_browser_cannot_command_the_tracker(browser):
+    """A page of another origin (here: a second dashboard, on another port) sends what a web page may
+    send without asking: a text/plain POST, a JSON POST (the browser asks first, the server says no
+    CORS), and reads the state; the tracker keeps running and the page reads nothing."""
+    with running(FakeEngine(fps=25.0)) as st, running(FakeEngine(fps=25.0)) as other:
+        target = f"http://127.0.0.1:{st.server.http_address[1]}"
+        browser.call("Page.navigate", url=f"http://127.0.0.1:{other.server.http_address[1]}/")
+        assert wait_for(lambda: browser.js("document.readyState") == "complete", timeout_s=10)
+        attempts = browser.js(f"""Promise.all([
+            fetch("{target}/api/command", {{method: "POST", mode: "no-cors", body: '{{"cmd": "stop"}}',
+                                             headers: {{"Content-Type": "text/plain"}}}}).then(() => "sent"),
+            fetch("{target}/api/command", {{method: "POST", body: '{{"cmd": "stop"}}',
+                                             headers: {{"Content-Type": "application/json"}}}})
+                .then(() => "answered", () => "blocked"),
+            fetch("{target}/api/state").then((r) => r.json()).then(() => "read", () => "blocked")])""")
+        assert attempts == ["sent", "blocked", "blocked"]
+        time.sleep(0.2)
+        assert st.server.service.state == "running"

@@ -164,7 +164,8 @@ def test_control_commands_need_the_token():
         url = f"http://127.0.0.1:{st.server.http_address[1]}/api/command"
 
         def post(body):
-            req = urllib.request.Request(url, data=json.dumps(body).encode(), method="POST")
+            req = urllib.request.Request(url, data=json.dumps(body).encode(), method="POST",
+                                         headers={"Content-Type": "application/json"})
             try:
                 with urllib.request.urlopen(req, timeout=5) as r:
                     return r.status, json.loads(r.read())

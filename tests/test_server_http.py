@@ -1,5 +1,6 @@
-"""The dashboard's HTTP server: pages, state, images, commands, and bad requests."""
+"""The dashboard's HTTP server: pages, state, images, commands, bad requests, and other web pages."""
 
+import http.client
 import json
 import socket
 import urllib.error
@@ -15,13 +16,29 @@ from server_helpers import FakeEngine, running, wait_for
 pytestmark = pytest.mark.server
 
 
+JSON = {"Content-Type": "application/json"}
+
+
 def _get(port, path, data=None, method=None):
-    req = urllib.request.Request(f"http://127.0.0.1:{port}{path}", data=data, method=method)
+    req = urllib.request.Request(f"http://127.0.0.1:{port}{path}", data=data, method=method,
+                                 headers=JSON if data is not None else {})
     try:
         with urllib.request.urlopen(req, timeout=5) as r:
             return r.status, r.headers.get("Content-Type"), r.read()
     except urllib.error.HTTPError as err:
         return err.code, err.headers.get("Content-Type"), err.read()
+
+
+def _request(port, method, path, headers, body=None) -> int:
+    """The status of one request with exactly these headers (Host too)."""
+    conn = http.client.HTTPConnection("127.0.0.1", port, timeout=5)
+    try:
+        conn.request(method, path, body=body, headers=headers)
+        response = conn.getresponse()
+        response.read()
+        return response.status
+    finally:
+        conn.close()
 
 
 def _raw(port, data: bytes) -> bytes:
@@ -79,3 +96,52 @@ def test_bad_http_requests_are_answered_not_fatal():
         assert _raw(port, b"GET / HTTP/1.1\r\n" + b"X-Pad: " + b"a" * 20000 + b"\r\n\r\n").startswith(b"HTTP/1.1 4")
         assert _raw(port, b"\xff\xfe\r\n\r\n").startswith(b"HTTP/1.1 400")
         assert _get(port, "/")[0] == 200  # still serving
+
+
+def test_only_the_dashboards_own_page_gives_commands():
+    engine = FakeEngine(fps=50.0)
+    with running(engine) as st:  # the default: no token
+        port = st.server.http_address[1]
+        own = f"127.0.0.1:{port}"
+        standby = b'{"id": 1, "cmd": "standby"}'
+        # what a page of another site can send without the browser asking first: refused, nothing done
+        for ctype in ("text/plain", "application/x-www-form-urlencoded", "multipart/form-data; boundary=x"):
+            assert _request(port, "POST", "/api/command", {"Host": own, "Content-Type": ctype}, standby) == 415
+        assert _request(port, "POST", "/api/command", {"Host": own}, standby) == 415
+        for origin in ("http://evil.example", f"http://evil.example:{port}", "null", f"https://{own}",
+                       f"http://127.0.0.1:{port + 1}"):
+            headers = {"Host": own, "Origin": origin, **JSON}
+            assert _request(port, "POST", "/api/command", headers, standby) == 403, origin
+        assert st.server.service.state == "running"
+        # a DNS-rebinding page names its own host: refused, whatever it asks for
+        for path in ("/", "/api/state", "/api/image?key=cam0", "/static/app.js"):
+            assert _request(port, "GET", path, {"Host": f"evil.example:{port}"}) == 421
+        for host in (f"127.0.0.1:{port + 1}", "127.0.0.1", f"127.0.0.2:{port}", f"x@127.0.0.1:{port}",
+                     f"127.0.0.1:{port}/x", ""):
+            assert _request(port, "GET", "/api/state", {"Host": host}) == 421, host
+        assert _raw(port, b"GET /api/state HTTP/1.0\r\n\r\n").startswith(b"HTTP/1.1 400")  # no Host at all
+        assert _request(port, "POST", "/api/command", {"Host": f"evil.example:{port}", **JSON}, standby) == 421
+        # the dashboard itself, by any loopback name
+        for host in (own, f"localhost:{port}", f"[::1]:{port}", f"LocalHost:{port}"):
+            assert _request(port, "GET", "/api/state", {"Host": host}) == 200, host
+        same_origin = {"Host": own, "Origin": f"http://{own}", **JSON}
+        assert _request(port, "POST", "/api/command", same_origin, standby) == 200
+        assert st.server.service.state == "standby"
+        start = b'{"id": 2, "cmd": "start"}'
+        utf8 = {"Host": f"localhost:{port}", "Origin": f"http://localhost:{port}",
+                "Content-Type": "Application/JSON; charset=utf-8"}
+        assert _request(port, "POST", "/api/command", utf8, start) == 200
+        assert st.server.service.state == "running"
+
+
+def test_allowed_hosts_name_the_dashboard_too():
+    cfg = from_dict({"server": {"allowed_hosts": ["Tracker.Lab"]}})
+    with running(FakeEngine(fps=50.0), cfg) as st:
+        port = st.server.http_address[1]
+        assert _request(port, "GET", "/api/state", {"Host": "tracker.lab"}) == 200  # behind a proxy: any port
+        assert _request(port, "GET", "/api/state", {"Host": "other.lab"}) == 421
+        via_proxy = {"Host": "tracker.lab", "Origin": "https://tracker.lab", **JSON}
+        assert _request(port, "POST", "/api/command", via_proxy, b'{"cmd": "standby"}') == 200
+        assert st.server.service.state == "standby"
+        elsewhere = {"Host": "tracker.lab", "Origin": "https://other.lab", **JSON}
+        assert _request(port, "POST", "/api/command", elsewhere, b'{"cmd": "start"}') == 403

@@ -303,6 +303,10 @@ class ServerConfig:
                                  "too_many_subscriptions", lo=1, hi=1024)
     queue_length: int = opt(256, "updates queued per subscriber before the oldest are dropped", lo=1)
     max_line_bytes: int = opt(65536, "longest accepted request line", lo=64)
+    allowed_hosts: tuple[str, ...] = opt((), "host names the dashboard also answers to in the Host and "
+                                         "Origin headers (a DNS name of this machine, a reverse proxy); "
+                                         "empty = only the address it was reached on (and localhost when "
+                                         "that is a loopback address)")
     zone: tuple[ZoneConfig, ...] = opt((), "named floor zones [[server.zone]] {name, polygon, "
                                        "safety_distance} watched for enter / leave / intrusion events")
 

@@ -54,7 +54,7 @@ class LiveServer:
         if http_port is None:
             http_port = sc.http_port
             dashboard = dashboard and http_port != 0
-        self.http = DashboardServer(self.service, host, http_port) if dashboard else None
+        self.http = DashboardServer(self.service, host, http_port, sc.allowed_hosts) if dashboard else None
         self.tcp_address: tuple[str, int] | None = None
         self.http_address: tuple[str, int] | None = None
 

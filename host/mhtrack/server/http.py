@@ -5,11 +5,18 @@ the latest snapshot, zones and areas as JSON; ``GET /api/image?key=KEY`` the lat
 camera ("cam0") or processing stage ("cam0:foreground") as JPEG; ``POST /api/command`` one request
 of the TCP protocol (the same JSON object, token included) and its answer. One request per
 connection; bodies and headers are bounded.
+
+Other web pages the operator's browser shows must not reach it: every request's ``Host`` must name
+the address the request came in on (or localhost on loopback, or a [server] allowed_hosts name),
+which a DNS-rebinding page cannot; ``POST /api/command`` takes only ``application/json``, which a
+cross-site form or "simple" fetch cannot send without the browser asking first (and this server
+answers no CORS preflight), and refuses an ``Origin`` other than the dashboard's own.
 """
 
 from __future__ import annotations
 
 import asyncio
+import ipaddress
 import json
 import logging
 import urllib.parse
@@ -25,7 +32,9 @@ MAX_BODY_BYTES = 65536
 JPEG_QUALITY = 80
 READ_TIMEOUT_S = 10.0
 _STATUS = {200: "OK", 400: "Bad Request", 403: "Forbidden", 404: "Not Found", 405: "Method Not Allowed",
-           413: "Payload Too Large", 500: "Internal Server Error"}
+           413: "Payload Too Large", 415: "Unsupported Media Type", 421: "Misdirected Request",
+           500: "Internal Server Error"}
+LOOPBACK_NAMES = frozenset({"localhost", "127.0.0.1", "::1"})
 _TYPES = {".html": "text/html; charset=utf-8", ".js": "text/javascript; charset=utf-8",
           ".css": "text/css; charset=utf-8"}
 _ERROR_STATUS = {P.UNAUTHORIZED: 403, P.NOT_FOUND: 404}
@@ -36,10 +45,20 @@ def _static_files() -> dict[str, bytes]:
     return {p.name: p.read_bytes() for p in folder.iterdir() if p.name.rsplit(".", 1)[-1] in ("html", "js", "css")}
 
 
+def _own_names(local_address: str) -> set[str]:
+    """The host names that mean this server for a request that came in on ``local_address``."""
+    ip = ipaddress.ip_address(local_address)
+    ip = getattr(ip, "ipv4_mapped", None) or ip  # a dual-stack socket shows IPv4 clients mapped
+    return {str(ip)} | (set(LOOPBACK_NAMES) if ip.is_loopback else set())
+
+
 class DashboardServer:
-    def __init__(self, service: Service, host: str, port: int):
+    """The dashboard on ``host``:``port``; ``allowed_hosts``: other names it answers to (see above)."""
+
+    def __init__(self, service: Service, host: str, port: int, allowed_hosts=()):
         self.service = service
         self.host, self.port = host, port
+        self.allowed_hosts = frozenset(h.lower() for h in allowed_hosts)
         self.static = _static_files()
         self._jpeg_cache: dict[str, tuple[int, bytes]] = {}
         self._server: asyncio.AbstractServer | None = None
@@ -57,7 +76,8 @@ class DashboardServer:
 
     async def _handle(self, reader, writer) -> None:
         try:
-            status, ctype, body = await asyncio.wait_for(self._respond(reader), READ_TIMEOUT_S)
+            local_address = writer.get_extra_info("sockname")[0]
+            status, ctype, body = await asyncio.wait_for(self._respond(reader, local_address), READ_TIMEOUT_S)
         except (asyncio.TimeoutError, asyncio.IncompleteReadError, asyncio.LimitOverrunError, ValueError,
                 ConnectionError):
             status, ctype, body = 400, "text/plain", b"bad request\n"
@@ -74,13 +94,13 @@ class DashboardServer:
         finally:
             writer.close()
 
-    async def _respond(self, reader):
+    async def _respond(self, reader, local_address: str):
         request_line = await reader.readline()
         parts = request_line.decode("latin-1").split()
         if len(parts) != 3:
             return 400, "text/plain", b"bad request line\n"
         method, target, _ = parts
-        length = 0
+        headers = {}
         total = len(request_line)
         while True:
             line = await reader.readline()
@@ -90,11 +110,18 @@ class DashboardServer:
             if line in (b"\r\n", b"\n", b""):
                 break
             name, _, value = line.decode("latin-1").partition(":")
-            if name.strip().lower() == "content-length":
-                length = int(value.strip())
+            name = name.strip().lower()
+            if name in headers and name in ("host", "origin", "content-length", "content-type"):
+                return 400, "text/plain", f"{name} given twice\n".encode()  # which one would count?
+            headers[name] = value.strip()
+        length = int(headers.get("content-length", "0"))
         if length < 0 or length > MAX_BODY_BYTES:
             return 413, "text/plain", b"body too long\n"
         body = await reader.readexactly(length) if length else b""
+        if "host" not in headers:
+            return 400, "text/plain", b"no Host header\n"
+        if not self._host_ok(headers["host"], local_address):
+            return 421, "text/plain", b"the Host header does not name this server ([server] allowed_hosts)\n"
         url = urllib.parse.urlsplit(target)
         query = urllib.parse.parse_qs(url.query)
         if method == "GET" and url.path in ("/", "/index.html"):
@@ -112,10 +139,32 @@ class DashboardServer:
                 return 404, "text/plain", b"no such image\n"
             return 200, "image/jpeg", jpeg
         if method == "POST" and url.path == "/api/command":
+            if not self._origin_ok(headers.get("origin"), headers["host"]):
+                return 403, "text/plain", b"commands are taken from the dashboard's own page only\n"
+            if headers.get("content-type", "").split(";")[0].strip().lower() != "application/json":
+                return 415, "text/plain", b"a command is a JSON body: Content-Type: application/json\n"
             return await self._command(body)
         if url.path in ("/", "/api/state", "/api/image", "/api/command"):
             return 405, "text/plain", b"method not allowed\n"
         return 404, "text/plain", b"not found\n"
+
+    def _host_ok(self, host: str, local_address: str) -> bool:
+        """Whether ``Host`` names this server: the address and port the request came in on (a
+        loopback one also as localhost), or any port of an allowed name."""
+        url = urllib.parse.urlsplit("//" + host)
+        if url.netloc != host or "@" in host:  # a path or user name in it: no browser sends that
+            return False
+        name, port = url.hostname or "", url.port or 80
+        return (name in _own_names(local_address) and port == self.port) or name in self.allowed_hosts
+
+    def _origin_ok(self, origin: str | None, host: str) -> bool:
+        """Whether a POST may come from ``Origin``: none (not a browser), the page this server
+        serves at ``host``, or an allowed name (behind a proxy, say)."""
+        if origin is None:
+            return True
+        url = urllib.parse.urlsplit(origin)
+        own = url.scheme == "http" and url.netloc.lower() == host.lower()
+        return own or url.hostname in self.allowed_hosts
 
     async def _command(self, body: bytes):
         try:
