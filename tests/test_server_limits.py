@@ -1,5 +1,6 @@
-"""The reliability issue's attacks on the target server, all on 127.0.0.1: a subscription flood.
-Each stops by itself within seconds, and the service must stay prompt for everyone else."""
+"""The reliability issue's attacks on the target server, all on 127.0.0.1: a subscription flood,
+idle connections that fill the client slots, one address that takes them all. Each stops by itself
+within seconds, and the service must stay prompt for everyone else."""
 
 import socket
 import threading
@@ -11,7 +12,7 @@ from mhtrack.client import Client, ClientError
 from mhtrack.config import from_dict
 from mhtrack.server.service import Service, Session, Subscription
 from mhtrack.snapshot import TargetState
-from server_helpers import FakeEngine, running
+from server_helpers import FakeEngine, RawClient, running, wait_for
 
 pytestmark = pytest.mark.server
 
@@ -146,3 +147,108 @@ def test_a_subscription_flood_freezes_nobody():
     assert numbers == list(range(numbers[0], numbers[0] + len(numbers)))  # no frame missed
     assert max(pings) < PROMPT_S, f"pings took {pings} s"
     assert flooded > 1e6  # the flood was answered (errors after the 16th), not ignored
+
+
+def _idle_sockets(port, n, source="127.0.0.1"):
+    socks = []
+    for _ in range(n):
+        s = socket.socket()
+        s.bind((source, 0))
+        s.connect(("127.0.0.1", port))
+        socks.append(s)
+    return socks
+
+
+def _closed_by_server(sock, timeout_s=5.0) -> bool:
+    sock.settimeout(timeout_s)
+    try:
+        while sock.recv(65536):
+            pass
+    except socket.timeout:
+        return False
+    except OSError:
+        pass
+    return True
+
+
+def test_idle_connections_are_closed_and_subscribers_are_not_idle():
+    cfg = from_dict({"server": {"idle_timeout_s": 0.5, "max_clients_per_peer": 100}})
+    with running(FakeEngine(fps=FPS), cfg) as st:
+        port = _port(st)
+        with Client(port=port) as subscriber:
+            subscriber.subscribe(fields=["id"], events=False)
+            idle = _idle_sockets(port, 63)  # with the subscriber: all 64 places
+            try:
+                with pytest.raises(ClientError, match="too_many_clients"):
+                    Client(port=port).request("ping")
+                start = time.monotonic()
+                assert wait_for(lambda: len(st.server.tcp.connections) == 1, timeout_s=5)
+                waited = time.monotonic() - start
+                with Client(port=port) as newcomer:
+                    assert newcomer.request("ping")["pong"]
+                assert all(_closed_by_server(s) for s in idle)
+            finally:
+                for s in idle:
+                    s.close()
+            time.sleep(0.6)  # past the idle timeout: a subscriber that only reads stays
+            subscriber.pending.clear()
+            assert subscriber.next_update(timeout=1.0)["type"] == "targets"
+    assert waited < 2.0, f"idle connections were closed after {waited:.2f} s (timeout 0.5 s)"
+
+
+def test_an_idle_connection_is_told_why_it_is_closed():
+    cfg = from_dict({"server": {"idle_timeout_s": 0.2}})
+    with running(FakeEngine(fps=FPS), cfg) as st:
+        raw = RawClient(_port(st))
+        raw.send(b'{"cmd": "nope"}\n')  # a complete line, but not a request
+        assert raw.answer()["error"]["code"] == "unknown_command"
+        answer = raw.answer()
+        assert answer["error"]["code"] == "idle_timeout" and "0.2 s" in answer["error"]["message"]
+        with pytest.raises(ConnectionError):
+            raw.line()
+        raw.close()
+
+
+def test_one_address_cannot_take_every_place():
+    cfg = from_dict({"server": {"max_clients": 8, "max_clients_per_peer": 3}})
+    with running(FakeEngine(fps=FPS), cfg) as st:
+        port = _port(st)
+        held = [Client(port=port) for _ in range(3)]
+        for c in held:
+            c.request("ping")
+        with pytest.raises(ClientError) as info:
+            Client(port=port).request("ping")
+        assert info.value.code == "too_many_clients" and "127.0.0.1" in info.value.message
+        other = socket.create_connection(("127.0.0.1", port), timeout=5, source_address=("127.0.0.2", 0))
+        raw = RawClient.__new__(RawClient)
+        raw.sock, raw.buf = other, b""
+        raw.send(b'{"id": 1, "cmd": "ping"}\n')
+        assert raw.answer()["ok"]  # another address still gets in
+        raw.close()
+        held[0].close()
+        assert wait_for(lambda: len(st.server.tcp.connections) == 2)
+        with Client(port=port) as again:
+            assert again.request("ping")["pong"]
+        for c in held[1:]:
+            c.close()
+
+
+def test_the_reserved_place_admits_only_a_client_with_the_token():
+    cfg = from_dict({"server": {"token": "s3cret", "max_clients": 2, "idle_timeout_s": 5.0}})
+    with running(FakeEngine(fps=FPS), cfg) as st:
+        port = _port(st)
+        full = [Client(port=port) for _ in range(2)]
+        for c in full:
+            c.request("ping")
+        with pytest.raises(ClientError) as info:  # the reserved place: a first request without the token
+            Client(port=port).request("ping")
+        assert info.value.code == "too_many_clients" and "token" in info.value.message
+        assert wait_for(lambda: len(st.server.tcp.connections) == 2)
+        with Client(port=port, token="s3cret") as operator:
+            assert operator.request("standby")["state"] == "standby"
+            assert operator.request("get_state")["clients"] == 3
+            with pytest.raises(ClientError, match="too_many_clients"):  # one reserved place only
+                Client(port=port, token="s3cret").request("ping")
+            assert operator.request("start")["state"] == "running"
+        for c in full:
+            c.close()

@@ -298,7 +298,13 @@ class ServerConfig:
     port: int = opt(7700, "TCP port of the target server", lo=1, hi=65535)
     http_port: int = opt(7701, "HTTP port of the dashboard; 0 = no dashboard", lo=0, hi=65535)
     token: str = opt("", "token that control commands must carry; empty = none needed")
-    max_clients: int = opt(64, "simultaneous clients", lo=1)
+    max_clients: int = opt(64, "simultaneous clients (with a token, one more place is kept for a client "
+                           "whose first request carries it)", lo=1)
+    max_clients_per_peer: int = opt(56, "simultaneous clients from one address; all local processes share "
+                                    "127.0.0.1, so it must cover the local clients, and the rest of "
+                                    "max_clients stays for other hosts", lo=1)
+    idle_timeout_s: float = opt(10.0, "a connection that sends no valid request within this many seconds "
+                                "is closed (one that has sent one is a client, however quiet)", lo=0.1)
     max_subscriptions: int = opt(16, "subscriptions per client; one more is refused with "
                                  "too_many_subscriptions", lo=1, hi=1024)
     queue_length: int = opt(256, "updates queued per subscriber before the oldest are dropped", lo=1)

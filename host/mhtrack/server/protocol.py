@@ -27,11 +27,12 @@ LINE_TOO_LONG = "line_too_long"
 UNAUTHORIZED = "unauthorized"        # a control command without the right token
 NOT_FOUND = "not_found"              # no such target, zone or subscription
 INVALID_VALUE = "invalid_value"      # a parameter or zone the configuration rules refuse
-TOO_MANY_CLIENTS = "too_many_clients"
+TOO_MANY_CLIENTS = "too_many_clients"  # all places (or this address's) taken; the connection is closed
 TOO_MANY_SUBSCRIPTIONS = "too_many_subscriptions"  # the client holds [server] max_subscriptions already
+IDLE_TIMEOUT = "idle_timeout"        # no valid request within [server] idle_timeout_s; then closed
 INTERNAL = "internal"                # a bug on the server's side; the connection stays usable
 ERROR_CODES = (BAD_JSON, BAD_REQUEST, UNKNOWN_COMMAND, BAD_ARGUMENT, LINE_TOO_LONG, UNAUTHORIZED, NOT_FOUND,
-               INVALID_VALUE, TOO_MANY_CLIENTS, TOO_MANY_SUBSCRIPTIONS, INTERNAL)
+               INVALID_VALUE, TOO_MANY_CLIENTS, TOO_MANY_SUBSCRIPTIONS, IDLE_TIMEOUT, INTERNAL)
 
 
 class ProtocolError(Exception):
