@@ -8,7 +8,9 @@
             print(update["frame"], update["targets"])
 
 ``request`` returns the answer's ``result`` or raises :class:`ClientError` with the server's error
-code; pushed updates that arrive while waiting for an answer are kept for ``next_update``.
+code; pushed updates that arrive while waiting for an answer are kept for ``next_update``. The
+server closes a connection whose first request does not come within its idle timeout ([server]
+idle_timeout_s, 10 s by default), so connect when there is something to ask.
 """
 
 from __future__ import annotations
