@@ -18,6 +18,7 @@ image has its background black, which lands in one bin in the same way).
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import time
 
@@ -38,7 +39,7 @@ from mhtrack.snapshot import OnlineParams, Snapshot, TargetState
 from mhtrack.sources import FolderSource, stack_frames
 from mhtrack.tracking.claimed import counted_targets
 from mhtrack.tracking.detection import silhouette_strips, split_by_cover
-from mhtrack.tracking.ghosts import surroundings_distance
+from mhtrack.tracking.ghosts import MOTION_FRAMES, MOVING_SHARE, moving_share, surroundings_distance
 from mhtrack.tracking.tracker import Tracker
 
 NO_BIN_U16 = 0xFFFF  # bgsub's int16 "no bin" (-1) read as the likelihood kernel's uint16
@@ -83,6 +84,7 @@ class FrameProcessor:
     """The kernels of M cameras of one image size, for one config."""
 
     def __init__(self, device, cameras, cfg: Config):
+        self.recent_frames: collections.deque = collections.deque(maxlen=MOTION_FRAMES + 1)
         sizes = {(c.width, c.height) for c in cameras}
         if len(sizes) != 1:
             raise ValueError(f"all cameras must have one image size; got {sorted(sizes)}")
@@ -112,7 +114,9 @@ class FrameProcessor:
         rectangles where the background model is not learned (``BackgroundSubtractor.apply``)."""
         q = self.device.queue
         t0 = time.perf_counter()
-        self.frames = frames  # the host's copy, for the rare questions about colours (ghosts)
+        # the host's copies of the last frame sets, for the rare questions about colours and
+        # motion (ghosts): [-1] is this frame set
+        self.recent_frames.append(frames)
         self.bgsub.apply(frames, frozen_boxes=frozen_boxes)
         q.finish()
         t1 = time.perf_counter()
@@ -188,8 +192,9 @@ class DeviceObserver:
 
     def background_match(self, positions, others=None):
         """(N, M) :func:`~mhtrack.tracking.ghosts.surroundings_distance` of the boxes at
-        ``positions`` (N, 3) in every usable view that sees them (1 elsewhere), the regions of
-        the boxes at ``others`` (K, 3) left out; asked at registration only, so the masks are read
+        ``positions`` (N, 3) in every usable view that sees them and where their foreground has
+        not moved over the last ``MOTION_FRAMES`` frames (1 elsewhere), the regions of the boxes
+        at ``others`` (K, 3) left out; asked at registration only, so the masks are read
         back and the colours compared on the host."""
         p = self.p
         pos = np.asarray(positions, np.float64).reshape(-1, 3)
@@ -200,10 +205,13 @@ class DeviceObserver:
         boxes = p.hypotheses.projector.project(np.concatenate([pos, others]), None, 0.0,
                                                prefix="ghosts").read(p.device.queue)
         flags, rects = boxes["flags"], boxes["regions"]
+        now, before = p.recent_frames[-1], p.recent_frames[0]
         for i in range(len(pos)):
             for m in np.flatnonzero(self.usable & (flags[i] == 0)):
+                if moving_share(before[m], now[m], self._mask[m], rects[i, m]) > MOVING_SHARE:
+                    continue  # a person moves there
                 near = rects[len(pos):, m][flags[len(pos):, m] == 0]
-                out[i, m] = surroundings_distance(p.frames[m], self._mask[m], rects[i, m], near)
+                out[i, m] = surroundings_distance(now[m], self._mask[m], rects[i, m], near)
         return out
 
     def visible_fraction(self, positions):

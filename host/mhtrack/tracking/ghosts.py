@@ -6,7 +6,9 @@ scan finds like anyone else. What tells it from a person is its colour: revealed
 the floor around it, a person does not. :func:`surroundings_distance` compares the colours of the
 foreground pixels of a box's region with those of the background pixels in a ring around it, in
 hue-saturation and in brightness (a person in black on a white floor differs in brightness
-alone). The tracker refuses a candidate whose mean distance to its surroundings over its clean views is
+alone). A view where the region's foreground moves (:func:`moving_share`) shows a person there, not a
+ghost, whatever its colours: a person walking off the spot they stood on is half floor for a
+moment. The tracker refuses a candidate whose mean distance to its surroundings over its clean views is
 under ``GHOST_DISTANCE``, and the engine re-learns the background there, so that the ghost is gone
 the next frame. A ghost registered beside the person who walked away from it matched less well
 while they stood close; targets standing still are checked again every half second, and dropped as
@@ -22,6 +24,9 @@ import cv2
 import numpy as np
 
 GHOST_DISTANCE = 0.57   # largest mean distance, over its clean views, of a ghost's colours to its surroundings
+MOTION_FRAMES = 5       # a ghost's pixels are the same as this many frames before ...
+MOTION_DN = 25          # ... within this much in every channel (camera noise is a few DN) ...
+MOVING_SHARE = 0.2      # ... but for at most this share of them; more, and a person moves there
 GHOST_CHECK_S = 0.5     # targets standing still are checked this often (s) ...
 STILL_SPEED = 0.15      # ... those slower than this over that time (m/s)
 RING_SHARE = 0.5        # the ring around a region is this share of its width (height) wide
@@ -35,6 +40,22 @@ def _bhattacharyya(a: np.ndarray, b: np.ndarray, bins: int) -> float:
     ha = np.bincount(a, minlength=bins) / max(len(a), 1)
     hb = np.bincount(b, minlength=bins) / max(len(b), 1)
     return float(np.sqrt(max(0.0, 1.0 - np.sum(np.sqrt(ha * hb)))))
+
+
+def moving_share(before_bgr: np.ndarray, now_bgr: np.ndarray, mask: np.ndarray, rect) -> float:
+    """Share of the foreground pixels of a region (``rect`` x0, y0, x1, y1) whose colour changed by
+    more than ``MOTION_DN`` in some channel between two (H, W, 3) uint8 images: a ghost has no
+    motion, a person walking in or out of it has. 0 where the region holds no foreground."""
+    h, w = mask.shape
+    x0, y0, x1, y1 = (int(v) for v in rect)
+    x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, w), min(y1, h)
+    if x1 <= x0 or y1 <= y0:
+        return 0.0
+    fg = mask[y0:y1, x0:x1] == 255
+    if not fg.any():
+        return 0.0
+    diff = np.abs(now_bgr[y0:y1, x0:x1].astype(np.int16) - before_bgr[y0:y1, x0:x1].astype(np.int16)).max(axis=2)
+    return float(np.mean(diff[fg] > MOTION_DN))
 
 
 def surroundings_distance(image_bgr: np.ndarray, mask: np.ndarray, rect, others=()) -> float:
