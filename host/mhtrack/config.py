@@ -280,8 +280,9 @@ class LightingConfig:
     bins: int = opt(32, "bins N of the V-channel histogram (the classifier's feature)", lo=4, hi=256)
     model: str = opt("", "lighting classifier file; empty = the model shipped with mhtrack")
     every_n_frames: int = opt(2, "classify every n-th frame", lo=1)
-    stability_frames: int = opt(6, "classifications a new class must persist before it is a change "
-                                "(with every_n_frames: how long a lamp may flicker or settle)", lo=1)
+    stability_frames: int = opt(6, "readings a new lighting class, or a brightness more than 22 % from "
+                                "the settled one (a light change), must persist before they count "
+                                "(with every_n_frames: how long a lamp may flicker or settle)", lo=1, hi=1000)
 
 
 @dataclass(frozen=True)
