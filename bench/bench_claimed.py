@@ -43,7 +43,8 @@ def register(suite) -> None:
         return [np.where(cells > 0, c / np.maximum(cells, 1), 0.0) for c in (claimed, nearer)]
 
     def reference(s):
-        from mhtrack.tracking.claimed import ClaimedCells, raster_cells
+        from mhtrack.ops.occlusion import raster_cells
+        from mhtrack.tracking.claimed import ClaimedCells
         painted, projected = s["painted"], s["projected"]
         tables = ClaimedCells(s["occ"].read_labels(s["test"]), raster_cells(painted["regions"], DOWNSCALE),
                               target_depth=painted["distance"])

@@ -1,7 +1,8 @@
 import numpy as np
 import pytest
 
-from mhtrack.tracking.claimed import claimed_distance, claimed_fraction, raster_cells, unhidden_distance
+from mhtrack.ops.occlusion import raster_cells
+from mhtrack.tracking.claimed import claimed_distance, claimed_fraction, unhidden_distance
 
 
 def test_raster_cells_are_the_cells_a_region_touches(rng):

@@ -14,9 +14,8 @@ import numpy as np
 import pyopencl as cl
 
 from mhtrack.ops._pool import BufferPool
-from mhtrack.ops.occlusion import OcclusionResult, OcclusionTest
+from mhtrack.ops.occlusion import OcclusionResult, OcclusionTest, raster_cells
 from mhtrack.ops.project import ProjectedBoxes
-from mhtrack.tracking.claimed import raster_cells
 
 
 @dataclass

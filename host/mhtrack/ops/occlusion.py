@@ -20,6 +20,15 @@ from mhtrack.ops._pool import BufferPool
 from mhtrack.ops.project import BoxProjector, ProjectedBoxes
 
 
+def raster_cells(regions: np.ndarray, downscale: int) -> np.ndarray:
+    """Cells of the occlusion raster that regions (..., 4) x0, y0, x1, y1 (pixels, exclusive ends)
+    touch, as the occlusion kernel counts them: [floor(x0 / ds), ceil(x1 / ds)) x [floor(y0 / ds),
+    ceil(y1 / ds))."""
+    r = np.asarray(regions, np.int64)
+    ds = int(downscale)
+    return np.concatenate([r[..., :2] // ds, -(-r[..., 2:] // ds)], axis=-1)
+
+
 @dataclass
 class OcclusionResult:
     """visible_fraction: float32 (T, M) in [0, 1]; boxes: the targets' projections (device);

@@ -27,15 +27,6 @@ from __future__ import annotations
 import numpy as np
 
 
-def raster_cells(regions: np.ndarray, downscale: int) -> np.ndarray:
-    """Cells of the occlusion raster that regions (..., 4) x0, y0, x1, y1 (pixels, exclusive ends)
-    touch, as the occlusion kernel counts them: [floor(x0 / ds), ceil(x1 / ds)) x [floor(y0 / ds),
-    ceil(y1 / ds))."""
-    r = np.asarray(regions, np.int64)
-    ds = int(downscale)
-    return np.concatenate([r[..., :2] // ds, -(-r[..., 2:] // ds)], axis=-1)
-
-
 def counted_targets(owner: np.ndarray, pairs: np.ndarray | None, n_targets: int) -> np.ndarray:
     """(A, T) bool, A = the largest owner + 1: whether the cells of target b count for a hypothesis
     of owner a: every target but the owner, of those ``pairs`` (T', T') marks where it has a row
@@ -63,7 +54,7 @@ def claimed_fraction(labels: np.ndarray, cells: np.ndarray, owner: np.ndarray,
         owner: (P,) int, the target index of each hypothesis; an index that no cell shows and that
             has no window (a candidate tested against the targets) counts every shown cell.
         windows: (T, M, 4) int cell rectangles (same layout) that hold every cell showing target t
-            in camera m, e.g. ``raster_cells`` of the targets' painted regions; None: the whole
+            in camera m, e.g. :func:`mhtrack.ops.occlusion.raster_cells` of the targets' painted regions; None: the whole
             raster. Only the windows are summed per target, so the cost is one pass over the
             raster per camera, the windows' area and four lookups per hypothesis and camera.
         depth: (P, M) distances of the hypotheses from each camera, and target_depth: (T, M) those
