@@ -6,7 +6,7 @@ import pytest
 
 from mhtrack.config import BackgroundConfig
 from mhtrack.ops.bgsub import BackgroundSubtractor, BgsubParams, hsv_tables, learning_rate
-from mog2_reference import Mog2Reference, hs_bin_of, v_histogram
+from reference.mog2 import Mog2Reference, hs_bin_of, v_histogram
 
 
 def scene_video(rng, cameras, height, width, frames):

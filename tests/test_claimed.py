@@ -186,7 +186,7 @@ def test_device_observer_head_boxes_match_numpy(device, rng):
     from mhtrack.config import from_dict
     from mhtrack.ops.project import box_corners
     from mhtrack.pipeline import DETECTION_STRIPS, DeviceObserver, FrameProcessor
-    from tracking_reference import regions
+    from reference.tracking import regions
 
     cams = [Camera.look_at(f"c{i}", pos, (3, 3, 0.8), (161, 117), 85)
             for i, pos in enumerate([(0.2, 0.2, 2.9), (5.8, 0.2, 2.9), (5.8, 5.8, 2.9)])]

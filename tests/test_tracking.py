@@ -13,7 +13,7 @@ from mhtrack.tracking.filters import (FilterBank, ParticleFilter, distances_to_t
 from mhtrack.tracking.motion import CWNA, Brownian
 from mhtrack.tracking.tracker import (FrameEvents, Tracker, expected_motion, head_likelihood,
                                      lone_lookalikes, lookalikes)
-from tracking_reference import BoxScene, ReferenceObserver, regions
+from reference.tracking import BoxScene, ReferenceObserver, regions
 
 
 def in_lab(cfg: Config) -> Config:

@@ -8,7 +8,7 @@ import cv2
 import numpy as np
 import pytest
 
-import tvl1_reference as ref
+import reference.tvl1 as ref
 from mhtrack.config import Config, with_value
 from mhtrack.flowio import endpoint_error, known_mask, read_flo
 from mhtrack.ops.tvl1 import PRESETS, TVL1Flow, TVL1Params, level_sizes, params_from_config
