@@ -40,3 +40,13 @@ def test_ops_do_not_import_the_tracker():
     offenders = {(f.name, name) for f in (PACKAGE / "ops").glob("*.py") for name in _imports(f)
                  if name.startswith("mhtrack.tracking")}
     assert not offenders
+
+
+def test_the_device_and_the_reference_observers_are_observers():
+    from mhtrack.pipeline import DeviceObserver
+    from mhtrack.tracking.observer import Observer
+    from reference.tracking import ReferenceObserver
+    methods = [m for m in vars(Observer) if not m.startswith("_")]
+    assert len(methods) == 9
+    for cls in (DeviceObserver, ReferenceObserver):
+        assert all(callable(getattr(cls, m, None)) for m in methods), cls

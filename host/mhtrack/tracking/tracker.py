@@ -1,36 +1,8 @@
 """The per-frame loop of the tracker (thesis Fig. 3.5): predict, occlusion test, fused likelihood
 of every hypothesis in the usable views, update, estimate, resample, lifecycle, detection.
 
-The tracker sees the images only through an *observer* of the current frame set, which the
-pipeline builds from the kernels' device buffers (and the tests from numpy references):
-
-- ``visible_fraction(positions (T, 3)) -> (T, M)``: occlusion test of boxes at these positions;
-- ``visible_beside(positions (N, 3), others (K, 3)) -> (N, M)``: the visible fraction each box at
-  ``positions`` would have in the occlusion test of ``others`` and itself;
-- ``distances(particles (P, 3), owner (P,) int, velocities (P, 3), references (T, M, B),
-  views (T, M) bool, others=None, masked=None) -> (colour (P, M), flow (P, M))``: Bhattacharyya
-  distances in [0, 1]; the velocities are the motion each hypothesis expects in the flow
-  (:func:`expected_motion`); ``others`` (T, 3): positions of an occlusion test whose raster's cells
-  of a target s are left out of the colour histograms of target t's hypotheses where ``masked``
-  (T, T) bool marks (t, s) (default: every other target);
-- ``claimed_fraction(particles (P, 3), owner (P,) int, positions (T, 3), pairs=None,
-  nearer_only=False) -> (P, M)``: share of each particle's region that the occlusion raster of the
-  targets at ``positions`` shows as another target than its owner: only those ``pairs`` (T, T)
-  marks for the owner, and only those nearer to the camera than the particle if ``nearer_only``
-  (:mod:`mhtrack.tracking.claimed`);
-- ``occupancy(positions (C, 3)) -> (fraction (C, M), in_view (C, M) bool)``;
-- ``head_fill(positions (C, 3)) -> (fraction (C, M), in_view (C, M) bool)``: foreground fraction of
-  the head box (``tracker.head_box`` from ``tracker.head_bottom`` up) above each position;
-- ``head_claimed(positions (C, 3), others (K, 3)) -> (claimed (C, M), free_fill (C, M))``: share
-  of each head box that the silhouettes of the boxes of the targets at ``others`` cover, and the
-  foreground fraction of the part they leave uncovered (0 if none);
-- ``histograms(positions (T, 3), others=None) -> (hist (T, M, B) normalised, pixel counts (T, M))``:
-  with ``others`` (K, 3), the pixels their occlusion raster shows as one of them left out;
-- ``background_match(positions (N, 3), others=None) -> (N, M)``: distance in [0, 1] between the
-  colours of the foreground pixels of each box's region and those of the background around it (1
-  where either is missing), the regions of the boxes at ``others`` (K, 3) left out: a "ghost", the
-  floor revealed where a person stood while the background model learned, matches its
-  neighbourhood; a person does not (:mod:`mhtrack.tracking.ghosts`).
+The tracker sees the images only through an observer of the current frame set
+(:class:`mhtrack.tracking.observer.Observer`).
 """
 
 from __future__ import annotations
@@ -48,6 +20,7 @@ from mhtrack.tracking.ghosts import GHOST_CHECK_S, GHOST_DISTANCE, STILL_SPEED
 from mhtrack.tracking.filters import (FilterBank, distances_to_targets, fused_distance, fused_likelihood,
                                       hold_speed, lookalike_penalties, proximity_penalties)
 from mhtrack.tracking.motion import make_motion_model, speed_adapted_sigma
+from mhtrack.tracking.observer import Observer
 from mhtrack.tracking.target import Target
 
 INITIAL_VELOCITY_SPREAD = 0.6  # m/s, standard deviation of a new target's particle velocities
@@ -155,7 +128,7 @@ class Tracker:
 
     # -- the frame --------------------------------------------------------------------------
 
-    def step(self, frame: int, observer, lighting: list[str] | None = None) -> FrameEvents:
+    def step(self, frame: int, observer: Observer, lighting: list[str] | None = None) -> FrameEvents:
         """Advance every target by one frame set and look for new ones. ``lighting``: the lighting
         class per camera (colour usability), if known."""
         ev = FrameEvents(frame)
