@@ -353,6 +353,8 @@ def run_suite(suite: Path, out: Path, frames: int | None = None, jobs: int = 1, 
     out.mkdir(parents=True, exist_ok=True)
     (out / "accuracy.json").write_text(json.dumps(report, indent=1))
     (out / "accuracy.md").write_text(markdown(report))
+    if rows:
+        plot(report, out / "accuracy.png")
     return report
 
 
@@ -408,6 +410,51 @@ def markdown(report: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
+PLOTTED_FAILURES = (("entry_missed_frames", "missed at entry", "tab:orange"),
+                    ("lost_frames", "lost after registration", "tab:red"),
+                    ("ghost_frames", "ghost / phantom frames", "tab:purple"))
+
+
+def plot_order(rows: list[dict]) -> list[dict]:
+    """The rows worst MOTA first (scenes with nobody to score last)."""
+    return sorted(rows, key=lambda r: (r["mota"] is None, r["mota"] if r["mota"] is not None else 0.0))
+
+
+def plot(report: dict, path: Path) -> None:
+    """``accuracy.png``: each scene's MOTA, worst first, against the bars (0.95 median, 0.90 10th
+    percentile, 0.80 every scene), and below it the person-frames each kind of failure cost."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    rows = plot_order(report["scenes"])
+    x = np.arange(len(rows))
+    fig, (top, bottom) = plt.subplots(2, 1, figsize=(max(8.0, 0.32 * len(rows) + 2), 7), sharex=True,
+                                      gridspec_kw={"height_ratios": [3, 2]})
+    mota = np.array([r["mota"] if r["mota"] is not None else np.nan for r in rows])
+    top.bar(x, np.clip(mota, -0.5, 1.0), color=np.where(mota >= 0.9, "tab:green", "tab:gray"))
+    for level, style in ((0.95, "-"), (0.90, "--"), (0.80, ":")):
+        top.axhline(level, color="black", lw=0.8, ls=style, label=f"MOTA {level:.2f}")
+    top.set_ylim(-0.5, 1.02)
+    top.set_ylabel("MOTA (clipped at -0.5)")
+    agg = report["aggregates"]["mota"]
+    top.set_title(f"{report['suite']} ({report['commit']}): {len(rows)} scenes\nMOTA median "
+                  f"{_num(agg and agg['median'])}, p10 {_num(agg and agg['p10'])}, min {_num(agg and agg['min'])}",
+                  fontsize=10)
+    top.legend(loc="lower right", fontsize=8)
+    base = np.zeros(len(rows))
+    for key, label, colour in PLOTTED_FAILURES:
+        values = np.array([r["breakdown"][key] for r in rows], float)
+        bottom.bar(x, values, bottom=base, color=colour, label=label)
+        base += values
+    bottom.set_ylabel("person-frames")
+    bottom.legend(loc="upper right", fontsize=8)
+    bottom.set_xticks(x, [f"{r['name'].rsplit('_', 1)[-1]}\n{r['cameras']}c {r['people']}p" for r in rows], fontsize=7)
+    bottom.set_xlabel("scene (cameras, people)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
 def _positive(text: str) -> int:
     n = int(text)
     if n < 1:
@@ -429,5 +476,5 @@ def main(argv=None) -> int:
         print(f"python -m bench accuracy: {exc}", file=sys.stderr)
         return 2
     print("\n".join(aggregate_lines(report["aggregates"])))
-    print(f"wrote {out / 'accuracy.json'} and {out / 'accuracy.md'}")
+    print(f"wrote {out / 'accuracy.json'}, {out / 'accuracy.md'} and {out / 'accuracy.png'}")
     return 1 if report["skipped"] else 0

@@ -134,6 +134,8 @@ def test_tiny_suite_end_to_end_then_from_the_cache(tmp_path, monkeypatch):
     assert len([line for line in lines if line.startswith("[")]) == 2  # a progress line per scene run
     md = (out / "accuracy.md").read_text()
     assert "| a_one | 4 | 376x240 | 1 |" in md and "## Failures by kind" in md and "c_bad" in md
+    assert (out / "accuracy.png").stat().st_size > 10_000
+    assert [r["name"] for r in accuracy.plot_order(rows)] == [r["name"] for r in sorted(rows, key=lambda r: r["mota"])]
 
     def no_render(*args, **kwargs):
         raise AssertionError("a cached scene was rendered again")
