@@ -194,8 +194,8 @@ class DeviceObserver:
         """(N, M) :func:`~mhtrack.tracking.ghosts.surroundings_distance` of the boxes at
         ``positions`` (N, 3) in every usable view that sees them and where their foreground has
         not moved over the last ``MOTION_FRAMES`` frames (1 elsewhere), the regions of the boxes
-        at ``others`` (K, 3) left out; asked at registration only, so the masks are read
-        back and the colours compared on the host."""
+        at ``others`` (K, 3) left out; asked at registration and twice a second about targets
+        standing still, so the masks are read back and the colours compared on the host."""
         p = self.p
         pos = np.asarray(positions, np.float64).reshape(-1, 3)
         others = np.zeros((0, 3)) if others is None else np.asarray(others, np.float64).reshape(-1, 3)
@@ -482,13 +482,14 @@ class TrackerEngine:
             changed.append(m)
         return changed
 
-    def _regions_per_camera(self) -> list[np.ndarray]:
-        """Each camera's (N, 4) rectangles of the targets' boxes, L(t) of Eq. 4.1."""
-        targets = list(self.tracker.targets.values())
-        if not targets:
+    def _regions_per_camera(self, positions: np.ndarray | None = None) -> list[np.ndarray]:
+        """Each camera's (N, 4) rectangles of the boxes at ``positions`` (N, 3) that it sees;
+        by default the targets' boxes, L(t) of Eq. 4.1."""
+        if positions is None:
+            positions = np.array([t.position for t in self.tracker.targets.values()]).reshape(-1, 3)
+        if not len(positions):
             return [np.zeros((0, 4), int)] * len(self.cameras)
-        boxes = self.processor.hypotheses.projector.project(
-            np.array([t.position for t in targets]), None, 0.0).read(self.device.queue)
+        boxes = self.processor.hypotheses.projector.project(positions, None, 0.0).read(self.device.queue)
         return [boxes["regions"][boxes["flags"][:, m] == 0, m] for m in range(len(self.cameras))]
 
     def _frozen_boxes(self) -> list[np.ndarray] | None:
@@ -504,17 +505,12 @@ class TrackerEngine:
         """Re-learn the background model from this frame set in the regions of the ghosts the
         tracker refused (positions (3,)), enlarged by ``background.freeze_margin_px`` as a frozen
         region is, except where tracked targets' regions lie: the floor they showed is background."""
-        boxes = self.processor.hypotheses.projector.project(np.array(ghosts), None, 0.0, prefix="ghosts").read(
-            self.device.queue)
         _, h, w = self.background_update.shape
         grow = np.array([-1, -1, 1, 1]) * self.cfg.background.freeze_margin_px
-        targets = self._regions_per_camera()
+        ghost_regions, targets = self._regions_per_camera(np.array(ghosts)), self._regions_per_camera()
         mask = np.zeros((len(self.cameras), h, w), np.uint8)
         for m in range(len(self.cameras)):
-            seen = boxes["flags"][:, m] == 0
-            if not seen.any():
-                continue
-            mask[m][region_mask(boxes["regions"][seen, m].astype(np.int64) + grow, h, w)] = 255
+            mask[m][region_mask(ghost_regions[m].astype(np.int64) + grow, h, w)] = 255
             mask[m][region_mask(targets[m], h, w)] = 0
         self.processor.bgsub.reinitialise(frames, mask)
 

@@ -42,13 +42,17 @@ def _bhattacharyya(a: np.ndarray, b: np.ndarray, bins: int) -> float:
     return float(np.sqrt(max(0.0, 1.0 - np.sum(np.sqrt(ha * hb)))))
 
 
+def _clipped(rect, width: int, height: int) -> tuple[int, int, int, int]:
+    """(x0, y0, x1, y1) clipped to a ``width`` x ``height`` image (empty where it misses it)."""
+    x0, y0, x1, y1 = (int(v) for v in rect)
+    return max(x0, 0), max(y0, 0), min(x1, width), min(y1, height)
+
+
 def moving_share(before_bgr: np.ndarray, now_bgr: np.ndarray, mask: np.ndarray, rect) -> float:
     """Share of the foreground pixels of a region (``rect`` x0, y0, x1, y1) whose colour changed by
     more than ``MOTION_DN`` in some channel between two (H, W, 3) uint8 images: a ghost has no
     motion, a person walking in or out of it has. 0 where the region holds no foreground."""
-    h, w = mask.shape
-    x0, y0, x1, y1 = (int(v) for v in rect)
-    x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, w), min(y1, h)
+    x0, y0, x1, y1 = _clipped(rect, mask.shape[1], mask.shape[0])
     if x1 <= x0 or y1 <= y0:
         return 0.0
     fg = mask[y0:y1, x0:x1] == 255
@@ -73,8 +77,7 @@ def surroundings_distance(image_bgr: np.ndarray, mask: np.ndarray, rect, others=
         region's size wide around it; 1.0 where either holds fewer than ``MIN_PIXELS`` pixels.
     """
     h, w = mask.shape
-    x0, y0, x1, y1 = (int(v) for v in rect)
-    x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, w), min(y1, h)
+    x0, y0, x1, y1 = _clipped(rect, w, h)
     if x1 <= x0 or y1 <= y0:
         return 1.0
     gx, gy = math.ceil(RING_SHARE * (x1 - x0)), math.ceil(RING_SHARE * (y1 - y0))
