@@ -669,3 +669,40 @@ def test_a_head_inside_a_neighbours_rectangle_but_outside_its_silhouette_is_regi
     error = np.linalg.norm(estimates[:, None] - np.array(people)[None, :, :2], axis=2)
     assert sorted(error.argmin(axis=1)) == [0, 1, 2]  # one target per person, no phantom
     assert not any(e["type"] == "target_lost" for e in events)
+
+
+@pytest.mark.slow
+def test_two_targets_on_one_person_are_merged_into_the_older():
+    """A second target started 0.1 m from a tracked person (a person registered again beside
+    their own lagging target) is dropped into the older one after SAME_PERSON_S; two people
+    apart keep one target each."""
+    from mhtrack.tracking.target import Target
+    from mhtrack.tracking.tracker import SAME_PERSON_S
+    cams = _cameras(160, 120)
+    cfg = from_dict({"tracker": {"particle_budget": 300}, "flow": {"enabled": False}})
+    scene = BoxScene(cams, seed=3)
+    a = (np.array([2.6, 3.0, 0.0]), (200, 40, 40), (40, 40, 120))
+    b = (np.array([3.8, 3.0, 0.0]), (40, 200, 40), (120, 40, 40))
+    for people, duplicate in (([a], True), ([a, b], False)):
+        tracker = Tracker(in_lab(cfg), len(cams), fps=25, seed=1)
+        events = []
+        for f in range(60):
+            bins, mask = scene.render(people)
+            if f == 20 and duplicate:
+                (old,) = tracker.targets.values()
+                position = old.position + [0.1, 0.0, 0.0]
+                filt = tracker.bank.add(9, position, np.zeros(3), spread=0.05)
+                tracker.targets[9] = Target(9, filt, position.copy(), np.zeros(3), old.reference.copy(),
+                                            old.has_reference.copy(), f)
+            events += tracker.step(f, ReferenceObserver(cams, bins, mask)).events
+        merged = [e for e in events if e["type"] == "target_merged"]
+        if duplicate:
+            assert len(merged) == 1 and merged[0]["id"] == 9 and merged[0]["into"] == 1
+            assert 20 + SAME_PERSON_S * 25 - 1 <= merged[0]["frame"] <= 20 + 2 * SAME_PERSON_S * 25
+            assert list(tracker.targets) == [1]
+        else:
+            assert not merged
+            positions = np.array([t.position[:2] for t in tracker.targets.values()])
+            assert len(positions) == 2
+            for person, _, _ in people:
+                assert np.min(np.hypot(*(positions - person[:2]).T)) < 0.2

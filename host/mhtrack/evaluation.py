@@ -240,6 +240,7 @@ EVENT_MARKS = {"lighting_change": ("light change", "tab:orange"),
                "camera_problem": ("camera problem", "tab:brown"),
                "target_registered": ("target registered", "tab:cyan"),
                "target_lost": ("target lost", "black"),
+               "target_merged": ("target merged", "tab:gray"),
                "target_exited": ("target exited", "tab:purple")}
 
 

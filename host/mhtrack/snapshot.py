@@ -7,7 +7,9 @@ a target's ``position`` is the centre of its box's footprint on the floor.
 
 Event dicts (``Snapshot.events``) always carry ``type`` and ``frame``; the types in use:
 
-- ``target_registered`` / ``target_exited`` / ``target_lost`` with ``id``;
+- ``target_registered`` / ``target_exited`` / ``target_lost`` with ``id``; ``target_merged`` with
+  ``id`` and ``into`` (two targets on one person: ``id`` is dropped); ``ghost_removed`` with
+  ``position`` (and ``id`` where a target is dropped as one);
 - ``lighting_change`` with ``camera``, ``from`` and ``to`` (lighting class names): the replay reads
   these back to show each camera's lighting class;
 - ``background_update`` with ``state`` (``"updating"`` or ``"idle"``);

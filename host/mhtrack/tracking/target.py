@@ -33,6 +33,8 @@ class Target:
         found_in_contact: registered beside a tracked person, in a group in contact: its
             appearance models come from the views where it is visible, its neighbours' pixels left
             out, as it may never have a clean view.
+        overlap_frames: frames closer than ``tracker.SAME_PERSON_M`` to an older target, less those
+            farther (never below 0).
         history: recent (frame, x, y) rows.
     """
 
@@ -52,6 +54,7 @@ class Target:
     vanished_frames: int = 0
     no_modality: bool = False
     found_in_contact: bool = False
+    overlap_frames: int = 0
     history: list = field(default_factory=list)
 
     def __post_init__(self):

@@ -28,6 +28,13 @@ INITIAL_VELOCITY_SPREAD = 0.6  # m/s, standard deviation of a new target's parti
 # this much slack on the visibility and the coverage: phantoms among many people fail it by far (on
 # §5.2.2 and §5.4.2, 412 attempts, 403 rejected by it, none whose refined position passes).
 PRETEST_MARGIN = 0.1
+# Two targets closer than this on the floor (m) are one person: bodies are wider, and a person in
+# contact is registered only contact_radius (0.35 m) or more from every target. Once the younger
+# has been that close for SAME_PERSON_S (s) more than it has been farther, it is dropped: a person
+# registered again beside their own lagging target was followed by both to the end of the scene
+# (dev suite, 2026-12-22).
+SAME_PERSON_M = 0.3
+SAME_PERSON_S = 1.0
 
 
 def expected_motion(states: np.ndarray, owner: np.ndarray, velocities: np.ndarray,
@@ -319,6 +326,7 @@ class Tracker:
     def _lifecycle(self, frame, ev) -> None:
         tcfg = self.cfg.tracker
         x0, y0, x1, y1 = self.cfg.areas.tracking_area
+        self._merge_same_person(ev)
         for t in list(self.targets.values()):
             x, y = t.position[:2]
             if not (x0 <= x <= x1 and y0 <= y <= y1):
@@ -328,6 +336,24 @@ class Tracker:
                 reason = ("no usable modality" if t.no_modality else "too few views" if t.state == "coasting"
                           else "vanished" if vanished else "weak evidence")
                 ev.add("target_lost", id=t.id, position=[float(x), float(y)], reason=reason)
+                self._drop(t.id)
+
+    def _merge_same_person(self, ev) -> None:
+        """Drop each target that has been closer than ``SAME_PERSON_M`` to an older one for
+        ``SAME_PERSON_S`` more than it has been farther since it last was clear of every older one:
+        two targets on one person (``target_merged``)."""
+        targets = sorted(self.targets.values(), key=lambda t: (t.first_frame, t.id))
+        if len(targets) < 2:
+            return
+        gap = distances_to_targets(np.array([t.position[:2] for t in targets]),
+                                   np.array([t.position for t in targets]))
+        limit = max(1, round(SAME_PERSON_S / self.dt))
+        for j, t in enumerate(targets):
+            older = np.flatnonzero(gap[:j, j] < SAME_PERSON_M)
+            t.overlap_frames = t.overlap_frames + 1 if len(older) else max(t.overlap_frames - 1, 0)
+            if t.overlap_frames >= limit:
+                into = targets[int(older[np.argmin(gap[older, j])])]
+                ev.add("target_merged", id=t.id, into=into.id, position=[float(v) for v in t.position[:2]])
                 self._drop(t.id)
 
     def _drop_ghosts(self, frame, observer, ev) -> None:
