@@ -706,3 +706,24 @@ def test_two_targets_on_one_person_are_merged_into_the_older():
             assert len(positions) == 2
             for person, _, _ in people:
                 assert np.min(np.hypot(*(positions - person[:2]).T)) < 0.2
+
+
+def test_a_chain_of_duplicates_merges_into_the_oldest():
+    """Three targets on one spot, registered one frame apart: after SAME_PERSON_S both younger
+    ones are merged into the oldest (never into one merged the same frame); a target 0.5 m away
+    is left alone."""
+    from mhtrack.tracking.target import Target
+    from mhtrack.tracking.tracker import SAME_PERSON_S
+    tracker = Tracker(in_lab(from_dict({"tracker": {"particle_budget": 200}})), 2, fps=25)
+    spots = {1: (2.0, 2.0), 2: (2.2, 2.0), 3: (2.25, 2.05), 4: (2.0, 2.6)}  # 3 nearest to 2
+    for first, (tid, (x, y)) in enumerate(spots.items()):
+        position = np.array([x, y, 0.0])
+        filt = tracker.bank.add(tid, position, np.zeros(3), spread=0.05)
+        tracker.targets[tid] = Target(tid, filt, position, np.zeros(3), np.zeros((2, 101)), np.zeros(2, bool), first)
+    merged = []
+    for f in range(2 * round(SAME_PERSON_S * 25)):
+        ev = FrameEvents(f)
+        tracker._merge_same_person(ev)
+        merged += ev.events
+    assert sorted((e["id"], e["into"]) for e in merged) == [(2, 1), (3, 1)]
+    assert sorted(tracker.targets) == [1, 4]

@@ -349,7 +349,9 @@ class Tracker:
                                    np.array([t.position for t in targets]))
         limit = max(1, round(SAME_PERSON_S / self.dt))
         for j, t in enumerate(targets):
-            older = np.flatnonzero(gap[:j, j] < SAME_PERSON_M)
+            # (an older target merged this frame is no longer there to merge into)
+            older = np.array([i for i in np.flatnonzero(gap[:j, j] < SAME_PERSON_M) if targets[i].id in self.targets],
+                             int)
             t.overlap_frames = t.overlap_frames + 1 if len(older) else max(t.overlap_frames - 1, 0)
             if t.overlap_frames >= limit:
                 into = targets[int(older[np.argmin(gap[older, j])])]
