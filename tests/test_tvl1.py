@@ -34,7 +34,7 @@ def shifted_pair(rng, h, w, dx, dy):
 
 def ref_flow(f0, f1, params):
     stats = {}
-    flow = ref.tvl1(f0.astype(np.float32), f1.astype(np.float32), ref.Params(**vars(params)), stats)
+    flow = ref.tvl1(f0.astype(np.float32), f1.astype(np.float32), params, stats)
     return flow, stats["iterations"]
 
 

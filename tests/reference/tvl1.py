@@ -10,25 +10,11 @@ Images are float grey levels (0..255). The tests compare the kernels against thi
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
+from mhtrack.ops.tvl1 import TVL1Params
+
 FLT_EPSILON = np.float32(np.finfo(np.float32).eps)
-
-
-@dataclass(frozen=True)
-class Params:
-    tau: float = 0.25
-    lambda_: float = 0.15
-    theta: float = 0.3
-    scales: int = 5
-    scale_step: float = 0.8
-    warps: int = 5
-    epsilon: float = 0.01
-    inner_iterations: int = 30
-    outer_iterations: int = 10
-    median_filter: int = 5
 
 
 def level_sizes(height: int, width: int, scales: int, scale_step: float) -> list[tuple[int, int]]:
@@ -145,7 +131,7 @@ def iterate(u1, u2, p, ix, iy, rho_c, lt, theta, taut):
     return n1.astype(np.float32), n2.astype(np.float32), p, error
 
 
-def one_level(i0, i1, u1, u2, prm: Params, stats: dict | None = None):
+def one_level(i0, i1, u1, u2, prm: TVL1Params, stats: dict | None = None):
     """All warps of one pyramid level, from the initial flow (u1, u2)."""
     h, w = i0.shape
     lt = np.float32(prm.lambda_ * prm.theta)
@@ -172,7 +158,8 @@ def one_level(i0, i1, u1, u2, prm: Params, stats: dict | None = None):
     return u1, u2
 
 
-def tvl1(frame0: np.ndarray, frame1: np.ndarray, prm: Params = Params(), stats: dict | None = None) -> np.ndarray:
+def tvl1(frame0: np.ndarray, frame1: np.ndarray, prm: TVL1Params = TVL1Params(),
+         stats: dict | None = None) -> np.ndarray:
     """Flow (H, W, 2) float32 in pixels from ``frame0`` to ``frame1`` (grey, float 0..255 or uint8)."""
     i0 = [np.asarray(frame0, np.float32)]
     i1 = [np.asarray(frame1, np.float32)]
