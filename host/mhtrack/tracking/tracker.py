@@ -340,23 +340,23 @@ class Tracker:
 
     def _merge_same_person(self, ev) -> None:
         """Drop each target that has been closer than ``SAME_PERSON_M`` to an older one for
-        ``SAME_PERSON_S`` more than it has been farther since it last was clear of every older one:
-        two targets on one person (``target_merged``)."""
+        ``SAME_PERSON_S`` more than it has been farther: two targets on one person, merged into the
+        nearest older one still there (``target_merged``)."""
         targets = sorted(self.targets.values(), key=lambda t: (t.first_frame, t.id))
         if len(targets) < 2:
             return
-        gap = distances_to_targets(np.array([t.position[:2] for t in targets]),
-                                   np.array([t.position for t in targets]))
+        xy = np.array([t.position[:2] for t in targets])
+        gap = distances_to_targets(xy, xy)
+        kept = np.ones(len(targets), bool)
         limit = max(1, round(SAME_PERSON_S / self.dt))
         for j, t in enumerate(targets):
-            # (an older target merged this frame is no longer there to merge into)
-            older = np.array([i for i in np.flatnonzero(gap[:j, j] < SAME_PERSON_M) if targets[i].id in self.targets],
-                             int)
+            older = np.flatnonzero((gap[:j, j] < SAME_PERSON_M) & kept[:j])
             t.overlap_frames = t.overlap_frames + 1 if len(older) else max(t.overlap_frames - 1, 0)
             if t.overlap_frames >= limit:
                 into = targets[int(older[np.argmin(gap[older, j])])]
                 ev.add("target_merged", id=t.id, into=into.id, position=[float(v) for v in t.position[:2]])
                 self._drop(t.id)
+                kept[j] = False
 
     def _drop_ghosts(self, frame, observer, ev) -> None:
         """Targets standing still (under ``STILL_SPEED`` over the last ``GHOST_CHECK_S``) whose
