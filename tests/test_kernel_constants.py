@@ -7,7 +7,7 @@ import pytest
 
 from conftest import REPO
 from mhtrack import camera
-from mhtrack.ops import bgsub, likelihood, project, tvl1
+from mhtrack.ops import bgsub, likelihood, pom, project, tvl1
 
 DEFINE = re.compile(r"^#define\s+(\w+)\s+([-+0-9.eEf]+)\b", re.M)
 
@@ -29,6 +29,8 @@ def _defines(name: str) -> dict[str, float]:
     ("likelihood.cl", "TILE_INTS", likelihood.TILE_INTS),
     ("tvl1.cl", "HALO", tvl1.HALO),
     ("tvl1.cl", "VEC", tvl1.VEC),
+    ("pom.cl", "Q_MIN", pom.Q_MIN),
+    ("pom.cl", "CHUNK", pom.CHUNK),
 ])
 def test_kernel_and_host_agree(kernel_file, define, host_value):
     defines = _defines(kernel_file)
