@@ -5,8 +5,8 @@ import sys
 import numpy as np
 import pytest
 
-from mhtrack.evaluation import (EvaluationError, accumulate, evaluate, floor_distances, read_positions,
-                                summarise, write_report)
+from mhtrack.evaluation import (EvaluationError, accumulate, detection_metrics, evaluate, floor_distances,
+                                read_detections, read_positions, summarise, write_report)
 
 # py-motmetrics 1.4.0's test vectors (see ../shared/data/motmetrics_tud/SOURCE.md)
 EXPECTED = {
@@ -285,3 +285,57 @@ def test_a_run_of_consecutive_marks_is_one_line_and_a_span():
     assert [line.get_label() for line in ax.lines if not line.get_label().startswith("_")] == \
         ["camera problem", "light change"] and labelled == {"camera problem", "light change"}
     plt.close(fig)
+
+
+def _best_assignment(people, found, gate):
+    """The distances of the pairs within ``gate`` of the one-to-one pairing with the most of
+    them, then the least summed distance, by trying every pairing of the smaller set into the
+    larger."""
+    import itertools
+    small, large = (people, found) if len(people) <= len(found) else (found, people)
+    best_key, best = (0, 0.0), []
+    for chosen in itertools.permutations(range(len(large)), len(small)):
+        kept = [d for d in (np.hypot(*(small[i] - large[j])) for i, j in enumerate(chosen)) if d <= gate]
+        if (len(kept), -sum(kept)) > best_key:
+            best_key, best = (len(kept), -sum(kept)), kept
+    return best
+
+
+def test_detection_metrics_against_every_pairing(rng):
+    """Frames of up to 4 people and 5 detections, some near, some beyond the gate: the counts and
+    MODP are those of the best one-to-one pairing found by trying them all."""
+    gt_rows, det_rows = [], []
+    matches = fp = misses = 0
+    closeness = 0.0
+    for f in range(40):
+        people = rng.uniform(0, 3, (rng.integers(0, 5), 2))
+        near = people[rng.random(len(people)) < 0.7]
+        near = near + rng.normal(0, 0.25, near.shape)
+        found = np.vstack([near, rng.uniform(0, 3, (rng.integers(0, 3), 2))])
+        gt_rows += [[f, i, x, y, 0] for i, (x, y) in enumerate(people)]
+        det_rows += [[f, x, y, 1.0] for x, y in found]
+        kept = _best_assignment(people, found, 0.5)
+        matches += len(kept)
+        closeness += sum(1 - d / 0.5 for d in kept)
+        fp += len(found) - len(kept)
+        misses += len(people) - len(kept)
+    gt, det = np.array(gt_rows), np.array(det_rows).reshape(-1, 4)
+    m = detection_metrics(gt, det)
+    assert (m["matches"], m["false_positives"], m["misses"]) == (matches, fp, misses)
+    assert matches > 20 and fp > 5 and misses > 5
+    assert m["moda"] == pytest.approx(1 - (fp + misses) / (matches + misses))
+    assert m["modp"] == pytest.approx(closeness / matches)
+    assert m["precision"] == pytest.approx(matches / (matches + fp))
+    exact = detection_metrics(gt, np.column_stack([gt[:, 0], gt[:, 2:4], np.ones(len(gt))]))
+    assert exact["moda"] == 1.0 and exact["modp"] == 1.0
+
+
+def test_read_detections_and_bad_files(tmp_path):
+    good = tmp_path / "d.csv"
+    good.write_text("frame,x,y,score\n2,1.0,2.0,0.9\n0,0.5,0.5,0.7\n")
+    np.testing.assert_array_equal(read_detections(good), [[0, 0.5, 0.5, 0.7], [2, 1.0, 2.0, 0.9]])
+    for text, message in (("frame,x\n0,1\n", "header lacks y"), ("frame,x,y\n0,1,zz\n", "malformed"),
+                          ("frame,x,y\n0,1,nan\n", "non-finite")):
+        good.write_text(text)
+        with pytest.raises(EvaluationError, match=message):
+            read_detections(good)

@@ -223,6 +223,85 @@ def evaluate(gt: np.ndarray, tracks: np.ndarray, gate_m: float = 0.5) -> tuple[d
     return out, per_target
 
 
+def read_detections(path: str | Path) -> np.ndarray:
+    """Read ``mhtrack detect``'s CSV (header ``frame,x,y,score``): (D, 4) float64 frame, x, y
+    (metres), score, sorted by frame."""
+    path = Path(path)
+    try:
+        with path.open(newline="") as fh:
+            reader = csv.reader(fh)
+            header = [h.strip() for h in next(reader, [])]
+            missing = [c for c in ("frame", "x", "y") if c not in header]
+            if missing:
+                raise EvaluationError(f"{path}: header lacks {', '.join(missing)} (got {','.join(header)})")
+            cols = [header.index(c) for c in ("frame", "x", "y")] + ([header.index("score")] if "score" in header else [])
+            rows = []
+            for lineno, row in enumerate(reader, start=2):
+                if not row:
+                    continue
+                try:
+                    values = [float(row[c]) for c in cols]
+                except (ValueError, IndexError):
+                    raise EvaluationError(f"{path}:{lineno}: malformed row {row!r}") from None
+                rows.append(values + [1.0] * (4 - len(values)))
+    except OSError as exc:
+        raise EvaluationError(f"{path}: cannot read ({exc.strerror})") from None
+    data = np.array(rows, dtype=np.float64).reshape(-1, 4)
+    if not np.all(np.isfinite(data)):
+        raise EvaluationError(f"{path}: non-finite values")
+    return data[np.argsort(data[:, 0], kind="stable")]
+
+
+def detection_metrics(gt: np.ndarray, detections: np.ndarray, gate_m: float = 0.5) -> dict:
+    """Detection metrics as on Wildtrack, frame by frame, with no identities: each frame's
+    detections are assigned to its people by the Hungarian method on floor distance, a pair
+    farther than ``gate_m`` is no match.
+
+    Args:
+        gt: (N, 5) frame, id, x, y, z (:func:`read_positions`).
+        detections: (D, 4) frame, x, y, score (:func:`read_detections`). Every frame of either
+            is scored: a detection in a frame where nobody is is a false positive.
+    Returns:
+        moda = 1 - (misses + false positives) / people, modp = the mean of 1 - d / gate_m over
+        the matches, precision, recall, and the counts (matches, false_positives, misses,
+        people: person-frames, frames).
+    """
+    from scipy.optimize import linear_sum_assignment
+    frames = np.union1d(gt[:, 0], detections[:, 0])
+    det_by_frame = {f: detections[detections[:, 0] == f, 1:3] for f in np.unique(detections[:, 0])}
+    matches = false_positives = misses = 0
+    closeness = 0.0
+    for f in frames:
+        people = gt[gt[:, 0] == f, 2:4]
+        found = det_by_frame.get(f, np.empty((0, 2)))
+        matched = np.empty(0)
+        if len(people) and len(found):
+            d = np.linalg.norm(people[:, None] - found[None], axis=2)
+            rows, cols = linear_sum_assignment(np.where(d <= gate_m, d, gate_m * 1e6))
+            matched = d[rows, cols][d[rows, cols] <= gate_m]
+        matches += len(matched)
+        closeness += float(np.sum(1.0 - matched / gate_m))
+        false_positives += len(found) - len(matched)
+        misses += len(people) - len(matched)
+    people = matches + misses
+    return {"moda": 1.0 - (misses + false_positives) / people if people else None,
+            "modp": closeness / matches if matches else None,
+            "precision": matches / (matches + false_positives) if matches + false_positives else None,
+            "recall": matches / people if people else None,
+            "matches": matches, "false_positives": false_positives, "misses": misses,
+            "people": people, "frames": int(len(frames)), "gate_m": gate_m}
+
+
+def format_detection_summary(metrics: dict) -> str:
+    """One line for the terminal."""
+    def f(key, scale=1.0, fmt=".3f"):
+        v = metrics[key]
+        return "n/a" if v is None else format(scale * v, fmt)
+    return (f"MODA {f('moda')}  MODP {f('modp')}  precision {f('precision')}  recall {f('recall')}  "
+            f"({metrics['matches']} matched, {metrics['false_positives']} FP, {metrics['misses']} misses "
+            f"of {metrics['people']} person-frames in {metrics['frames']} frames)")
+
+
 def error_series(te: TargetErrors) -> dict:
     """What the plots of a target draw: ``frames`` (F,), ``truth`` and ``track`` (F, 2) m (NaN where
     unmatched), ``error`` = track - truth (F, 2) m, and ``std_m`` (std x, std y) of the matched
