@@ -47,6 +47,6 @@ def test_the_device_and_the_reference_observers_are_observers():
     from mhtrack.tracking.observer import Observer
     from reference.tracking import ReferenceObserver
     methods = [m for m in vars(Observer) if not m.startswith("_")]
-    assert len(methods) == 9
+    assert len(methods) == 10
     for cls in (DeviceObserver, ReferenceObserver):
         assert all(callable(getattr(cls, m, None)) for m in methods), cls

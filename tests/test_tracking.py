@@ -6,8 +6,8 @@ import pytest
 
 from mhtrack.camera import Camera
 from mhtrack.config import AreasConfig, Config, from_dict
-from mhtrack.tracking.detection import (Confirmation, box_rectangles, candidates, floor_grid, silhouette_strips,
-                                        split_by_cover)
+from mhtrack.tracking.detection import (Confirmation, box_rectangles, candidates, floor_grid, grid_shape, map_peaks,
+                                        neighbourhood_sums, silhouette_strips, split_by_cover)
 from mhtrack.tracking.filters import (FilterBank, ParticleFilter, distances_to_targets, fused_likelihood,
                                       lookalike_penalties, proximity_penalty, systematic_resample)
 from mhtrack.tracking.motion import CWNA, Brownian
@@ -323,6 +323,16 @@ def test_candidates_against_a_direct_suppression_loop(rng):
             assert s == t
 
 
+@pytest.mark.parametrize("area, step", [((0, 0, 2, 1), 0.1), ((0.3, -0.2, 1.05, 0.41), 0.07), ((0, 0, 0.1, 5), 0.1)])
+def test_neighbourhood_sums_add_each_cell_and_its_eight_neighbours(rng, area, step):
+    cells = floor_grid(area, step)
+    shape = grid_shape(area, step)
+    assert shape[0] * shape[1] == len(cells)
+    values = rng.random(len(cells))
+    want = np.array([values[np.max(np.abs(cells[:, :2] - c[:2]), axis=1) < 1.5 * step].sum() for c in cells])
+    np.testing.assert_allclose(neighbourhood_sums(values, shape), want, rtol=1e-12)
+
+
 def test_a_refused_candidate_waits_longer_each_time_it_persists():
     """Refused at registration, a candidate that stays must persist 3 frames again, then 6, and no
     more; one that vanishes for a frame starts afresh, and one elsewhere is unaffected."""
@@ -496,6 +506,23 @@ def test_a_person_partly_hidden_by_another_is_located_where_they_stand(offset):
 
 
 @pytest.mark.slow
+@pytest.mark.slow
+def test_the_reference_observers_occupancy_map_finds_box_people():
+    """Three box people, two of them 0.6 m apart: the map's peaks are where they stand, and
+    nowhere else on the floor around them."""
+    cams = _cameras(120, 90)
+    scene = BoxScene(cams, seed=8)
+    people = [np.array(p) for p in ((2.4, 2.6, 0.0), (3.0, 2.6, 0.0), (3.0, 3.4, 0.0))]
+    bins, mask = scene.render([(p, (40, 40, 200), (120, 40, 40)) for p in people])
+    area = (2.0, 2.1, 3.4, 3.8)
+    cells = floor_grid(area, 0.1)
+    occupancy = ReferenceObserver(cams, bins, mask).occupancy_map(cells, np.ones(len(cams), bool))
+    found = map_peaks(cells, occupancy, grid_shape(area, 0.1), 0.35)
+    assert len(found) == 3
+    d = np.linalg.norm(np.array([p[:2] for p, _ in found])[:, None] - np.array(people)[None, :, :2], axis=2)
+    assert np.all(d.min(axis=1) < 0.15) and np.all(d.min(axis=0) < 0.15)
+
+
 def test_no_people_no_targets():
     cams = _cameras(120, 90)
     tracker = Tracker(in_lab(Config()), len(cams), fps=25)

@@ -127,6 +127,9 @@ class DetectorConfig:
                                      "box regions; people with arms and legs fill about half of the silhouette)",
                                      lo=0.0, hi=1.0, lo_open=True)
     grid_step: float = opt(0.1, "spacing of the floor scan (m)", lo=0.01, hi=1.0)
+    occupancy_map: bool = opt(False, "candidates are the peaks of the probabilistic occupancy map (POM), which "
+                              "explains all views' foreground at once, instead of the cells whose silhouette "
+                              "passes occupancy_threshold (where view cones cross, phantoms pass that)")
     exclusion_radius: float = opt(0.5, "cells closer than this to a target are not scanned for bodies, only for "
                                   "heads (contact_radius) (m)", lo=0.0)
     min_views: int = opt(3, "views that must see a candidate's whole box, its occupancy passing in each, "

@@ -30,6 +30,7 @@ from mhtrack.ops.claimed import ClaimedCounts, ClaimedTables
 from mhtrack.ops.hypotheses import HypothesisKernels
 from mhtrack.ops.occlusion import OcclusionTest
 from mhtrack.ops.occupancy import Occupancy
+from mhtrack.ops.pom import OccupancyMap, PomParams, block_strips
 from mhtrack.ops.project import REGION_BEHIND, REGION_OUTSIDE, BoxProjector, ProjectedBounds
 from mhtrack.rig import Areas, coverage_warning, resolve_areas, room_tracking_area
 from mhtrack.robustness.background_update import BackgroundUpdate, region_mask
@@ -44,6 +45,21 @@ from mhtrack.tracking.tracker import Tracker
 
 NO_BIN_U16 = 0xFFFF  # bgsub's int16 "no bin" (-1) read as the likelihood kernel's uint16
 DETECTION_STRIPS = 6
+# the occupancy map's person: a box as wide as the target box is deep, so that its silhouette
+# holds a body with arms in every view (the target box is the torso's), in strips as the scan's
+MAP_STRIPS = 4
+# the map reads the foreground in square tiles, about this many across a view: finer costs time,
+# coarser pulls people standing close towards each other (200 x 150 views in tiles of 4 placed
+# two box people 0.6 m apart 0.3 m apart; in tiles of 2, 0.5 m)
+MAP_TILES_ACROSS = 160
+# each frame set's map starts from the last one's: a few iterations follow people who moved
+MAP_ITERATIONS, MAP_TOLERANCE = 10, 1e-3
+# the map's prior is the chance that a cell holds a person: this many people per square metre
+# of floor, whatever the cells' size (at 10 cm cells 0.003; 0.01, the paper's, was worse on the
+# dev scenes); and its sigma (the paper's scale of the distance between a view and the map)
+MAP_PEOPLE_PER_M2 = 0.3
+MAP_SIGMA = 0.005
+MAP_NOISE = 0.2
 # A view more than this share foreground has lost its background model (a light change not yet
 # confirmed, a camera knocked): it leaves detection rather than register what the mask makes up.
 FOREGROUND_FLOOD = 0.35
@@ -80,6 +96,11 @@ def full_region_distance(colour_fg: np.ndarray, fg_pixels: np.ndarray, sampled: 
     return np.where(fg_pixels > 0, np.sqrt(np.clip(1.0 - bc, 0.0, 1.0)), 1.0)
 
 
+def map_block(width: int) -> int:
+    """The side in pixels of the occupancy map's tiles for views ``width`` pixels wide."""
+    return max(1, int(width) // MAP_TILES_ACROSS)
+
+
 class FrameProcessor:
     """The kernels of M cameras of one image size, for one config."""
 
@@ -107,6 +128,8 @@ class FrameProcessor:
                                             bin_dtype=np.uint16)
         self.frames_seen = 0
         self._silhouettes: dict[tuple, tuple] = {}
+        self._map: OccupancyMap | None = None
+        self._map_cells = b""
 
     def process(self, frames: np.ndarray, timings: dict, frozen_boxes=None) -> None:
         """Queue one frame set ((M, H, W, 3) uint8 BGR) through pre-processing, flow and the
@@ -154,6 +177,26 @@ class FrameProcessor:
         if len(positions) >= SILHOUETTE_CACHE_MIN:
             self._silhouettes[key] = answer
         return answer
+
+    def occupancy_map(self, cells: np.ndarray, views: np.ndarray) -> np.ndarray:
+        """(C,) the occupancy of the floor cells (C, 3) in the map of this frame set's foreground
+        in ``views`` (M,) bool, from the last frame set's map of the same cells."""
+        block = map_block(self.width)
+        key = cells.tobytes()
+        if self._map is None or key != self._map_cells:
+            width, depth, height = self.cfg.tracker.box_size
+            box = (max(width, depth), max(width, depth), height)
+            h, w = -(-self.height // block), -(-self.width // block)
+            strips = np.stack([silhouette_strips(cam, cells, box, MAP_STRIPS)[0] for cam in self.cameras])
+            step = self.cfg.detector.grid_step
+            params = PomParams(prior=min(0.5, MAP_PEOPLE_PER_M2 * step * step), sigma=MAP_SIGMA, noise=MAP_NOISE)
+            self._map = OccupancyMap(self.device, block_strips(strips, block, h, w), h, w, params)
+            self._map_cells = key
+            initial = None
+        else:
+            initial = self._map.q
+        self._map.foreground_from(self.occupancy.integral, self.height, self.width, block)
+        return self._map.solve(MAP_ITERATIONS, MAP_TOLERANCE, initial=initial, views=views).astype(np.float64)
 
     def head_boxes(self, positions: np.ndarray) -> ProjectedBounds:
         """The head boxes (``tracker.head_box`` from ``tracker.head_bottom`` up) above ``positions``
@@ -339,6 +382,9 @@ class DeviceObserver:
         heads = p.head_boxes(pos)
         fraction = p.occupancy.rectangles(heads.rects, count=len(pos))[0].T.astype(np.float64)
         return fraction, heads.read(p.device.queue)["in_view"].T & self.usable[None, :]
+
+    def occupancy_map(self, cells, views):
+        return self.p.occupancy_map(np.asarray(cells, np.float64), np.asarray(views, bool) & self.usable)
 
     def occupancy(self, positions):
         p = self.p

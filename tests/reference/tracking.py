@@ -159,6 +159,32 @@ class ReferenceObserver:
                 frac[i, m] = fg / area if area else 0.0
         return frac, in_view
 
+    def occupancy_map(self, cells, views, iterations=40):
+        """(C,) the paper's mean field (``reference/pom.py``) over the masks in the pipeline's
+        tiles, with its person box, prior and sigma, from the prior (an observer sees
+        one frame: ``iterations`` stand in for the pipeline's start from the last frame's map).
+        ``cells``: a floor grid whose spacing is its first two x positions' difference."""
+        from mhtrack.ops.pom import PomParams, block_strips
+        from mhtrack.pipeline import MAP_NOISE, MAP_PEOPLE_PER_M2, MAP_SIGMA, MAP_STRIPS, map_block
+        from reference.pom import pom
+        cells = np.asarray(cells, np.float64)
+        step = float(np.diff(np.unique(cells[:, 0]))[0]) if len(np.unique(cells[:, 0])) > 1 else 0.1
+        width, depth, height = self.box
+        box = (max(width, depth), max(width, depth), height)
+        M, H, W = self.mask.shape
+        block = map_block(W)
+        h, w = -(-H // block), -(-W // block)
+        padded = np.zeros((M, h * block, w * block))
+        padded[:, :H, :W] = self.mask
+        counts = np.zeros_like(padded)
+        counts[:, :H, :W] = 1
+        tiles = padded.reshape(M, h, block, w, block).sum(axis=(2, 4)) / counts.reshape(M, h, block, w, block).sum(axis=(2, 4))
+        strips = block_strips(np.stack([silhouette_strips(c, cells, box, MAP_STRIPS)[0] for c in self.cameras]),
+                              block, h, w)
+        params = PomParams(prior=MAP_PEOPLE_PER_M2 * step * step, sigma=MAP_SIGMA, noise=MAP_NOISE)
+        return pom(tiles, strips, iterations, params.prior, params.sigma, params.damping, params.noise,
+                   views=np.asarray(views, bool))
+
     def head_boxes(self, positions):
         """(N, M, 4) bounding rectangles of the head boxes above ``positions``, (N, M) wholly in view."""
         cfg_box, bottom = self.head

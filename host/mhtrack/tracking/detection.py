@@ -29,6 +29,32 @@ def floor_grid(area, step: float) -> np.ndarray:
     return np.column_stack([gx.ravel(), gy.ravel(), np.zeros(gx.size)])
 
 
+def scan_area(detection_area, tracking_area, edge_margin: float) -> tuple:
+    """The floor the detector scans: ``detection_area`` grown by ``edge_margin`` on every side,
+    within ``tracking_area`` (each xmin, ymin, xmax, ymax)."""
+    (x0, y0, x1, y1), (t0, u0, t1, u1) = detection_area, tracking_area
+    m = edge_margin
+    return max(x0 - m, t0), max(y0 - m, u0), min(x1 + m, t1), min(y1 + m, u1)
+
+
+def grid_shape(area, step: float) -> tuple[int, int]:
+    """(nx, ny): the cells of :func:`floor_grid` over ``area`` with spacing ``step``, which lists
+    them x-major (cell i is at row i // ny, column i % ny)."""
+    x0, y0, x1, y1 = area
+    return len(np.arange(x0 + step / 2, x1, step)), len(np.arange(y0 + step / 2, y1, step))
+
+
+def neighbourhood_sums(values: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """(C,) the sum of ``values`` (C,) over each cell of a :func:`floor_grid` of ``shape`` and its
+    eight neighbours (cells beyond the grid count zero): the expected number of people within a
+    cell's reach on an occupancy map, where one person's probability spreads over the cells
+    around them."""
+    grid = np.pad(np.asarray(values, np.float64).reshape(shape), 1)
+    nx, ny = shape
+    total = sum(grid[i:i + nx, j:j + ny] for i in range(3) for j in range(3))
+    return total.ravel()
+
+
 _EDGES = np.array([(i, j) for i in range(8) for j in range(i + 1, 8)])
 
 
@@ -164,6 +190,44 @@ def candidates(cells: np.ndarray, occupancy: np.ndarray, in_view: np.ndarray, th
         taken |= near
         w = weight[near][:, None]
         out.append(((ranked[near] * w).sum(axis=0) / w.sum(axis=0)[0], float(ranked_score[k])))
+    return out
+
+
+# A person stands where the occupancy map expects at least half a person within a cell's reach
+MAP_PRESENT = 0.5
+
+
+def map_peaks(cells: np.ndarray, occupancy: np.ndarray, shape: tuple[int, int],
+              suppression_radius: float) -> list[tuple[np.ndarray, float]]:
+    """Detections on an occupancy map: the cells where the expected number of people within reach
+    (:func:`neighbourhood_sums`) reaches ``MAP_PRESENT``, best first, none within
+    ``suppression_radius`` of a better one; each at the occupancy-weighted mean of its cell and
+    its eight neighbours (a person's probability spreads over the cells around them, and a wider
+    mean would lean towards a neighbour standing close).
+
+    Args:
+        cells: (C, 3) the cells of a :func:`floor_grid` of ``shape``, m.
+        occupancy: (C,) each cell's probability of being occupied.
+    Returns:
+        [(position (3,), expected people within reach)] best first.
+    """
+    occupancy = np.asarray(occupancy, np.float64)
+    expected = neighbourhood_sums(occupancy, shape)
+    idx = np.flatnonzero(expected >= MAP_PRESENT)
+    idx = idx[np.argsort(-expected[idx], kind="stable")]
+    nx, ny = shape
+    taken = np.zeros(len(idx), bool)
+    out = []
+    while not taken.all():
+        k = int(np.argmin(taken))
+        peak = idx[k]
+        d = np.linalg.norm(cells[idx, :2] - cells[peak, :2], axis=1)
+        taken |= d < suppression_radius
+        taken[k] = True
+        i, j = divmod(int(peak), ny)
+        near = [a * ny + b for a in range(max(i - 1, 0), min(i + 2, nx)) for b in range(max(j - 1, 0), min(j + 2, ny))]
+        w = occupancy[near]
+        out.append(((cells[near] * w[:, None]).sum(axis=0) / w.sum(), float(expected[peak])))
     return out
 
 

@@ -45,6 +45,10 @@ class Observer(Protocol):
         """(fraction (C, M), in_view (C, M) bool): foreground fraction of the silhouettes of the
         boxes at ``positions`` (C, 3), and the views that see each whole."""
 
+    def occupancy_map(self, cells: np.ndarray, views: np.ndarray) -> np.ndarray:
+        """(C,) probability that a person stands on each floor cell (C, 3), from the probabilistic
+        occupancy map of the foreground of ``views`` (M,) bool (``detector.occupancy_map``)."""
+
     def head_fill(self, positions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(fraction (C, M), in_view (C, M) bool) of the head box (``tracker.head_box`` from
         ``tracker.head_bottom`` up) above each position."""

@@ -15,7 +15,8 @@ import numpy as np
 from mhtrack.rig import MIN_VIEWS_TO_LOCATE
 from mhtrack.robustness.fusion import colour_usability, flow_usabilities, modality_weights
 from mhtrack.tracking.claimed import claimed_distance, unhidden_distance
-from mhtrack.tracking.detection import Confirmation, candidates, filled_in_view, floor_grid
+from mhtrack.tracking.detection import (Confirmation, candidates, filled_in_view, floor_grid, grid_shape, map_peaks,
+                                        scan_area)
 from mhtrack.tracking.ghosts import GHOST_CHECK_S, GHOST_DISTANCE, STILL_SPEED
 from mhtrack.tracking.filters import (FilterBank, distances_to_targets, fused_distance, fused_likelihood,
                                       hold_speed, lookalike_penalties, proximity_penalties)
@@ -397,13 +398,16 @@ class Tracker:
         cells = floor_grid(self._scan_area(), dcfg.grid_step)
         # the whole grid is measured every frame (the same boxes, so their projections can be
         # reused); cells near existing targets are dropped afterwards
-        occupancy, in_view = observer.occupancy(cells)
-        in_view = self._detecting(in_view)
-        clearance = self._clearance(cells)
-        far = clearance >= dcfg.exclusion_radius
-        found = candidates(cells[far], occupancy[far], in_view[far], dcfg.occupancy_threshold,
-                           self._views_to_detect(in_view[far]), dcfg.exclusion_radius)
-        contact = self._contact_candidates(cells, occupancy, in_view, clearance, observer)
+        if dcfg.occupancy_map:
+            found, contact = self._map_candidates(cells, observer)
+        else:
+            occupancy, in_view = observer.occupancy(cells)
+            in_view = self._detecting(in_view)
+            clearance = self._clearance(cells)
+            far = clearance >= dcfg.exclusion_radius
+            found = candidates(cells[far], occupancy[far], in_view[far], dcfg.occupancy_threshold,
+                               self._views_to_detect(in_view[far]), dcfg.exclusion_radius)
+            contact = self._contact_candidates(cells, occupancy, in_view, clearance, observer)
         confirmed = self.confirmation.update(frame, found + contact)
         in_contact = [not self._clear_of_targets(p[None])[0] for p in confirmed]
         for position, beside in zip(confirmed, in_contact):
@@ -420,12 +424,26 @@ class Tracker:
                 else:
                     self.confirmation.refuse(position)
 
+    def _map_candidates(self, cells, observer) -> tuple[list, list]:
+        """The peaks of the occupancy map over ``cells`` (C, 3), ``contact_radius`` apart, split
+        into those ``exclusion_radius`` or more from every target and those nearer (but
+        ``contact_radius`` or more): a tracked person is a peak of the map too, and is not found
+        again."""
+        dcfg = self.cfg.detector
+        views = self._detecting(np.ones(self.n_cameras, bool))
+        occupancy = observer.occupancy_map(cells, views)
+        peaks = map_peaks(cells, occupancy, grid_shape(self._scan_area(), dcfg.grid_step), dcfg.contact_radius)
+        if not peaks:
+            return [], []
+        clearance = self._clearance(np.array([p for p, _ in peaks]))
+        found = [c for c, d in zip(peaks, clearance) if d >= dcfg.exclusion_radius]
+        contact = [c for c, d in zip(peaks, clearance) if dcfg.contact_radius <= d < dcfg.exclusion_radius]
+        return found, contact
+
     def _scan_area(self) -> tuple:
         """The detection area grown by ``detector.edge_margin`` on every side, within the tracking
         area: (xmin, ymin, xmax, ymax)."""
-        m = self.cfg.detector.edge_margin
-        (x0, y0, x1, y1), (t0, u0, t1, u1) = self.cfg.areas.detection_area, self.cfg.areas.tracking_area
-        return max(x0 - m, t0), max(y0 - m, u0), min(x1 + m, t1), min(y1 + m, u1)
+        return scan_area(self.cfg.areas.detection_area, self.cfg.areas.tracking_area, self.cfg.detector.edge_margin)
 
     def _in_margin(self, position) -> bool:
         """Whether the floor point ``position`` (3,) lies in the scan's edge margin, outside the
