@@ -41,7 +41,8 @@ DEFAULTS = {"demo": "(default: 450)", "simulate": "(default: full)", "track": "(
             "evaluate": "(default: 0.5)", "serve": "(default: [server] port, 7700)",
             "replay": "(default: RUN/run.json's, else 25)", "client": "(default: 7700)",
             "config": "(default: the built-in configuration)", "simulate-lighting": "(default: 376 240)",
-            "train-light": "(default: 1500)", "flow": "(default: 1)", "experiment-fusion": "(default: 100)"}
+            "train-light": "(default: 1500)", "flow": "(default: 1)", "experiment-fusion": "(default: 100)",
+            "detect": "(default: all)"}
 
 
 @pytest.mark.parametrize("name", [name for _, name, _ in cli.COMMANDS])
@@ -62,7 +63,8 @@ def test_every_command_has_a_description_and_shows_its_defaults(name, capsys):
 def test_writes_are_named_in_the_descriptions():
     commands = cli.build_parser().commands
     for name, what in {"track": ["RUN/tracks.csv", "RUN/events.jsonl", "RUN/top_view.png"],
-                       "evaluate": ["OUT/metrics.json", "OUT/trajectories.png"],
+                       "evaluate": ["OUT/metrics.json", "OUT/trajectories.png", "OUT/detection_metrics.json"],
+                       "detect": ["OUT/detections.csv", "OUT/maps/NNNNNN.png"],
                        "simulate": ["DIR/gt.csv", "DIR/calibration/"], "demo": ["OUT/sim", "OUT/eval"],
                        "info": ["Writes nothing"], "replay": ["Writes nothing unless --record"]}.items():
         for w in what:

@@ -90,6 +90,37 @@ def test_the_occupancy_map_tracks_both_people(tiny_run, tmp_path):
         assert t["std_x_m"] < 0.08 and t["std_y_m"] < 0.08, t
 
 
+def test_detect_and_evaluate_detections_commands(tiny_run, tmp_path):
+    """``mhtrack detect`` finds both people in every frame set once they have stood in the views for
+    a few frames, with no phantom, and ``evaluate --detections`` scores it so; the heat maps are
+    written."""
+    import subprocess
+    import sys
+    sim, _ = tiny_run
+    out = tmp_path / "det"
+    done = subprocess.run([sys.executable, "-m", "mhtrack", "detect", "--input", str(sim), "--out", str(out),
+                           "--maps", "--quiet"], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    assert "detections in 75 frame sets" in done.stdout
+    rows = np.loadtxt(out / "detections.csv", delimiter=",", skiprows=1).reshape(-1, 4)
+    gt = read_positions(sim / "gt.csv")
+    later = gt[gt[:, 0] >= EMPTY + 5]
+    for f in np.unique(later[:, 0]):
+        found, people = rows[rows[:, 0] == f, 1:3], later[later[:, 0] == f, 2:4]
+        assert len(found) == len(people) == 2, f
+        assert np.all(np.linalg.norm(found[:, None] - people[None], axis=2).min(axis=0) < 0.3)
+    assert len(list((out / "maps").glob("*.png"))) == 75
+    scored = subprocess.run([sys.executable, "-m", "mhtrack", "evaluate", "--gt", str(sim / "gt.csv"),
+                             "--detections", str(out / "detections.csv"), "--out", str(out)],
+                            capture_output=True, text=True)
+    assert scored.returncode == 0, scored.stderr
+    metrics = json.loads((out / "detection_metrics.json").read_text())
+    assert metrics["moda"] > 0.85 and metrics["precision"] > 0.95 and "MODA" in scored.stdout
+    again = subprocess.run([sys.executable, "-m", "mhtrack", "detect", "--input", str(sim), "--out", str(out)],
+                           capture_output=True, text=True)
+    assert again.returncode == 2 and "--overwrite" in again.stderr
+
+
 def _toml(data) -> str:
     def value(v):
         if isinstance(v, str):

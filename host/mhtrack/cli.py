@@ -29,6 +29,11 @@ def _config(args) -> int:
 
 def _evaluate(args) -> int:
     from mhtrack import evaluation
+    if (args.tracks is None) == (args.detections is None):
+        print("mhtrack evaluate: give one of --tracks and --detections", file=sys.stderr)
+        return 2
+    if args.detections is not None:
+        return _evaluate_detections(args)
     gt, tracks = evaluation.read_positions(args.gt), evaluation.read_positions(args.tracks)
     if args.area:
         gt, tracks = evaluation.within_area(gt, args.area), evaluation.within_area(tracks, args.area)
@@ -39,6 +44,41 @@ def _evaluate(args) -> int:
     path = evaluation.write_report(metrics, per_target, args.out, events)
     print(evaluation.format_summary(metrics))
     print(f"wrote {path}, trajectories.png and {len(per_target)} target plots")
+    return 0
+
+
+def _evaluate_detections(args) -> int:
+    import json
+
+    from mhtrack import evaluation
+    gt, found = evaluation.read_positions(args.gt), evaluation.read_detections(args.detections)
+    if args.area:
+        gt = evaluation.within_area(gt, args.area)
+        x0, y0, x1, y1 = args.area
+        found = found[(found[:, 1] >= x0) & (found[:, 1] <= x1) & (found[:, 2] >= y0) & (found[:, 2] <= y1)]
+    metrics = evaluation.detection_metrics(gt, found, args.gate)
+    if args.area:
+        metrics["area"] = list(args.area)
+    args.out.mkdir(parents=True, exist_ok=True)
+    path = args.out / "detection_metrics.json"
+    path.write_text(json.dumps(metrics, indent=1))
+    print(evaluation.format_detection_summary(metrics))
+    print(f"wrote {path}")
+    return 0
+
+
+def _detect(args) -> int:
+    from mhtrack import config, detect
+    from mhtrack.snapshot import SourceError
+    cfg = config.load_config(args.config)
+    try:
+        summary = detect.run(args.input, cfg, args.out, frames=args.frames, maps=args.maps,
+                             progress=not args.quiet, overwrite=args.overwrite)
+    except (SourceError, FileExistsError) as exc:
+        print(f"mhtrack detect: {exc}", file=sys.stderr)
+        return 2
+    print(f"wrote {args.out / 'detections.csv'}: {summary['detections']} detections in {summary['frames']} "
+          f"frame sets; median {summary['ms_per_frame']:.1f} ms per frame set for the map")
     return 0
 
 
@@ -366,7 +406,8 @@ COMMANDS = (
     ("start here", "demo", "simulate the lab, track it and evaluate the tracks"),
     ("offline", "simulate", "render a scenario with its ground truth (or --random)"),
     ("offline", "track", "track the people of a source folder, record the run"),
-    ("offline", "evaluate", "score tracks against ground truth: metrics and plots"),
+    ("offline", "evaluate", "score tracks (or detections) against ground truth: metrics and plots"),
+    ("offline", "detect", "find the people of each frame set with the occupancy map, no tracking"),
     ("live", "serve", "track live and serve the targets (TCP, dashboard)"),
     ("live", "replay", "serve a recorded run as if it were live"),
     ("live", "client", "send one command to a target server, print the answer"),
@@ -556,13 +597,20 @@ and report MOTA, MOTP, IDF1, identity switches, false positives and misses, and 
 RMSE and standard deviation of the error in x and y. Writes OUT/metrics.json, OUT/target_<id>.png
 (a person's X, Y and error over time) and OUT/trajectories.png (a row per person; with --events,
 the events of a track on its person's row and the run's own events, such as light changes, on
-every row). Prints the metrics and a line per person.""", _evaluate, """\
+every row). Prints the metrics and a line per person.
+
+With --detections instead of --tracks (the output of detect), score detections without identities
+as on Wildtrack: MODA, MODP, precision and recall, each frame's detections assigned to its people
+within --gate by the Hungarian method; writes OUT/detection_metrics.json.""", _evaluate, """\
   mhtrack evaluate --gt sim/gt.csv --tracks run/tracks.csv --out eval \\
       --events run/events.jsonl
+  mhtrack evaluate --gt sim/gt.csv --detections det/detections.csv --out eval
   mhtrack evaluate --gt sim/gt.csv --tracks run/tracks.csv --out eval \\
       --area 0.5 0.5 5.5 4.5""")
     p.add_argument("--gt", type=Path, required=True, metavar="CSV", help="ground truth CSV (frame,id,x,y,z)")
-    p.add_argument("--tracks", type=Path, required=True, metavar="CSV", help="tracks CSV (frame,id,x,y,z,...)")
+    p.add_argument("--tracks", type=Path, metavar="CSV", help="tracks CSV (frame,id,x,y,z,...)")
+    p.add_argument("--detections", type=Path, metavar="CSV", help="detections CSV (frame,x,y,score) of detect, "
+                   "instead of --tracks")
     p.add_argument("--out", type=Path, required=True, metavar="DIR",
                    help="folder for metrics.json, target_<id>.png and trajectories.png")
     p.add_argument("--gate", type=float, default=0.5, metavar="M", help="largest matching distance on the floor (m)")
@@ -571,6 +619,25 @@ every row). Prints the metrics and a line per person.""", _evaluate, """\
                    "(default: everywhere)")
     p.add_argument("--events", type=Path, metavar="JSONL", help="a run's events.jsonl: registrations, losses, "
                    "exits, light changes, background updates and camera problems marked in trajectories.png")
+
+    p = _command(sub, "detect", """\
+Find the people in each frame set of a source folder with the probabilistic occupancy map (the
+foreground of all views explained at once by people standing on floor cells), with no tracking:
+OUT/detections.csv (frame,x,y,score: metres, and the expected number of people within a cell's
+reach; one row per detection after non-maximum suppression); with --maps also
+OUT/maps/NNNNNN.png, each frame set's map on the floor (x to the right, y up) with its detections
+circled and, where the source has gt.csv, the people crossed. Score it with evaluate --detections.""",
+                 _detect, """\
+  mhtrack detect --input sim --out det --maps
+  mhtrack evaluate --gt sim/gt.csv --detections det/detections.csv --out det""")
+    p.add_argument("--input", type=Path, required=True, metavar="DIR",
+                   help="simulator output or any folder of per-camera videos/image sequences with calibration/")
+    p.add_argument("--out", type=Path, required=True, metavar="DIR", help="folder for detections.csv and maps/")
+    p.add_argument("--config", type=Path, metavar="CONFIG", help="TOML configuration (default: built-in)")
+    p.add_argument("--frames", type=int, metavar="N", help="stop after N frame sets (default: all)")
+    p.add_argument("--maps", action="store_true", help="also write OUT/maps/NNNNNN.png")
+    p.add_argument("--overwrite", action="store_true", help="replace an earlier detections.csv in OUT")
+    _add_quiet(p)
 
     p = _command(sub, "serve", """\
 Run the tracker live on a source folder and serve its targets: newline-delimited JSON over TCP

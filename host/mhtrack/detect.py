@@ -1,0 +1,110 @@
+"""``mhtrack detect``: the people the occupancy map finds in each frame set of a source folder, with
+no tracking (to judge detection on its own: ``mhtrack evaluate --detections``).
+
+Each frame set goes through the pre-processing (the background model) and the integral images
+(:class:`mhtrack.pipeline.FrameProcessor`), then the occupancy map over the floor the tracker
+scans (:func:`mhtrack.tracking.detection.scan_area`), and its peaks
+(:func:`mhtrack.tracking.detection.map_peaks`) are written to ``OUT/detections.csv``
+(``frame,x,y,score``: metres, the expected number of people within a cell's reach; one row per
+detection after non-maximum suppression). With ``maps``, ``OUT/maps/NNNNNN.png`` draws each frame
+set's map on the floor, its detections circled and the ground truth (where the source has
+``gt.csv``) crossed. There is no light-change handling here: the tracker's engine does that.
+"""
+
+from __future__ import annotations
+
+import csv
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from mhtrack.config import Config
+from mhtrack.progress import Progress
+from mhtrack.sources import FolderSource, stack_frames
+from mhtrack.tracking.detection import floor_grid, grid_shape, map_peaks, scan_area
+
+MAP_PX_PER_CELL = 6  # the heat maps' pixels per floor cell
+
+
+def heat_map(occupancy: np.ndarray, shape: tuple[int, int], area, detections, people) -> np.ndarray:
+    """A BGR image of the map: (nx, ny) cells of ``occupancy`` (C,) over ``area`` as colours
+    (inferno, 0 black to 1 yellow), x to the right and y up as on a floor plan, ``detections``
+    (D, 2) circled in cyan and ``people`` (P, 2) crossed in white, metres."""
+    nx, ny = shape
+    grid = np.asarray(occupancy, np.float64).reshape(nx, ny).T[::-1]  # rows from the far y down
+    image = cv2.applyColorMap(np.uint8(np.clip(grid, 0, 1) * 255), cv2.COLORMAP_INFERNO)
+    image = cv2.resize(image, (nx * MAP_PX_PER_CELL, ny * MAP_PX_PER_CELL), interpolation=cv2.INTER_NEAREST)
+    x0, y0, x1, y1 = area
+
+    def pixel(p):
+        return (int(round((p[0] - x0) / (x1 - x0) * image.shape[1])),
+                int(round((y1 - p[1]) / (y1 - y0) * image.shape[0])))
+
+    for p in people:
+        u, v = pixel(p)
+        cv2.drawMarker(image, (u, v), (255, 255, 255), cv2.MARKER_CROSS, 2 * MAP_PX_PER_CELL, 1)
+    for p in detections:
+        cv2.circle(image, pixel(p), 2 * MAP_PX_PER_CELL, (255, 255, 0), 1)
+    return image
+
+
+def run(input_dir, cfg: Config, out, frames: int | None = None, maps: bool = False, progress: bool = True,
+        device=None, overwrite: bool = False) -> dict:
+    """Detect in ``input_dir`` into ``out``; returns ``{"frames", "detections", "ms_per_frame"}``
+    (the median milliseconds of the map and its peaks per frame set)."""
+    import time
+
+    from mhtrack.pipeline import FrameProcessor, areas_in_force
+    out = Path(out)
+    if (out / "detections.csv").exists() and not overwrite:
+        raise FileExistsError(f"{out / 'detections.csv'} exists (give --overwrite to replace it)")
+    source = FolderSource(input_dir, cfg.cameras.names, cfg.cameras.calibration or None)
+    cfg, _, warnings = areas_in_force(source, cfg)
+    for warning in warnings:
+        sys.stderr.write(f"mhtrack detect: warning: {warning}\n")
+    if device is None:
+        from mhtrack.device import Device
+        device = Device(cfg.device.name if cfg.device.name != "auto" else None)
+    processor = FrameProcessor(device, source.cameras, cfg)
+    area = scan_area(cfg.areas.detection_area, cfg.areas.tracking_area, cfg.detector.edge_margin)
+    cells = floor_grid(area, cfg.detector.grid_step)
+    shape = grid_shape(area, cfg.detector.grid_step)
+    gt = _ground_truth(Path(input_dir)) if maps else None
+    n = len(source) if frames is None else min(int(frames), len(source))
+    out.mkdir(parents=True, exist_ok=True)
+    if maps:
+        (out / "maps").mkdir(exist_ok=True)
+    count, times = 0, []
+    bar = Progress(n, "detect", enabled=progress)
+    with open(out / "detections.csv", "w", newline="") as fh:
+        writer = csv.writer(fh)
+        writer.writerow(["frame", "x", "y", "score"])
+        for i in range(n):
+            frame_set = source.read(i)
+            images, usable = stack_frames(frame_set, source.cameras)
+            processor.process(images, {})
+            t0 = time.perf_counter()
+            occupancy = processor.occupancy_map(cells, usable)
+            found = map_peaks(cells, occupancy, shape, cfg.detector.contact_radius)
+            times.append(1e3 * (time.perf_counter() - t0))
+            for position, score in found:
+                writer.writerow([i, f"{position[0]:.4f}", f"{position[1]:.4f}", f"{score:.4f}"])
+            fh.flush()
+            count += len(found)
+            if maps:
+                people = gt[gt[:, 0] == i, 2:4] if gt is not None else np.empty((0, 2))
+                cv2.imwrite(str(out / "maps" / f"{i:06d}.png"),
+                            heat_map(occupancy, shape, area, [p for p, _ in found], people))
+            bar.update(note=f"detections {len(found)}")
+    bar.close()
+    return {"frames": n, "detections": count, "ms_per_frame": float(np.median(times)) if times else 0.0}
+
+
+def _ground_truth(folder: Path) -> np.ndarray | None:
+    from mhtrack.evaluation import EvaluationError, read_positions
+    try:
+        return read_positions(folder / "gt.csv") if (folder / "gt.csv").is_file() else None
+    except EvaluationError:
+        return None
