@@ -56,10 +56,13 @@ MAP_TILES_ACROSS = 160
 MAP_ITERATIONS, MAP_TOLERANCE = 10, 1e-3
 # the map's prior is the chance that a cell holds a person: this many people per square metre
 # of floor, whatever the cells' size (at 10 cm cells 0.003; 0.01, the paper's, was worse on the
-# dev scenes); and its sigma (the paper's scale of the distance between a view and the map)
+# dev scenes); its sigma (the paper's scale of the distance between a view and the map); and the
+# share of a view that may stay unexplained: with the paper's 0.01 a phantom explained floor
+# shadows in a scene under one lamp, 0.03 drops it and costs 0.03-0.05 of detection MODA on dev
+# scenes, 0.2 costs 0.37 (journal 2026-12-22)
 MAP_PEOPLE_PER_M2 = 0.3
 MAP_SIGMA = 0.005
-MAP_NOISE = 0.2
+MAP_NOISE = 0.03
 # A view more than this share foreground has lost its background model (a light change not yet
 # confirmed, a camera knocked): it leaves detection rather than register what the mask makes up.
 FOREGROUND_FLOOD = 0.35
