@@ -151,3 +151,18 @@ def test_one_style_with_the_old_forms_kept():
                     ["experiment-fusion", "--out", "o"]):
         assert cli.parse_args([*command, "-q"]).quiet and cli.parse_args([*command, "--quiet"]).quiet
         assert not cli.parse_args(command).quiet
+
+
+def test_a_folder_named_mhtrack_where_it_runs_does_not_hide_the_shipped_files(tmp_path):
+    """Run from a folder that holds a directory ``mhtrack`` (which an editable install lets shadow
+    the package as a namespace), the shipped lighting model, scenarios, dashboard files and
+    kernels are still found."""
+    import subprocess
+    import sys
+    (tmp_path / "mhtrack").mkdir()
+    code = ("from mhtrack.robustness.lighting import LightingClassifier; LightingClassifier.load(None)\n"
+            "from mhtrack.demo import scenario_path; assert scenario_path('s5_2_1_four_targets').is_file()\n"
+            "from mhtrack.server.http import _static_files; assert 'index.html' in _static_files()\n"
+            "from mhtrack.device import kernels_dir; assert (kernels_dir() / 'pom.cl').is_file()\n")
+    done = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr

@@ -14,7 +14,7 @@ def scenario_path(name: str) -> Path:
     p = Path(name)
     if p.suffix == ".toml" and p.is_file():
         return p
-    shipped = Path(str(resources.files("mhtrack.configs").joinpath("scenarios", f"{name}.toml")))
+    shipped = Path(str(resources.files("mhtrack.configs") / "scenarios" / f"{name}.toml"))
     if not shipped.is_file():
         available = sorted(q.stem for q in shipped.parent.glob("*.toml"))
         raise FileNotFoundError(f"no scenario {name!r}; shipped: {', '.join(available)}")

@@ -100,7 +100,7 @@ class LightingClassifier:
     def load(cls, path: str | Path | None = None) -> "LightingClassifier":
         """Load a model file; ``None`` or empty: the model shipped with mhtrack."""
         if not path:
-            text = resources.files("mhtrack").joinpath("data", DEFAULT_MODEL).read_text()
+            text = (resources.files("mhtrack.data") / DEFAULT_MODEL).read_text()
             where = f"the shipped model {DEFAULT_MODEL}"
         else:
             where = str(path)

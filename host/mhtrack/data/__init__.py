@@ -1,0 +1,1 @@
+"""Data shipped with mhtrack: the lighting classifier's model (read through importlib.resources)."""
