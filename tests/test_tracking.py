@@ -18,7 +18,11 @@ from reference.tracking import BoxScene, ReferenceObserver, regions
 
 def in_lab(cfg: Config) -> Config:
     """``cfg`` with the areas of the 6 x 6 m lab the box scenes stand in (a tracker takes its areas
-    from the rig; these tests drive it without one), unless it sets its own."""
+    from the rig; these tests drive it without one), unless it sets its own, and with the floor
+    scan's candidates: these tests are of the scan's rules and of the filters, and the reference
+    observer's occupancy map (the paper's equations over whole images) takes seconds a frame; the
+    map's candidates are tested on its own and end to end (test_pipeline)."""
+    cfg = dataclasses.replace(cfg, detector=dataclasses.replace(cfg.detector, occupancy_map=False))
     if cfg.areas.tracking_area:
         return cfg
     return dataclasses.replace(cfg, areas=AreasConfig((0.5, 0.5, 5.5, 5.5), (0.75, 0.75, 5.25, 5.25)))
