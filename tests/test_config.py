@@ -118,6 +118,30 @@ def test_file_errors(tmp_path):
         load_config(bad)
 
 
+def test_malformed_files_give_config_errors_not_tracebacks(tmp_path):
+    """A file that is not UTF-8, a number too large for a float key, and an integer of more
+    digits than Python converts each give a ConfigError naming the file or the key."""
+    latin = tmp_path / "latin.toml"
+    latin.write_bytes('[server]\ntoken = "caf\xe9"\n'.encode("latin-1"))
+    with pytest.raises(ConfigError, match="latin.toml: not UTF-8 text"):
+        load_config(latin)
+    huge = tmp_path / "huge.toml"
+    huge.write_text("[tracker]\nposition_noise = " + "9" * 400 + "\n")
+    with pytest.raises(ConfigError, match="tracker.position_noise: must be finite, got an integer too large"):
+        load_config(huge)
+    longer = tmp_path / "longer.toml"
+    longer.write_text("[tracker]\nparticle_budget = " + "9" * 5000 + "\n")
+    with pytest.raises(ConfigError, match="longer.toml: not readable"):
+        load_config(longer)
+
+
+def test_control_characters_in_strings_are_written_back_readable(tmp_path):
+    cfg = with_value(Config(), "server.token", 'a\tb\n"c"\\d\x00e\x7f\x1bf')
+    path = tmp_path / "c.toml"
+    path.write_text(dump_toml(cfg))
+    assert load_config(path).server.token == cfg.server.token
+
+
 def test_cli_reports_one_clear_message(tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text("[tracker]\nparticle_budget = -5\n")

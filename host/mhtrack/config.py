@@ -374,7 +374,11 @@ def _check_range(value, meta) -> str | None:
 
 def _scalar(value, tp, where: str, meta, problems: list[str]):
     if tp is float and isinstance(value, int) and not isinstance(value, bool):
-        value = float(value)
+        try:
+            value = float(value)
+        except OverflowError:
+            problems.append(f"{where}: must be finite, got an integer too large for a number")
+            return None
     ok = isinstance(value, tp) and not (tp is int and isinstance(value, bool))
     if not ok:
         problems.append(f"{where}: expected {_type_name(tp)}, got {type(value).__name__} {value!r}")
@@ -495,13 +499,17 @@ def read_toml(path: str | Path, error=ConfigError, kind: str = "config") -> tupl
     :class:`ConfigError` class) naming the path."""
     path = Path(path)
     try:
-        text = path.read_text()
+        text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise error([f"cannot read the {kind} file ({exc.strerror})"], str(path)) from None
+    except UnicodeDecodeError as exc:
+        raise error([f"not UTF-8 text (byte {exc.start}), as TOML must be"], str(path)) from None
     try:
         return tomllib.loads(text), text
     except tomllib.TOMLDecodeError as exc:
         raise error([f"not valid TOML: {exc}"], str(path)) from None
+    except ValueError as exc:  # an integer of more digits than Python converts
+        raise error([f"not readable: {exc}"], str(path)) from None
 
 
 def load_config(path: str | Path | None = None) -> Config:
@@ -540,7 +548,9 @@ def _toml_value(v) -> str:
     if isinstance(v, bool):
         return "true" if v else "false"
     if isinstance(v, str):
-        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+        # a TOML basic string: backslash and quote escaped, control characters as \uXXXX
+        return '"' + "".join(f"\\u{ord(c):04x}" if ord(c) < 0x20 or ord(c) == 0x7F
+                             else "\\" + c if c in '\\"' else c for c in v) + '"'
     if isinstance(v, (list, tuple)):
         return "[" + ", ".join(_toml_value(x) for x in v) + "]"
     return repr(v)
