@@ -12,14 +12,7 @@
 #define FOREGROUND_VALUE 255
 #define CHUNK 8
 
-/* 8 consecutive elements by scalar accesses, which the compiler merges into vector moves:
- * PoCL compiles vload8/vstore8 as calls. */
-#define LOAD8(T, p) ((T)((p)[0], (p)[1], (p)[2], (p)[3], (p)[4], (p)[5], (p)[6], (p)[7]))
-#define STORE8(p, v)                                                              \
-    do {                                                                          \
-        (p)[0] = (v).s0; (p)[1] = (v).s1; (p)[2] = (v).s2; (p)[3] = (v).s3;     \
-        (p)[4] = (v).s4; (p)[5] = (v).s5; (p)[6] = (v).s6; (p)[7] = (v).s7;     \
-    } while (0)
+#include "vec8.h"
 
 /* Row prefix sums: one work-item per (row, camera), 8 mask bytes per load. Row 0 and column 0
  * of the integral are written as zero here. */
@@ -43,14 +36,14 @@ __kernel void integral_rows(__global const uchar *mask,   /* M * H * W */
     int sum = 0;
     int x = 0;
     for (; x + CHUNK <= width; x += CHUNK) {
-        int8 prefix = convert_int8(LOAD8(uchar8, row + x) == (uchar8)(FOREGROUND_VALUE)) & 1;
+        int8 prefix = convert_int8(MHT_LOAD8(uchar8, row + x) == (uchar8)(FOREGROUND_VALUE)) & 1;
         /* inclusive scan of 8 lanes in three shifted adds */
         prefix += (int8)(0, prefix.s0, prefix.s1, prefix.s2, prefix.s3, prefix.s4, prefix.s5, prefix.s6);
         prefix += (int8)(0, 0, prefix.s0, prefix.s1, prefix.s2, prefix.s3, prefix.s4, prefix.s5);
         prefix += (int8)(0, 0, 0, 0, prefix.s0, prefix.s1, prefix.s2, prefix.s3);
         prefix += sum;
         sum = prefix.s7;
-        STORE8(out + 1 + x, prefix);
+        MHT_STORE8(out + 1 + x, prefix);
     }
     for (; x < width; ++x) {
         sum += row[x] == FOREGROUND_VALUE;
@@ -72,8 +65,8 @@ __kernel void integral_columns(__global int *integral, const int width, const in
         int8 sum = (int8)(0);
         for (int y = 1; y <= height; ++y) {
             __global int *line = plane + (size_t)y * stride + x;
-            sum += LOAD8(int8, line);
-            STORE8(line, sum);
+            sum += MHT_LOAD8(int8, line);
+            MHT_STORE8(line, sum);
         }
     } else {
         for (int c = x; c <= width; ++c) {

@@ -24,14 +24,7 @@
 #define Q_MIN 1e-6f
 #define CHUNK 8
 
-/* 8 consecutive elements by scalar accesses, which the compiler merges into vector moves (as in
- * occupancy.cl: PoCL compiles vload8/vstore8 as calls). */
-#define LOAD8(T, p) ((T)((p)[0], (p)[1], (p)[2], (p)[3], (p)[4], (p)[5], (p)[6], (p)[7]))
-#define STORE8(p, v)                                                              \
-    do {                                                                          \
-        (p)[0] = (v).s0; (p)[1] = (v).s1; (p)[2] = (v).s2; (p)[3] = (v).s3;     \
-        (p)[4] = (v).s4; (p)[5] = (v).s5; (p)[6] = (v).s6; (p)[7] = (v).s7;     \
-    } while (0)
+#include "vec8.h"
 
 /* foreground[c][y][x] (M x h x w float) = the share of foreground pixels in the block x block
  * tile of camera c, from its full-resolution integral image (M x (H + 1) x (W + 1) int32). */
@@ -114,12 +107,12 @@ __kernel void absence_columns(__global const float *log_row,
         float8 log_g = (float8)(0.0f), sum_g = (float8)(0.0f), sum_bg = (float8)(0.0f);
         for (int y = 0; y < h; ++y) {
             const size_t i = plane + (size_t)y * w + x;
-            log_g += LOAD8(float8, log_row + i);
+            log_g += MHT_LOAD8(float8, log_row + i);
             const float8 g = exp(log_g);
             sum_g += g;
-            sum_bg += LOAD8(float8, foreground + i) * g;
-            STORE8(col_g + i, sum_g);
-            STORE8(col_bg + i, sum_bg);
+            sum_bg += MHT_LOAD8(float8, foreground + i) * g;
+            MHT_STORE8(col_g + i, sum_g);
+            MHT_STORE8(col_bg + i, sum_bg);
         }
         return;
     }
