@@ -494,6 +494,15 @@ def _add_quiet(p) -> None:
     p.add_argument("-q", "--quiet", action="store_true", help="print no progress")
 
 
+def _add_source_options(p, out_metavar: str, out_help: str) -> None:
+    """--input, --out, --config and --frames of the commands that run over a source folder."""
+    p.add_argument("--input", type=Path, required=True, metavar="DIR",
+                   help="simulator output or any folder of per-camera videos/image sequences with calibration/")
+    p.add_argument("--out", type=Path, required=True, metavar=out_metavar, help=out_help)
+    p.add_argument("--config", type=Path, metavar="CONFIG", help="TOML configuration (default: built-in)")
+    p.add_argument("--frames", type=int, metavar="N", help="stop after N frame sets (default: all)")
+
+
 def _add_live_options(p) -> None:
     p.add_argument("--config", type=Path, metavar="CONFIG", help="TOML configuration (default: built-in)")
     p.add_argument("--host", help="address to bind (default: [server] host, 127.0.0.1)")
@@ -580,11 +589,7 @@ RUN/annotated.mkv. Prints the median time per frame of each stage.""", _track, "
   mhtrack track --input sim --out run
   mhtrack evaluate --gt sim/gt.csv --tracks run/tracks.csv --out eval \\
       --events run/events.jsonl""")
-    p.add_argument("--input", type=Path, required=True, metavar="DIR",
-                   help="simulator output or any folder of per-camera videos/image sequences with calibration/")
-    p.add_argument("--out", type=Path, required=True, metavar="RUN", help="run folder to write")
-    p.add_argument("--config", type=Path, metavar="CONFIG", help="TOML configuration (default: built-in)")
-    p.add_argument("--frames", type=int, metavar="N", help="stop after N frame sets (default: all)")
+    _add_source_options(p, "RUN", "run folder to write")
     p.add_argument("--video", action="store_true", help="also write RUN/annotated.mkv")
     p.add_argument("--overwrite", action="store_true", help="replace an earlier run in RUN")
     p.add_argument("--seed", type=int, default=0, help="seed of the particle filters' random numbers")
@@ -630,11 +635,7 @@ circled and, where the source has gt.csv, the people crossed. Score it with eval
                  _detect, """\
   mhtrack detect --input sim --out det --maps
   mhtrack evaluate --gt sim/gt.csv --detections det/detections.csv --out det""")
-    p.add_argument("--input", type=Path, required=True, metavar="DIR",
-                   help="simulator output or any folder of per-camera videos/image sequences with calibration/")
-    p.add_argument("--out", type=Path, required=True, metavar="DIR", help="folder for detections.csv and maps/")
-    p.add_argument("--config", type=Path, metavar="CONFIG", help="TOML configuration (default: built-in)")
-    p.add_argument("--frames", type=int, metavar="N", help="stop after N frame sets (default: all)")
+    _add_source_options(p, "DIR", "folder for detections.csv and maps/")
     p.add_argument("--maps", action="store_true", help="also write OUT/maps/NNNNNN.png")
     p.add_argument("--overwrite", action="store_true", help="replace an earlier detections.csv in OUT")
     _add_quiet(p)
