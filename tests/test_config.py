@@ -135,6 +135,19 @@ def test_malformed_files_give_config_errors_not_tracebacks(tmp_path):
         load_config(longer)
 
 
+@pytest.mark.parametrize("key, absurd", [
+    ("tracker.adapt_to_speed", 1e308), ("tracker.position_noise", 1e6), ("tracker.acceleration_noise", 1e9),
+    ("tracker.likelihood_lambda", 1e300), ("tracker.min_views", 2147483648), ("tracker.loss_frames", 10**20),
+    ("detector.confirm_frames", 10**9), ("server.queue_length", 10**20), ("server.max_clients", 10**9),
+    ("server.max_line_bytes", 10**12), ("server.idle_timeout_s", 1e12), ("fusion.speed_threshold", 1e9),
+])
+def test_absurd_values_are_refused(key, absurd):
+    """Keys whose size drives memory, time or the filters' arithmetic have an upper bound: an absurd
+    value is refused with the range, not accepted to stop the engine or drop every connection."""
+    with pytest.raises(ConfigError, match=f"{key}: must be in"):
+        with_value(Config(), key, absurd)
+
+
 def test_control_characters_in_strings_are_written_back_readable(tmp_path):
     cfg = with_value(Config(), "server.token", 'a\tb\n"c"\\d\x00e\x7f\x1bf')
     path = tmp_path / "c.toml"

@@ -140,7 +140,7 @@ class DetectorConfig:
                              "area's edges; a person found there, at the edge of the views and of the people "
                              "walking in behind them, is registered only with one clean view more than "
                              "tracker.min_views (m); 0 = off", lo=0.0)
-    confirm_frames: int = opt(3, "consecutive frames a detection must persist before registration", lo=1)
+    confirm_frames: int = opt(3, "consecutive frames a detection must persist before registration", lo=1, hi=250)
     clean_overlap: float = opt(0.3, "largest share of a box's region in a view that the regions of the tracked "
                                "targets may cover, in front of it or behind, for the view to be clean: a new "
                                "target registers from clean views only, and appearance models come from clean "
@@ -167,23 +167,23 @@ class TrackerConfig:
                                lo=1, hi=1_000_000)
     motion_model: str = opt("cwna", "motion model of the particle filters", choices=("brownian", "cwna"))
     position_noise: float = opt(0.03, "Brownian position noise per frame, standard deviation (m)",
-                                lo=0.0, lo_open=True)
+                                lo=0.0, lo_open=True, hi=1.0)
     acceleration_noise: float = opt(6.0, "CWNA acceleration noise, standard deviation (m/s^2)",
-                                    lo=0.0, lo_open=True)
+                                    lo=0.0, lo_open=True, hi=100.0)
     adapt_to_speed: float = opt(0.5, "extra position noise per frame as a fraction of the distance the "
-                                "target moves in a frame (speed x dt); 0 = off", lo=0.0)
+                                "target moves in a frame (speed x dt); 0 = off", lo=0.0, hi=10.0)
     likelihood_lambda: float = opt(0.05, "lambda of the likelihood exp(-sum_m d_m^2 / lambda) (Eq. 3.13)",
-                                   lo=0.0, lo_open=True)
+                                   lo=0.0, lo_open=True, hi=100.0)
     penalty: str = opt("linear", "proximity penalty against other targets (Eq. 3.14-3.15)",
                        choices=("none", "hard", "linear"))
     penalty_distance: float = opt(0.35, "hypotheses closer than D_h to another target are penalised (m)",
-                                  lo=0.0)
-    penalty_factor: float = opt(0.35, "F of the linear penalty H = d_min / F", lo=0.0, lo_open=True)
+                                  lo=0.0, hi=5.0)
+    penalty_factor: float = opt(0.35, "F of the linear penalty H = d_min / F", lo=0.0, lo_open=True, hi=100.0)
     smoothing: float = opt(0.5, "exponential smoothing of the estimate; 0 = none, towards 1 = heavy",
                            lo=0.0, hi=1.0)
     box_size: tuple[float, ...] = opt((0.2, 0.3, 1.8), "target box: width (x), depth (y), height (z) (m)",
                                       length=3, lo=0.01)
-    min_views: int = opt(2, "views a target must be visible in to be updated; fewer and it coasts", lo=1)
+    min_views: int = opt(2, "views a target must be visible in to be updated; fewer and it coasts", lo=1, hi=64)
     claimed_pixels: bool = opt(True, "a hypothesis's pixels that the occlusion raster gives to another target "
                                "are left out of its colour histogram; where that target is in front they "
                                "are left out of its region, else (and always for a look-alike) they count "
@@ -213,8 +213,9 @@ class TrackerConfig:
                                   "their heads stand apart (a group dressed alike keeps head_lambda: in contact "
                                   "a head box takes in the neighbours' heads)", lo=0.0, lo_open=True)
     loss_distance: float = opt(0.8, "fused distance above which the evidence counts as missing",
-                               lo=0.0, lo_open=True)
-    loss_frames: int = opt(25, "frames of missing evidence after which a target is declared lost", lo=1)
+                               lo=0.0, lo_open=True, hi=10.0)
+    loss_frames: int = opt(25, "frames of missing evidence after which a target is declared lost", lo=1,
+                           hi=100_000)
     vanish_distance: float = opt(0.85, "fused distance at or above which the target's region holds nothing of "
                                  "it in any view it is seen in (the person is gone; a tracked person scores "
                                  "below 0.8 on the thesis scenarios)", lo=0.0, lo_open=True)
@@ -260,8 +261,9 @@ class FusionConfig:
     enabled: bool = opt(True, "weight the modalities by scene analysis; off = fixed weights below")
     classes: str = opt("binary", "usability classes: binary (bad, good) or ternary (bad, ok, good)",
                        choices=("binary", "ternary"))
-    speed_threshold: float = opt(0.025, "V_st: slower targets make flow unusable (m/s)", lo=0.0)
-    distance_threshold: float = opt(0.5, "d_min: closer targets are checked for similar heading (m)", lo=0.0)
+    speed_threshold: float = opt(0.025, "V_st: slower targets make flow unusable (m/s)", lo=0.0, hi=10.0)
+    distance_threshold: float = opt(0.5, "d_min: closer targets are checked for similar heading (m)", lo=0.0,
+                                    hi=10.0)
     heading_threshold_deg: float = opt(25.0, "theta_min: heading difference below which flow is unusable "
                                        "near another target (degrees)", lo=0.0, hi=180.0)
     fixed_w_colour: float = opt(1.0, "colour weight when fusion is off", lo=0.0, hi=1.0)
@@ -303,16 +305,18 @@ class ServerConfig:
     http_port: int = opt(7701, "HTTP port of the dashboard; 0 = no dashboard", lo=0, hi=65535)
     token: str = opt("", "token that control commands must carry; empty = none needed")
     max_clients: int = opt(64, "simultaneous clients (with a token, one more place is kept for a client "
-                           "whose first request carries it)", lo=1)
+                           "whose first request carries it)", lo=1, hi=10_000)
     max_clients_per_peer: int = opt(56, "simultaneous clients from one address; all local processes share "
                                     "127.0.0.1, so it must cover the local clients, and the rest of "
-                                    "max_clients stays for other hosts", lo=1)
+                                    "max_clients stays for other hosts", lo=1, hi=10_000)
     idle_timeout_s: float = opt(10.0, "a connection that sends no valid request within this many seconds "
-                                "is closed (one that has sent one is a client, however quiet)", lo=0.1)
+                                "is closed (one that has sent one is a client, however quiet)", lo=0.1,
+                                hi=3600.0)
     max_subscriptions: int = opt(16, "subscriptions per client; one more is refused with "
                                  "too_many_subscriptions", lo=1, hi=1024)
-    queue_length: int = opt(256, "updates queued per subscriber before the oldest are dropped", lo=1)
-    max_line_bytes: int = opt(65536, "longest accepted request line", lo=64)
+    queue_length: int = opt(256, "updates queued per subscriber before the oldest are dropped", lo=1,
+                            hi=100_000)
+    max_line_bytes: int = opt(65536, "longest accepted request line", lo=64, hi=16 * 1024 * 1024)
     allowed_hosts: tuple[str, ...] = opt((), "host names the dashboard also answers to in the Host and "
                                          "Origin headers (a DNS name of this machine, a reverse proxy); "
                                          "empty = only the address it was reached on (and localhost when "
