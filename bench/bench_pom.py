@@ -64,7 +64,7 @@ def numpy_iterations(foreground, strips, q, iterations, params):
 def _case(device, cells_per_side: int, block: int | None) -> Case:
     """``block``: tile side in pixels, None for the pipeline's."""
     from mhtrack.ops.occupancy import Occupancy
-    from mhtrack.ops.pom import OccupancyMap, PomParams, block_strips, clipped_strips
+    from mhtrack.ops.pom import OccupancyMap, PomParams, block_strips
     from mhtrack.pipeline import MAP_NOISE, MAP_PEOPLE_PER_M2, MAP_SIGMA, MAP_STRIPS, map_block
     from mhtrack.tracking.detection import (candidates, filled_in_view, floor_grid, grid_shape, map_peaks,
                                             silhouette_strips)
@@ -86,7 +86,7 @@ def _case(device, cells_per_side: int, block: int | None) -> Case:
                 mask[c, y0:y1, x0:x1] = 255
         occ = Occupancy(device, M, HEIGHT, WIDTH)
         occ.integrate(mask)
-        tiles = clipped_strips(block_strips(strips, block, h, w), h, w)
+        tiles = block_strips(strips, block, h, w)
         pom_map = OccupancyMap(device, tiles, h, w, params)
         pom_map.foreground_from(occ.integral, HEIGHT, WIDTH, block)
         return {"map": pom_map, "occ": occ, "cells": cells, "people": people, "strips": strips,

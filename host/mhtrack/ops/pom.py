@@ -94,8 +94,8 @@ class OccupancyMap:
     """POM for K floor cells seen by M cameras, on maps of ``height`` x ``width`` tiles.
 
     ``strips``: (M, K, S, 4) int each cell's box in each view as S disjoint strips in tiles
-    (:func:`block_strips`), clipped to the map here; empty strips have x1 <= x0 or y1 <= y0. The occupancy is in
-    :attr:`q` ((K,) float32 after :meth:`solve`)."""
+    (:func:`block_strips`), clipped to the map here; empty strips have x1 <= x0 or y1 <= y0. The
+    occupancy is in :attr:`q` ((K,) float32 after :meth:`solve`)."""
 
     def __init__(self, device: Device, strips: np.ndarray, height: int, width: int,
                  params: PomParams = PomParams()):
@@ -138,6 +138,15 @@ class OccupancyMap:
         self._views = device.empty(M)
         self.q = np.full(K, params.prior, np.float32)
         self.iterations = 0
+        # an iteration's arguments never change: set once, so that an iteration only queues
+        hw = (np.int32(w), np.int32(h))
+        self._rows.set_args(self._start, self._cell, self._log_absence, self._log_row, *hw)
+        self._columns.set_args(self._log_row, self.foreground, self._col_g, self._col_bg, *hw)
+        self._integral.set_args(self._col_g, self._col_bg, self._ii, *hw)
+        self._update.set_args(self._strips, self._ii, self._foreground_total, self._views, self._fixed,
+                              self._q, self._log_absence, self._change, np.int32(K), np.int32(M),
+                              np.int32(self.n_strips), *hw, np.float32(np.log((1 - params.prior) / params.prior)),
+                              np.float32(1.0 / params.sigma), np.float32(params.damping), np.float32(params.noise))
 
     def set_foreground(self, foreground: np.ndarray) -> None:
         """The views' foreground, (M, height, width) float in [0, 1]."""
@@ -178,23 +187,14 @@ class OccupancyMap:
         cl.enqueue_nd_range_kernel(self.device.queue, self._total, (self.cameras,), None)
 
     def _queue_iteration(self) -> None:
-        d, q = self.device, self.device.queue
-        M, h, w = self.cameras, np.int32(self.height), np.int32(self.width)
-        p = self.params
-        self._rows.set_args(self._start, self._cell, self._log_absence, self._log_row, w, h)
+        d, q, M = self.device, self.device.queue, self.cameras
         cl.enqueue_nd_range_kernel(q, self._rows, (d.round_up(self.height, self._local_rows), M),
                                    (self._local_rows, 1))
-        self._columns.set_args(self._log_row, self.foreground, self._col_g, self._col_bg, w, h)
         column_items = -(-self.width // CHUNK)
         cl.enqueue_nd_range_kernel(q, self._columns, (d.round_up(column_items, self._local_columns), M),
                                    (self._local_columns, 1))
-        self._integral.set_args(self._col_g, self._col_bg, self._ii, w, h)
         cl.enqueue_nd_range_kernel(q, self._integral, (d.round_up(self.height + 1, self._local_integral), M),
                                    (self._local_integral, 1))
-        self._update.set_args(self._strips, self._ii, self._foreground_total, self._views, self._fixed,
-                              self._q, self._log_absence, self._change, np.int32(self.cells), np.int32(M),
-                              np.int32(self.n_strips), w, h, np.float32(np.log((1 - p.prior) / p.prior)),
-                              np.float32(1.0 / p.sigma), np.float32(p.damping), np.float32(p.noise))
         cl.enqueue_nd_range_kernel(q, self._update, (d.round_up(self.cells, self._local_update),),
                                    (self._local_update,))
 
