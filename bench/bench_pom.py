@@ -15,7 +15,6 @@ import numpy as np
 from bench.bench_hypotheses import HEIGHT, M, WIDTH, ceiling_cameras
 from bench.harness import Case
 
-BOX = (0.3, 0.3, 1.8)
 PEOPLE = 6
 ITERATIONS = 10
 
@@ -64,25 +63,26 @@ def numpy_iterations(foreground, strips, q, iterations, params):
 def _case(device, cells_per_side: int, block: int | None) -> Case:
     """``block``: tile side in pixels, None for the pipeline's."""
     from mhtrack.ops.occupancy import Occupancy
-    from mhtrack.ops.pom import OccupancyMap, PomParams, block_strips
-    from mhtrack.pipeline import MAP_NOISE, MAP_PEOPLE_PER_M2, MAP_SIGMA, MAP_STRIPS, map_block
+    from mhtrack.config import TrackerConfig
+    from mhtrack.ops.pom import OccupancyMap, block_strips
+    from mhtrack.pipeline import MAP_STRIPS, map_block, map_model
     from mhtrack.tracking.detection import (candidates, filled_in_view, floor_grid, grid_shape, map_peaks,
                                             silhouette_strips)
     step = 6.0 / cells_per_side
     block = map_block(WIDTH) if block is None else block
-    params = PomParams(prior=MAP_PEOPLE_PER_M2 * step * step, sigma=MAP_SIGMA, noise=MAP_NOISE)
+    box, params = map_model(TrackerConfig().box_size, step)
     h, w = -(-HEIGHT // block), -(-WIDTH // block)
 
     def setup(rng):
         cameras = ceiling_cameras(rng)
         cells = floor_grid((0, 0, 6, 6), step)
         people = np.column_stack([rng.uniform(0.8, 5.2, (PEOPLE, 2)), np.zeros(PEOPLE)])
-        full = [silhouette_strips(c, cells, BOX, MAP_STRIPS) for c in cameras]
+        full = [silhouette_strips(c, cells, box, MAP_STRIPS) for c in cameras]
         strips = np.stack([s for s, _ in full])
         in_view = np.stack([v for _, v in full], axis=1)
         mask = np.zeros((M, HEIGHT, WIDTH), np.uint8)
         for c, cam in enumerate(cameras):
-            for x0, y0, x1, y1 in silhouette_strips(cam, people, BOX, MAP_STRIPS)[0].reshape(-1, 4):
+            for x0, y0, x1, y1 in silhouette_strips(cam, people, box, MAP_STRIPS)[0].reshape(-1, 4):
                 mask[c, y0:y1, x0:x1] = 255
         occ = Occupancy(device, M, HEIGHT, WIDTH)
         occ.integrate(mask)

@@ -104,6 +104,15 @@ def map_block(width: int) -> int:
     return max(1, int(width) // MAP_TILES_ACROSS)
 
 
+def map_model(box_size, grid_step: float) -> tuple[tuple[float, float, float], PomParams]:
+    """The occupancy map's person box (``box_size``, the target box, made square) and its model
+    for cells ``grid_step`` m apart."""
+    width, depth, height = box_size
+    side = max(width, depth)
+    prior = min(0.5, MAP_PEOPLE_PER_M2 * grid_step * grid_step)
+    return (side, side, height), PomParams(prior=prior, sigma=MAP_SIGMA, noise=MAP_NOISE)
+
+
 class FrameProcessor:
     """The kernels of M cameras of one image size, for one config."""
 
@@ -187,12 +196,9 @@ class FrameProcessor:
         block = map_block(self.width)
         key = cells.tobytes()
         if self._map is None or key != self._map_cells:
-            width, depth, height = self.cfg.tracker.box_size
-            box = (max(width, depth), max(width, depth), height)
+            box, params = map_model(self.cfg.tracker.box_size, self.cfg.detector.grid_step)
             h, w = -(-self.height // block), -(-self.width // block)
             strips = np.stack([silhouette_strips(cam, cells, box, MAP_STRIPS)[0] for cam in self.cameras])
-            step = self.cfg.detector.grid_step
-            params = PomParams(prior=min(0.5, MAP_PEOPLE_PER_M2 * step * step), sigma=MAP_SIGMA, noise=MAP_NOISE)
             self._map = OccupancyMap(self.device, block_strips(strips, block, h, w), h, w, params)
             self._map_cells = key
             initial = None

@@ -161,27 +161,20 @@ class ReferenceObserver:
 
     def occupancy_map(self, cells, views, iterations=40):
         """(C,) the paper's mean field (``reference/pom.py``) over the masks in the pipeline's
-        tiles, with its person box, prior and sigma, from the prior (an observer sees
-        one frame: ``iterations`` stand in for the pipeline's start from the last frame's map).
-        ``cells``: a floor grid whose spacing is its first two x positions' difference."""
-        from mhtrack.ops.pom import PomParams, block_strips
-        from mhtrack.pipeline import MAP_NOISE, MAP_PEOPLE_PER_M2, MAP_SIGMA, MAP_STRIPS, map_block
-        from reference.pom import pom
+        tiles, with its person box and model, from the prior (an observer sees one frame:
+        ``iterations`` stand in for the pipeline's start from the last frame's map). ``cells``: a
+        floor grid whose spacing is its first two x positions' difference."""
+        from mhtrack.ops.pom import block_strips
+        from mhtrack.pipeline import MAP_STRIPS, map_block, map_model
+        from reference.pom import block_foreground, pom
         cells = np.asarray(cells, np.float64)
-        step = float(np.diff(np.unique(cells[:, 0]))[0]) if len(np.unique(cells[:, 0])) > 1 else 0.1
-        width, depth, height = self.box
-        box = (max(width, depth), max(width, depth), height)
+        xs = np.unique(cells[:, 0])
+        box, params = map_model(self.box, float(xs[1] - xs[0]) if len(xs) > 1 else 0.1)
         M, H, W = self.mask.shape
         block = map_block(W)
-        h, w = -(-H // block), -(-W // block)
-        padded = np.zeros((M, h * block, w * block))
-        padded[:, :H, :W] = self.mask
-        counts = np.zeros_like(padded)
-        counts[:, :H, :W] = 1
-        tiles = padded.reshape(M, h, block, w, block).sum(axis=(2, 4)) / counts.reshape(M, h, block, w, block).sum(axis=(2, 4))
+        tiles = block_foreground(np.where(self.mask, 255, 0).astype(np.uint8), block)
         strips = block_strips(np.stack([silhouette_strips(c, cells, box, MAP_STRIPS)[0] for c in self.cameras]),
-                              block, h, w)
-        params = PomParams(prior=MAP_PEOPLE_PER_M2 * step * step, sigma=MAP_SIGMA, noise=MAP_NOISE)
+                              block, *tiles.shape[1:])
         return pom(tiles, strips, iterations, params.prior, params.sigma, params.damping, params.noise,
                    views=np.asarray(views, bool))
 
