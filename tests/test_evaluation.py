@@ -334,6 +334,8 @@ def test_read_detections_and_bad_files(tmp_path):
     good = tmp_path / "d.csv"
     good.write_text("frame,x,y,score\n2,1.0,2.0,0.9\n0,0.5,0.5,0.7\n")
     np.testing.assert_array_equal(read_detections(good), [[0, 0.5, 0.5, 0.7], [2, 1.0, 2.0, 0.9]])
+    good.write_text("y,frame,x\n2.0,3,1.0\n")  # any column order; no score: each scores 1
+    np.testing.assert_array_equal(read_detections(good), [[3, 1.0, 2.0, 1.0]])
     for text, message in (("frame,x\n0,1\n", "header lacks y"), ("frame,x,y\n0,1,zz\n", "malformed"),
                           ("frame,x,y\n0,1,nan\n", "non-finite")):
         good.write_text(text)

@@ -53,9 +53,7 @@ def _evaluate_detections(args) -> int:
     from mhtrack import evaluation
     gt, found = evaluation.read_positions(args.gt), evaluation.read_detections(args.detections)
     if args.area:
-        gt = evaluation.within_area(gt, args.area)
-        x0, y0, x1, y1 = args.area
-        found = found[(found[:, 1] >= x0) & (found[:, 1] <= x1) & (found[:, 2] >= y0) & (found[:, 2] <= y1)]
+        gt, found = evaluation.within_area(gt, args.area), evaluation.within_area(found, args.area, x_column=1)
     metrics = evaluation.detection_metrics(gt, found, args.gate)
     if args.area:
         metrics["area"] = list(args.area)

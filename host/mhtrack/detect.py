@@ -21,6 +21,7 @@ import cv2
 import numpy as np
 
 from mhtrack.config import Config
+from mhtrack.evaluation import read_ground_truth
 from mhtrack.progress import Progress
 from mhtrack.sources import FolderSource, stack_frames
 from mhtrack.tracking.detection import floor_grid, grid_shape, map_peaks, scan_area
@@ -71,7 +72,7 @@ def run(input_dir, cfg: Config, out, frames: int | None = None, maps: bool = Fal
     area = scan_area(cfg.areas.detection_area, cfg.areas.tracking_area, cfg.detector.edge_margin)
     cells = floor_grid(area, cfg.detector.grid_step)
     shape = grid_shape(area, cfg.detector.grid_step)
-    gt = _ground_truth(Path(input_dir)) if maps else None
+    gt = read_ground_truth(input_dir) if maps else None
     n = len(source) if frames is None else min(int(frames), len(source))
     out.mkdir(parents=True, exist_ok=True)
     if maps:
@@ -101,10 +102,3 @@ def run(input_dir, cfg: Config, out, frames: int | None = None, maps: bool = Fal
     bar.close()
     return {"frames": n, "detections": count, "ms_per_frame": float(np.median(times)) if times else 0.0}
 
-
-def _ground_truth(folder: Path) -> np.ndarray | None:
-    from mhtrack.evaluation import EvaluationError, read_positions
-    try:
-        return read_positions(folder / "gt.csv") if (folder / "gt.csv").is_file() else None
-    except EvaluationError:
-        return None

@@ -26,43 +26,68 @@ class EvaluationError(ValueError):
     """A ground-truth or track file is missing or malformed."""
 
 
+def _read_columns(path: str | Path, names: tuple[str, ...], defaults: dict | None = None) -> np.ndarray:
+    """(N, len(names)) float64 of the named columns of a CSV with a header row (other columns
+    ignored, blank lines skipped); a column named in ``defaults`` may be absent and takes its
+    value. Raises :class:`EvaluationError` naming the file (and line) for a missing column, a
+    malformed row, a non-finite value or an unreadable file."""
+    path = Path(path)
+    defaults = defaults or {}
+    try:
+        with path.open(newline="") as fh:
+            reader = csv.reader(fh)
+            header = [h.strip() for h in next(reader, [])]
+            missing = [c for c in names if c not in header and c not in defaults]
+            if missing:
+                raise EvaluationError(f"{path}: header lacks {', '.join(missing)} (got {','.join(header)})")
+            present = [c for c in names if c in header]
+            cols = [header.index(c) for c in present]
+            rows = []
+            for lineno, row in enumerate(reader, start=2):
+                if not row:
+                    continue
+                try:
+                    values = dict(zip(present, (float(row[c]) for c in cols)))
+                except (ValueError, IndexError):
+                    raise EvaluationError(f"{path}:{lineno}: malformed row {row!r}") from None
+                rows.append([values.get(c, defaults.get(c)) for c in names])
+    except OSError as exc:
+        raise EvaluationError(f"{path}: cannot read ({exc.strerror})") from None
+    data = np.array(rows, dtype=np.float64).reshape(-1, len(names))
+    if not np.all(np.isfinite(data)):
+        raise EvaluationError(f"{path}: non-finite values")
+    return data
+
+
 def read_positions(path: str | Path) -> np.ndarray:
     """Read a CSV with header ``frame,id,x,y,z`` (more columns may follow).
 
     Returns:
         (N, 5) float64 array of frame, id, x, y, z (metres), sorted by frame then id.
     """
-    path = Path(path)
-    try:
-        with path.open(newline="") as fh:
-            reader = csv.reader(fh)
-            header = [h.strip() for h in next(reader, [])]
-            missing = [c for c in ("frame", "id", "x", "y", "z") if c not in header]
-            if missing:
-                raise EvaluationError(f"{path}: header lacks {', '.join(missing)} (got {','.join(header)})")
-            cols = [header.index(c) for c in ("frame", "id", "x", "y", "z")]
-            rows = []
-            for lineno, row in enumerate(reader, start=2):
-                if not row:
-                    continue
-                try:
-                    rows.append([float(row[c]) for c in cols])
-                except (ValueError, IndexError):
-                    raise EvaluationError(f"{path}:{lineno}: malformed row {row!r}") from None
-    except OSError as exc:
-        raise EvaluationError(f"{path}: cannot read ({exc.strerror})") from None
-    data = np.array(rows, dtype=np.float64).reshape(-1, 5)
-    if not np.all(np.isfinite(data)):
-        raise EvaluationError(f"{path}: non-finite values")
+    data = _read_columns(path, ("frame", "id", "x", "y", "z"))
     return data[np.lexsort((data[:, 1], data[:, 0]))]
 
 
-def within_area(rows: np.ndarray, area) -> np.ndarray:
-    """The rows (frame, id, x, y, z) whose floor position lies in ``area`` (xmin, ymin, xmax, ymax):
+def read_ground_truth(folder: str | Path) -> np.ndarray | None:
+    """The rows of a source folder's ``gt.csv`` (simulator output) as :func:`read_positions`
+    gives them; None where there is none or it is unreadable (a source of one's own cameras)."""
+    path = Path(folder) / "gt.csv"
+    if not path.is_file():
+        return None
+    try:
+        return read_positions(path)
+    except EvaluationError:
+        return None
+
+
+def within_area(rows: np.ndarray, area, x_column: int = 2) -> np.ndarray:
+    """The rows whose floor position (columns ``x_column`` and the next: x, y of frame, id, x, y, z
+    by default; 1 for detections' frame, x, y, score) lies in ``area`` (xmin, ymin, xmax, ymax):
     people outside the tracking area are neither to be tracked nor counted."""
     x0, y0, x1, y1 = area
-    keep = (rows[:, 2] >= x0) & (rows[:, 2] <= x1) & (rows[:, 3] >= y0) & (rows[:, 3] <= y1)
-    return rows[keep]
+    x, y = rows[:, x_column], rows[:, x_column + 1]
+    return rows[(x >= x0) & (x <= x1) & (y >= y0) & (y <= y1)]
 
 
 def floor_distances(gt_xy: np.ndarray, track_xy: np.ndarray, gate_m: float) -> np.ndarray:
@@ -224,31 +249,9 @@ def evaluate(gt: np.ndarray, tracks: np.ndarray, gate_m: float = 0.5) -> tuple[d
 
 
 def read_detections(path: str | Path) -> np.ndarray:
-    """Read ``mhtrack detect``'s CSV (header ``frame,x,y,score``): (D, 4) float64 frame, x, y
-    (metres), score, sorted by frame."""
-    path = Path(path)
-    try:
-        with path.open(newline="") as fh:
-            reader = csv.reader(fh)
-            header = [h.strip() for h in next(reader, [])]
-            missing = [c for c in ("frame", "x", "y") if c not in header]
-            if missing:
-                raise EvaluationError(f"{path}: header lacks {', '.join(missing)} (got {','.join(header)})")
-            cols = [header.index(c) for c in ("frame", "x", "y")] + ([header.index("score")] if "score" in header else [])
-            rows = []
-            for lineno, row in enumerate(reader, start=2):
-                if not row:
-                    continue
-                try:
-                    values = [float(row[c]) for c in cols]
-                except (ValueError, IndexError):
-                    raise EvaluationError(f"{path}:{lineno}: malformed row {row!r}") from None
-                rows.append(values + [1.0] * (4 - len(values)))
-    except OSError as exc:
-        raise EvaluationError(f"{path}: cannot read ({exc.strerror})") from None
-    data = np.array(rows, dtype=np.float64).reshape(-1, 4)
-    if not np.all(np.isfinite(data)):
-        raise EvaluationError(f"{path}: non-finite values")
+    """Read ``mhtrack detect``'s CSV (header ``frame,x,y,score``; without a score column each
+    detection scores 1): (D, 4) float64 frame, x, y (metres), score, sorted by frame."""
+    data = _read_columns(path, ("frame", "x", "y", "score"), {"score": 1.0})
     return data[np.argsort(data[:, 0], kind="stable")]
 
 
@@ -294,9 +297,8 @@ def detection_metrics(gt: np.ndarray, detections: np.ndarray, gate_m: float = 0.
 
 def format_detection_summary(metrics: dict) -> str:
     """One line for the terminal."""
-    def f(key, scale=1.0, fmt=".3f"):
-        v = metrics[key]
-        return "n/a" if v is None else format(scale * v, fmt)
+    def f(key):
+        return "n/a" if metrics[key] is None else f"{metrics[key]:.3f}"
     return (f"MODA {f('moda')}  MODP {f('modp')}  precision {f('precision')}  recall {f('recall')}  "
             f"({metrics['matches']} matched, {metrics['false_positives']} FP, {metrics['misses']} misses "
             f"of {metrics['people']} person-frames in {metrics['frames']} frames)")

@@ -118,13 +118,9 @@ def top_view(tracks: dict, area, path, gt: dict | None = None, scale_px_per_m: i
 def ground_truth_paths(input_dir, frames: int) -> dict | None:
     """The floor paths ``{id: [(x, y), ...]}`` of ``input_dir/gt.csv`` (simulator output) over its
     first ``frames`` frames, for :func:`top_view`; None where there is none or it is unreadable."""
-    from mhtrack.evaluation import EvaluationError, read_positions
-    path = Path(input_dir) / "gt.csv"
-    if not path.is_file():
-        return None
-    try:
-        rows = read_positions(path)
-    except EvaluationError:
+    from mhtrack.evaluation import read_ground_truth
+    rows = read_ground_truth(input_dir)
+    if rows is None:
         return None
     rows = rows[rows[:, 0] < frames]
     return {int(i): rows[rows[:, 1] == i, 2:4] for i in np.unique(rows[:, 1])} or None
