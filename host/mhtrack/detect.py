@@ -66,8 +66,8 @@ def run(input_dir, cfg: Config, out, frames: int | None = None, maps: bool = Fal
     for warning in warnings:
         sys.stderr.write(f"mhtrack detect: warning: {warning}\n")
     if device is None:
-        from mhtrack.device import Device
-        device = Device(cfg.device.name if cfg.device.name != "auto" else None)
+        from mhtrack.device import configured_device
+        device = configured_device(cfg.device.name)
     processor = FrameProcessor(device, source.cameras, cfg)
     area = scan_area(cfg.areas.detection_area, cfg.areas.tracking_area, cfg.detector.edge_margin)
     cells = floor_grid(area, cfg.detector.grid_step)

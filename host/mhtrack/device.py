@@ -335,6 +335,13 @@ class Device:
 _default: Device | None = None
 
 
+def configured_device(name: str) -> Device:
+    """A new device for a configuration's ``[device] name``: ``auto`` leaves the choice to
+    ``$MHTRACK_DEVICE``, then to :func:`choose_device`'s ``auto``; any other name is matched as
+    given."""
+    return Device(None if name == "auto" else name)
+
+
 def default_device() -> Device:
     """The process-wide device chosen by ``$MHTRACK_DEVICE`` (or ``auto``), made on first use."""
     global _default

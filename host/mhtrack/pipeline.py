@@ -449,8 +449,8 @@ class TrackerEngine:
 
     def __init__(self, source: FolderSource, cfg: Config, device=None, seed: int = 0):
         if device is None:
-            from mhtrack.device import Device
-            device = Device(cfg.device.name if cfg.device.name != "auto" else None)
+            from mhtrack.device import configured_device
+            device = configured_device(cfg.device.name)
         cfg, self.areas, self.warnings = areas_in_force(source, cfg)
         self.source, self.cfg, self.device = source, cfg, device
         self.cameras = tuple(source.camera_names)
