@@ -510,7 +510,6 @@ def test_a_person_partly_hidden_by_another_is_located_where_they_stand(offset):
 
 
 @pytest.mark.slow
-@pytest.mark.slow
 def test_the_reference_observers_occupancy_map_finds_box_people():
     """Three box people, two of them 0.6 m apart: the map's peaks are where they stand, and
     nowhere else on the floor around them."""
@@ -527,6 +526,7 @@ def test_the_reference_observers_occupancy_map_finds_box_people():
     assert np.all(d.min(axis=1) < 0.15) and np.all(d.min(axis=0) < 0.15)
 
 
+@pytest.mark.slow
 def test_no_people_no_targets():
     cams = _cameras(120, 90)
     tracker = Tracker(in_lab(Config()), len(cams), fps=25)

@@ -396,11 +396,11 @@ class Tracker:
     def _detect(self, frame, observer, ev, raster=None) -> None:
         dcfg = self.cfg.detector
         cells = floor_grid(self._scan_area(), dcfg.grid_step)
-        # the whole grid is measured every frame (the same boxes, so their projections can be
-        # reused); cells near existing targets are dropped afterwards
         if dcfg.occupancy_map:
             found, contact = self._map_candidates(cells, observer)
         else:
+            # the whole grid is measured every frame (the same boxes, so their projections can be
+            # reused); cells near existing targets are dropped afterwards
             occupancy, in_view = observer.occupancy(cells)
             in_view = self._detecting(in_view)
             clearance = self._clearance(cells)
