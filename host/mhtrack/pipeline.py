@@ -258,11 +258,13 @@ class DeviceObserver:
                                                prefix="ghosts").read(p.device.queue)
         flags, rects = boxes["flags"], boxes["regions"]
         now, before = p.recent_frames[-1], p.recent_frames[0]
+        # the others' pixels are those the background model does not learn under them
+        grow = np.array([-1, -1, 1, 1]) * p.cfg.background.freeze_margin_px
         for i in range(len(pos)):
             for m in np.flatnonzero(self.usable & (flags[i] == 0)):
-                if moving_share(before[m], now[m], self._mask[m], rects[i, m]) > MOVING_SHARE:
+                near = rects[len(pos):, m][flags[len(pos):, m] == 0].astype(np.int64) + grow
+                if moving_share(before[m], now[m], self._mask[m], rects[i, m], near) > MOVING_SHARE:
                     continue  # a person moves there
-                near = rects[len(pos):, m][flags[len(pos):, m] == 0]
                 out[i, m] = surroundings_distance(now[m], self._mask[m], rects[i, m], near)
         return out
 
@@ -566,7 +568,7 @@ class TrackerEngine:
         mask = np.zeros((len(self.cameras), h, w), np.uint8)
         for m in range(len(self.cameras)):
             mask[m][region_mask(ghost_regions[m].astype(np.int64) + grow, h, w)] = 255
-            mask[m][region_mask(targets[m], h, w)] = 0
+            mask[m][region_mask(targets[m].astype(np.int64) + grow, h, w)] = 0
         self.processor.bgsub.reinitialise(frames, mask)
 
     def _update_background(self, frames, changed: list[int], events: list) -> None:

@@ -48,14 +48,25 @@ def _clipped(rect, width: int, height: int) -> tuple[int, int, int, int]:
     return max(x0, 0), max(y0, 0), min(x1, width), min(y1, height)
 
 
-def moving_share(before_bgr: np.ndarray, now_bgr: np.ndarray, mask: np.ndarray, rect) -> float:
+def _outside(others, x0: int, y0: int, shape) -> np.ndarray:
+    """(h, w) bool: the pixels of the window at (``x0``, ``y0``) of ``shape`` outside every one of
+    the (K, 4) rectangles ``others`` (x0, y0, x1, y1, end exclusive)."""
+    keep = np.ones(shape, bool)
+    for ox0, oy0, ox1, oy1 in np.asarray(others, np.int64).reshape(-1, 4):
+        keep[max(oy0 - y0, 0):max(oy1 - y0, 0), max(ox0 - x0, 0):max(ox1 - x0, 0)] = False
+    return keep
+
+
+def moving_share(before_bgr: np.ndarray, now_bgr: np.ndarray, mask: np.ndarray, rect, others=()) -> float:
     """Share of the foreground pixels of a region (``rect`` x0, y0, x1, y1) whose colour changed by
     more than ``MOTION_DN`` in some channel between two (H, W, 3) uint8 images: a ghost has no
-    motion, a person walking in or out of it has. 0 where the region holds no foreground."""
+    motion, a person walking in or out of it has. The (K, 4) rectangles ``others`` of tracked
+    people are left out: their motion is theirs, not the region's. 0 where the region holds no
+    foreground."""
     x0, y0, x1, y1 = _clipped(rect, mask.shape[1], mask.shape[0])
     if x1 <= x0 or y1 <= y0:
         return 0.0
-    fg = mask[y0:y1, x0:x1] == 255
+    fg = (mask[y0:y1, x0:x1] == 255) & _outside(others, x0, y0, (y1 - y0, x1 - x0))
     if not fg.any():
         return 0.0
     diff = np.abs(now_bgr[y0:y1, x0:x1].astype(np.int16) - before_bgr[y0:y1, x0:x1].astype(np.int16)).max(axis=2)
@@ -85,12 +96,8 @@ def surroundings_distance(image_bgr: np.ndarray, mask: np.ndarray, rect, others=
     m = mask[Y0:Y1, X0:X1]
     inner = np.zeros(m.shape, bool)
     inner[y0 - Y0:y1 - Y0, x0 - X0:x1 - X0] = True
-    fg, bg = inner & (m == 255), ~inner & (m == 0)
-    for ox0, oy0, ox1, oy1 in np.asarray(others, np.int64).reshape(-1, 4):
-        keep = np.ones(m.shape, bool)
-        keep[max(oy0 - Y0, 0):max(oy1 - Y0, 0), max(ox0 - X0, 0):max(ox1 - X0, 0)] = False
-        fg &= keep
-        bg &= keep
+    keep = _outside(others, X0, Y0, m.shape)
+    fg, bg = inner & (m == 255) & keep, ~inner & (m == 0) & keep
     if fg.sum() < MIN_PIXELS or bg.sum() < MIN_PIXELS:
         return 1.0
     hsv = cv2.cvtColor(np.ascontiguousarray(image_bgr[Y0:Y1, X0:X1]), cv2.COLOR_BGR2HSV).astype(np.int64)
