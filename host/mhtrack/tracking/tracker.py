@@ -428,11 +428,20 @@ class Tracker:
         """The peaks of the occupancy map over ``cells`` (C, 3), ``contact_radius`` apart, split
         into those ``exclusion_radius`` or more from every target and those nearer (but
         ``contact_radius`` or more): a tracked person is a peak of the map too, and is not found
-        again."""
+        again. A peak needs the scan's evidence in fewer views: its box filled to
+        ``occupancy_threshold`` in as many views as the scan asks to see it whole (what the map
+        makes of foreground that no whole silhouette holds, a strip of revealed floor or a shadow,
+        is no one)."""
         dcfg = self.cfg.detector
         views = self._detecting(np.ones(self.n_cameras, bool))
         occupancy = observer.occupancy_map(cells, views)
         peaks = map_peaks(cells, occupancy, grid_shape(self._scan_area(), dcfg.grid_step), dcfg.contact_radius)
+        if not peaks:
+            return [], []
+        fill, in_view = observer.occupancy(np.array([p for p, _ in peaks]))
+        in_view = self._detecting(in_view)
+        filled = np.sum(in_view & (fill >= dcfg.occupancy_threshold), axis=1) >= self._views_to_detect(in_view)
+        peaks = [c for c, keep in zip(peaks, filled) if keep]
         if not peaks:
             return [], []
         clearance = self._clearance(np.array([p for p, _ in peaks]))
