@@ -145,6 +145,8 @@ def test_fixed_cells_keep_their_occupancy_and_explain_their_pixels(device, rng):
     q = pom_map.solve(max_iterations=30, tolerance=0.0, initial=initial, fixed=fixed)
     assert q[4] == pytest.approx(0.999, abs=1e-6)
     assert q[3] < 0.06  # its pixels are explained by the known person: no evidence beyond the prior
+    expected = pom(foreground, strips, 30, 0.05, 0.05, 0.5, PomParams().noise, initial=initial, fixed=fixed)
+    np.testing.assert_allclose(q, expected, rtol=2e-3, atol=2e-5)
     free = pom_map.solve(max_iterations=30, tolerance=0.0)
     assert free[3] > 0.2 and free[4] > 0.2  # free, the two compete for the same pixels
 

@@ -527,6 +527,29 @@ def test_the_reference_observers_occupancy_map_finds_box_people():
 
 
 @pytest.mark.slow
+def test_a_person_held_occupied_in_the_map_is_not_found_again():
+    """Two box people 0.6 m apart, one of them tracked and held occupied in the map: the map's
+    only peaks are the held cell and the other person, and the cells around the held one fall
+    to the prior, their pixels explained."""
+    cams = _cameras(120, 90)
+    people = [np.array(p) for p in ((2.4, 2.6, 0.0), (3.0, 2.6, 0.0))]
+    bins, mask = BoxScene(cams, seed=9).render([(p, (40, 40, 200), (120, 40, 40)) for p in people])
+    area = (2.0, 2.1, 3.4, 3.1)
+    cells = floor_grid(area, 0.1)
+    held = np.zeros(len(cells), bool)
+    held[np.argmin(np.linalg.norm(cells - people[0], axis=1))] = True
+    observer = ReferenceObserver(cams, bins, mask)
+    occupancy = observer.occupancy_map(cells, np.ones(len(cams), bool), held)
+    assert occupancy[held][0] > 0.99
+    near = (np.linalg.norm(cells - people[0], axis=1) < 0.25) & ~held
+    free = observer.occupancy_map(cells, np.ones(len(cams), bool))
+    assert occupancy[near].max() < 0.05 < free[near].max()
+    found = map_peaks(cells, occupancy, grid_shape(area, 0.1), 0.35)
+    assert sorted(np.linalg.norm(np.array([p for p, _ in found])[:, None, :2] - np.array(people)[None, :, :2],
+                                 axis=2).argmin(axis=1)) == [0, 1]
+
+
+@pytest.mark.slow
 def test_no_people_no_targets():
     cams = _cameras(120, 90)
     tracker = Tracker(in_lab(Config()), len(cams), fps=25)

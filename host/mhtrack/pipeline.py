@@ -141,7 +141,7 @@ class FrameProcessor:
         self.frames_seen = 0
         self._silhouettes: dict[tuple, tuple] = {}
         self._map: OccupancyMap | None = None
-        self._map_cells = b""
+        self._map_cells, self._map_held = b"", None
 
     def process(self, frames: np.ndarray, timings: dict, frozen_boxes=None) -> None:
         """Queue one frame set ((M, H, W, 3) uint8 BGR) through pre-processing, flow and the
@@ -190,22 +190,30 @@ class FrameProcessor:
             self._silhouettes[key] = answer
         return answer
 
-    def occupancy_map(self, cells: np.ndarray, views: np.ndarray) -> np.ndarray:
+    def occupancy_map(self, cells: np.ndarray, views: np.ndarray, occupied: np.ndarray | None = None) -> np.ndarray:
         """(C,) the occupancy of the floor cells (C, 3) in the map of this frame set's foreground
-        in ``views`` (M,) bool, from the last frame set's map of the same cells."""
+        in ``views`` (M,) bool, from the last frame set's map of the same cells; the cells
+        ``occupied`` (C,) bool are held occupied (tracked people), and those held last time start
+        again from the prior."""
         block = map_block(self.width)
         key = cells.tobytes()
+        box, params = map_model(self.cfg.tracker.box_size, self.cfg.detector.grid_step)
         if self._map is None or key != self._map_cells:
-            box, params = map_model(self.cfg.tracker.box_size, self.cfg.detector.grid_step)
             h, w = -(-self.height // block), -(-self.width // block)
             strips = np.stack([silhouette_strips(cam, cells, box, MAP_STRIPS)[0] for cam in self.cameras])
             self._map = OccupancyMap(self.device, block_strips(strips, block, h, w), h, w, params)
-            self._map_cells = key
-            initial = None
+            self._map_cells, self._map_held = key, None
+            initial = np.full(len(cells), params.prior)
         else:
-            initial = self._map.q
+            initial = self._map.q.copy()
+        if self._map_held is not None:
+            initial[self._map_held] = params.prior
+        held = np.zeros(len(cells), bool) if occupied is None else np.asarray(occupied, bool)
+        initial[held] = 1.0
+        self._map_held = held
         self._map.foreground_from(self.occupancy.integral, self.height, self.width, block)
-        return self._map.solve(MAP_ITERATIONS, MAP_TOLERANCE, initial=initial, views=views).astype(np.float64)
+        q = self._map.solve(MAP_ITERATIONS, MAP_TOLERANCE, initial=initial, fixed=held, views=views)
+        return q.astype(np.float64)
 
     def head_boxes(self, positions: np.ndarray) -> ProjectedBounds:
         """The head boxes (``tracker.head_box`` from ``tracker.head_bottom`` up) above ``positions``
@@ -394,8 +402,8 @@ class DeviceObserver:
         fraction = p.occupancy.rectangles(heads.rects, count=len(pos))[0].T.astype(np.float64)
         return fraction, heads.read(p.device.queue)["in_view"].T & self.usable[None, :]
 
-    def occupancy_map(self, cells, views):
-        return self.p.occupancy_map(np.asarray(cells, np.float64), np.asarray(views, bool) & self.usable)
+    def occupancy_map(self, cells, views, occupied=None):
+        return self.p.occupancy_map(np.asarray(cells, np.float64), np.asarray(views, bool) & self.usable, occupied)
 
     def occupancy(self, positions):
         p = self.p

@@ -66,17 +66,20 @@ def pom_iteration(q: np.ndarray, foreground: np.ndarray, regions: np.ndarray, pr
 
 def pom(foreground: np.ndarray, strips: np.ndarray, iterations: int, prior: float, sigma: float,
         damping: float, noise: float, initial: np.ndarray | None = None,
-        views: np.ndarray | None = None) -> np.ndarray:
+        views: np.ndarray | None = None, fixed: np.ndarray | None = None) -> np.ndarray:
     """(K,) occupancy after ``iterations`` updates from ``initial`` (default: the prior
     everywhere). ``foreground`` (M, H, W) in [0, 1]; ``strips`` (M, K, S, 4); ``views`` (M,)
-    bool, the cameras that count (default all): the others are left out of the sum."""
+    bool, the cameras that count (default all): the others are left out of the sum; ``fixed``
+    (K,) bool, cells that keep their initial occupancy."""
     M, H, W = foreground.shape
     if views is not None:
         foreground, strips = foreground[np.asarray(views, bool)], strips[np.asarray(views, bool)]
     regions = cell_regions(strips, H, W)
     q = np.full(strips.shape[1], prior) if initial is None else np.asarray(initial, np.float64)
+    q = np.clip(q, 1e-6, 1 - 1e-6)  # as the kernels keep it: log(1 - q) stays finite
+    keep = np.zeros(len(q), bool) if fixed is None else np.asarray(fixed, bool)
     for _ in range(iterations):
-        q = pom_iteration(q, foreground, regions, prior, sigma, damping, noise)
+        q = np.where(keep, q, pom_iteration(q, foreground, regions, prior, sigma, damping, noise))
     return q
 
 

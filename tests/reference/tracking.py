@@ -159,7 +159,7 @@ class ReferenceObserver:
                 frac[i, m] = fg / area if area else 0.0
         return frac, in_view
 
-    def occupancy_map(self, cells, views, iterations=40):
+    def occupancy_map(self, cells, views, occupied=None, iterations=40):
         """(C,) the paper's mean field (``reference/pom.py``) over the masks in the pipeline's
         tiles, with its person box and model, from the prior (an observer sees one frame:
         ``iterations`` stand in for the pipeline's start from the last frame's map). ``cells``: a
@@ -175,8 +175,11 @@ class ReferenceObserver:
         tiles = block_foreground(np.where(self.mask, 255, 0).astype(np.uint8), block)
         strips = block_strips(np.stack([silhouette_strips(c, cells, box, MAP_STRIPS)[0] for c in self.cameras]),
                               block, *tiles.shape[1:])
+        initial = np.full(len(cells), params.prior)
+        if occupied is not None:
+            initial[np.asarray(occupied, bool)] = 1.0
         return pom(tiles, strips, iterations, params.prior, params.sigma, params.damping, params.noise,
-                   views=np.asarray(views, bool))
+                   initial=initial, views=np.asarray(views, bool), fixed=occupied)
 
     def head_boxes(self, positions):
         """(N, M, 4) bounding rectangles of the head boxes above ``positions``, (N, M) wholly in view."""

@@ -45,9 +45,10 @@ class Observer(Protocol):
         """(fraction (C, M), in_view (C, M) bool): foreground fraction of the silhouettes of the
         boxes at ``positions`` (C, 3), and the views that see each whole."""
 
-    def occupancy_map(self, cells: np.ndarray, views: np.ndarray) -> np.ndarray:
+    def occupancy_map(self, cells: np.ndarray, views: np.ndarray, occupied: np.ndarray | None = None) -> np.ndarray:
         """(C,) probability that a person stands on each floor cell (C, 3), from the probabilistic
-        occupancy map of the foreground of ``views`` (M,) bool (``detector.occupancy_map``)."""
+        occupancy map of the foreground of ``views`` (M,) bool (``detector.occupancy_map``), the
+        cells ``occupied`` (C,) bool held at 1 (tracked people)."""
 
     def head_fill(self, positions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(fraction (C, M), in_view (C, M) bool) of the head box (``tracker.head_box`` from

@@ -434,7 +434,7 @@ class Tracker:
         is no one)."""
         dcfg = self.cfg.detector
         views = self._detecting(np.ones(self.n_cameras, bool))
-        occupancy = observer.occupancy_map(cells, views)
+        occupancy = observer.occupancy_map(cells, views, self._occupied_cells(cells))
         peaks = map_peaks(cells, occupancy, grid_shape(self._scan_area(), dcfg.grid_step), dcfg.contact_radius)
         if not peaks:
             return [], []
@@ -448,6 +448,20 @@ class Tracker:
         found = [c for c, d in zip(peaks, clearance) if d >= dcfg.exclusion_radius]
         contact = [c for c, d in zip(peaks, clearance) if dcfg.contact_radius <= d < dcfg.exclusion_radius]
         return found, contact
+
+    def _occupied_cells(self, cells) -> np.ndarray:
+        """(C,) bool: the cells of ``cells`` (C, 3) nearest to the tracked targets (not those
+        coasting, whose estimates are guesses), held occupied in the map so that what they explain
+        is not found again; none for a target off the grid."""
+        occupied = np.zeros(len(cells), bool)
+        for t in self.targets.values():
+            if t.state == "coasting":
+                continue
+            d = np.hypot(cells[:, 0] - t.position[0], cells[:, 1] - t.position[1])
+            nearest = int(np.argmin(d))
+            if d[nearest] <= self.cfg.detector.grid_step:
+                occupied[nearest] = True
+        return occupied
 
     def _scan_area(self) -> tuple:
         """The detection area grown by ``detector.edge_margin`` on every side, within the tracking
