@@ -121,6 +121,35 @@ def test_detect_and_evaluate_detections_commands(tiny_run, tmp_path):
     assert again.returncode == 2 and "--overwrite" in again.stderr
 
 
+def test_the_map_and_the_floor_scan_both_find_both_people(tiny_run):
+    """``detect.detections`` runs both methods on the same pre-processed frame sets: each finds
+    both people within 0.3 m once they have stood in the views for a few frames, with no phantom;
+    the cell scores for the heat maps (map occupancy, mean box fill) lie in [0, 1]."""
+    from mhtrack.config import load_config
+    from mhtrack.detect import detections
+    from mhtrack.device import default_device
+    from mhtrack.pipeline import areas_in_force
+    from mhtrack.sources import FolderSource
+    sim, _ = tiny_run
+    cfg = load_config(None)
+    source = FolderSource(sim, cfg.cameras.names, None)
+    cfg, _, _ = areas_in_force(source, cfg)
+    gt = read_positions(sim / "gt.csv")
+    seen = 0
+    for i, answers, ms in detections(source, cfg, default_device(), len(source), {"map": True, "scan": False}):
+        assert set(ms) == {"map", "scan"} and min(ms.values()) > 0
+        people = gt[gt[:, 0] == i, 2:4]
+        if i < EMPTY + 5:
+            continue
+        for name, (found, score) in answers.items():
+            assert score.ndim == 1 and np.all((score >= 0) & (score <= 1 + 1e-6)), name
+            xy = np.array([p[:2] for p, _ in found]).reshape(-1, 2)
+            assert len(xy) == len(people) == 2, (i, name)
+            assert np.linalg.norm(xy[:, None] - people[None], axis=2).min(axis=0).max() < 0.3, (i, name)
+        seen += 1
+    assert seen == len(source) - EMPTY - 5
+
+
 def _toml(data) -> str:
     def value(v):
         if isinstance(v, str):

@@ -6,8 +6,9 @@ import pytest
 
 from mhtrack.camera import Camera
 from mhtrack.config import AreasConfig, Config, from_dict
-from mhtrack.tracking.detection import (Confirmation, box_rectangles, candidates, floor_grid, grid_shape, map_peaks,
-                                        neighbourhood_sums, silhouette_strips, split_by_cover)
+from mhtrack.tracking.detection import (Confirmation, box_rectangles, candidates, filled_in_enough_views, floor_grid,
+                                        grid_shape, map_peaks, neighbourhood_sums, silhouette_strips, split_by_cover,
+                                        views_to_detect)
 from mhtrack.tracking.filters import (FilterBank, ParticleFilter, distances_to_targets, fused_likelihood,
                                       lookalike_penalties, proximity_penalty, systematic_resample)
 from mhtrack.tracking.motion import CWNA, Brownian
@@ -325,6 +326,22 @@ def test_candidates_against_a_direct_suppression_loop(rng):
         for (p, s), (q, t) in zip(got, want):
             np.testing.assert_allclose(p, q, atol=1e-12)
             assert s == t
+
+
+def test_views_to_detect_and_enough_filled_views_against_loops(rng):
+    """Each cell asks ``min_views`` of the views that see its box whole, all it has where it has
+    fewer, never fewer than two; a map peak is kept where that many of its whole views are filled,
+    whatever the others hold."""
+    fill = rng.uniform(0.0, 1.0, (40, 5))
+    in_view = rng.random(fill.shape) < 0.6
+    for min_views in (1, 3, 5):
+        need = views_to_detect(in_view, min_views)
+        kept = filled_in_enough_views(fill, in_view, 0.4, need)
+        for c in range(len(fill)):
+            seen = int(in_view[c].sum())
+            assert need[c] == max(min(min_views, seen), 2)
+            assert kept[c] == (sum(fill[c, m] >= 0.4 for m in range(5) if in_view[c, m]) >= need[c])
+    assert 0 < filled_in_enough_views(fill, in_view, 0.4, 2).sum() < len(fill)
 
 
 @pytest.mark.parametrize("area, step", [((0, 0, 2, 1), 0.1), ((0.3, -0.2, 1.05, 0.41), 0.07), ((0, 0, 0.1, 5), 0.1)])

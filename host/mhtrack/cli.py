@@ -76,7 +76,7 @@ def _detect(args) -> int:
         print(f"mhtrack detect: {exc}", file=sys.stderr)
         return 2
     print(f"wrote {args.out / 'detections.csv'}: {summary['detections']} detections in {summary['frames']} "
-          f"frame sets; median {summary['ms_per_frame']:.1f} ms per frame set for the map")
+          f"frame sets; median {summary['ms_per_frame']:.1f} ms per frame set for detection")
     return 0
 
 
@@ -405,7 +405,7 @@ COMMANDS = (
     ("offline", "simulate", "render a scenario with its ground truth (or --random)"),
     ("offline", "track", "track the people of a source folder, record the run"),
     ("offline", "evaluate", "score tracks (or detections) against ground truth: metrics and plots"),
-    ("offline", "detect", "find the people of each frame set with the occupancy map, no tracking"),
+    ("offline", "detect", "find the people of each frame set as detection does, no tracking"),
     ("live", "serve", "track live and serve the targets (TCP, dashboard)"),
     ("live", "replay", "serve a recorded run as if it were live"),
     ("live", "client", "send one command to a target server, print the answer"),
@@ -624,10 +624,12 @@ within --gate by the Hungarian method; writes OUT/detection_metrics.json.""", _e
                    "exits, light changes, background updates and camera problems marked in trajectories.png")
 
     p = _command(sub, "detect", """\
-Find the people in each frame set of a source folder with the probabilistic occupancy map (the
-foreground of all views explained at once by people standing on floor cells), with no tracking:
-OUT/detections.csv (frame,x,y,score: metres, and the expected number of people within a cell's
-reach; one row per detection after non-maximum suppression); with --maps also
+Find the people in each frame set of a source folder as the tracker's detection does, with no
+tracking: the peaks of the probabilistic occupancy map (the foreground of all views explained at
+once by people standing on floor cells) whose box is filled in enough views, or with
+detector.occupancy_map = false in --config the thesis's floor scan. OUT/detections.csv
+(frame,x,y,score: metres, and the expected number of people within a cell's reach, or the box's
+mean fill; one row per detection after non-maximum suppression); with --maps also
 OUT/maps/NNNNNN.png, each frame set's map on the floor (x to the right, y up) with its detections
 circled and, where the source has gt.csv, the people crossed. Score it with evaluate --detections.""",
                  _detect, """\

@@ -1,14 +1,17 @@
-"""``mhtrack detect``: the people the occupancy map finds in each frame set of a source folder, with
+"""``mhtrack detect``: the people that detection finds in each frame set of a source folder, with
 no tracking (to judge detection on its own: ``mhtrack evaluate --detections``).
 
 Each frame set goes through the pre-processing (the background model) and the integral images
-(:class:`mhtrack.pipeline.FrameProcessor`), then the occupancy map over the floor the tracker
-scans (:func:`mhtrack.tracking.detection.scan_area`), and its peaks
-(:func:`mhtrack.tracking.detection.map_peaks`) are written to ``OUT/detections.csv``
-(``frame,x,y,score``: metres, the expected number of people within a cell's reach; one row per
-detection after non-maximum suppression). With ``maps``, ``OUT/maps/NNNNNN.png`` draws each frame
-set's map on the floor, its detections circled and the ground truth (where the source has
-``gt.csv``) crossed. There is no light-change handling here: the tracker's engine does that.
+(:class:`mhtrack.pipeline.FrameProcessor`), then the tracker's candidates over the floor it scans
+(:func:`mhtrack.tracking.detection.scan_area`), with no target to hold or exclude: the peaks of
+the occupancy map (:func:`mhtrack.tracking.detection.map_peaks`) whose box is filled in enough
+views, or with ``detector.occupancy_map = false`` the thesis's floor scan
+(:func:`mhtrack.tracking.detection.candidates`). They are written to ``OUT/detections.csv``
+(``frame,x,y,score``: metres; the score is the expected number of people within a cell's reach on
+the map, the mean fill of the box on the scan; one row per detection after non-maximum
+suppression). With ``maps``, ``OUT/maps/NNNNNN.png`` draws each frame set's map (or the scan's
+fill) on the floor, its detections circled and the ground truth (where the source has ``gt.csv``)
+crossed. There is no light-change handling here: the tracker's engine does that.
 """
 
 from __future__ import annotations
@@ -24,7 +27,8 @@ from mhtrack.config import Config
 from mhtrack.evaluation import read_ground_truth
 from mhtrack.progress import Progress
 from mhtrack.sources import FolderSource, stack_frames
-from mhtrack.tracking.detection import floor_grid, grid_shape, map_peaks, scan_area
+from mhtrack.tracking.detection import (candidates, filled_in_enough_views, floor_grid, grid_shape, map_peaks,
+                                        scan_area, views_to_detect)
 
 MAP_PX_PER_CELL = 6  # the heat maps' pixels per floor cell
 
@@ -51,13 +55,53 @@ def heat_map(occupancy: np.ndarray, shape: tuple[int, int], area, detections, pe
     return image
 
 
+def detect(observer, cells: np.ndarray, shape: tuple[int, int], dcfg, occupancy_map: bool) -> tuple[list, np.ndarray]:
+    """One frame set's detections over the floor ``cells`` (C, 3) of a grid of ``shape``, with the
+    settings ``dcfg`` (:class:`mhtrack.config.DetectorConfig`) and the method ``occupancy_map``
+    (else the floor scan): ([(position (3,), score)] best first, (C,) each cell's map occupancy or
+    mean box fill for the heat maps)."""
+    if occupancy_map:
+        occupancy = observer.occupancy_map(cells, np.ones(len(observer.usable), bool))
+        found = map_peaks(cells, occupancy, shape, dcfg.contact_radius)
+        if found:
+            fill, in_view = observer.occupancy(np.array([p for p, _ in found]))
+            filled = filled_in_enough_views(fill, in_view, dcfg.occupancy_threshold,
+                                            views_to_detect(in_view, dcfg.min_views))
+            found = [c for c, keep in zip(found, filled) if keep]
+        return found, occupancy
+    fill, in_view = observer.occupancy(cells)
+    found = candidates(cells, fill, in_view, dcfg.occupancy_threshold, views_to_detect(in_view, dcfg.min_views),
+                       dcfg.exclusion_radius)
+    return found, np.where(in_view, fill, 0.0).sum(axis=1) / np.maximum(in_view.sum(axis=1), 1)
+
+
+def detections(source, cfg: Config, device, n: int, methods: dict[str, bool]):
+    """Yield ``(i, {name: (detections, cell scores)}, {name: ms})`` for the first ``n`` frame sets of
+    ``source``, each of ``methods`` (name: ``occupancy_map``) run on the same pre-processed frame
+    set (:func:`detect`); ``cfg`` has its areas in force."""
+    import time
+
+    from mhtrack.pipeline import DeviceObserver, FrameProcessor
+    processor = FrameProcessor(device, source.cameras, cfg)
+    area = scan_area(cfg.areas.detection_area, cfg.areas.tracking_area, cfg.detector.edge_margin)
+    cells, shape = floor_grid(area, cfg.detector.grid_step), grid_shape(area, cfg.detector.grid_step)
+    for i in range(n):
+        images, usable = stack_frames(source.read(i), source.cameras)
+        processor.process(images, {})
+        observer = DeviceObserver(processor, 0.0, usable)
+        found, ms = {}, {}
+        for name, occupancy_map in methods.items():
+            t0 = time.perf_counter()
+            found[name] = detect(observer, cells, shape, cfg.detector, occupancy_map)
+            ms[name] = 1e3 * (time.perf_counter() - t0)
+        yield i, found, ms
+
+
 def run(input_dir, cfg: Config, out, frames: int | None = None, maps: bool = False, progress: bool = True,
         device=None, overwrite: bool = False) -> dict:
     """Detect in ``input_dir`` into ``out``; returns ``{"frames", "detections", "ms_per_frame"}``
-    (the median milliseconds of the map and its peaks per frame set)."""
-    import time
-
-    from mhtrack.pipeline import FrameProcessor, areas_in_force
+    (the median milliseconds of detection per frame set)."""
+    from mhtrack.pipeline import areas_in_force
     out = Path(out)
     if (out / "detections.csv").exists() and not overwrite:
         raise FileExistsError(f"{out / 'detections.csv'} exists (give --overwrite to replace it)")
@@ -68,9 +112,7 @@ def run(input_dir, cfg: Config, out, frames: int | None = None, maps: bool = Fal
     if device is None:
         from mhtrack.device import configured_device
         device = configured_device(cfg.device.name)
-    processor = FrameProcessor(device, source.cameras, cfg)
     area = scan_area(cfg.areas.detection_area, cfg.areas.tracking_area, cfg.detector.edge_margin)
-    cells = floor_grid(area, cfg.detector.grid_step)
     shape = grid_shape(area, cfg.detector.grid_step)
     gt = read_ground_truth(input_dir) if maps else None
     n = len(source) if frames is None else min(int(frames), len(source))
@@ -82,23 +124,17 @@ def run(input_dir, cfg: Config, out, frames: int | None = None, maps: bool = Fal
     with open(out / "detections.csv", "w", newline="") as fh:
         writer = csv.writer(fh)
         writer.writerow(["frame", "x", "y", "score"])
-        for i in range(n):
-            frame_set = source.read(i)
-            images, usable = stack_frames(frame_set, source.cameras)
-            processor.process(images, {})
-            t0 = time.perf_counter()
-            occupancy = processor.occupancy_map(cells, usable)
-            found = map_peaks(cells, occupancy, shape, cfg.detector.contact_radius)
-            times.append(1e3 * (time.perf_counter() - t0))
-            for position, score in found:
-                writer.writerow([i, f"{position[0]:.4f}", f"{position[1]:.4f}", f"{score:.4f}"])
+        for i, answers, ms in detections(source, cfg, device, n, {"": cfg.detector.occupancy_map}):
+            found, score = answers[""]
+            times.append(ms[""])
+            for position, value in found:
+                writer.writerow([i, f"{position[0]:.4f}", f"{position[1]:.4f}", f"{value:.4f}"])
             fh.flush()
             count += len(found)
             if maps:
                 people = gt[gt[:, 0] == i, 2:4] if gt is not None else np.empty((0, 2))
                 cv2.imwrite(str(out / "maps" / f"{i:06d}.png"),
-                            heat_map(occupancy, shape, area, [p for p, _ in found], people))
+                            heat_map(score, shape, area, [p for p, _ in found], people))
             bar.update(note=f"detections {len(found)}")
     bar.close()
     return {"frames": n, "detections": count, "ms_per_frame": float(np.median(times)) if times else 0.0}
-

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from mhtrack.ops.project import box_corners
+from mhtrack.rig import MIN_VIEWS_TO_LOCATE
 
 
 def floor_grid(area, step: float) -> np.ndarray:
@@ -154,6 +155,21 @@ def filled_in_view(fill: np.ndarray, in_view: np.ndarray, threshold: float, min_
     and ``fill`` (C, M) reaches ``threshold`` in every one of them (views that do not see it whole
     are ignored)."""
     return (in_view.sum(axis=1) >= min_views) & np.all((fill >= threshold) | ~in_view, axis=1)
+
+
+def views_to_detect(in_view: np.ndarray, min_views: int) -> np.ndarray:
+    """(C,) views whose silhouettes a candidate at each cell must fill, from the (C, M) bool views
+    that see its box whole: ``min_views`` where the rig has that many views of the cell, else all
+    it has, never fewer than ``MIN_VIEWS_TO_LOCATE`` (a floor point that two cameras see is found
+    with two)."""
+    return np.maximum(np.minimum(min_views, in_view.sum(axis=1)), MIN_VIEWS_TO_LOCATE)
+
+
+def filled_in_enough_views(fill: np.ndarray, in_view: np.ndarray, threshold: float, views) -> np.ndarray:
+    """(C,) bool: ``fill`` (C, M) reaches ``threshold`` in at least ``views`` (an int or (C,) ints)
+    of the views ``in_view`` (C, M) bool that see the box whole; the others may be emptier (a map
+    peak needs this much of the scan's evidence: the map has already judged who hides whom)."""
+    return np.sum(in_view & (fill >= threshold), axis=1) >= views
 
 
 def candidates(cells: np.ndarray, occupancy: np.ndarray, in_view: np.ndarray, threshold: float,

@@ -12,11 +12,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from mhtrack.rig import MIN_VIEWS_TO_LOCATE
 from mhtrack.robustness.fusion import colour_usability, flow_usabilities, modality_weights
 from mhtrack.tracking.claimed import claimed_distance, unhidden_distance
-from mhtrack.tracking.detection import (Confirmation, candidates, filled_in_view, floor_grid, grid_shape, map_peaks,
-                                        scan_area)
+from mhtrack.tracking.detection import (Confirmation, candidates, filled_in_enough_views, filled_in_view, floor_grid,
+                                        grid_shape, map_peaks, scan_area, views_to_detect)
 from mhtrack.tracking.ghosts import GHOST_CHECK_S, GHOST_DISTANCE, STILL_SPEED
 from mhtrack.tracking.filters import (FilterBank, distances_to_targets, fused_distance, fused_likelihood,
                                       hold_speed, lookalike_penalties, proximity_penalties)
@@ -406,7 +405,7 @@ class Tracker:
             clearance = self._clearance(cells)
             far = clearance >= dcfg.exclusion_radius
             found = candidates(cells[far], occupancy[far], in_view[far], dcfg.occupancy_threshold,
-                               self._views_to_detect(in_view[far]), dcfg.exclusion_radius)
+                               views_to_detect(in_view[far], dcfg.min_views), dcfg.exclusion_radius)
             contact = self._contact_candidates(cells, occupancy, in_view, clearance, observer)
         confirmed = self.confirmation.update(frame, found + contact)
         in_contact = [not self._clear_of_targets(p[None])[0] for p in confirmed]
@@ -440,7 +439,8 @@ class Tracker:
             return [], []
         fill, in_view = observer.occupancy(np.array([p for p, _ in peaks]))
         in_view = self._detecting(in_view)
-        filled = np.sum(in_view & (fill >= dcfg.occupancy_threshold), axis=1) >= self._views_to_detect(in_view)
+        need = views_to_detect(in_view, dcfg.min_views)
+        filled = filled_in_enough_views(fill, in_view, dcfg.occupancy_threshold, need)
         peaks = [c for c, keep in zip(peaks, filled) if keep]
         if not peaks:
             return [], []
@@ -479,13 +479,6 @@ class Tracker:
         """(..., M) bool ``views`` less those that detection may not use (:attr:`detection_views`)."""
         return views if self.detection_views is None else views & self.detection_views
 
-    def _views_to_detect(self, in_view: np.ndarray) -> np.ndarray:
-        """(C,) views whose silhouettes a candidate at each cell must fill, from the (C, M) views
-        that see its box whole: ``detector.min_views`` where the rig has that many views of the
-        cell, else all it has, never fewer than ``MIN_VIEWS_TO_LOCATE`` (a floor point that two
-        cameras see is found with two)."""
-        return np.maximum(np.minimum(self.cfg.detector.min_views, in_view.sum(axis=1)), MIN_VIEWS_TO_LOCATE)
-
     def _views_needed(self, position, observer, in_contact: bool = False) -> int:
         """Clean views a person found at ``position`` (3,) needs for registration:
         ``tracker.min_views``, and in the edge margin one more where the rig sees the position from
@@ -511,12 +504,13 @@ class Tracker:
         coasting = [t for t in self.targets.values() if t.state == "coasting"]
         if coasting:
             near &= self._clearance(cells, coasting) >= dcfg.exclusion_radius
-        pick = near & filled_in_view(occupancy, in_view, dcfg.occupancy_threshold, self._views_to_detect(in_view))
+        need = views_to_detect(in_view, dcfg.min_views)
+        pick = near & filled_in_view(occupancy, in_view, dcfg.occupancy_threshold, need)
         if not pick.any():
             return []
         head, head_in = observer.head_fill(cells[pick])
         head_in = self._detecting(head_in)
-        return candidates(cells[pick], head, head_in, dcfg.head_threshold, self._views_to_detect(head_in),
+        return candidates(cells[pick], head, head_in, dcfg.head_threshold, views_to_detect(head_in, dcfg.min_views),
                           dcfg.contact_radius)
 
     def _clearance(self, points: np.ndarray, targets=None) -> np.ndarray:
