@@ -151,11 +151,16 @@ def evaluate_run(run_dir: Path, sc: Scenario) -> tuple[dict, dict]:
     return metrics, failure_breakdown(gt, tracks, sc.scenario.fps)
 
 
-def scene_row(name: str, sc: Scenario, frames: int, metrics: dict, breakdown: dict, times: dict) -> dict:
-    """One scene's row of the report; ``times``: render_s, track_s (wall seconds) and device."""
+def scene_fields(name: str, sc: Scenario, frames: int) -> dict:
+    """What a report says of a scene: its name, frames, rate, rig and room."""
     return {"name": name, "frames": frames, "fps": sc.scenario.fps, "cameras": len(sc.cameras),
             "resolution": " ".join(sorted({f"{c.resolution[0]}x{c.resolution[1]}" for c in sc.cameras})),
-            "people": int(metrics["gt_targets"]), "room_m": list(sc.room.size),
+            "room_m": list(sc.room.size)}
+
+
+def scene_row(name: str, sc: Scenario, frames: int, metrics: dict, breakdown: dict, times: dict) -> dict:
+    """One scene's row of the report; ``times``: render_s, track_s (wall seconds) and device."""
+    return {**scene_fields(name, sc, frames), "people": int(metrics["gt_targets"]),
             "mota": _finite(metrics["mota"]), "idf1": _finite(metrics["idf1"]),
             "id_switches": metrics["id_switches"], "false_positives": metrics["false_positives"],
             "misses": metrics["misses"], "worst_sigma_m": worst_sigma(metrics),
@@ -180,23 +185,24 @@ def run_scene(scene: Scene, out: Path) -> dict:
     return scene_row(scene.name, sc, scene.frames, metrics, breakdown, times)
 
 
-def _attempt(scene: Scene, out: Path) -> tuple[dict | None, str | None]:
-    """:func:`run_scene`'s row, or the one-line reason the scene could not be run."""
+def _attempt(scene: Scene, out: Path, run=run_scene) -> tuple[dict | None, str | None]:
+    """``run``'s row (:func:`run_scene` or another runner's), or the one-line reason the scene
+    could not be run."""
     try:
-        return run_scene(scene, out), None
+        return run(scene, out), None
     except SCENE_ERRORS as exc:
         return None, one_line(exc)
 
 
 # ---- cache -------------------------------------------------------------------------------------
 
-def source_hash() -> str:
+def source_hash(runner: Path = Path(__file__)) -> str:
     """SHA-256 of what decides a scene's result: the mhtrack package's files (host code, built-in
-    configuration, data), its kernels and this runner."""
+    configuration, data), its kernels, this module and the ``runner`` module."""
     import mhtrack
     from mhtrack.device import kernels_dir
     files = [p for root in (Path(mhtrack.__file__).parent, kernels_dir()) for p in root.rglob("*")
-             if p.is_file() and "__pycache__" not in p.parts] + [Path(__file__)]
+             if p.is_file() and "__pycache__" not in p.parts] + [Path(__file__), Path(runner)]
     h = hashlib.sha256()
     for p in sorted(set(p.resolve() for p in files)):
         h.update(str(p.relative_to(REPO) if p.is_relative_to(REPO) else p.name).encode() + b"\0")
@@ -253,15 +259,15 @@ def load_suite(suite: Path, frames: int | None, code: str, log) -> tuple[list[Sc
     return scenes, skipped
 
 
-def _execute(todo: list[Scene], out: Path, jobs: int):
+def _execute(todo: list[Scene], out: Path, jobs: int, run):
     """Yield ``(scene, row, error)`` as the scenes finish, ``jobs`` at a time in worker processes."""
     if jobs == 1:
         for scene in todo:
-            yield scene, *_attempt(scene, out)
+            yield scene, *_attempt(scene, out, run)
         return
     # spawned, not forked: a forked OpenCL or OpenGL context is not to be trusted
     with ProcessPoolExecutor(jobs, mp_context=get_context("spawn")) as pool:
-        futures = {pool.submit(_attempt, scene, out): scene for scene in todo}
+        futures = {pool.submit(_attempt, scene, out, run): scene for scene in todo}
         for future in as_completed(futures):
             yield futures[future], *future.result()
 
@@ -275,8 +281,15 @@ def _mota(row: dict) -> str:
     return "n/a" if row["mota"] is None else f"{row['mota']:.3f}"
 
 
-def run_scenes(scenes: list[Scene], out: Path, jobs: int, log) -> tuple[dict[str, dict], list[dict]]:
-    """Rows by scene name (cached or run now) and the scenes that failed; one progress line each."""
+def describe(row: dict) -> str:
+    """A tracked scene's progress line: its MOTA and wall time."""
+    return f"MOTA {_mota(row)}  {_clock(row['render_s'] + row['track_s'])}"
+
+
+def run_scenes(scenes: list[Scene], out: Path, jobs: int, log, run=run_scene,
+               summary=describe) -> tuple[dict[str, dict], list[dict]]:
+    """Rows by scene name (cached or run now, by ``run``) and the scenes that failed; one progress
+    line each, ``summary`` of its row."""
     rows, failed = {}, []
     todo = []
     for scene in scenes:
@@ -285,9 +298,9 @@ def run_scenes(scenes: list[Scene], out: Path, jobs: int, log) -> tuple[dict[str
             todo.append(scene)
         else:
             rows[scene.name] = row
-            log(f"{scene.name}: cached, MOTA {_mota(row)}")
+            log(f"{scene.name}: cached, {summary(row)}")
     start = time.perf_counter()
-    for done, (scene, row, error) in enumerate(_execute(todo, out, jobs), start=1):
+    for done, (scene, row, error) in enumerate(_execute(todo, out, jobs, run), start=1):
         elapsed = time.perf_counter() - start
         eta = elapsed / done * (len(todo) - done)
         if error is not None:
@@ -296,8 +309,7 @@ def run_scenes(scenes: list[Scene], out: Path, jobs: int, log) -> tuple[dict[str
             continue
         store_row(out / "scenes" / f"{scene.name}.json", scene.key, row)
         rows[scene.name] = row
-        log(f"[{done}/{len(todo)}] {scene.name}: MOTA {_mota(row)}  "
-            f"{_clock(row['render_s'] + row['track_s'])}  ETA {_clock(eta)}")
+        log(f"[{done}/{len(todo)}] {scene.name}: {summary(row)}  ETA {_clock(eta)}")
     return rows, failed
 
 
