@@ -74,14 +74,14 @@ def test_run_folder_contents(tiny_run):
     assert int(video.get(cv2.CAP_PROP_FRAME_COUNT)) == 75
 
 
-def test_the_occupancy_map_tracks_both_people(tiny_run, tmp_path):
-    """Detection by the occupancy map instead of the floor scan: both people registered, kept
-    apart and tracked as closely as with the scan."""
+def test_the_floor_scan_tracks_both_people(tiny_run, tmp_path):
+    """Detection by the thesis's floor scan instead of the occupancy map: both people registered,
+    kept apart and tracked as closely as with the map."""
     from mhtrack.track import run
     sim, _ = tiny_run
     cfg = from_dict({"flow": {"enabled": False}, "lighting": {"enabled": False},
                      "background": {"learning_rate": 0.002}, "tracker": {"particle_budget": 600},
-                     "detector": {"occupancy_map": True}})
+                     "detector": {"occupancy_map": False}})
     run(sim, cfg, tmp_path / "run", progress=False)
     metrics, _ = evaluate(read_positions(sim / "gt.csv"), read_positions(tmp_path / "run" / "tracks.csv"))
     assert metrics["id_switches"] == 0 and metrics["false_positives"] == 0

@@ -123,13 +123,16 @@ class FlowConfig:
 class DetectorConfig:
     enabled: bool = opt(True, "scan the floor for new targets")
     occupancy_threshold: float = opt(0.4, "foreground fraction of the box's projected silhouette that marks "
-                                     "a target in every view that sees it whole (the thesis's 0.7 is for its "
+                                     "a candidate (a map peak or a scanned cell) in every view that sees it "
+                                     "whole (the thesis's 0.7 is for its "
                                      "box regions; people with arms and legs fill about half of the silhouette)",
                                      lo=0.0, hi=1.0, lo_open=True)
     grid_step: float = opt(0.1, "spacing of the floor scan (m)", lo=0.01, hi=1.0)
-    occupancy_map: bool = opt(False, "candidates are the peaks of the probabilistic occupancy map (POM), which "
-                              "explains all views' foreground at once, instead of the cells whose silhouette "
-                              "passes occupancy_threshold (where view cones cross, phantoms pass that)")
+    occupancy_map: bool = opt(True, "true: candidates are the peaks of the probabilistic occupancy map (POM), "
+                              "which explains all views' foreground at once with tracked people held "
+                              "occupied, each peak's box filled to occupancy_threshold in min_views views; "
+                              "false: the thesis's floor scan, every cell whose box passes "
+                              "occupancy_threshold (where view cones cross, phantoms pass that)")
     exclusion_radius: float = opt(0.5, "cells closer than this to a target are not scanned for bodies, only for "
                                   "heads (contact_radius) (m)", lo=0.0)
     min_views: int = opt(3, "views that must see a candidate's whole box, its occupancy passing in each, "
