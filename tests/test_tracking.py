@@ -6,9 +6,9 @@ import pytest
 
 from mhtrack.camera import Camera
 from mhtrack.config import AreasConfig, Config, from_dict
-from mhtrack.tracking.detection import (Confirmation, box_rectangles, candidates, filled_in_enough_views, floor_grid,
-                                        grid_shape, map_peaks, neighbourhood_sums, silhouette_strips, split_by_cover,
-                                        views_to_detect)
+from mhtrack.tracking.detection import (FILL_REACH, Confirmation, box_rectangles, candidates, filled_in_enough_views,
+                                        filled_peaks, floor_grid, grid_shape, map_peaks, neighbourhood_sums,
+                                        silhouette_strips, split_by_cover, views_to_detect, within_reach)
 from mhtrack.tracking.filters import (FilterBank, ParticleFilter, distances_to_targets, fused_likelihood,
                                       lookalike_penalties, proximity_penalty, systematic_resample)
 from mhtrack.tracking.motion import CWNA, Brownian
@@ -342,6 +342,28 @@ def test_views_to_detect_and_enough_filled_views_against_loops(rng):
             assert need[c] == max(min(min_views, seen), 2)
             assert kept[c] == (sum(fill[c, m] >= 0.4 for m in range(5) if in_view[c, m]) >= need[c])
     assert 0 < filled_in_enough_views(fill, in_view, 0.4, 2).sum() < len(fill)
+
+
+def test_filled_peaks_against_a_loop_over_the_cells_within_reach(rng):
+    """A map peak is kept where some cell within ``FILL_REACH`` of it has its box filled in enough
+    of the views that see it whole; the peaks off the grid's cells by a fraction of a cell too."""
+    cells = floor_grid((0.0, 0.0, 2.3, 1.7), 0.1)
+    fill = rng.uniform(0.0, 0.7, (len(cells), 4))
+    in_view = rng.random(fill.shape) < 0.8
+    peaks = [(np.array([x, y, 0.0]), 1.0) for x, y in rng.uniform(0.0, 2.0, (30, 2))]
+    reach = within_reach(cells, peaks)
+    probed = reach.any(axis=0)
+    got = filled_peaks(peaks, reach[:, probed], fill[probed], in_view[probed], 0.4, 3)
+    want = []
+    for p, score in peaks:
+        for c in range(len(cells)):
+            need = max(min(3, int(in_view[c].sum())), 2)
+            passes = sum(fill[c, m] >= 0.4 for m in range(4) if in_view[c, m]) >= need
+            if np.hypot(*(cells[c, :2] - p[:2])) <= FILL_REACH + 1e-9 and passes:
+                want.append(p)
+                break
+    assert 0 < len(want) < len(peaks)
+    assert [tuple(p) for p, _ in got] == [tuple(p) for p in want]
 
 
 @pytest.mark.parametrize("area, step", [((0, 0, 2, 1), 0.1), ((0.3, -0.2, 1.05, 0.41), 0.07), ((0, 0, 0.1, 5), 0.1)])

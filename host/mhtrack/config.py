@@ -130,7 +130,8 @@ class DetectorConfig:
     grid_step: float = opt(0.1, "spacing of the floor scan (m)", lo=0.01, hi=1.0)
     occupancy_map: bool = opt(True, "true: candidates are the peaks of the probabilistic occupancy map (POM), "
                               "which explains all views' foreground at once with tracked people held "
-                              "occupied, each peak's box filled to occupancy_threshold in min_views views; "
+                              "occupied, a box within 0.2 m of each peak filled to occupancy_threshold in "
+                              "min_views views; "
                               "false: the thesis's floor scan, every cell whose box passes "
                               "occupancy_threshold (where view cones cross, phantoms pass that)")
     exclusion_radius: float = opt(0.5, "cells closer than this to a target are not scanned for bodies, only for "

@@ -27,8 +27,8 @@ from mhtrack.config import Config
 from mhtrack.evaluation import read_ground_truth
 from mhtrack.progress import Progress
 from mhtrack.sources import FolderSource, stack_frames
-from mhtrack.tracking.detection import (candidates, filled_in_enough_views, floor_grid, grid_shape, map_peaks,
-                                        scan_area, views_to_detect)
+from mhtrack.tracking.detection import (candidates, filled_peaks, floor_grid, grid_shape, map_peaks, scan_area,
+                                        views_to_detect, within_reach)
 
 MAP_PX_PER_CELL = 6  # the heat maps' pixels per floor cell
 
@@ -64,10 +64,10 @@ def detect(observer, cells: np.ndarray, shape: tuple[int, int], dcfg, occupancy_
         occupancy = observer.occupancy_map(cells, np.ones(len(observer.usable), bool))
         found = map_peaks(cells, occupancy, shape, dcfg.contact_radius)
         if found:
-            fill, in_view = observer.occupancy(np.array([p for p, _ in found]))
-            filled = filled_in_enough_views(fill, in_view, dcfg.occupancy_threshold,
-                                            views_to_detect(in_view, dcfg.min_views))
-            found = [c for c, keep in zip(found, filled) if keep]
+            reach = within_reach(cells, found)
+            probed = reach.any(axis=0)
+            fill, in_view = observer.occupancy(cells[probed])
+            found = filled_peaks(found, reach[:, probed], fill, in_view, dcfg.occupancy_threshold, dcfg.min_views)
         return found, occupancy
     fill, in_view = observer.occupancy(cells)
     found = candidates(cells, fill, in_view, dcfg.occupancy_threshold, views_to_detect(in_view, dcfg.min_views),

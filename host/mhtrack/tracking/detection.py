@@ -172,6 +172,35 @@ def filled_in_enough_views(fill: np.ndarray, in_view: np.ndarray, threshold: flo
     return np.sum(in_view & (fill >= threshold), axis=1) >= views
 
 
+# How far from a map peak its box may be found filled (m): the peak is the mean of a 3 x 3
+# neighbourhood, a cell or two off the person where a neighbour stands close
+FILL_REACH = 0.2
+
+
+def within_reach(cells: np.ndarray, peaks: list) -> np.ndarray:
+    """(P, C) bool: the floor ``cells`` (C, 3) within ``FILL_REACH`` of each of the ``peaks``
+    [(position (3,), score)] of :func:`map_peaks`."""
+    positions = np.array([p for p, _ in peaks]).reshape(-1, 3)
+    d = np.hypot(cells[None, :, 0] - positions[:, None, 0], cells[None, :, 1] - positions[:, None, 1])
+    return d <= FILL_REACH + 1e-9
+
+
+def filled_peaks(peaks: list, reach: np.ndarray, fill: np.ndarray, in_view: np.ndarray, threshold: float,
+                 min_views: int) -> list:
+    """The ``peaks`` that have a cell within reach whose box is filled in enough views: what the
+    map makes of foreground that no whole silhouette holds (a strip of floor uncovered as someone
+    walks off it, a long shadow) is no one.
+
+    Args:
+        peaks: [(position (3,), score)] of :func:`map_peaks`.
+        reach: (P, K) bool, the K probed cells within reach of each peak.
+        fill, in_view: (K, M) the probed cells' box fill and whole views (:func:`candidates`).
+        threshold, min_views: as for :func:`filled_in_enough_views` and :func:`views_to_detect`.
+    """
+    filled = filled_in_enough_views(fill, in_view, threshold, views_to_detect(in_view, min_views))
+    return [p for p, keep in zip(peaks, (reach & filled[None]).any(axis=1)) if keep]
+
+
 def candidates(cells: np.ndarray, occupancy: np.ndarray, in_view: np.ndarray, threshold: float,
                min_views, suppression_radius: float) -> list[tuple[np.ndarray, float]]:
     """Detections of one frame.

@@ -14,8 +14,8 @@ import numpy as np
 
 from mhtrack.robustness.fusion import colour_usability, flow_usabilities, modality_weights
 from mhtrack.tracking.claimed import claimed_distance, unhidden_distance
-from mhtrack.tracking.detection import (Confirmation, candidates, filled_in_enough_views, filled_in_view, floor_grid,
-                                        grid_shape, map_peaks, scan_area, views_to_detect)
+from mhtrack.tracking.detection import (Confirmation, candidates, filled_in_view, filled_peaks, floor_grid, grid_shape,
+                                        map_peaks, scan_area, views_to_detect, within_reach)
 from mhtrack.tracking.ghosts import GHOST_CHECK_S, GHOST_DISTANCE, STILL_SPEED
 from mhtrack.tracking.filters import (FilterBank, distances_to_targets, fused_distance, fused_likelihood,
                                       hold_speed, lookalike_penalties, proximity_penalties)
@@ -427,21 +427,20 @@ class Tracker:
         """The peaks of the occupancy map over ``cells`` (C, 3), ``contact_radius`` apart, split
         into those ``exclusion_radius`` or more from every target and those nearer (but
         ``contact_radius`` or more): a tracked person is a peak of the map too, and is not found
-        again. A peak needs the scan's evidence in fewer views: its box filled to
-        ``occupancy_threshold`` in as many views as the scan asks to see it whole (what the map
-        makes of foreground that no whole silhouette holds, a strip of revealed floor or a shadow,
-        is no one)."""
+        again. A peak needs the scan's evidence in fewer views: a box within ``FILL_REACH`` filled to
+        ``occupancy_threshold`` in as many views as the scan asks to see it whole
+        (:func:`filled_peaks`)."""
         dcfg = self.cfg.detector
         views = self._detecting(np.ones(self.n_cameras, bool))
         occupancy = observer.occupancy_map(cells, views, self._occupied_cells(cells))
         peaks = map_peaks(cells, occupancy, grid_shape(self._scan_area(), dcfg.grid_step), dcfg.contact_radius)
         if not peaks:
             return [], []
-        fill, in_view = observer.occupancy(np.array([p for p, _ in peaks]))
-        in_view = self._detecting(in_view)
-        need = views_to_detect(in_view, dcfg.min_views)
-        filled = filled_in_enough_views(fill, in_view, dcfg.occupancy_threshold, need)
-        peaks = [c for c, keep in zip(peaks, filled) if keep]
+        reach = within_reach(cells, peaks)
+        probed = reach.any(axis=0)
+        fill, in_view = observer.occupancy(cells[probed])
+        peaks = filled_peaks(peaks, reach[:, probed], fill, self._detecting(in_view), dcfg.occupancy_threshold,
+                             dcfg.min_views)
         if not peaks:
             return [], []
         clearance = self._clearance(np.array([p for p, _ in peaks]))
