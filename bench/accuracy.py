@@ -474,14 +474,20 @@ def _positive(text: str) -> int:
     return n
 
 
-def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m bench accuracy", description=__doc__.split("\n\n")[0])
+def suite_arguments(argv, kind: str, description: str) -> tuple[argparse.Namespace, Path]:
+    """A suite runner's command line (``python -m bench KIND``): --suite, --jobs, --out, --frames;
+    and the output folder, by default ``runs/KIND/<suite name>``."""
+    parser = argparse.ArgumentParser(prog=f"python -m bench {kind}", description=description)
     parser.add_argument("--suite", type=Path, required=True, help="folder of scenario TOML files")
     parser.add_argument("--jobs", type=_positive, default=1, help="scenes run in parallel processes (default 1)")
-    parser.add_argument("--out", type=Path, help="output and cache folder (default runs/accuracy/<suite name>)")
+    parser.add_argument("--out", type=Path, help=f"output and cache folder (default runs/{kind}/<suite name>)")
     parser.add_argument("--frames", type=_positive, help="frames per scene (default: each scenario's own)")
     args = parser.parse_args(argv)
-    out = args.out or Path("runs") / "accuracy" / args.suite.resolve().name
+    return args, args.out or Path("runs") / kind / args.suite.resolve().name
+
+
+def main(argv=None) -> int:
+    args, out = suite_arguments(argv, "accuracy", __doc__.split("\n\n")[0])
     try:
         report = run_suite(args.suite, out, args.frames, args.jobs)
     except AccuracyError as exc:

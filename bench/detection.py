@@ -13,7 +13,6 @@ method.
 
 from __future__ import annotations
 
-import argparse
 import datetime
 import json
 import sys
@@ -23,8 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
-from bench.accuracy import (AccuracyError, _clock, _num, _positive, _stats, git_commit, load_suite,
-                            machine_line, run_scenes, scene_fields, source_hash)
+from bench.accuracy import (AccuracyError, _clock, _num, _stats, git_commit, load_suite, machine_line, run_scenes,
+                            scene_fields, source_hash, suite_arguments)
 from mhtrack import evaluation
 from mhtrack.config import load_config
 from mhtrack.simulator.scenario import load_scenario
@@ -124,13 +123,7 @@ def run_suite(suite: Path, out: Path, frames: int | None = None, jobs: int = 1, 
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m bench detection", description=__doc__.split("\n\n")[0])
-    parser.add_argument("--suite", type=Path, required=True, help="folder of scenario TOML files")
-    parser.add_argument("--jobs", type=_positive, default=1, help="scenes run in parallel processes (default 1)")
-    parser.add_argument("--out", type=Path, help="output and cache folder (default runs/detection/<suite name>)")
-    parser.add_argument("--frames", type=_positive, help="frames per scene (default: each scenario's own)")
-    args = parser.parse_args(argv)
-    out = args.out or Path("runs") / "detection" / args.suite.resolve().name
+    args, out = suite_arguments(argv, "detection", __doc__.split("\n\n")[0])
     try:
         report = run_suite(args.suite, out, args.frames, args.jobs)
     except AccuracyError as exc:
