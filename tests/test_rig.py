@@ -5,8 +5,8 @@ import pytest
 
 from mhtrack.camera import Camera
 from mhtrack.config import from_dict, load_config
-from mhtrack.rig import (DETECTION_INSET_M, PERSON_TOP_M, RigError, coverage, coverage_warning, resolve_areas,
-                         room_tracking_area, seen_floor)
+from mhtrack.rig import (DETECTION_INSET_M, PERSON_TOP_M, RigError, coverage, coverage_warning, crossing_angles,
+                         crossing_warning, resolve_areas, room_tracking_area, seen_floor)
 
 
 def _down(name, x, y, z=3.0, hfov=90.0):
@@ -67,6 +67,44 @@ def test_coverage_warning_gives_the_share_seen_by_too_few_cameras():
     text = coverage_warning(cams, wide)
     share = int(text.split("%")[0])
     assert 45 <= share <= 55 and "fewer than 2 of the 2 cameras" in text
+
+
+def test_crossing_angles_against_the_angle_between_floor_directions(rng):
+    """At each floor point two cameras see, the angle between the lines from the cameras' feet
+    through it (arccos of the unit directions' |dot product|), the widest over the pairs; NaN where
+    fewer than two see it."""
+    cams = [Camera.look_at(f"c{i}", (x, y, 6.0), (2.0, 1.5, 0.0), (320, 240), 120.0)
+            for i, (x, y) in enumerate(rng.uniform(-1.0, 5.0, (3, 2)))]
+    area = (0.13, -0.4, 4.37, 3.31)
+    widest = crossing_angles(cams, area, 0.2)
+    x = np.arange(area[0] + 0.1, area[2], 0.2)
+    y = np.arange(area[1] + 0.1, area[3], 0.2)
+    seen = [coverage([c], area, 0.2) == 1 for c in cams]
+    for j, yy in enumerate(y):
+        for i, xx in enumerate(x):
+            want = []
+            for a in range(3):
+                for b in range(a + 1, 3):
+                    if seen[a][j, i] and seen[b][j, i]:
+                        u, v = (np.array([xx, yy]) - cams[k].centre[:2] for k in (a, b))
+                        cos = abs(u @ v) / np.linalg.norm(u) / np.linalg.norm(v)
+                        want.append(np.degrees(np.arccos(min(cos, 1.0))))
+            if want:
+                assert widest[j, i] == pytest.approx(max(want), abs=1e-6)
+            else:
+                assert np.isnan(widest[j, i])
+    assert np.isfinite(widest).mean() > 0.5
+
+
+def test_crossing_warning_for_cameras_that_look_from_one_side_only():
+    area = (1.0, 1.0, 5.0, 4.0)
+    side_by_side = [Camera.look_at(n, (x, 0.1, 3.6), (3.0, 2.5, 0.0), (640, 400), 90.0)
+                    for n, x in (("a", 2.7), ("b", 3.3))]
+    text = crossing_warning(side_by_side, area)
+    assert text is not None and "less than 20° apart" in text and int(text.split("%")[0]) > 50
+    corners = [Camera.look_at(n, p, (3.0, 2.5, 0.0), (640, 400), 90.0)
+               for n, p in (("a", (0.1, 0.1, 3.6)), ("b", (5.9, 0.1, 3.6)), ("c", (3.0, 4.9, 3.6)))]
+    assert crossing_warning(corners, area) is None
 
 
 def test_empty_areas_validate_and_given_ones_are_checked():

@@ -32,7 +32,7 @@ from mhtrack.ops.occlusion import OcclusionTest
 from mhtrack.ops.occupancy import Occupancy
 from mhtrack.ops.pom import OccupancyMap, PomParams, block_strips
 from mhtrack.ops.project import REGION_BEHIND, REGION_OUTSIDE, BoxProjector, ProjectedBounds
-from mhtrack.rig import Areas, coverage_warning, resolve_areas, room_tracking_area
+from mhtrack.rig import Areas, coverage_warning, crossing_warning, resolve_areas, room_tracking_area
 from mhtrack.robustness.background_update import BackgroundUpdate, region_mask
 from mhtrack.robustness.lighting import (LightChangeDetector, LightingClassifier, StableClasses, median_brightness,
                                          normalise_counts)
@@ -442,13 +442,13 @@ class DeviceObserver:
 def areas_in_force(source: FolderSource, cfg: Config) -> tuple[Config, Areas, list[str]]:
     """``cfg`` with the tracking and detection areas of ``source``'s rig in force
     (:func:`mhtrack.rig.resolve_areas`), the areas, and warnings where the rig sees part of the
-    tracking area with too few cameras."""
+    tracking area with too few cameras or from too few directions."""
     areas = resolve_areas(cfg.areas.tracking_area, cfg.areas.detection_area, room_tracking_area(source.folder),
                           source.cameras)
     cfg = dataclasses.replace(cfg, areas=dataclasses.replace(cfg.areas, tracking_area=areas.tracking,
                                                              detection_area=areas.detection))
-    warning = coverage_warning(source.cameras, areas.tracking)
-    return cfg, areas, source.notes + ([warning] if warning else [])
+    warnings = [coverage_warning(source.cameras, areas.tracking), crossing_warning(source.cameras, areas.tracking)]
+    return cfg, areas, source.notes + [w for w in warnings if w]
 
 
 class TrackerEngine:

@@ -13,7 +13,8 @@ so that a person registered at the edge is not dropped again at once.
 
 :func:`coverage` counts the cameras that see a person standing at each floor point; the tracker
 asks for as many views as the rig has there (never fewer than ``MIN_VIEWS_TO_LOCATE``), and
-:func:`coverage_warning` says at start where part of the tracking area has fewer.
+:func:`coverage_warning` says at start where part of the tracking area has fewer, and
+:func:`crossing_warning` where the cameras that see it all look from nearly one direction.
 """
 
 from __future__ import annotations
@@ -33,6 +34,9 @@ MIN_PERSON_PX = 20          # ... and a person standing there is at least this t
 DETECTION_INSET_M = 0.25
 SEEN_FLOOR_LIMIT_M = 50.0   # the search for the seen floor stops this far from the cameras
 SEEN_FLOOR_STEP_M = 0.1
+# two views whose floor lines cross at less than this locate a person about three times worse
+# along them than across (1 / sin 20°)
+WEAK_CROSSING_DEG = 20.0
 
 
 class RigError(SourceError):
@@ -57,21 +61,45 @@ def coverage(cameras: list[Camera], area, step_m: float = 0.25) -> np.ndarray:
     Returns:
         (ny, nx) int32 camera counts over a grid of ``step_m`` spacing (cell centres).
     """
+    gx, gy = _grid(area, step_m)
+    return sum((_seen(cam, gx, gy) for cam in cameras), np.zeros(gx.shape, np.int32))
+
+
+def _grid(area, step_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """(ny, nx) x and y of the cell centres of a ``step_m`` grid over ``area``."""
     x0, y0, x1, y1 = area
-    gx, gy = np.meshgrid(np.arange(x0 + step_m / 2, x1, step_m), np.arange(y0 + step_m / 2, y1, step_m))
-    counts = np.zeros(gx.shape, np.int32)
-    for cam in cameras:
-        seen = np.ones(gx.shape, bool)
-        for z in (0.0, PERSON_TOP_M):
-            px, front = cam.project(np.stack([gx, gy, np.full_like(gx, z)], axis=-1))
-            with np.errstate(invalid="ignore"):
-                seen &= front & (px[..., 0] >= 0) & (px[..., 0] < cam.width) & \
-                    (px[..., 1] >= 0) & (px[..., 1] < cam.height)
-        middle = np.stack([gx, gy, np.full_like(gx, PERSON_TOP_M / 2)], axis=-1)
-        distance = np.linalg.norm(middle - cam.centre, axis=-1)
-        seen &= min(cam.K[0, 0], cam.K[1, 1]) * PERSON_TOP_M >= MIN_PERSON_PX * distance
-        counts += seen
-    return counts
+    return np.meshgrid(np.arange(x0 + step_m / 2, x1, step_m), np.arange(y0 + step_m / 2, y1, step_m))
+
+
+def _seen(cam: Camera, gx: np.ndarray, gy: np.ndarray) -> np.ndarray:
+    """(ny, nx) bool: ``cam`` sees a person standing at each floor point whole (:func:`coverage`)."""
+    seen = np.ones(gx.shape, bool)
+    for z in (0.0, PERSON_TOP_M):
+        px, front = cam.project(np.stack([gx, gy, np.full_like(gx, z)], axis=-1))
+        with np.errstate(invalid="ignore"):
+            seen &= front & (px[..., 0] >= 0) & (px[..., 0] < cam.width) & \
+                (px[..., 1] >= 0) & (px[..., 1] < cam.height)
+    middle = np.stack([gx, gy, np.full_like(gx, PERSON_TOP_M / 2)], axis=-1)
+    distance = np.linalg.norm(middle - cam.centre, axis=-1)
+    return seen & (min(cam.K[0, 0], cam.K[1, 1]) * PERSON_TOP_M >= MIN_PERSON_PX * distance)
+
+
+def crossing_angles(cameras: list[Camera], area, step_m: float = 0.25) -> np.ndarray:
+    """(ny, nx) the widest angle (degrees, 0 to 90) at which the floor lines of two cameras that
+    see a person there whole cross at each floor point of ``area``; NaN where fewer than two see
+    it. A view places a person on the floor line from its camera's foot through them, so two views
+    whose lines cross at a small angle leave the position along them poorly determined."""
+    gx, gy = _grid(area, step_m)
+    seen = [_seen(cam, gx, gy) for cam in cameras]
+    bearing = [np.arctan2(gy - cam.centre[1], gx - cam.centre[0]) for cam in cameras]
+    widest = np.full(gx.shape, np.nan)
+    for a in range(len(cameras)):
+        for b in range(a + 1, len(cameras)):
+            turn = np.abs(np.angle(np.exp(1j * (bearing[a] - bearing[b]))))  # 0 to pi
+            crossing = np.degrees(np.minimum(turn, np.pi - turn))           # lines, not rays
+            both = seen[a] & seen[b]
+            widest[both] = np.fmax(widest[both], crossing[both])
+    return widest
 
 
 def _floor_hits(cam: Camera) -> np.ndarray:
@@ -161,3 +189,20 @@ def coverage_warning(cameras: list[Camera], area, views: int = MIN_VIEWS_TO_LOCA
     unseen = float(np.mean(counts == 0)) if counts.size else 1.0
     return (f"{short:.0%} of the tracking area {list(area)} is seen whole by fewer than {views} of the "
             f"{len(cameras)} cameras ({unseen:.0%} by none): nobody can be tracked there")
+
+
+def crossing_warning(cameras: list[Camera], area) -> str | None:
+    """A one-line warning where more than half of the part of ``area`` that two cameras see is seen
+    only from directions less than ``WEAK_CROSSING_DEG`` apart (:func:`crossing_angles`):
+    positions there are uncertain along the line of sight and two people in line are taken for
+    one; None otherwise."""
+    widest = crossing_angles(cameras, area, 0.1)
+    located = ~np.isnan(widest)
+    if not located.any():
+        return None
+    weak = float(np.mean(widest[located] < WEAK_CROSSING_DEG))
+    if weak <= 0.5:
+        return None
+    return (f"{weak:.0%} of the tracking area that two cameras see is seen only from directions less than "
+            f"{WEAK_CROSSING_DEG:g}° apart: positions there are uncertain along the line of sight and people "
+            f"in line with the cameras are taken for one; place cameras on different sides of the area")
