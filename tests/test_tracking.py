@@ -8,7 +8,7 @@ from mhtrack.camera import Camera
 from mhtrack.config import AreasConfig, Config, from_dict
 from mhtrack.tracking.detection import (FILL_REACH, Confirmation, box_rectangles, candidates, filled_in_enough_views,
                                         filled_peaks, floor_grid, grid_shape, map_peaks, neighbourhood_sums,
-                                        silhouette_strips, split_by_cover, views_to_detect, within_reach)
+                                        silhouette_strips, split_by_cover, views_to_detect)
 from mhtrack.tracking.filters import (FilterBank, ParticleFilter, distances_to_targets, fused_likelihood,
                                       lookalike_penalties, proximity_penalty, systematic_resample)
 from mhtrack.tracking.motion import CWNA, Brownian
@@ -351,9 +351,15 @@ def test_filled_peaks_against_a_loop_over_the_cells_within_reach(rng):
     fill = rng.uniform(0.0, 0.7, (len(cells), 4))
     in_view = rng.random(fill.shape) < 0.8
     peaks = [(np.array([x, y, 0.0]), 1.0) for x, y in rng.uniform(0.0, 2.0, (30, 2))]
-    reach = within_reach(cells, peaks)
-    probed = reach.any(axis=0)
-    got = filled_peaks(peaks, reach[:, probed], fill[probed], in_view[probed], 0.4, 3)
+
+    class Cells:
+        """An observer whose boxes at the grid's cells have the fill above."""
+
+        def occupancy(self, positions):
+            index = [int(np.flatnonzero(np.all(cells == p, axis=1))[0]) for p in positions]
+            return fill[index], in_view[index]
+
+    got = filled_peaks(peaks, cells, Cells(), np.ones(4, bool), 0.4, 3)
     want = []
     for p, score in peaks:
         for c in range(len(cells)):

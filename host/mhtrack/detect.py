@@ -27,8 +27,8 @@ from mhtrack.config import Config
 from mhtrack.evaluation import read_ground_truth
 from mhtrack.progress import Progress
 from mhtrack.sources import FolderSource, stack_frames
-from mhtrack.tracking.detection import (candidates, filled_peaks, floor_grid, grid_shape, map_peaks, scan_area,
-                                        views_to_detect, within_reach)
+from mhtrack.tracking.detection import (candidates, filled_peaks, floor_grid, grid_shape, map_peaks, mean_fill,
+                                        scan_area, views_to_detect)
 
 MAP_PX_PER_CELL = 6  # the heat maps' pixels per floor cell
 
@@ -61,18 +61,16 @@ def detect(observer, cells: np.ndarray, shape: tuple[int, int], dcfg, occupancy_
     (else the floor scan): ([(position (3,), score)] best first, (C,) each cell's map occupancy or
     mean box fill for the heat maps)."""
     if occupancy_map:
-        occupancy = observer.occupancy_map(cells, np.ones(len(observer.usable), bool))
+        views = np.ones(len(observer.usable), bool)
+        occupancy = observer.occupancy_map(cells, views)
         found = map_peaks(cells, occupancy, shape, dcfg.contact_radius)
         if found:
-            reach = within_reach(cells, found)
-            probed = reach.any(axis=0)
-            fill, in_view = observer.occupancy(cells[probed])
-            found = filled_peaks(found, reach[:, probed], fill, in_view, dcfg.occupancy_threshold, dcfg.min_views)
+            found = filled_peaks(found, cells, observer, views, dcfg.occupancy_threshold, dcfg.min_views)
         return found, occupancy
     fill, in_view = observer.occupancy(cells)
     found = candidates(cells, fill, in_view, dcfg.occupancy_threshold, views_to_detect(in_view, dcfg.min_views),
                        dcfg.exclusion_radius)
-    return found, np.where(in_view, fill, 0.0).sum(axis=1) / np.maximum(in_view.sum(axis=1), 1)
+    return found, mean_fill(fill, in_view)
 
 
 def detections(source, cfg: Config, device, n: int, methods: dict[str, bool]):

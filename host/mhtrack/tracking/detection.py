@@ -177,28 +177,38 @@ def filled_in_enough_views(fill: np.ndarray, in_view: np.ndarray, threshold: flo
 FILL_REACH = 0.2
 
 
-def within_reach(cells: np.ndarray, peaks: list) -> np.ndarray:
-    """(P, C) bool: the floor ``cells`` (C, 3) within ``FILL_REACH`` of each of the ``peaks``
-    [(position (3,), score)] of :func:`map_peaks`."""
+def _within_reach(cells: np.ndarray, peaks: list) -> np.ndarray:
+    """(P, C) bool: the floor ``cells`` (C, 3) within ``FILL_REACH`` of each of the ``peaks``."""
     positions = np.array([p for p, _ in peaks]).reshape(-1, 3)
     d = np.hypot(cells[None, :, 0] - positions[:, None, 0], cells[None, :, 1] - positions[:, None, 1])
     return d <= FILL_REACH + 1e-9
 
 
-def filled_peaks(peaks: list, reach: np.ndarray, fill: np.ndarray, in_view: np.ndarray, threshold: float,
+def filled_peaks(peaks: list, cells: np.ndarray, observer, views: np.ndarray, threshold: float,
                  min_views: int) -> list:
-    """The ``peaks`` that have a cell within reach whose box is filled in enough views: what the
-    map makes of foreground that no whole silhouette holds (a strip of floor uncovered as someone
-    walks off it, a long shadow) is no one.
+    """The ``peaks`` that have a cell within ``FILL_REACH`` whose box is filled in enough views:
+    what the map makes of foreground that no whole silhouette holds (a strip of floor uncovered as
+    someone walks off it, a long shadow) is no one.
 
     Args:
-        peaks: [(position (3,), score)] of :func:`map_peaks`.
-        reach: (P, K) bool, the K probed cells within reach of each peak.
-        fill, in_view: (K, M) the probed cells' box fill and whole views (:func:`candidates`).
+        peaks: [(position (3,), score)] of :func:`map_peaks` over the floor ``cells`` (C, 3).
+        observer: its ``occupancy`` measures the box fill of the cells within reach
+            (:class:`mhtrack.tracking.observer.Observer`).
+        views: (M,) bool, the views detection may use.
         threshold, min_views: as for :func:`filled_in_enough_views` and :func:`views_to_detect`.
     """
+    reach = _within_reach(cells, peaks)
+    probed = reach.any(axis=0)
+    fill, in_view = observer.occupancy(cells[probed])
+    in_view = in_view & views
     filled = filled_in_enough_views(fill, in_view, threshold, views_to_detect(in_view, min_views))
-    return [p for p, keep in zip(peaks, (reach & filled[None]).any(axis=1)) if keep]
+    return [p for p, keep in zip(peaks, (reach[:, probed] & filled[None]).any(axis=1)) if keep]
+
+
+def mean_fill(fill: np.ndarray, in_view: np.ndarray) -> np.ndarray:
+    """(C,) the mean of ``fill`` (C, M) over the views ``in_view`` (C, M) bool that see each box
+    whole; 0 where none does."""
+    return np.where(in_view, fill, 0.0).sum(axis=1) / np.maximum(in_view.sum(axis=1), 1)
 
 
 def candidates(cells: np.ndarray, occupancy: np.ndarray, in_view: np.ndarray, threshold: float,
@@ -214,11 +224,10 @@ def candidates(cells: np.ndarray, occupancy: np.ndarray, in_view: np.ndarray, th
         [(position (3,), score)] best first; position is the occupancy-weighted mean of the
         passing cells next to the peak (sub-cell accuracy), score its mean occupancy.
     """
-    n_views = in_view.sum(axis=1)
     passing = filled_in_view(occupancy, in_view, threshold, min_views)
     if not passing.any():
         return []
-    score = np.where(in_view, occupancy, 0.0).sum(axis=1) / np.maximum(n_views, 1)
+    score = mean_fill(occupancy, in_view)
     idx = np.flatnonzero(passing)
     idx = idx[np.argsort(-score[idx], kind="stable")]
     ranked, ranked_score = cells[idx], score[idx]

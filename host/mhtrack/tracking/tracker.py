@@ -15,7 +15,7 @@ import numpy as np
 from mhtrack.robustness.fusion import colour_usability, flow_usabilities, modality_weights
 from mhtrack.tracking.claimed import claimed_distance, unhidden_distance
 from mhtrack.tracking.detection import (Confirmation, candidates, filled_in_view, filled_peaks, floor_grid, grid_shape,
-                                        map_peaks, scan_area, views_to_detect, within_reach)
+                                        map_peaks, mean_fill, scan_area, views_to_detect)
 from mhtrack.tracking.ghosts import GHOST_CHECK_S, GHOST_DISTANCE, STILL_SPEED
 from mhtrack.tracking.filters import (FilterBank, distances_to_targets, fused_distance, fused_likelihood,
                                       hold_speed, lookalike_penalties, proximity_penalties)
@@ -436,11 +436,7 @@ class Tracker:
         peaks = map_peaks(cells, occupancy, grid_shape(self._scan_area(), dcfg.grid_step), dcfg.contact_radius)
         if not peaks:
             return [], []
-        reach = within_reach(cells, peaks)
-        probed = reach.any(axis=0)
-        fill, in_view = observer.occupancy(cells[probed])
-        peaks = filled_peaks(peaks, reach[:, probed], fill, self._detecting(in_view), dcfg.occupancy_threshold,
-                             dcfg.min_views)
+        peaks = filled_peaks(peaks, cells, observer, views, dcfg.occupancy_threshold, dcfg.min_views)
         if not peaks:
             return [], []
         clearance = self._clearance(np.array([p for p, _ in peaks]))
@@ -543,8 +539,7 @@ class Tracker:
             return None
         fill, in_view = observer.head_fill(probes) if in_contact else observer.occupancy(probes)
         in_view = self._detecting(in_view)
-        score = np.where(in_view, fill, 0.0).sum(axis=1) / np.maximum(in_view.sum(axis=1), 1)
-        return probes[int(np.argmax(score))]
+        return probes[int(np.argmax(mean_fill(fill, in_view)))]
 
     def _clean_views(self, position, others, observer, margin: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
         """(M,) bool views where a box at ``position`` is visible at least ``visibility_threshold``
