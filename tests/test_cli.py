@@ -166,3 +166,32 @@ def test_a_folder_named_mhtrack_where_it_runs_does_not_hide_the_shipped_files(tm
             "from mhtrack.device import kernels_dir; assert (kernels_dir() / 'pom.cl').is_file()\n")
     done = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True)
     assert done.returncode == 0, done.stderr
+
+
+@pytest.fixture(scope="module")
+def one_frame_source(tmp_path_factory):
+    """A simulated source of one frame set (four cameras)."""
+    from mhtrack.simulator.scenario import from_dict
+    from mhtrack.simulator.writer import simulate
+    cams = [{"name": f"cam{i}", "resolution": [96, 64], "position": p, "look_at": [3.0, 3.0, 0.8], "hfov_deg": 80.0}
+            for i, p in enumerate([[0.1, 0.1, 2.9], [5.9, 0.1, 2.9], [5.9, 5.9, 2.9], [0.1, 5.9, 2.9]])]
+    sc = from_dict({"scenario": {"name": "one", "frames": 1, "fps": 25, "seed": 1},
+                    "room": {"size": [6.0, 6.0, 3.0], "tracking_area": [0.5, 0.5, 5.5, 5.5]},
+                    "camera": cams, "light": [{"position": [3.0, 3.0, 2.95], "schedule": [[0, 1.0]]}]})
+    return simulate(sc, tmp_path_factory.mktemp("source") / "sim", progress=False)
+
+
+@pytest.mark.render
+@pytest.mark.parametrize("config, message", [
+    ('[device]\nname = "no such device"\n', "no OpenCL device matches"),
+    ('[lighting]\nmodel = "/nonexistent/model.json"\n', "cannot read the lighting model"),
+    ('[lighting]\nbins = 17\n', "expects 32-bin histograms and lighting.bins is 17"),
+    ('[areas]\ntracking_area = [0, 0, 1e5, 1e5]\ndetection_area = [1, 1, 9, 9]\n', "at most 100000 m²"),
+])
+def test_start_up_errors_of_track_are_one_line(one_frame_source, tmp_path, capsys, config, message):
+    path = tmp_path / "bad.toml"
+    path.write_text(config)
+    assert cli.main(["track", "--input", str(one_frame_source), "--config", str(path), "--out",
+                     str(tmp_path / "run"), "-q"]) == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err and len(err.strip().splitlines()) == 1, err

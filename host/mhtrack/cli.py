@@ -813,10 +813,12 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     from mhtrack.camera import CalibrationError
     from mhtrack.config import ConfigError
+    from mhtrack.device import DeviceError
     from mhtrack.evaluation import EvaluationError
+    from mhtrack.robustness.lighting import LightingModelError
     try:
         return args.handler(args)
-    except (ConfigError, CalibrationError, EvaluationError) as exc:
+    except (ConfigError, CalibrationError, EvaluationError, DeviceError, LightingModelError) as exc:
         print(f"mhtrack {args.command}: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -34,8 +34,8 @@ from mhtrack.ops.pom import OccupancyMap, PomParams, block_strips
 from mhtrack.ops.project import REGION_BEHIND, REGION_OUTSIDE, BoxProjector, ProjectedBounds
 from mhtrack.rig import Areas, coverage_warning, crossing_warning, resolve_areas, room_tracking_area
 from mhtrack.robustness.background_update import BackgroundUpdate, region_mask
-from mhtrack.robustness.lighting import (LightChangeDetector, LightingClassifier, StableClasses, median_brightness,
-                                         normalise_counts)
+from mhtrack.robustness.lighting import (LightChangeDetector, LightingClassifier, LightingModelError, StableClasses,
+                                         median_brightness, normalise_counts)
 from mhtrack.snapshot import OnlineParams, Snapshot, TargetState
 from mhtrack.sources import FolderSource, stack_frames
 from mhtrack.tracking.claimed import counted_targets
@@ -470,6 +470,11 @@ class TrackerEngine:
         self.tracker = Tracker(cfg, len(source.cameras), source.fps, seed=seed)
         self.params = OnlineParams(cfg)
         self.lighting_model = LightingClassifier.load(cfg.lighting.model) if cfg.lighting.enabled else None
+        if self.lighting_model is not None and self.lighting_model.bins != cfg.lighting.bins:
+            raise LightingModelError(f"{cfg.lighting.model or 'the shipped lighting model'} expects "
+                                     f"{self.lighting_model.bins}-bin histograms and lighting.bins is "
+                                     f"{cfg.lighting.bins}: set lighting.bins = {self.lighting_model.bins} or "
+                                     f"train a model with {cfg.lighting.bins} bins")
         self.light_changes = LightChangeDetector(len(source.cameras), cfg.lighting.stability_frames)
         self.light_classes = StableClasses(len(source.cameras), cfg.lighting.stability_frames)
         self._rebuild_started = np.full(len(source.cameras), -np.inf)

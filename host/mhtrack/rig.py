@@ -34,6 +34,9 @@ MIN_PERSON_PX = 20          # ... and a person standing there is at least this t
 DETECTION_INSET_M = 0.25
 SEEN_FLOOR_LIMIT_M = 50.0   # the search for the seen floor stops this far from the cameras
 SEEN_FLOOR_STEP_M = 0.1
+# Larger tracking areas are refused: the 0.1 m grids of the coverage checks hold 10^7 cells at
+# this size (a hall of 316 x 316 m), and beyond it soon more than memory
+MAX_AREA_M2 = 1.0e5
 # two views whose floor lines cross at less than this locate a person about three times worse
 # along them than across (1 / sin 20°)
 WEAK_CROSSING_DEG = 20.0
@@ -173,6 +176,9 @@ def resolve_areas(tracking_area, detection_area, room_area, cameras: list[Camera
         tracking, origin = seen_floor(cameras), f"the floor that {MIN_VIEWS_TO_LOCATE} cameras see"
     detection = tuple(detection_area) if detection_area else inset(tracking, DETECTION_INSET_M)
     t, d = tracking, detection
+    if (t[2] - t[0]) * (t[3] - t[1]) > MAX_AREA_M2:
+        raise RigError(f"the tracking area {list(t)} (from {origin}) covers {(t[2] - t[0]) * (t[3] - t[1]):.3g} m²; "
+                       f"at most {MAX_AREA_M2:g} m² can be tracked (its floor grids would not fit in memory)")
     if not (t[0] <= d[0] and t[1] <= d[1] and d[2] <= t[2] and d[3] <= t[3]):
         raise RigError(f"the detection area {list(d)} must lie inside the tracking area {list(t)} "
                        f"(from {origin})")
