@@ -179,6 +179,33 @@ def test_reinitialise_changes_exactly_the_masked_pixels(device, rng):
     assert np.all(ours.read_mask()[reinit] == 0)
 
 
+def test_forgotten_pixels_are_foreground_while_frozen_then_learn_the_next_frame(device, rng):
+    cams, h, w = 2, 19, 23
+    cfg = BackgroundConfig(modes=4, learning_rate=0.002)
+    ours = BackgroundSubtractor(device, cams, h, w, cfg)
+    video = list(scene_video(rng, cams, h, w, 32))
+    for frame in video[:30]:
+        ours.apply(frame)
+    before = ours.read_model()
+    forget = rng.random((cams, h, w)) < 0.3
+    ours.forget(forget)
+    after = ours.read_model()
+    assert np.all(after["modes_used"][forget] == 0)
+    for key in ("weight", "mean", "variance", "modes_used"):
+        np.testing.assert_array_equal(after[key][~forget], before[key][~forget], err_msg=key)
+    # frozen everywhere: a pixel without a mode is foreground and learns nothing
+    everywhere = [np.array([[0, 0, w, h]])] * cams
+    ours.apply(video[30], frozen_boxes=everywhere)
+    assert np.all(ours.read_mask()[forget] == 255)
+    assert np.all(ours.read_model()["modes_used"][forget] == 0)
+    # learned, the frame becomes the background at once, whatever the learning rate
+    ours.apply(video[30])
+    ours.apply(video[30])
+    assert np.all(ours.read_mask()[forget] == 0)
+    with pytest.raises(ValueError, match="mask must have shape"):
+        ours.forget(np.zeros((h, w), bool))
+
+
 def test_learning_rate_schedule_follows_opencv():
     assert learning_rate(1, 500, 0.0) == 0.5
     assert learning_rate(3, 500, 0.0) == 1 / 6

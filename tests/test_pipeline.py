@@ -257,10 +257,10 @@ def test_track_seed_sets_the_filters_random_numbers(tiny_run, tmp_path):
 
 @pytest.mark.slow
 def test_people_present_at_start_leave_no_ghost_when_they_walk_away(tmp_path):
-    """Two people stand in the room from the first frame, so the background model learns them;
-    when they walk away, the floor they hid shows as foreground. Once nobody moves there, that
-    floor matches its surroundings: it is dropped as a ghost and re-learned, no track stays
-    behind, and no person is ever taken for a ghost."""
+    """Two people stand in the room from the first frame and, without the empty room's first
+    background, the background model learns them; when they walk away, the floor they hid shows
+    as foreground. Once nobody moves there, that floor matches its surroundings: it is dropped as
+    a ghost and re-learned, no track stays behind, and no person is ever taken for a ghost."""
     from mhtrack.simulator.scenario import from_dict as scenario_from_dict
     from mhtrack.simulator.writer import simulate
     from mhtrack.track import run
@@ -269,7 +269,8 @@ def test_people_present_at_start_leave_no_ghost_when_they_walk_away(tmp_path):
     data["target"][0]["path"] = [[0, *starts[1]], [40, *starts[1]], [109, 4.2, 3.8]]
     data["target"][1]["path"] = [[0, *starts[2]], [25, *starts[2]], [109, 1.6, 4.4]]
     sim = simulate(scenario_from_dict(data), tmp_path / "sim", progress=False)
-    run(sim, from_dict({"flow": {"enabled": False}}), tmp_path / "run", progress=False)
+    run(sim, from_dict({"flow": {"enabled": False}, "background": {"empty_room_at_start": False}}),
+        tmp_path / "run", progress=False)
     events = [json.loads(line) for line in (tmp_path / "run" / "events.jsonl").read_text().splitlines()]
     ghosts = [e for e in events if e["type"] == "ghost_removed"]
     gt = read_positions(sim / "gt.csv")
@@ -286,3 +287,29 @@ def test_people_present_at_start_leave_no_ghost_when_they_walk_away(tmp_path):
     late = tracks[tracks[:, 0] >= 80]
     metrics, _ = evaluate(gt[gt[:, 0] >= 80], late)
     assert metrics["misses"] <= 5 and metrics["id_switches"] == 0
+
+
+@pytest.mark.slow
+def test_people_standing_from_the_first_frame_are_tracked_from_the_start(tmp_path):
+    """Two people stand still from the first frame to the last. The background model learns them
+    unless it starts from the empty room that the other views show behind them: with it, both are
+    registered within a second and tracked to the end; without it, neither is ever seen."""
+    from mhtrack.simulator.scenario import from_dict as scenario_from_dict
+    from mhtrack.simulator.writer import simulate
+    from mhtrack.track import run
+    data = _scenario(frames=60, res=(376, 240))
+    data["target"][0]["path"] = [[0, 2.0, 2.0], [59, 2.0, 2.0]]
+    data["target"][1]["path"] = [[0, 4.0, 3.5], [59, 4.0, 3.5]]
+    sim = simulate(scenario_from_dict(data), tmp_path / "sim", progress=False)
+    gt = read_positions(sim / "gt.csv")
+    misses = {}
+    for empty_room in (True, False):
+        out = tmp_path / f"run-{empty_room}"
+        run(sim, from_dict({"flow": {"enabled": False}, "background": {"empty_room_at_start": empty_room}}),
+            out, progress=False)
+        metrics, _ = evaluate(gt, read_positions(out / "tracks.csv"))
+        misses[empty_room] = metrics["misses"]
+        if empty_room:
+            assert metrics["false_positives"] <= 5 and metrics["id_switches"] == 0
+    assert misses[True] <= 2 * 25, misses    # both found within a second
+    assert misses[False] >= 2 * 55, misses   # the model learned them: nobody is found

@@ -91,6 +91,10 @@ class BackgroundConfig:
                                      "not absorbed into the background")
     freeze_margin_px: int = opt(8, "the frozen regions are the targets' projected boxes enlarged by this "
                                 "many pixels on every side", lo=0, hi=1000)
+    empty_room_at_start: bool = opt(True, "start the model from the empty room: where most cameras see a "
+                                    "floor or wall point in one colour and a person stands before it in "
+                                    "another view, that view's first background takes the colour the "
+                                    "others see (people present at the start are then foreground)")
 
 
 @dataclass(frozen=True)

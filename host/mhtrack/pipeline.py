@@ -32,14 +32,15 @@ from mhtrack.ops.occlusion import OcclusionTest
 from mhtrack.ops.occupancy import Occupancy
 from mhtrack.ops.pom import OccupancyMap, PomParams, block_strips
 from mhtrack.ops.project import REGION_BEHIND, REGION_OUTSIDE, BoxProjector, ProjectedBounds
-from mhtrack.rig import Areas, coverage_warning, crossing_warning, resolve_areas, room_tracking_area
+from mhtrack.rig import Areas, coverage_warning, crossing_warning, resolve_areas, room_size, room_tracking_area
 from mhtrack.robustness.background_update import BackgroundUpdate, region_mask
+from mhtrack.robustness.empty_room import first_background
 from mhtrack.robustness.lighting import (LightChangeDetector, LightingClassifier, LightingModelError, StableClasses,
                                          median_brightness, normalise_counts)
 from mhtrack.snapshot import OnlineParams, Snapshot, TargetState
 from mhtrack.sources import FolderSource, stack_frames
 from mhtrack.tracking.claimed import counted_targets
-from mhtrack.tracking.detection import silhouette_strips, split_by_cover
+from mhtrack.tracking.detection import floor_grid, grid_shape, scan_area, silhouette_strips, split_by_cover
 from mhtrack.tracking.ghosts import MOTION_FRAMES, MOVING_SHARE, moving_share, surroundings_distance
 from mhtrack.tracking.tracker import Tracker
 
@@ -69,6 +70,11 @@ FOREGROUND_FLOOD = 0.35
 # A view whose background model is being rebuilt leaves detection for this long (s); the rest of the
 # rebuild (the pixels the targets still hide) goes on while it detects again.
 REBUILD_S = 1.0
+# The regions of the people found in the first frame set keep the empty room's background so long
+# (unlearned), time enough for the tracker to register them and freeze their regions itself; one
+# is let go as soon as a target stands within detector.exclusion_radius of it (the spot it leaves,
+# if restored imperfectly, is learned then)
+START_HOLD_S = 4.0
 SILHOUETTE_CACHE_MIN = 500  # position sets this large (floor grids) keep their silhouettes
 
 
@@ -102,6 +108,19 @@ def full_region_distance(colour_fg: np.ndarray, fg_pixels: np.ndarray, sampled: 
 def map_block(width: int) -> int:
     """The side in pixels of the occupancy map's tiles for views ``width`` pixels wide."""
     return max(1, int(width) // MAP_TILES_ACROSS)
+
+
+def tile_shares(masks: np.ndarray, block: int) -> np.ndarray:
+    """(M, ceil(H / block), ceil(W / block)) float32: the share of set pixels of the masks (M, H, W)
+    in each block x block tile (tiles at the edges hold fewer pixels)."""
+    m, h, w = masks.shape
+    th, tw = -(-h // block), -(-w // block)
+    padded = np.zeros((m, th * block, tw * block), np.float32)
+    padded[:, :h, :w] = masks
+    inside = np.zeros((th * block, tw * block), np.float32)
+    inside[:h, :w] = 1
+    tiles = (m, th, block, tw, block)
+    return (padded.reshape(tiles).sum(axis=(2, 4)) / inside.reshape(tiles[1:]).sum(axis=(1, 3))).astype(np.float32)
 
 
 def map_model(box_size, grid_step: float) -> tuple[tuple[float, float, float], PomParams]:
@@ -190,11 +209,14 @@ class FrameProcessor:
             self._silhouettes[key] = answer
         return answer
 
-    def occupancy_map(self, cells: np.ndarray, views: np.ndarray, occupied: np.ndarray | None = None) -> np.ndarray:
+    def occupancy_map(self, cells: np.ndarray, views: np.ndarray, occupied: np.ndarray | None = None,
+                      foreground: np.ndarray | None = None, iterations: int = MAP_ITERATIONS) -> np.ndarray:
         """(C,) the occupancy of the floor cells (C, 3) in the map of this frame set's foreground
         in ``views`` (M,) bool, from the last frame set's map of the same cells; the cells
         ``occupied`` (C,) bool are held occupied (tracked people), and those held last time start
-        again from the prior."""
+        again from the prior. ``foreground`` (M, H, W) bool, where given, is explained instead of
+        the background model's mask; ``iterations``: at most so many (a map from the prior needs
+        more than one warm-started from the last frame set's)."""
         block = map_block(self.width)
         key = cells.tobytes()
         box, params = map_model(self.cfg.tracker.box_size, self.cfg.detector.grid_step)
@@ -211,8 +233,11 @@ class FrameProcessor:
         held = np.zeros(len(cells), bool) if occupied is None else np.asarray(occupied, bool)
         initial[held] = 1.0
         self._map_held = held
-        self._map.foreground_from(self.occupancy.integral, self.height, self.width, block)
-        q = self._map.solve(MAP_ITERATIONS, MAP_TOLERANCE, initial=initial, fixed=held, views=views)
+        if foreground is None:
+            self._map.foreground_from(self.occupancy.integral, self.height, self.width, block)
+        else:
+            self._map.set_foreground(tile_shares(foreground, block))
+        q = self._map.solve(iterations, MAP_TOLERANCE, initial=initial, fixed=held, views=views)
         return q.astype(np.float64)
 
     def head_boxes(self, positions: np.ndarray) -> ProjectedBounds:
@@ -480,6 +505,8 @@ class TrackerEngine:
         self._rebuild_started = np.full(len(source.cameras), -np.inf)
         self.lighting = {name: "good" for name in self.cameras}
         self.background_update = BackgroundUpdate(len(source.cameras), self.processor.height, self.processor.width)
+        self.room = room_size(source.folder)
+        self.start_people = np.zeros((0, 3))
         self.index = 0
         self._last_good = [None] * len(source.cameras)
         self._images: dict = {}
@@ -495,6 +522,7 @@ class TrackerEngine:
         self._rebuild_started = np.full(len(self.source.cameras), -np.inf)
         self.background_update = BackgroundUpdate(len(self.source.cameras), self.processor.height,
                                                   self.processor.width)
+        self.start_people = np.zeros((0, 3))
 
     def step(self) -> Snapshot | None:
         if self.index >= len(self.source):
@@ -511,6 +539,8 @@ class TrackerEngine:
         usable &= have
         timings["acquire"] = 1e3 * (time.perf_counter() - t0)
         self.processor.process(frames, timings, self._frozen_boxes())
+        if self.index == 0 and self.cfg.background.empty_room_at_start:
+            self.start_people = self._empty_room(frames)
         events = [{"type": "camera_problem", "frame": self.index, "message": m} for m in fs.problems]
         changed = self._classify_lighting(events)
         self._update_background(frames, changed, events)
@@ -562,14 +592,32 @@ class TrackerEngine:
         boxes = self.processor.hypotheses.projector.project(positions, None, 0.0).read(self.device.queue)
         return [boxes["regions"][boxes["flags"][:, m] == 0, m] for m in range(len(self.cameras))]
 
+    def _empty_room(self, frames) -> np.ndarray:
+        """Start the background model from the empty room (:func:`first_background`); the
+        positions (N, 3) of the people found standing in it."""
+        dcfg = self.cfg.detector
+        area = scan_area(self.cfg.areas.detection_area, self.cfg.areas.tracking_area, dcfg.edge_margin)
+        return first_background(self.processor, frames, self.room, floor_grid(area, dcfg.grid_step),
+                                grid_shape(area, dcfg.grid_step), dcfg, self.cfg.tracker.box_size,
+                                self.cfg.background.freeze_margin_px)
+
     def _frozen_boxes(self) -> list[np.ndarray] | None:
         """Where the background model must not learn this frame: the targets' regions from the
-        previous frame set's estimates, enlarged by ``background.freeze_margin_px`` (None: nowhere)."""
+        previous frame set's estimates and those of the people found in the empty room's first
+        frame set that are held still (``START_HOLD_S``), enlarged by
+        ``background.freeze_margin_px`` (None: nowhere)."""
         bg = self.cfg.background
-        if not bg.freeze_under_targets or not self.tracker.targets:
+        targets = np.array([t.position for t in self.tracker.targets.values()]).reshape(-1, 3)
+        if self.index >= START_HOLD_S * self.fps:
+            self.start_people = np.zeros((0, 3))
+        elif len(self.start_people) and len(targets):
+            gap = np.hypot(*(self.start_people[:, None, :2] - targets[None, :, :2]).transpose(2, 0, 1))
+            self.start_people = self.start_people[gap.min(axis=1) > self.cfg.detector.exclusion_radius]
+        if not bg.freeze_under_targets or not (len(targets) or len(self.start_people)):
             return None
+        positions = np.concatenate([targets, self.start_people])
         grow = np.array([-1, -1, 1, 1]) * bg.freeze_margin_px
-        return [r.astype(np.int64) + grow for r in self._regions_per_camera()]
+        return [r.astype(np.int64) + grow for r in self._regions_per_camera(positions)]
 
     def _forget_ghosts(self, frames, ghosts: list[np.ndarray]) -> None:
         """Re-learn the background model from this frame set in the regions of the ghosts the

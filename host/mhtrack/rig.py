@@ -139,23 +139,39 @@ def seen_floor(cameras: list[Camera], views: int = MIN_VIEWS_TO_LOCATE) -> tuple
             round(float(lo[0] + (ix.max() + 1) * step), 2), round(float(lo[1] + (iy.max() + 1) * step), 2))
 
 
+def _room(folder) -> dict:
+    """The ``[room]`` table of the ``scenario.toml`` beside a source folder ({} where none)."""
+    path = Path(folder) / "scenario.toml"
+    if not path.is_file():
+        return {}
+    try:
+        return tomllib.loads(path.read_text()).get("room", {})
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise RigError(f"{path}: cannot read the room ({exc})") from None
+
+
 def room_tracking_area(folder) -> tuple[float, ...] | None:
     """The tracking area of the room described beside a source folder (``scenario.toml``'s
     ``[room] tracking_area``), or None where the folder describes no room."""
-    path = Path(folder) / "scenario.toml"
-    if not path.is_file():
-        return None
-    try:
-        room = tomllib.loads(path.read_text()).get("room", {})
-    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
-        raise RigError(f"{path}: cannot read the room ({exc})") from None
-    area = room.get("tracking_area")
+    area = _room(folder).get("tracking_area")
     if area is None:
         return None
     if not (isinstance(area, list) and len(area) == 4 and all(isinstance(v, (int, float)) for v in area)
             and area[0] < area[2] and area[1] < area[3]):
-        raise RigError(f"{path}: room.tracking_area must be [xmin, ymin, xmax, ymax], got {area!r}")
+        raise RigError(f"{Path(folder) / 'scenario.toml'}: room.tracking_area must be [xmin, ymin, xmax, ymax], "
+                       f"got {area!r}")
     return tuple(float(v) for v in area)
+
+
+def room_size(folder) -> tuple[float, float, float] | None:
+    """The size (x, y, z, metres; the room spans [0, x] x [0, y] x [0, z]) of the room described
+    beside a source folder (``scenario.toml``'s ``[room] size``), or None where none is."""
+    size = _room(folder).get("size")
+    if size is None:
+        return None
+    if not (isinstance(size, list) and len(size) == 3 and all(isinstance(v, (int, float)) and v > 0 for v in size)):
+        raise RigError(f"{Path(folder) / 'scenario.toml'}: room.size must be [x, y, z] > 0, got {size!r}")
+    return tuple(float(v) for v in size)
 
 
 def inset(area, margin_m: float) -> tuple[float, float, float, float]:

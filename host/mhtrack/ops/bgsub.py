@@ -316,6 +316,20 @@ class BackgroundSubtractor:
                                    (self.device.round_up(self.camera_pixels, self._local_reinit), self.cameras),
                                    (self._local_reinit, 1))
 
+    def forget(self, mask: np.ndarray) -> None:
+        """Leave no mode where ``mask`` ((M, H, W), non-zero = forget) is set: such a pixel is
+        foreground while it is frozen, and the first frame that learns it makes that frame its
+        background (a new mode takes all the weight). For what the model cannot know yet: what a
+        person present at the start hides. One host round trip (rare: the first frame set)."""
+        m = np.asarray(mask)
+        if m.shape != (self.cameras, self.height, self.width):
+            raise ValueError(f"mask must have shape {(self.cameras, self.height, self.width)}, got {m.shape}")
+        used = self._read(self.modes_used, np.uint8, (self.cameras, self.model_camera_stride))
+        pixels = used[:, :self.camera_pixels].reshape(m.shape)
+        pixels[m != 0] = 0
+        used[:, :self.camera_pixels] = pixels.reshape(self.cameras, -1)
+        cl.enqueue_copy(self.device.queue, self.modes_used, used)
+
     # -- reading back (tests, tools; the pipeline keeps these on the device) --------------------
 
     def _read(self, buffer: cl.Buffer, dtype, shape) -> np.ndarray:
