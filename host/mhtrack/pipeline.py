@@ -32,7 +32,8 @@ from mhtrack.ops.occlusion import OcclusionTest
 from mhtrack.ops.occupancy import Occupancy
 from mhtrack.ops.pom import OccupancyMap, PomParams, block_strips
 from mhtrack.ops.project import REGION_BEHIND, REGION_OUTSIDE, BoxProjector, ProjectedBounds
-from mhtrack.rig import Areas, coverage_warning, crossing_warning, resolve_areas, room_size, room_tracking_area
+from mhtrack.rig import (Areas, RigError, coverage_warning, crossing_warning, resolve_areas, room_size,
+                         room_tracking_area)
 from mhtrack.robustness.background_update import BackgroundUpdate, region_mask
 from mhtrack.robustness.empty_room import first_background
 from mhtrack.robustness.lighting import (LightChangeDetector, LightingClassifier, LightingModelError, StableClasses,
@@ -483,6 +484,9 @@ class TrackerEngine:
     says where they came from and :attr:`warnings` where the rig falls short."""
 
     def __init__(self, source: FolderSource, cfg: Config, device=None, seed: int = 0):
+        if cfg.tracker.min_views > len(source.cameras):
+            raise RigError(f"tracker.min_views is {cfg.tracker.min_views} and the input has {len(source.cameras)} "
+                           f"camera(s): no target could ever be updated; lower it or add cameras")
         if device is None:
             from mhtrack.device import configured_device
             device = configured_device(cfg.device.name)
