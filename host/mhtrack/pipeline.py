@@ -542,6 +542,7 @@ class TrackerEngine:
         frames, have = stack_frames(type(fs)(fs.index, images), self.source.cameras)
         usable &= have
         timings["acquire"] = 1e3 * (time.perf_counter() - t0)
+        self._release_start_people()
         self.processor.process(frames, timings, self._frozen_boxes())
         if self.index == 0 and self.cfg.background.empty_room_at_start:
             self.start_people = self._empty_room(frames)
@@ -605,6 +606,16 @@ class TrackerEngine:
                                 grid_shape(area, dcfg.grid_step), dcfg, self.cfg.tracker.box_size,
                                 self.cfg.background.freeze_margin_px)
 
+    def _release_start_people(self) -> None:
+        """Let go of the people found in the first frame set once ``START_HOLD_S`` has passed, and
+        of each one as soon as a target stands within ``detector.exclusion_radius`` of them."""
+        if self.index >= START_HOLD_S * self.fps:
+            self.start_people = np.zeros((0, 3))
+        elif len(self.start_people) and self.tracker.targets:
+            targets = np.array([t.position for t in self.tracker.targets.values()])
+            gap = np.hypot(*(self.start_people[:, None, :2] - targets[None, :, :2]).transpose(2, 0, 1))
+            self.start_people = self.start_people[gap.min(axis=1) > self.cfg.detector.exclusion_radius]
+
     def _frozen_boxes(self) -> list[np.ndarray] | None:
         """Where the background model must not learn this frame: the targets' regions from the
         previous frame set's estimates and those of the people found in the empty room's first
@@ -612,11 +623,6 @@ class TrackerEngine:
         ``background.freeze_margin_px`` (None: nowhere)."""
         bg = self.cfg.background
         targets = np.array([t.position for t in self.tracker.targets.values()]).reshape(-1, 3)
-        if self.index >= START_HOLD_S * self.fps:
-            self.start_people = np.zeros((0, 3))
-        elif len(self.start_people) and len(targets):
-            gap = np.hypot(*(self.start_people[:, None, :2] - targets[None, :, :2]).transpose(2, 0, 1))
-            self.start_people = self.start_people[gap.min(axis=1) > self.cfg.detector.exclusion_radius]
         if not bg.freeze_under_targets or not (len(targets) or len(self.start_people)):
             return None
         positions = np.concatenate([targets, self.start_people])

@@ -16,7 +16,8 @@ another's. So, on the first frame set:
    looking at a person there, see at its surface point (:func:`empty_room`), and the background
    model starts from that.
 
-Where no other view sees the surface point behind a person, the pixel keeps its first colour.
+Where no other view shows the surface point behind a person, the pixel is left without a mode:
+the model learns it the first frame it is not frozen.
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from mhtrack.robustness.background_update import region_mask
 from mhtrack.tracking.detection import box_rectangles, filled_peaks, map_peaks, silhouette_strips
 
 DISAGREE = 0.15       # relative colour difference |a - b| / (a + b + 10) of one channel that disagrees
@@ -157,7 +159,7 @@ def disagreement(frames: np.ndarray, cameras, room=None) -> tuple[np.ndarray, np
             gains[m, n] = _gain(mine[seen], theirs[seen])
             votes += seen & _differs(mine, theirs * gains[m, n])
             counted += seen
-        sampled = (counted > 0) & (2 * votes > counted) | (counted == 1) & (votes == 1)
+        sampled = 2 * votes > counted  # with one other view: that one disagrees
         differs[m] = np.repeat(np.repeat(sampled, stride, axis=0), stride, axis=1)[:height, :width]
     return differs, gains
 
@@ -167,11 +169,11 @@ def person_masks(cameras, positions: np.ndarray, box_size, height: int, width: i
     """(M, H, W) bool: the union of the boxes at ``positions`` (N, 3) in each view, each grown by
     ``margin_px``."""
     masks = np.zeros((len(cameras), height, width), bool)
+    grow = np.array([-1, -1, 1, 1]) * margin_px
     for m, cam in enumerate(cameras):
         rects, _ = box_rectangles(cam, positions, box_size)
-        for x0, y0, x1, y1 in rects:
-            if x1 > x0 and y1 > y0:
-                masks[m, max(y0 - margin_px, 0):y1 + margin_px, max(x0 - margin_px, 0):x1 + margin_px] = True
+        whole = (rects[:, 2] > rects[:, 0]) & (rects[:, 3] > rects[:, 1])  # empty: behind the camera or off the image
+        masks[m] = region_mask(rects[whole].astype(np.int64) + grow, height, width)
     return masks
 
 
