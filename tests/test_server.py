@@ -124,6 +124,58 @@ def raw_result_ping(raw):
     return {"pong": True, "time": pytest.approx(time.time(), abs=30)}
 
 
+HUGE = b"1" + b"0" * 400     # 10**400: beyond a float, so math.isfinite raised OverflowError
+LONGEST = b"9" * 5000        # more digits than Python converts: json.loads raised ValueError
+OUT_OF_RANGE = [  # (request, code, id): every integer of a request is 64-bit
+    (b'{"id": 40, "cmd": "subscribe", "every_ms": %s}\n' % HUGE, "bad_argument", 40),
+    (b'{"id": 41, "cmd": "get_target", "target": %s}\n' % HUGE, "bad_argument", 41),
+    (b'{"id": 42, "cmd": "get_target", "target": %s}\n' % LONGEST, "bad_argument", 42),
+    (b'{"id": 43, "cmd": "get_targets", "ids": [1, -%s]}\n' % LONGEST, "bad_argument", 43),
+    (b'{"id": 44, "cmd": "get_events", "since": 9223372036854775808}\n', "bad_argument", 44),
+    (b'{"id": 45, "cmd": "set_param", "key": "tracker.position_noise", "value": %s}\n' % HUGE,
+     "bad_argument", 45),
+    (b'{"id": 46, "cmd": "set_zone", "zone": {"name": "z", "polygon": [[0, 0], [%s, 0], [0, 1]]}}\n' % LONGEST,
+     "bad_argument", 46),
+    (b'{"id": "s", "cmd": %s}\n' % HUGE, "bad_argument", "s"),
+    (b'{"id": %s, "cmd": "ping"}\n' % HUGE, "bad_request", None),   # the id itself cannot be echoed
+    (b'{"id": %s, "cmd": "ping"}\n' % LONGEST, "bad_request", None),
+    (b'%s\n' % LONGEST, "bad_request", None),
+]
+
+
+def test_huge_integers_are_bad_arguments_and_keep_the_id():
+    with running(FakeEngine()) as st:
+        raw = RawClient(_port(st))
+        for line, code, rid in OUT_OF_RANGE:
+            raw.send(line)
+            answer = raw.answer()
+            assert answer["ok"] is False and answer["error"]["code"] == code, (line[:60], answer)
+            assert answer["id"] == rid, (line[:60], answer)
+            assert len(answer["error"]["message"]) < 200 and "Error" not in answer["error"]["message"]
+        raw.send(b'{"id": 47, "cmd": "get_events", "since": 9223372036854775807}\n')  # the largest is fine
+        answer = raw.answer()
+        assert answer["id"] == 47 and answer["ok"] is True and answer["result"]["events"] == []
+        raw.close()
+
+
+def test_an_internal_error_keeps_the_id_and_tells_no_exception_text():
+    engine = FakeEngine()
+
+    def broken():
+        raise RuntimeError("secret detail of the server")
+
+    engine.get_params = broken
+    with running(engine) as st:
+        raw = RawClient(_port(st))
+        raw.send(b'{"id": 7, "cmd": "get_params"}\n')
+        answer = raw.answer()
+        assert answer["id"] == 7 and answer["error"]["code"] == "internal"
+        assert "secret" not in answer["error"]["message"] and "RuntimeError" not in answer["error"]["message"]
+        raw.send(b'{"id": 8, "cmd": "ping"}\n')  # the connection stays usable
+        assert raw.answer()["ok"] is True
+        raw.close()
+
+
 def test_over_long_lines_are_refused_and_skipped():
     cfg = from_dict({"server": {"max_line_bytes": 1024}})
     with running(FakeEngine(), cfg) as st:

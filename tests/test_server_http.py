@@ -145,3 +145,25 @@ def test_allowed_hosts_name_the_dashboard_too():
         assert st.server.service.state == "standby"
         elsewhere = {"Host": "tracker.lab", "Origin": "https://other.lab", **JSON}
         assert _request(port, "POST", "/api/command", elsewhere, b'{"cmd": "start"}') == 403
+
+
+def test_huge_integers_and_internal_errors_are_json_answers():
+    engine = FakeEngine(fps=50.0)
+
+    def broken():
+        raise RuntimeError("secret detail of the server")
+
+    engine.get_params = broken
+    with running(engine) as st:
+        port = st.server.http_address[1]
+        cases = [(b'{"id": 1, "cmd": "get_target", "target": 1%s}' % (b"0" * 400), 400, "bad_argument", 1),
+                 (b'{"id": 2, "cmd": "get_target", "target": %s}' % (b"9" * 5000), 400, "bad_argument", 2),
+                 (b'{"id": 1%s, "cmd": "ping"}' % (b"0" * 400), 400, "bad_request", None),
+                 (b'{"id": 3, "cmd": "get_params"}', 500, "internal", 3)]
+        for body, status, code, rid in cases:
+            got, ctype, text = _get(port, "/api/command", data=body, method="POST")
+            answer = json.loads(text)
+            assert (got, ctype) == (status, "application/json"), (body[:50], text)
+            assert answer["id"] == rid and answer["error"]["code"] == code, (body[:50], answer)
+            assert "Error" not in answer["error"]["message"] and "secret" not in answer["error"]["message"]
+        assert _get(port, "/api/command", data=b'{"cmd": "ping"}', method="POST")[0] == 200

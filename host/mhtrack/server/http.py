@@ -81,9 +81,9 @@ class DashboardServer:
         except (asyncio.TimeoutError, asyncio.IncompleteReadError, asyncio.LimitOverrunError, ValueError,
                 ConnectionError):
             status, ctype, body = 400, "text/plain", b"bad request\n"
-        except Exception as exc:  # a bug must not stop the dashboard
+        except Exception:  # a bug must not stop the dashboard; its details go to the log only
             log.exception("dashboard request failed")
-            status, ctype, body = 500, "text/plain", f"{type(exc).__name__}: {exc}\n".encode()
+            status, ctype, body = 500, "text/plain", b"internal error (the server's log has the details)\n"
         head = (f"HTTP/1.1 {status} {_STATUS[status]}\r\nContent-Type: {ctype}\r\n"
                 f"Content-Length: {len(body)}\r\nCache-Control: no-store\r\nConnection: close\r\n\r\n")
         try:
@@ -167,12 +167,16 @@ class DashboardServer:
         return own or url.hostname in self.allowed_hosts
 
     async def _command(self, body: bytes):
+        request = None
         try:
             request = P.parse_request(body)
             result = await self.service.execute(request, None)
             return 200, "application/json", P.answer(request.id, result)
         except P.ProtocolError as exc:
             return _ERROR_STATUS.get(exc.code, 400), "application/json", P.error(exc.request_id, exc.code, exc.message)
+        except Exception:  # a bug: answered as over TCP, with the id and without the exception's text
+            log.exception("command failed")
+            return 500, "application/json", P.internal_error(request.id if request is not None else None)
 
     async def dashboard_state(self) -> dict:
         s = self.service

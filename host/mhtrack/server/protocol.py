@@ -4,7 +4,8 @@ A request is an object ``{"id": ID, "cmd": NAME_OR_NUMBER, "token": "...", ARG: 
 ``id`` (optional, a number, string or null) is echoed in the answer; ``cmd`` is a command name or
 its numeric id in the function mapper (the thesis's §3.7: the client sends a command id and the
 function mapper calls the function that packs the data); ``token`` is needed by control commands
-when the server has one; the command's arguments sit beside them. Answers are
+when the server has one; the command's arguments sit beside them. Every integer in a request is
+64-bit (:data:`INT_MIN` .. :data:`INT_MAX`), as most JSON libraries read them. Answers are
 ``{"id": ID, "ok": true, "result": ...}`` or
 ``{"id": ID, "ok": false, "error": {"code": CODE, "message": TEXT}}``. Subscriptions push
 ``{"type": "targets", ...}`` and ``{"type": "event", ...}`` lines, which carry no ``id``.
@@ -43,6 +44,11 @@ class ProtocolError(Exception):
         self.code = code
         self.message = message
         self.request_id = request_id
+
+
+INT_MIN, INT_MAX = -2**63, 2**63 - 1  # the range of a request's integers
+_INT_DIGITS = len(str(INT_MIN))       # the longest literal of that range, sign included
+_OUT_OF_RANGE = object()              # what an integer literal outside it reads as
 
 
 @dataclass(frozen=True)
@@ -144,11 +150,46 @@ def _check_arg(cmd: Command, name: str, spec: Arg, value, rid):
     return value
 
 
+def _loads(text: str):
+    """The JSON value of ``text``, and whether an integer in it lies outside [INT_MIN, INT_MAX].
+
+    Such an integer reads as ``_OUT_OF_RANGE`` without being converted: ``int()`` of a literal
+    costs time quadratic in its length and raises past 4300 digits, and beyond a float's range
+    ``math.isfinite`` raises on it.
+    """
+    out_of_range = False
+
+    def parse_int(literal: str):
+        nonlocal out_of_range
+        value = int(literal) if len(literal) <= _INT_DIGITS else None
+        if value is None or not INT_MIN <= value <= INT_MAX:
+            out_of_range = True
+            return _OUT_OF_RANGE
+        return value
+
+    return json.loads(text, parse_int=parse_int), out_of_range
+
+
+def _holds(value, item) -> bool:
+    """Whether ``item`` is ``value`` or sits anywhere inside its lists and objects (iteratively:
+    a nesting that json.loads accepts must not exhaust the stack here)."""
+    stack = [value]
+    while stack:
+        v = stack.pop()
+        if v is item:
+            return True
+        if isinstance(v, list):
+            stack.extend(v)
+        elif isinstance(v, dict):
+            stack.extend(v.values())
+    return False
+
+
 def parse_request(line: bytes) -> Request:
     """Parse and check one request line; raises :class:`ProtocolError` with the request's id when
     it could be read."""
     try:
-        data = json.loads(line.decode("utf-8"))
+        data, out_of_range = _loads(line.decode("utf-8"))
     except UnicodeDecodeError:
         raise ProtocolError(BAD_JSON, "the line is not UTF-8") from None
     except json.JSONDecodeError as exc:
@@ -156,10 +197,15 @@ def parse_request(line: bytes) -> Request:
     except RecursionError:
         raise ProtocolError(BAD_JSON, "JSON nested too deeply") from None
     if not isinstance(data, dict):
-        raise ProtocolError(BAD_REQUEST, f"a request must be a JSON object, got {type(data).__name__}")
+        kind = "int" if data is _OUT_OF_RANGE else type(data).__name__
+        raise ProtocolError(BAD_REQUEST, f"a request must be a JSON object, got {kind}")
     rid = data.get("id")
     if not (rid is None or isinstance(rid, str) or _is_number(rid)):
-        raise ProtocolError(BAD_REQUEST, "'id' must be a number, a string or null")
+        raise ProtocolError(BAD_REQUEST, "'id' must be a number (a 64-bit integer), a string or null")
+    if out_of_range:
+        name = next(k for k, v in data.items() if _holds(v, _OUT_OF_RANGE))
+        raise ProtocolError(BAD_ARGUMENT, f"'{name}': integers must lie in [-2**63, 2**63 - 1] "
+                            "(a larger number needs a decimal point or an exponent)", rid)
     cmd_key = data.get("cmd")
     if isinstance(cmd_key, str):
         cmd = COMMANDS.get(cmd_key)
@@ -201,6 +247,12 @@ def answer(request_id, result) -> bytes:
 
 def error(request_id, code: str, message: str) -> bytes:
     return encode({"id": request_id, "ok": False, "error": {"code": code, "message": message}})
+
+
+def internal_error(request_id) -> bytes:
+    """The answer to a request the server failed on: the details go to its log only, since
+    exception text may show paths, configuration or data to a client."""
+    return error(request_id, INTERNAL, "the server failed on this request (its log has the details)")
 
 
 def command_table() -> list[dict]:

@@ -153,10 +153,10 @@ class Connection:
                 self._refuse_place(exc.request_id)
             else:
                 self._answer(P.error(exc.request_id, exc.code, exc.message))
-        except Exception as exc:  # a bug must not take the server or the connection down
+        except Exception:  # a bug must not take the server or the connection down
             log.exception("command failed")
             rid = request.id if request is not None else None
-            self._answer(P.error(rid, P.INTERNAL, f"{type(exc).__name__}: {exc}"))
+            self._answer(P.internal_error(rid))
 
     def _admit(self, request: P.Request) -> bool:
         """A first valid request makes the connection a client; in the reserved place only one
