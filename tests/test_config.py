@@ -140,7 +140,8 @@ def test_malformed_files_give_config_errors_not_tracebacks(tmp_path):
     ("tracker.likelihood_lambda", 1e300), ("tracker.min_views", 2147483648), ("tracker.loss_frames", 10**20),
     ("detector.confirm_frames", 10**9), ("server.queue_length", 10**20), ("server.max_clients", 10**9),
     ("server.max_line_bytes", 10**12), ("server.idle_timeout_s", 1e12), ("fusion.speed_threshold", 1e9),
-])
+    ("background.history", 10**400), ("tracker.vanish_frames", 2147483648), ("lighting.every_n_frames", 10**9),
+], ids=lambda v: str(v)[:24])
 def test_absurd_values_are_refused(key, absurd):
     """Keys whose size drives memory, time or the filters' arithmetic have an upper bound: an absurd
     value is refused with the range, not accepted to stop the engine or drop every connection."""
@@ -148,11 +149,55 @@ def test_absurd_values_are_refused(key, absurd):
         with_value(Config(), key, absurd)
 
 
+def test_every_integer_key_has_an_upper_bound():
+    """An integer key sizes a buffer, a loop or a wait: each has a bound (or a list of choices)."""
+    unbounded = [key for key, tp, allowed, _, _ in describe_keys()
+                 if tp == "int" and (not allowed or allowed.endswith(", inf]"))]
+    assert unbounded == []
+    with pytest.raises(ConfigError, match=r"background.history: must be in \[1, 100000\]"):
+        from_dict({"background": {"history": 10**400}})
+
+
 def test_control_characters_in_strings_are_written_back_readable(tmp_path):
-    cfg = with_value(Config(), "server.token", 'a\tb\n"c"\\d\x00e\x7f\x1bf')
+    odd = 'a\tb\n"c"\\d\x00e\x7f\x1bf\x85\u2028'
+    cfg = with_value(Config(), "server.token", odd)
+    for key, value in (("cameras.names", [odd, "cam\r1"]), ("cameras.calibration", "C:\\cal\x08"),
+                       ("server.allowed_hosts", ["lab\x1f"]), ("device.name", "\x01gpu"),
+                       ("server.zone", [{"name": "cell\n2", "polygon": [0.0, 0.0, 1.0, 0.0, 1.0, 1.0]}])):
+        cfg = with_value(cfg, key, value)
     path = tmp_path / "c.toml"
-    path.write_text(dump_toml(cfg))
-    assert load_config(path).server.token == cfg.server.token
+    path.write_text(dump_toml(cfg), encoding="utf-8")
+    assert load_config(path) == cfg
+
+
+def test_strings_that_toml_cannot_hold_are_refused():
+    """A lone surrogate (a non-UTF-8 byte of a command line read with surrogateescape) has no TOML
+    spelling: refused, not written as a run's config.toml that cannot be encoded."""
+    with pytest.raises(ConfigError, match="server.token: must be Unicode text"):
+        with_value(Config(), "server.token", "s3\udcffcret")
+    with pytest.raises(ConfigError, match=r"cameras.names\[1\]: must be Unicode text"):
+        with_value(Config(), "cameras.names", ["cam0", "cam\ud800"])
+
+
+@pytest.mark.parametrize("text", [
+    "[tracker]\nparticle_budget = 1" + "0" * 400 + "\n",
+    "[server]\ntoken = 1" + "0" * 400 + "\n",
+    "[cameras]\ncalibration = [" + ", ".join(["1"] * 10000) + "]\n",
+    "[tracker]\nparticle_budget = \"" + "x" * 10000 + "\"\n",
+    "tracker = " + "9" * 4000 + "\n",
+    "[fusion]\nrule = [{colour = \"" + "x" * 10000 + "\", flow = \"good\", w_colour = 1.0, w_flow = 0.0}]\n",
+    "[tracker]\nbox_size = " + "[" * 5000 + "]" * 5000 + "\n",
+    "x = " + "{a = " * 3000 + "1" + "}" * 3000 + "\n",
+])
+def test_a_bad_file_gives_short_lines(tmp_path, text):
+    """However large or deep the bad value, each problem is one line of bounded length."""
+    path = tmp_path / "c.toml"
+    path.write_text(text)
+    with pytest.raises(ConfigError) as info:
+        load_config(path)
+    lines = str(info.value).splitlines()
+    assert len(lines) == max(1, len(info.value.problems) + (len(info.value.problems) > 1))
+    assert all(len(line) < len(str(path)) + 200 for line in lines), lines[0][:300]
 
 
 def test_cli_reports_one_clear_message(tmp_path):

@@ -11,6 +11,8 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import math
+import reprlib
+import sys
 import tomllib
 import typing
 from dataclasses import dataclass, field
@@ -68,8 +70,10 @@ class AreasConfig:
 @dataclass(frozen=True)
 class BackgroundConfig:
     modes: int = opt(5, "Gaussian modes per pixel, K (MOG2's nmixtures)", lo=1, hi=8)
+    # at most 1e5: the automatic rate 1/history times a one-level difference still moves a float32 mean
+    # near 255 (half its ulp is 7.6e-6)
     history: int = opt(500, "frames of history; the automatic learning rate is 1/min(2 * frame, history) "
-                       "(as OpenCV's MOG2)", lo=1)
+                       "(as OpenCV's MOG2)", lo=1, hi=100_000)
     learning_rate: float = opt(0.002, "learning rate alpha; 0 = OpenCV's automatic 1/min(2 n, history), "
                                "which learns people who walk in during the first minutes into the background",
                                lo=0.0, hi=1.0)
@@ -228,7 +232,8 @@ class TrackerConfig:
                                  "it in any view it is seen in (the person is gone; a tracked person scores "
                                  "below 0.8 on the thesis scenarios)", lo=0.0, lo_open=True)
     vanish_frames: int = opt(2, "frames at vanish_distance after which a target is declared lost (sooner "
-                             "than loss_frames: its estimate would walk on at its last velocity)", lo=1)
+                             "than loss_frames: its estimate would walk on at its last velocity)", lo=1,
+                             hi=100_000)  # as loss_frames
     pixel_stride: int = opt(2, "pixel subsampling of the region histograms (1 = every pixel)", lo=1, hi=16)
     flow_direction_bins: int = opt(8, "bins of the flow-direction histogram (Eq. 3.11)", lo=2, hi=64)
     flow_min_magnitude_px: float = opt(0.3, "flow vectors shorter than this are ignored (pixels/frame)",
@@ -292,7 +297,8 @@ class LightingConfig:
     enabled: bool = opt(True, "classify each camera's lighting and react to light changes")
     bins: int = opt(32, "bins N of the V-channel histogram (the classifier's feature)", lo=4, hi=256)
     model: str = opt("", "lighting classifier file; empty = the model shipped with mhtrack")
-    every_n_frames: int = opt(2, "classify every n-th frame", lo=1)
+    # a reading at least every 10 s at 25 fps, so that a light change is seen within stability_frames readings
+    every_n_frames: int = opt(2, "classify every n-th frame", lo=1, hi=250)
     stability_frames: int = opt(6, "readings a new lighting class, or a brightness more than 22 % from "
                                 "the settled one (a light change), must persist before they count "
                                 "(with every_n_frames: how long a lamp may flicker or settle)", lo=1, hi=1000)
@@ -369,6 +375,16 @@ def _type_name(tp) -> str:
     return {int: "an integer", float: "a number", bool: "true or false", str: "a string"}.get(tp, str(tp))
 
 
+_SHORT = reprlib.Repr()  # a file may hold a value of any size; a message shows its start and end
+_SHORT.maxlevel, _SHORT.maxlist, _SHORT.maxdict = 2, 6, 4
+_SHORT.maxstring = _SHORT.maxlong = _SHORT.maxother = 40
+
+
+def _shown(value) -> str:
+    """``repr(value)``, cut to about 40 characters per item for a one-line message."""
+    return _SHORT.repr(value)
+
+
 def _check_range(value, meta) -> str | None:
     lo, hi, choices = meta.get("lo"), meta.get("hi"), meta.get("choices")
     if choices is not None and value not in choices:
@@ -393,18 +409,31 @@ def _scalar(value, tp, where: str, meta, problems: list[str]):
             return None
     ok = isinstance(value, tp) and not (tp is int and isinstance(value, bool))
     if not ok:
-        problems.append(f"{where}: expected {_type_name(tp)}, got {type(value).__name__} {value!r}")
+        problems.append(f"{where}: expected {_type_name(tp)}, got {type(value).__name__} {_shown(value)}")
+        return None
+    if tp is str and not _utf8(value):
+        problems.append(f"{where}: must be Unicode text (a lone surrogate has no TOML spelling), "
+                        f"got {_shown(value)}")
         return None
     msg = _check_range(value, meta)
     if msg:
-        problems.append(f"{where}: {msg}, got {value!r}")
+        problems.append(f"{where}: {msg}, got {_shown(value)}")
         return None
     return value
 
 
+def _utf8(text: str) -> bool:
+    """Whether ``text`` encodes as UTF-8 (a command-line argument of non-UTF-8 bytes holds surrogates)."""
+    try:
+        text.encode("utf-8")
+    except UnicodeEncodeError:
+        return False
+    return True
+
+
 def _build(cls, table, where: str, problems: list[str]):
     if not isinstance(table, dict):
-        problems.append(f"{where}: expected a table, got {type(table).__name__} {table!r}")
+        problems.append(f"{where}: expected a table, got {type(table).__name__} {_shown(table)}")
         return cls()
     hints = typing.get_type_hints(cls)
     fields = {_toml_key(f): f for f in dataclasses.fields(cls)}
@@ -433,7 +462,7 @@ def _build(cls, table, where: str, problems: list[str]):
 def _tuple(value, tp, where: str, meta, problems: list[str]):
     item_tp = typing.get_args(tp)[0]
     if not isinstance(value, list):
-        problems.append(f"{where}: expected a list, got {type(value).__name__} {value!r}")
+        problems.append(f"{where}: expected a list, got {type(value).__name__} {_shown(value)}")
         return None
     if meta.get("length") is not None and len(value) != meta["length"] and not (meta.get("empty_ok") and not value):
         problems.append(f"{where}: expected a list of {meta['length']} values, got {len(value)}")
@@ -470,7 +499,7 @@ def _cross_checks(cfg: Config, problems: list[str]) -> None:
         for attr in ("colour", "flow"):
             if getattr(r, attr) not in classes:
                 problems.append(f"fusion.rule[{i}].{attr}: must be one of {', '.join(classes)} "
-                                f"(fusion.classes = '{cfg.fusion.classes}'), got {getattr(r, attr)!r}")
+                                f"(fusion.classes = '{cfg.fusion.classes}'), got {_shown(getattr(r, attr))}")
         total = r.w_colour + r.w_flow
         if not (abs(total - 1.0) < 1e-6 or total == 0.0):
             problems.append(f"fusion.rule[{i}]: w_colour + w_flow must be 1 (or both 0: target lost), "
@@ -485,7 +514,7 @@ def _cross_checks(cfg: Config, problems: list[str]) -> None:
         if not z.name.strip():
             problems.append(f"server.zone[{i}].name: must be a non-empty string")
         elif z.name in names:
-            problems.append(f"server.zone[{i}].name: zone {z.name!r} is defined twice")
+            problems.append(f"server.zone[{i}].name: zone {_shown(z.name)} is defined twice")
         names.add(z.name)
         if len(z.polygon) < 6 or len(z.polygon) % 2:
             problems.append(f"server.zone[{i}].polygon: needs x, y pairs of at least 3 points, "
@@ -520,8 +549,11 @@ def read_toml(path: str | Path, error=ConfigError, kind: str = "config") -> tupl
         return tomllib.loads(text), text
     except tomllib.TOMLDecodeError as exc:
         raise error([f"not valid TOML: {exc}"], str(path)) from None
-    except ValueError as exc:  # an integer of more digits than Python converts
-        raise error([f"not readable: {exc}"], str(path)) from None
+    except ValueError:  # an integer of more digits than Python converts
+        raise error([f"not readable: an integer of more than {sys.get_int_max_str_digits()} digits"],
+                    str(path)) from None
+    except RecursionError:  # tomllib reads nested arrays and inline tables recursively
+        raise error(["not readable: arrays or tables nested too deeply"], str(path)) from None
 
 
 def load_config(path: str | Path | None = None) -> Config:
