@@ -341,3 +341,35 @@ def test_read_detections_and_bad_files(tmp_path):
         good.write_text(text)
         with pytest.raises(EvaluationError, match=message):
             read_detections(good)
+
+
+def test_evaluate_scores_one_segment_of_a_recording(tmp_path, capsys):
+    """A recording that spans a stop and a start holds two passes of the source, both from frame 0:
+    evaluate scores the one asked for, and refuses to merge them."""
+    from mhtrack import cli
+    from mhtrack.recorder import Recorder
+    from mhtrack.snapshot import Snapshot, TargetState
+    frames = 12
+    truth = {(f, i): (1.0 + 0.05 * f, 1.0 + i, 0.9) for f in range(frames) for i in (1, 2)}
+    _write(tmp_path / "gt.csv", [(f, i, *p) for (f, i), p in sorted(truth.items())])
+    offsets = (0.10, 0.0)  # the first pass 10 cm off in x, the second exact
+    with Recorder(tmp_path / "run") as rec:
+        for dx in offsets:
+            for f in range(frames):
+                targets = tuple(TargetState(i, (truth[f, i][0] + dx, *truth[f, i][1:])) for i in (1, 2))
+                events = ({"type": "target_registered", "frame": f, "id": 1},) if f == 3 else ()
+                rec.write(Snapshot(f, f / 25, targets, events=events))
+    argv = ["evaluate", "--gt", str(tmp_path / "gt.csv"), "--tracks", str(tmp_path / "run" / "tracks.csv"),
+            "--events", str(tmp_path / "run" / "events.jsonl")]
+    assert cli.main([*argv, "--out", str(tmp_path / "both")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "holds 2 segments (0, 1" in err and "--segment" in err
+    for segment, dx in enumerate(offsets):
+        assert cli.main([*argv, "--segment", str(segment), "--out", str(tmp_path / f"s{segment}")]) == 0
+        m = json.loads((tmp_path / f"s{segment}" / "metrics.json").read_text())
+        assert m["segment"] == segment and m["matches"] == len(truth) and m["false_positives"] == 0
+        assert m["motp_m"] == pytest.approx(dx, abs=1e-6) and m["id_switches"] == 0
+    from mhtrack.evaluation import read_events
+    assert [e["frame"] for e in read_events(tmp_path / "run" / "events.jsonl", 1)] == [0, 3]  # marker, its own
+    assert cli.main([*argv, "--segment", "2", "--out", str(tmp_path / "s2")]) == 2
+    assert "no rows of segment 2 (it has rows of 0, 1)" in capsys.readouterr().err

@@ -149,3 +149,103 @@ def test_bad_frame_rates_are_named(tmp_path):
         ReplayEngine(tmp_path / "run", fps=-1.0)
     (tmp_path / "run" / "run.json").write_text('{"fps": 12}')
     assert ReplayEngine(tmp_path / "run").fps == 12.0
+
+
+def test_a_recording_across_stop_and_start_never_repeats_a_frame_and_id(tmp_path):
+    """The live service's start after a stop begins the source again at frame 0: that pass goes to
+    a segment of its own, and replay plays the passes one after the other, never merged."""
+    from mhtrack.client import Client
+    from server_helpers import running, wait_for
+    engine = FakeEngine(n_targets=2, fps=100.0)
+    with Recorder(tmp_path / "run", meta={"fps": engine.fps}) as rec:
+        with running(engine, recorder=rec) as st, Client(port=st.server.tcp_address[1]) as c:
+            assert wait_for(lambda: rec.frames_written >= 10)
+            c.request("stop")
+            first_pass = rec.frames_written
+            c.request("start")
+            assert wait_for(lambda: rec.frames_written >= first_pass + 5)
+            c.request("stop")
+    rows = _rows(tmp_path / "run" / "tracks.csv")
+    header, rows = rows[0], rows[1:]
+    segment = header.index("segment") if "segment" in header else None
+    keys = [(r[segment] if segment is not None else "0", r[0], r[1]) for r in rows]
+    assert len(set(keys)) == len(keys), "a (segment, frame, id) repeats"
+    by_segment = {}
+    for segment, frame, tid in keys:
+        by_segment.setdefault(int(segment), []).append(int(frame))
+    assert sorted(by_segment) == [0, 1] and engine.resets == 1
+    for frames in by_segment.values():  # each pass from the source's frame 0, one frame after another
+        assert sorted(set(frames)) == list(range(max(frames) + 1))
+    events = [json.loads(line) for line in (tmp_path / "run" / "events.jsonl").read_text().splitlines()]
+    marks = [e for e in events if e["type"] == "segment_started"]
+    assert marks == [{"type": "segment_started", "frame": 0, "segment": 1}]
+    # the replay serves the first pass, then the second, each frame once
+    replay = ReplayEngine(tmp_path / "run")
+    served = []
+    while (snap := replay.step()) is not None:
+        served.append(snap)
+    assert [s.frame for s in served] == sorted(set(by_segment[0])) + sorted(set(by_segment[1]))
+    registered = [s.frame for s in served if any(e["type"] == "target_registered" for e in s.events)]
+    assert registered == [0, 0]  # each pass registers its target once, at its frame 0
+    second = served[len(set(by_segment[0]))]
+    assert all(t.trajectory == (t.position[:2],) for t in second.targets)  # no path joined across passes
+
+
+def test_a_torn_last_line_is_left_out_with_a_warning(tmp_path):
+    """A power cut mid-write leaves a last line without its newline: replay and evaluate both read
+    the recording without it, and say so."""
+    from mhtrack.evaluation import read_events, read_tracks
+    from mhtrack.recorder import RecordingWarning
+    snaps = record_fake(tmp_path / "run", FakeEngine(n_targets=2, fps=10.0), 6)
+    tracks, events = tmp_path / "run" / "tracks.csv", tmp_path / "run" / "events.jsonl"
+    with tracks.open("a") as f:
+        f.write("6,1,3.25")  # frame 6 cut short in its x
+    with events.open("a") as f:
+        f.write('{"type": "target_lost", "fra')
+    with pytest.warns(RecordingWarning) as caught:
+        replay = ReplayEngine(tmp_path / "run")
+    said = [str(w.message) for w in caught]
+    for where in ("tracks.csv:14", "events.jsonl:2"):
+        assert any(f"{where}: the last line is cut short" in m for m in said), said
+    served = [replay.step() for _ in range(6)]
+    assert [s.frame for s in served] == [0, 1, 2, 3, 4, 5] and replay.step() is None
+    assert [len(s.targets) for s in served] == [2] * 6
+    assert [e for s in served for e in s.events] == [e for s in snaps for e in s.events]
+    with pytest.warns(RecordingWarning, match=r"tracks.csv:14: the last line is cut short"):
+        rows, segment = read_tracks(tracks)
+    assert segment == 0 and rows.shape == (12, 5) and rows[:, 0].max() == 5
+    np.testing.assert_allclose(rows[:, 2:5], [fake_position(int(i), int(f), 10.0) for f, i in rows[:, :2]],
+                               atol=1e-6)
+    with pytest.warns(RecordingWarning, match=r"events.jsonl:2: the last line is cut short"):
+        assert read_events(events) == [{"type": "target_registered", "frame": 0, "id": 1}]
+
+
+def test_fsync_makes_every_frame_durable(tmp_path, monkeypatch):
+    """With [recorder] fsync, each frame's rows and events are on disk (flushed, then fsynced)
+    before the next frame is written; without it, nothing is fsynced."""
+    import os
+
+    from mhtrack.config import RecorderConfig
+    synced = []
+
+    def fsync(fd):
+        path = os.readlink(f"/proc/self/fd/{fd}")
+        # a file's text as the flush has handed it to the OS; a folder (its new entries) as None
+        synced.append((os.path.basename(path), None if os.path.isdir(path) else open(path).read()))
+
+    monkeypatch.setattr("mhtrack.recorder.os.fsync", fsync)
+    engine = FakeEngine(n_targets=2, fps=10.0)
+    with Recorder(tmp_path / "plain") as rec:
+        rec.write(engine.step())
+    assert synced == []
+    with Recorder(tmp_path / "run", settings=RecorderConfig(fsync=True)) as rec:
+        assert ("run", None) in synced  # the new files' names are durable too
+        for n in range(3):
+            synced.clear()
+            rec.write(engine.step())
+            files = dict(synced)
+            assert files["tracks.csv"].splitlines()[-1].startswith(f"{engine.frame},2,")
+            assert "events.jsonl" in files
+        synced.clear()
+        rec.write_event({"type": "state", "frame": engine.frame, "state": "stopped"})
+        assert [name for name, _ in synced] == ["events.jsonl"] and '"stopped"' in synced[0][1]

@@ -116,3 +116,18 @@ def test_a_busy_port_is_one_line(tmp_path):
         assert "Traceback" not in run.stderr
     finally:
         _interrupt(proc)
+
+
+def test_a_torn_recording_is_served_with_a_one_line_warning(tmp_path):
+    record_fake(tmp_path / "run", FakeEngine(n_targets=2, fps=50.0), 10)
+    with open(tmp_path / "run" / "tracks.csv", "a") as f:
+        f.write("10,1,3.1")  # a power cut mid-write
+    proc, port = _start(["replay", str(tmp_path / "run"), "--standby"], tmp_path)
+    try:
+        state = json.loads(_client(port, "get_state").stdout)
+    finally:
+        code, err = _interrupt(proc)
+    assert state["state"] == "standby" and code == 130
+    assert err.splitlines()[0] == (f"mhtrack replay: warning: {tmp_path / 'run' / 'tracks.csv'}:22: the last line "
+                                   "is cut short (a write interrupted by a crash or power cut); left out")
+    assert "Traceback" not in err

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import sys
 from pathlib import Path
@@ -34,13 +35,15 @@ def _evaluate(args) -> int:
         return 2
     if args.detections is not None:
         return _evaluate_detections(args)
-    gt, tracks = evaluation.read_positions(args.gt), evaluation.read_positions(args.tracks)
+    gt = evaluation.read_positions(args.gt)
+    tracks, segment = evaluation.read_tracks(args.tracks, args.segment)
     if args.area:
         gt, tracks = evaluation.within_area(gt, args.area), evaluation.within_area(tracks, args.area)
     metrics, per_target = evaluation.evaluate(gt, tracks, args.gate)
     if args.area:
         metrics["area"] = list(args.area)
-    events = evaluation.read_events(args.events) if args.events else ()
+    metrics["segment"] = segment
+    events = evaluation.read_events(args.events, segment) if args.events else ()
     path = evaluation.write_report(metrics, per_target, args.out, events)
     print(evaluation.format_summary(metrics))
     print(f"wrote {path}, trajectories.png and {len(per_target)} target plots")
@@ -164,7 +167,7 @@ def _live(args, engine, cfg, record) -> int:
     if record is not None:
         from mhtrack.recorder import Recorder
         recorder = Recorder(record, meta={"fps": engine.fps, "cameras": list(engine.cameras),
-                                          "source": str(args.input)})
+                                          "source": str(args.input)}, settings=cfg.recorder)
     server = LiveServer(engine, cfg, recorder=recorder, state="standby" if args.standby else "running",
                         host=args.host, port=args.port, http_port=args.http_port,
                         dashboard=args.http_port != 0)
@@ -622,6 +625,8 @@ within --gate by the Hungarian method; writes OUT/detection_metrics.json.""", _e
                    "(default: everywhere)")
     p.add_argument("--events", type=Path, metavar="JSONL", help="a run's events.jsonl: registrations, losses, "
                    "exits, light changes, background updates and camera problems marked in trajectories.png")
+    p.add_argument("--segment", type=int, metavar="N", help="the segment of a recording to score, one pass of "
+                   "the source (serve's start after stop begins a new one; default: the only one)")
 
     p = _command(sub, "detect", """\
 Find the people in each frame set of a source folder as the tracker's detection does, with no
@@ -806,6 +811,26 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     return args
 
 
+@contextlib.contextmanager
+def _warnings_in_one_line(command: str, category: type[Warning]):
+    """Within: warnings of ``category`` printed as ``mhtrack COMMAND: warning: ...``, like the
+    command's other warnings, not with Python's file and line; any other warning as Python does."""
+    import warnings
+    python_shows = warnings.showwarning
+
+    def show(message, cat, filename, lineno, file=None, line=None):
+        if issubclass(cat, category):
+            print(f"mhtrack {command}: warning: {message}", file=sys.stderr)
+        else:
+            python_shows(message, cat, filename, lineno, file, line)
+
+    warnings.showwarning = show
+    try:
+        yield
+    finally:
+        warnings.showwarning = python_shows
+
+
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     if args.command is None:
@@ -815,9 +840,11 @@ def main(argv: list[str] | None = None) -> int:
     from mhtrack.config import ConfigError
     from mhtrack.device import DeviceError
     from mhtrack.evaluation import EvaluationError
+    from mhtrack.recorder import RecordingWarning
     from mhtrack.robustness.lighting import LightingModelError
     try:
-        return args.handler(args)
+        with _warnings_in_one_line(args.command, RecordingWarning):
+            return args.handler(args)
     except (ConfigError, CalibrationError, EvaluationError, DeviceError, LightingModelError) as exc:
         print(f"mhtrack {args.command}: {exc}", file=sys.stderr)
         return 2

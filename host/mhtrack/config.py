@@ -344,6 +344,9 @@ class RecorderConfig:
     enabled: bool = opt(True, "write tracks.csv and events.jsonl to the run folder")
     video: bool = opt(False, "also write an annotated video of all views")
     top_view: bool = opt(True, "also write a top-view picture of the trajectories")
+    fsync: bool = opt(False, "fsync tracks.csv and events.jsonl after every frame, so that a power cut loses "
+                      "at most the frame in flight (the flush alone survives only a crash of mhtrack); "
+                      "costs a disk write per frame")
 
 
 @dataclass(frozen=True)

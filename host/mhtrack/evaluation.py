@@ -21,38 +21,45 @@ from pathlib import Path
 
 import numpy as np
 
+from mhtrack.recorder import event_segments, recorded_lines
+
 
 class EvaluationError(ValueError):
     """A ground-truth or track file is missing or malformed."""
 
 
-def _read_columns(path: str | Path, names: tuple[str, ...], defaults: dict | None = None) -> np.ndarray:
+def _read_columns(path: str | Path, names: tuple[str, ...], defaults: dict | None = None,
+                  recording: bool = False) -> np.ndarray:
     """(N, len(names)) float64 of the named columns of a CSV with a header row (other columns
     ignored, blank lines skipped); a column named in ``defaults`` may be absent and takes its
-    value. Raises :class:`EvaluationError` naming the file (and line) for a missing column, a
-    malformed row, a non-finite value or an unreadable file."""
+    value. ``recording``: the file is one the recorder writes, whose torn last line is left out
+    with a warning (:func:`mhtrack.recorder.recorded_lines`). Raises :class:`EvaluationError`
+    naming the file (and line) for a missing column, a malformed row, a non-finite value or an
+    unreadable file."""
     path = Path(path)
     defaults = defaults or {}
     try:
-        with path.open(newline="") as fh:
-            reader = csv.reader(fh)
-            header = [h.strip() for h in next(reader, [])]
-            missing = [c for c in names if c not in header and c not in defaults]
-            if missing:
-                raise EvaluationError(f"{path}: header lacks {', '.join(missing)} (got {','.join(header)})")
-            present = [c for c in names if c in header]
-            cols = [header.index(c) for c in present]
-            rows = []
-            for lineno, row in enumerate(reader, start=2):
-                if not row:
-                    continue
-                try:
-                    values = dict(zip(present, (float(row[c]) for c in cols)))
-                except (ValueError, IndexError):
-                    raise EvaluationError(f"{path}:{lineno}: malformed row {row!r}") from None
-                rows.append([values.get(c, defaults.get(c)) for c in names])
+        lines = recorded_lines(path) if recording else path.read_text(encoding="utf-8").split("\n")
     except OSError as exc:
         raise EvaluationError(f"{path}: cannot read ({exc.strerror})") from None
+    except UnicodeDecodeError as exc:
+        raise EvaluationError(f"{path}: not UTF-8 text (byte {exc.start})") from None
+    reader = csv.reader(lines)
+    header = [h.strip() for h in next(reader, [])]
+    missing = [c for c in names if c not in header and c not in defaults]
+    if missing:
+        raise EvaluationError(f"{path}: header lacks {', '.join(missing)} (got {','.join(header)})")
+    present = [c for c in names if c in header]
+    cols = [header.index(c) for c in present]
+    rows = []
+    for lineno, row in enumerate(reader, start=2):
+        if not row:
+            continue
+        try:
+            values = dict(zip(present, (float(row[c]) for c in cols)))
+        except (ValueError, IndexError):
+            raise EvaluationError(f"{path}:{lineno}: malformed row {row!r}") from None
+        rows.append([values.get(c, defaults.get(c)) for c in names])
     data = np.array(rows, dtype=np.float64).reshape(-1, len(names))
     if not np.all(np.isfinite(data)):
         raise EvaluationError(f"{path}: non-finite values")
@@ -60,13 +67,43 @@ def _read_columns(path: str | Path, names: tuple[str, ...], defaults: dict | Non
 
 
 def read_positions(path: str | Path) -> np.ndarray:
-    """Read a CSV with header ``frame,id,x,y,z`` (more columns may follow).
+    """Read a CSV with header ``frame,id,x,y,z`` (more columns may follow), such as ground truth;
+    a recording's ``tracks.csv`` is :func:`read_tracks`'s.
 
     Returns:
         (N, 5) float64 array of frame, id, x, y, z (metres), sorted by frame then id.
     """
     data = _read_columns(path, ("frame", "id", "x", "y", "z"))
     return data[np.lexsort((data[:, 1], data[:, 0]))]
+
+
+def read_tracks(path: str | Path, segment: int | None = None) -> tuple[np.ndarray, int]:
+    """A recording's ``tracks.csv`` as :func:`read_positions` reads a CSV, for one segment
+    (:mod:`mhtrack.recorder`): the frame numbers start again with each pass of the source, so two
+    passes are never scored as one. A torn last line is left out with a warning.
+
+    Args:
+        segment: the segment to read; None: the file's only one (without a ``segment`` column,
+            every row is segment 0).
+    Returns:
+        (N, 5) float64 frame, id, x, y, z (metres) of the segment, sorted by frame then id; and
+        the segment's number.
+    Raises:
+        EvaluationError: several segments and none chosen, or a segment chosen that has no rows.
+    """
+    data = _read_columns(path, ("frame", "id", "x", "y", "z", "segment"), {"segment": 0}, recording=True)
+    segments = sorted({int(s) for s in data[:, 5]})
+    if segment is None:
+        if len(segments) > 1:
+            raise EvaluationError(f"{path}: holds {len(segments)} segments ({', '.join(map(str, segments))}: "
+                                  "passes of the source, each from its first frame); choose one "
+                                  "(evaluate --segment)")
+        segment = segments[0] if segments else 0
+    elif segment not in segments:
+        raise EvaluationError(f"{path}: no rows of segment {segment} (it has rows of "
+                              f"{', '.join(map(str, segments)) or 'none'})")
+    data = data[data[:, 5] == segment, :5]
+    return data[np.lexsort((data[:, 1], data[:, 0]))], segment
 
 
 def read_ground_truth(folder: str | Path) -> np.ndarray | None:
@@ -325,13 +362,17 @@ EVENT_MARKS = {"lighting_change": ("light change", "tab:orange"),
                "target_exited": ("target exited", "tab:purple")}
 
 
-def read_events(path: str | Path) -> list[dict]:
-    """The events of a run (``RUN/events.jsonl``: one JSON object with ``type`` and ``frame`` a line)."""
+def read_events(path: str | Path, segment: int | None = None) -> list[dict]:
+    """The events of a run (``RUN/events.jsonl``: one JSON object with ``type`` and ``frame`` a
+    line), all of them, or those of one ``segment`` (:func:`mhtrack.recorder.event_segments`). A
+    torn last line is left out with a warning."""
     path = Path(path)
     try:
-        lines = path.read_text().splitlines()
+        lines = recorded_lines(path)
     except OSError as exc:
         raise EvaluationError(f"{path}: cannot read ({exc.strerror})") from None
+    except UnicodeDecodeError as exc:
+        raise EvaluationError(f"{path}: not UTF-8 text (byte {exc.start})") from None
     events = []
     for lineno, line in enumerate(lines, start=1):
         if not line.strip():
@@ -343,7 +384,7 @@ def read_events(path: str | Path) -> list[dict]:
         if not isinstance(e, dict) or not isinstance(e.get("type"), str) or not isinstance(e.get("frame"), int):
             raise EvaluationError(f"{path}:{lineno}: not an event (a JSON object with type and frame)")
         events.append(e)
-    return events
+    return [e for s, e in event_segments(events) if segment is None or s == segment]
 
 
 def event_marks(events) -> list[tuple[int, str, str]]:

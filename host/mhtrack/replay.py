@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from mhtrack import config as _config
+from mhtrack.recorder import SEGMENT_STARTED, event_segments, recorded_lines
 from mhtrack.snapshot import (BACKGROUND_STATES, SERVER_EVENT_TYPES, TARGET_STATES, OnlineParams, Snapshot, SourceError,
                               TargetState)
 
@@ -37,50 +38,54 @@ def project_box(camera, position, box_size) -> tuple[float, float, float, float]
 
 
 _REQUIRED_COLUMNS = ("frame", "id", "x", "y", "z", "vx", "vy", "vz")
+# raised afresh by the replaying server and its recorder (which marks segments of its own)
+_NOT_REPLAYED = (*SERVER_EVENT_TYPES, SEGMENT_STARTED)
 _VIDEO_SUFFIXES = (".mkv", ".avi", ".mp4", ".mov")
 
 
-def _read_tracks(path: Path) -> dict[int, list[dict]]:
-    rows: dict[int, list[dict]] = collections.defaultdict(list)
+def _read_tracks(path: Path) -> dict[tuple[int, int], list[dict]]:
+    """The rows of ``tracks.csv`` by (segment, frame); without a ``segment`` column, all segment 0."""
+    rows: dict[tuple[int, int], list[dict]] = collections.defaultdict(list)
     try:
-        f = path.open(newline="")
-    except OSError as exc:
-        raise SourceError(f"{path}: cannot read ({exc.strerror})") from None
-    with f:
-        reader = csv.DictReader(f)
-        header = reader.fieldnames or []
-        missing = [c for c in _REQUIRED_COLUMNS if c not in header]
-        if missing:
-            raise SourceError(f"{path}: header must start with {','.join(_REQUIRED_COLUMNS)}; "
-                              f"missing {', '.join(missing)}")
-        for line, row in enumerate(reader, start=2):
-            try:
-                frame, tid = int(row["frame"]), int(row["id"])
-                values = {k: float(row[k]) for k in _REQUIRED_COLUMNS[2:]}
-                for k in ("w_colour", "w_flow"):
-                    if row.get(k) not in (None, ""):
-                        values[k] = float(row[k])
-            except (TypeError, ValueError):
-                raise SourceError(f"{path}:{line}: not a number in {dict(row)}") from None
-            if not all(math.isfinite(v) for v in values.values()):
-                raise SourceError(f"{path}:{line}: non-finite value in {dict(row)}")
-            state = row.get("state") or "tracking"
-            if state not in TARGET_STATES:
-                raise SourceError(f"{path}:{line}: state must be one of {', '.join(TARGET_STATES)}, "
-                                  f"got {state!r}")
-            values.update(id=tid, state=state)
-            rows[frame].append(values)
+        lines = recorded_lines(path)
+    except (OSError, UnicodeDecodeError) as exc:
+        raise SourceError(f"{path}: cannot read ({getattr(exc, 'strerror', None) or exc})") from None
+    reader = csv.DictReader(lines)
+    header = reader.fieldnames or []
+    missing = [c for c in _REQUIRED_COLUMNS if c not in header]
+    if missing:
+        raise SourceError(f"{path}: header must start with {','.join(_REQUIRED_COLUMNS)}; "
+                          f"missing {', '.join(missing)}")
+    for line, row in enumerate(reader, start=2):
+        try:
+            frame, tid, segment = int(row["frame"]), int(row["id"]), int(row.get("segment") or 0)
+            values = {k: float(row[k]) for k in _REQUIRED_COLUMNS[2:]}
+            for k in ("w_colour", "w_flow"):
+                if row.get(k) not in (None, ""):
+                    values[k] = float(row[k])
+        except (TypeError, ValueError):
+            raise SourceError(f"{path}:{line}: not a number in {dict(row)}") from None
+        if not all(math.isfinite(v) for v in values.values()):
+            raise SourceError(f"{path}:{line}: non-finite value in {dict(row)}")
+        state = row.get("state") or "tracking"
+        if state not in TARGET_STATES:
+            raise SourceError(f"{path}:{line}: state must be one of {', '.join(TARGET_STATES)}, "
+                              f"got {state!r}")
+        values.update(id=tid, state=state)
+        rows[segment, frame].append(values)
     return rows
 
 
-def _read_events(path: Path) -> dict[int, list[dict]]:
-    events: dict[int, list[dict]] = collections.defaultdict(list)
+def _read_events(path: Path) -> dict[tuple[int, int], list[dict]]:
+    """The events of ``events.jsonl`` by (segment, frame), the ``segment_started`` markers included."""
+    events: dict[tuple[int, int], list[dict]] = collections.defaultdict(list)
     if not path.exists():
         return events
     try:
-        text_lines = path.read_text().splitlines()
+        text_lines = recorded_lines(path)
     except (OSError, UnicodeDecodeError) as exc:
         raise SourceError(f"{path}: cannot read ({getattr(exc, 'strerror', None) or exc})") from None
+    parsed = []
     for line, text in enumerate(text_lines, start=1):
         if not text.strip():
             continue
@@ -90,7 +95,9 @@ def _read_events(path: Path) -> dict[int, list[dict]]:
             raise SourceError(f"{path}:{line}: not JSON ({exc.msg})") from None
         if not isinstance(event, dict) or not isinstance(event.get("frame"), int) or "type" not in event:
             raise SourceError(f"{path}:{line}: an event needs an integer 'frame' and a 'type'")
-        events[event["frame"]].append(event)
+        parsed.append(event)
+    for segment, event in event_segments(parsed):
+        events[segment, event["frame"]].append(event)
     return events
 
 
@@ -131,10 +138,11 @@ class ReplayEngine:
     """Replays a recording (``RUN/tracks.csv``, ``RUN/events.jsonl``) as if it were live.
 
     Each ``step`` returns the next frame, from the first to the last recorded frame (frames without
-    targets included). Trajectories are rebuilt from the recorded positions; with ``input_dir`` (a
-    simulator output folder: ``<camera>/%06d.png`` or ``<camera>.mkv`` plus ``calibration/``) the
-    camera images are shown and each target's box is projected into every camera (``regions``);
-    ``views`` are then the cameras the box projects into. The frame rate is ``fps`` if given, else
+    targets included) of each segment in turn (:mod:`mhtrack.recorder`: a pass of the source, whose
+    frame numbers start again; trajectories, lighting and background start afresh with it).
+    Trajectories are rebuilt from the recorded positions; with ``input_dir`` (a simulator output
+    folder: ``<camera>/%06d.png`` or ``<camera>.mkv`` plus ``calibration/``) the camera images are
+    shown and each target's box is projected into every camera (``regions``); ``views`` are then the cameras the box projects into. The frame rate is ``fps`` if given, else
     ``RUN/run.json``'s, else the scenario's in ``input_dir``, else 25.
 
     Args:
@@ -161,10 +169,13 @@ class ReplayEngine:
         self._videos: dict[str, object] = {}
         if self.input_dir is not None:
             self._open_input()
-        frames = set(self._rows) | set(self._events)
-        if not frames:
+        spans: dict[int, list[int]] = {}
+        for segment, frame in sorted(set(self._rows) | set(self._events)):
+            spans.setdefault(segment, [frame, frame])[1] = frame
+        if not spans:
             raise SourceError(f"{tracks}: the recording holds no frame")
-        self.first_frame, self.last_frame = min(frames), max(frames)
+        # (segment, first frame, last frame) in the order played
+        self.segments = tuple((segment, lo, hi) for segment, (lo, hi) in sorted(spans.items()))
         self.cameras = tuple(c.name for c in self._cams)
         if fps is not None and not 0 < fps < math.inf:
             raise SourceError(f"{self.run_dir}: the frame rate must be positive, got {fps}")
@@ -189,8 +200,13 @@ class ReplayEngine:
 
     def reset(self) -> None:
         """Rewind to the first recorded frame."""
-        self._next = self.first_frame
         self._frame = None
+        self._begin_segment(0)
+
+    def _begin_segment(self, index: int) -> None:
+        """Go to the first frame of ``self.segments[index]``, as the engine began that pass."""
+        self._segment = index
+        self._next = self.segments[index][1]
         self._history: dict[int, collections.deque] = {}
         self._lighting: dict[str, str] = {}
         self._background = "idle"
@@ -199,14 +215,17 @@ class ReplayEngine:
         self._videos = {}
 
     def step(self) -> Snapshot | None:
-        if self._next > self.last_frame:
-            if not self.loop:
+        if self._next > self.segments[self._segment][2]:
+            if self._segment + 1 < len(self.segments):
+                self._begin_segment(self._segment + 1)
+            elif self.loop:
+                self.reset()
+            else:
                 return None
-            self.reset()
-        frame = self._next
+        segment, frame = self.segments[self._segment][0], self._next
         self._next += 1
         cfg = self._params.config
-        events = [e for e in self._events.get(frame, ()) if e.get("type") not in SERVER_EVENT_TYPES]
+        events = [e for e in self._events.get((segment, frame), ()) if e.get("type") not in _NOT_REPLAYED]
         for e in events:
             if e.get("type") == "lighting_change" and "camera" in e and "to" in e:
                 self._lighting[str(e["camera"])] = str(e["to"])
@@ -214,7 +233,7 @@ class ReplayEngine:
                 self._background = e["state"]
         targets = []
         present = set()
-        for row in self._rows.get(frame, ()):
+        for row in self._rows.get((segment, frame), ()):
             tid = row["id"]
             present.add(tid)
             hist = self._history.setdefault(tid, collections.deque(maxlen=self.trajectory_length))

@@ -150,7 +150,7 @@ def run(input_dir, cfg: Config, out, frames: int | None = None, video: bool | No
     meta = {"fps": source.fps, "cameras": source.camera_names, "source": str(input_dir),
             "tracking_area": list(engine.areas.tracking), "areas_from": engine.areas.origin,
             "warnings": engine.warnings}
-    with Recorder(out, meta=meta, overwrite=overwrite) as rec:
+    with Recorder(out, meta=meta, overwrite=overwrite, settings=cfg.recorder) as rec:
         (out / "config.toml").write_text(dump_toml(cfg))
         bar = Progress(n, label, enabled=progress)
         for i in range(n):
