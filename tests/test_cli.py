@@ -196,3 +196,47 @@ def test_start_up_errors_of_track_are_one_line(one_frame_source, tmp_path, capsy
                      str(tmp_path / "run"), "-q"]) == 2
     err = capsys.readouterr().err
     assert message in err and "Traceback" not in err and len(err.strip().splitlines()) == 1, err
+
+
+def test_the_token_comes_from_the_command_line_a_file_or_the_environment(tmp_path, monkeypatch):
+    """--token or --token-file (not both), else MHTRACK_TOKEN, else none (a server's config then)."""
+    secret = tmp_path / "token"
+    secret.write_text("  from-file\n")  # as `echo` writes it, surrounding whitespace ignored
+    monkeypatch.delenv("MHTRACK_TOKEN", raising=False)
+    for command in (["replay", "run"], ["serve", "--input", "run"], ["client", "ping"]):
+        def token(*extra):
+            return cli.given_token(cli.parse_args([*command, *extra]))
+        assert token() is None
+        monkeypatch.setenv("MHTRACK_TOKEN", "from-env")
+        assert token() == "from-env"
+        assert token("--token-file", str(secret)) == "from-file"
+        assert token("--token", "from-argv") == "from-argv"
+        with pytest.raises(SystemExit) as exc:
+            cli.parse_args([*command, "--token", "a", "--token-file", str(secret)])
+        assert exc.value.code == 2
+        monkeypatch.setenv("MHTRACK_TOKEN", "")
+        assert token() is None
+        monkeypatch.delenv("MHTRACK_TOKEN")
+
+
+@pytest.mark.parametrize("content, message", [
+    (None, "cannot read the token file (Is a directory)"),
+    ("\n \n", "the token file is empty"),
+    ("one\ntwo\n", "the token file must hold the token on one line"),
+    (b"\xff\xfe", "the token file is not UTF-8 text (byte 0)"),
+])
+def test_a_bad_token_file_is_one_line_and_exit_2(tmp_path, capsys, content, message):
+    path = tmp_path / "token"
+    if content is None:
+        path.mkdir()
+    elif isinstance(content, bytes):
+        path.write_bytes(content)
+    else:
+        path.write_text(content)
+    for argv in (["replay", str(tmp_path / "run")], ["serve", "--input", str(tmp_path / "run")],
+                 ["client", "standby"]):
+        assert cli.main([*argv, "--token-file", str(path)]) == 2
+        err = capsys.readouterr().err
+        assert err == f"mhtrack {argv[0]}: {path}: {message}\n"
+    assert cli.main(["client", "standby", "--token-file", str(tmp_path / "missing")]) == 2
+    assert "missing: cannot read the token file (No such file or directory)" in capsys.readouterr().err

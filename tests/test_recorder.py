@@ -249,3 +249,36 @@ def test_fsync_makes_every_frame_durable(tmp_path, monkeypatch):
         synced.clear()
         rec.write_event({"type": "state", "frame": engine.frame, "state": "stopped"})
         assert [name for name, _ in synced] == ["events.jsonl"] and '"stopped"' in synced[0][1]
+
+
+def test_the_run_folder_keeps_the_configuration_but_not_the_token(tmp_path, monkeypatch):
+    """RUN/config.toml is the configuration in force, for anyone to read: the token is left blank,
+    every other key is kept, and replay still takes the areas from it."""
+    import dataclasses
+
+    from mhtrack import track
+    from mhtrack.config import load_config, to_dict
+    from server_helpers import make_scene
+
+    class Engine(FakeEngine):  # the tracker's place, with what track.run asks of it
+        def __init__(self, source, cfg, device=None, seed=0):
+            super().__init__(n_targets=2, fps=source.fps, frames=3, cameras=source.camera_names)
+            self.cfg, self.warnings = cfg, []
+            self.areas = type("Areas", (), {"tracking": cfg.areas.tracking_area, "origin": "config"})
+
+        def close(self):
+            pass
+
+    monkeypatch.setattr("mhtrack.pipeline.TrackerEngine", Engine)
+    make_scene(tmp_path / "scene", 3, 25.0, n_targets=2, size=(64, 48))
+    site = tmp_path / "site.toml"
+    site.write_text('[areas]\ntracking_area = [0.5, 0.5, 5.5, 4.5]\n[server]\ntoken = "s3cret-t0ken"\nport = 7710\n'
+                    '[recorder]\ntop_view = false\n')
+    cfg = load_config(site)
+    track.run(tmp_path / "scene", cfg, tmp_path / "run", progress=False)
+    written = (tmp_path / "run" / "config.toml").read_text()
+    assert "s3cret-t0ken" not in written
+    kept = load_config(tmp_path / "run" / "config.toml")
+    assert kept.server.token == "" and kept.server.port == 7710
+    assert to_dict(kept) == to_dict(dataclasses.replace(cfg, server=dataclasses.replace(cfg.server, token="")))
+    assert ReplayEngine(tmp_path / "run").cfg.areas.tracking_area == (0.5, 0.5, 5.5, 4.5)

@@ -16,10 +16,10 @@ pytestmark = pytest.mark.server
 MHTRACK = [sys.executable, "-m", "mhtrack"]
 
 
-def _start(args, tmp_path):
+def _start(args, tmp_path, env=None):
     """Start a server process and return it with its TCP port (read from its announcement)."""
     proc = subprocess.Popen(MHTRACK + args + ["--port", "0", "--http-port", "0"], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+                            stderr=subprocess.PIPE, text=True, env=env)
     line = proc.stdout.readline()  # "mhtrack: target server on 127.0.0.1:PORT"
     if not line.startswith("mhtrack: target server on 127.0.0.1:"):
         proc.kill()
@@ -27,9 +27,9 @@ def _start(args, tmp_path):
     return proc, int(line.rsplit(":", 1)[1])
 
 
-def _client(port, *args):
+def _client(port, *args, env=None):
     return subprocess.run(MHTRACK + ["client", *args, "--port", str(port)], capture_output=True, text=True,
-                          timeout=30)
+                          timeout=30, env=env)
 
 
 def _interrupt(proc):
@@ -131,3 +131,28 @@ def test_a_torn_recording_is_served_with_a_one_line_warning(tmp_path):
     assert err.splitlines()[0] == (f"mhtrack replay: warning: {tmp_path / 'run' / 'tracks.csv'}:22: the last line "
                                    "is cut short (a write interrupted by a crash or power cut); left out")
     assert "Traceback" not in err
+
+
+def test_the_token_can_stay_out_of_ps(tmp_path):
+    """A server given its token by file, or by MHTRACK_TOKEN over [server] token, holds it without
+    its command line showing it; a client given it either way controls it, any other is refused."""
+    import os
+    record_fake(tmp_path / "run", FakeEngine(fps=50.0), 5)
+    (tmp_path / "site.toml").write_text('[server]\ntoken = "from-config"\n')
+    (tmp_path / "token").write_text("from-file\n")
+    env = {k: v for k, v in os.environ.items() if k != "MHTRACK_TOKEN"}
+    site = ["--config", str(tmp_path / "site.toml"), "--standby"]
+    for given, token in ((["--token-file", str(tmp_path / "token")], "from-file"), ([], "from-env")):
+        proc, port = _start(["replay", str(tmp_path / "run"), *site, *given], tmp_path,
+                            env={**env, "MHTRACK_TOKEN": "from-env"})
+        try:
+            with open(f"/proc/{proc.pid}/cmdline", "rb") as f:
+                assert token.encode() not in f.read()  # what ps shows
+            for wrong in ("from-config", "from-env" if token == "from-file" else "from-file"):
+                refused = _client(port, "start", env={**env, "MHTRACK_TOKEN": wrong})
+                assert refused.returncode == 1 and "unauthorized" in refused.stderr
+            assert _client(port, "start", env={**env, "MHTRACK_TOKEN": token}).returncode == 0
+            (tmp_path / "mine").write_text(token)
+            assert _client(port, "standby", "--token-file", str(tmp_path / "mine"), env=env).returncode == 0
+        finally:
+            _interrupt(proc)

@@ -180,11 +180,39 @@ def _live(args, engine, cfg, record) -> int:
     return 0
 
 
+ENV_TOKEN = "MHTRACK_TOKEN"
+
+
+def given_token(args) -> str | None:
+    """The token a command was given, so that it need not show in ``ps``: ``--token``, else the
+    contents of ``--token-file`` (the two exclude each other), else ``$MHTRACK_TOKEN``; None where
+    none was (a server then takes ``[server] token``). The file holds the token on one line
+    (surrounding whitespace ignored); one unreadable, empty or of more lines raises ConfigError."""
+    from mhtrack.config import ConfigError
+    if args.token is not None:
+        return args.token
+    if args.token_file is not None:
+        try:
+            token = args.token_file.read_text(encoding="utf-8").strip()
+        except OSError as exc:
+            raise ConfigError([f"cannot read the token file ({exc.strerror})"], str(args.token_file)) from None
+        except UnicodeDecodeError as exc:
+            raise ConfigError([f"the token file is not UTF-8 text (byte {exc.start})"],
+                              str(args.token_file)) from None
+        if not token:
+            raise ConfigError(["the token file is empty"], str(args.token_file))
+        if "\n" in token or "\r" in token:
+            raise ConfigError(["the token file must hold the token on one line"], str(args.token_file))
+        return token
+    return os.environ.get(ENV_TOKEN) or None
+
+
 def _serve_config(args):
     from mhtrack import config
     cfg = config.load_config(args.config)
-    if args.token is not None:
-        cfg = config.with_value(cfg, "server.token", args.token)
+    token = given_token(args)
+    if token is not None:
+        cfg = config.with_value(cfg, "server.token", token)
     return cfg
 
 
@@ -247,7 +275,7 @@ def _client(args) -> int:
         params[key] = _client_value(value)
     cmd = int(args.cmd) if args.cmd.isdigit() else args.cmd
     try:
-        with Client(args.host, args.port, token=args.token or None, timeout=args.timeout) as client:
+        with Client(args.host, args.port, token=given_token(args), timeout=args.timeout) as client:
             result = client.request(cmd, **params)
             print(json.dumps(result, indent=None if args.compact else 1))
             if cmd in ("subscribe", 5):
@@ -504,12 +532,21 @@ def _add_source_options(p, out_metavar: str, out_help: str) -> None:
     p.add_argument("--frames", type=int, metavar="N", help="stop after N frame sets (default: all)")
 
 
+def _add_token_options(p, fallback: str) -> None:
+    """--token and --token-file, of which one at most; :func:`given_token` reads them."""
+    group = p.add_mutually_exclusive_group()
+    group.add_argument("--token", help="token for control commands; every local user sees it in ps, so "
+                       "prefer --token-file or the MHTRACK_TOKEN variable")
+    group.add_argument("--token-file", type=Path, metavar="FILE",
+                       help=f"read the token from FILE, its one line (default: $MHTRACK_TOKEN, else {fallback})")
+
+
 def _add_live_options(p) -> None:
     p.add_argument("--config", type=Path, metavar="CONFIG", help="TOML configuration (default: built-in)")
     p.add_argument("--host", help="address to bind (default: [server] host, 127.0.0.1)")
     p.add_argument("--port", type=int, help="TCP port of the target server (default: [server] port, 7700)")
     p.add_argument("--http-port", type=int, help="dashboard port (default: [server] http_port, 7701; 0 = none)")
-    p.add_argument("--token", help="token for control commands (default: [server] token)")
+    _add_token_options(p, "[server] token")
     p.add_argument("--images", type=Path, metavar="DIR",
                    help="simulator output folder with the camera images of a recorded run")
     p.add_argument("--standby", action="store_true", help="start in standby (a client's start runs it)")
@@ -651,7 +688,7 @@ Run the tracker live on a source folder and serve its targets: newline-delimited
 (--http-port). A recorded run folder (one with tracks.csv) is replayed instead, as replay does.
 Records what it serves to --record RUN (tracks.csv, events.jsonl, run.json), or to
 runs/serve-<time> when the configuration's [recorder] enabled is set. Runs until Ctrl-C.""", _serve, """\
-  mhtrack serve --input sim --token secret
+  mhtrack serve --input sim --token-file ~/.mhtrack-token
   mhtrack client get_targets --port 7700""")
     p.add_argument("--input", required=True, metavar="SOURCE",
                    help="recorded run folder, simulator output folder or folder of per-camera videos")
@@ -682,12 +719,12 @@ answers with an error or does not answer in time, 2 when it cannot be reached.""
   mhtrack client get_targets --port 7700
   mhtrack client --compact get_targets 'fields=["id", "position"]' ids=[2]
   mhtrack client subscribe events=false --count 50
-  mhtrack client standby --token secret""")
+  MHTRACK_TOKEN=secret mhtrack client standby""")
     p.add_argument("cmd", metavar="CMD", help="command name or number")
     p.add_argument("args", nargs="*", metavar="KEY=VALUE", help="arguments of the command")
     p.add_argument("--host", default="127.0.0.1", help="address of the server")
     p.add_argument("--port", type=int, default=7700, help="TCP port of the server")
-    p.add_argument("--token", default="", help="token for control commands (default: none)")
+    _add_token_options(p, "none")
     p.add_argument("--timeout", type=float, default=5.0, metavar="S", help="seconds to wait for each answer")
     p.add_argument("--count", type=int, default=10, metavar="N", help="subscribe: updates to print before exiting")
     p.add_argument("--compact", action="store_true", help="print the answer on one line")

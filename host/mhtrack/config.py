@@ -317,7 +317,9 @@ class ServerConfig:
     host: str = opt("127.0.0.1", "address the TCP and HTTP servers bind to")
     port: int = opt(7700, "TCP port of the target server", lo=1, hi=65535)
     http_port: int = opt(7701, "HTTP port of the dashboard; 0 = no dashboard", lo=0, hi=65535)
-    token: str = opt("", "token that control commands must carry; empty = none needed")
+    token: str = opt("", "token that control commands must carry; empty = none needed; the MHTRACK_TOKEN "
+                     "variable and serve's --token-file or --token override it; never copied into "
+                     "RUN/config.toml")
     max_clients: int = opt(64, "simultaneous clients (with a token, one more place is kept for a client "
                            "whose first request carries it)", lo=1, hi=10_000)
     max_clients_per_peer: int = opt(56, "simultaneous clients from one address; all local processes share "
@@ -589,6 +591,12 @@ def with_value(cfg: Config, dotted_key: str, value) -> Config:
         raise ConfigError([f"{dotted_key}: unknown key; sections: {', '.join(SECTIONS)}"])
     data[section][key] = value
     return from_dict(data)
+
+
+def without_token(cfg: Config) -> Config:
+    """``cfg`` with ``[server] token`` blank, for the copies of a configuration that others may read
+    (``RUN/config.toml``): the token is a secret."""
+    return dataclasses.replace(cfg, server=dataclasses.replace(cfg.server, token=""))
 
 
 def _toml_value(v) -> str:

@@ -2,8 +2,9 @@
 
 Writes ``RUN/tracks.csv`` and ``RUN/events.jsonl`` as it goes (flushed every frame, through
 :class:`mhtrack.recorder.Recorder`), ``RUN/timings.json`` (per-stage milliseconds: per frame and
-their medians), ``RUN/config.toml`` (the configuration in force, with the areas taken from the input) and, if asked, ``RUN/top_view.png``
-(trajectories on the floor) and ``RUN/annotated.mkv`` (all views with each target's box).
+their medians), ``RUN/config.toml`` (the configuration in force, with the areas taken from the
+input and the token left blank) and, if asked, ``RUN/top_view.png`` (trajectories on the floor)
+and ``RUN/annotated.mkv`` (all views with each target's box).
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from mhtrack.config import Config, dump_toml
+from mhtrack.config import Config, dump_toml, without_token
 from mhtrack.progress import Progress
 from mhtrack.recorder import Recorder
 from mhtrack.sources import FolderSource
@@ -151,7 +152,8 @@ def run(input_dir, cfg: Config, out, frames: int | None = None, video: bool | No
             "tracking_area": list(engine.areas.tracking), "areas_from": engine.areas.origin,
             "warnings": engine.warnings}
     with Recorder(out, meta=meta, overwrite=overwrite, settings=cfg.recorder) as rec:
-        (out / "config.toml").write_text(dump_toml(cfg))
+        (out / "config.toml").write_text("# the configuration in force; [server] token is left blank (a secret)\n"
+                                         + dump_toml(without_token(cfg)))
         bar = Progress(n, label, enabled=progress)
         for i in range(n):
             snap = engine.step()
