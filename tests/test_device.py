@@ -148,3 +148,14 @@ def test_device_from_environment(monkeypatch):
     name = list_devices()[-1].name.strip()
     monkeypatch.setenv("MHTRACK_DEVICE", name)
     assert Device().info.name == name
+
+
+def test_pool_buffers_grow_and_are_made_anew_smaller_when_far_too_large(device):
+    from mhtrack.ops._pool import SHRINK_FACTOR, SHRINK_MIN_BYTES, BufferPool
+    pool = BufferPool(device)
+    big = pool.get("particles", 8 * SHRINK_MIN_BYTES)
+    assert pool.get("particles", 8 * SHRINK_MIN_BYTES // SHRINK_FACTOR) is big  # a factor within: kept
+    small = pool.get("particles", 4096)
+    assert small is not big and small.size == 4096  # a lowered budget's frame: its memory goes back
+    assert pool.get("particles", 64) is small  # small buffers are kept whatever the request
+    assert pool.get("particles", 8192).size == 8192

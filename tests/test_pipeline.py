@@ -2,6 +2,7 @@
 the exact ground truth."""
 
 import json
+import os
 
 import numpy as np
 import pytest
@@ -253,6 +254,130 @@ def test_track_seed_sets_the_filters_random_numbers(tiny_run, tmp_path):
         runs[name] = (out / "tracks.csv").read_text()
     assert runs["a"] == runs["b"]
     assert runs["a"] != runs["c"] and runs["c"].count("\n") > 20
+
+
+# the short runs of the online parameters and the error path: colour only, a small budget
+SHORT = {"flow": {"enabled": False}, "lighting": {"enabled": False}, "tracker": {"particle_budget": 600}}
+
+
+@pytest.fixture(scope="module")
+def short_scene(tmp_path_factory):
+    """The tiny scene's two people, 150 frames: registered by frame 20, walking to the end."""
+    from mhtrack.simulator.scenario import from_dict as scenario_from_dict
+    from mhtrack.simulator.writer import simulate
+    return simulate(scenario_from_dict(_scenario(frames=150)), tmp_path_factory.mktemp("short") / "sim",
+                    progress=False)
+
+
+def _until_both_tracked(engine):
+    while len(engine.tracker.targets) < 2:
+        assert engine.step() is not None, "the source ended before both people were tracked"
+
+
+def test_an_engine_error_resets_the_tracker_and_keeps_the_source_position(short_scene):
+    """A frame that fails (here a target's position made NaN, as a runaway noise parameter made it)
+    costs the service its targets, not its source: it goes on with the next frame, with the
+    background model it had, and finds both people again within a few frames."""
+    from mhtrack.client import Client
+    from mhtrack.server import open_engine
+    from server_helpers import running, wait_for
+    cfg = from_dict(SHORT)
+    engine = open_engine(short_scene, cfg)
+    processor, first = engine.processor, engine.tracker
+    original = first.step
+
+    def failing_step(frame, observer, lighting=None):
+        ev = original(frame, observer, lighting)
+        if frame == 30:
+            next(iter(first.targets.values())).position[:] = np.nan
+        return ev
+
+    first.step = failing_step  # the first tracker's only: the reset makes another
+    with running(engine, cfg) as st, Client(port=st.server.tcp_address[1]) as c:
+        assert wait_for(lambda: c.request("get_state")["frame"] >= 45, timeout_s=120)
+        state = c.request("get_state")
+        events = c.request("get_events")["events"]
+    assert state["state"] == "running" and state["reason"] is None
+    resets = [e for e in events if e["type"] == "tracker_reset"]
+    assert len(resets) == 1 and resets[0]["frame"] == 29 and "must be finite" in resets[0]["reason"]
+    assert engine.processor is processor and engine.tracker is not first  # background kept, tracker new
+    gt = read_positions(short_scene / "gt.csv")
+    again = [e for e in events if e["type"] == "target_registered" and 30 < e["frame"] <= 40]
+    assert len(again) == 2, events  # both found again, not after the source is played again from frame 0
+    for e in again:
+        truth = gt[gt[:, 0] == e["frame"]][:, 2:4]
+        assert np.min(np.hypot(*(truth - e["position"]).T)) < 0.25, e
+
+
+def _rss_bytes() -> int:
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+
+
+@pytest.mark.skipif(not os.path.exists("/proc/self/statm"), reason="reads the resident size from /proc")
+def test_memory_of_a_large_budget_is_returned_when_set_param_lowers_it(short_scene):
+    """A budget of 200 000 (as a config file may give) takes a few hundred MB of arrays and device
+    buffers; lowered online, the memory goes back to the system, not only to the pools."""
+    import gc
+
+    from mhtrack.ops._pool import return_freed_memory
+    from mhtrack.server import open_engine
+    engine = open_engine(short_scene, from_dict({**SHORT, "tracker": {"particle_budget": 200_000}}))
+    for _ in range(12):  # the background model and the kernels' buffers of a frame without targets
+        engine.step()
+    gc.collect()
+    return_freed_memory()  # what earlier tests freed would hide the growth
+    before = _rss_bytes()
+    _until_both_tracked(engine)
+    engine.step()
+    grown = _rss_bytes() - before
+    engine.set_param("tracker.particle_budget", 2000)
+    engine.step()
+    engine.step()
+    kept = _rss_bytes() - before
+    assert grown > 80e6 and kept < grown / 4, (grown, kept)
+
+
+def _range_ends(key):
+    """The smallest and largest values the online parameter ``key`` takes (numbers only)."""
+    import dataclasses
+    import math
+    import typing
+
+    from mhtrack.config import Config
+    from mhtrack.snapshot import ONLINE_RANGES
+    section, name = key.split(".")
+    cls = type(getattr(Config(), section))
+    f = next(f for f in dataclasses.fields(cls) if f.name == name)
+    tp = typing.get_type_hints(cls)[name]
+    if tp not in (int, float):
+        return ()
+    lo, hi = ONLINE_RANGES.get(key, (f.metadata["lo"], f.metadata["hi"]))
+    if f.metadata["lo_open"]:
+        lo = math.nextafter(lo, math.inf) if tp is float else lo + 1
+    return lo, hi
+
+
+@pytest.mark.filterwarnings("error::RuntimeWarning")  # an overflow on the way counts as a failure
+def test_tracking_stays_finite_at_the_ends_of_every_online_param_range(short_scene):
+    """Every numeric online parameter at either end of its range: three frames each, with both
+    people tracked, give finite snapshots without a numerical warning."""
+    from mhtrack.server import open_engine
+    from mhtrack.snapshot import ONLINE_PARAMS
+    engine = open_engine(short_scene, from_dict(SHORT))
+    _until_both_tracked(engine)
+    defaults = engine.get_params()
+    ends = [(key, value) for key in ONLINE_PARAMS for value in _range_ends(key)]
+    assert len(ends) > 20
+    for key, value in ends:
+        engine.set_param(key, value)
+        for _ in range(3):
+            snapshot = engine.step()  # a snapshot holds finite positions or raises
+            assert snapshot is not None, "the scene is too short for every parameter"
+        engine.set_param(key, defaults[key])
+        if len(engine.tracker.targets) < 2:
+            engine.recover()  # both tracked again for the next parameter
+            _until_both_tracked(engine)
 
 
 @pytest.mark.slow

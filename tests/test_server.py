@@ -1,5 +1,6 @@
 """The target server over real sockets on 127.0.0.1: commands, errors, token, states, zones."""
 
+import dataclasses
 import json
 import socket
 import struct
@@ -14,7 +15,7 @@ from mhtrack.client import Client, ClientError
 from mhtrack.config import Config, from_dict
 from mhtrack.server import open_engine
 from mhtrack.server.protocol import COMMANDS, COMMANDS_BY_ID
-from mhtrack.snapshot import ONLINE_PARAMS, TARGET_FIELDS, SourceError
+from mhtrack.snapshot import ONLINE_PARAMS, ONLINE_RANGES, TARGET_FIELDS, SourceError
 from server_helpers import FakeEngine, RawClient, fake_position, record_fake, running, wait_for
 
 pytestmark = pytest.mark.server
@@ -395,6 +396,100 @@ def test_an_engine_or_recording_failure_stops_visibly():
         assert state["reason"] == "engine error: RuntimeError: camera unplugged" and state["frame"] == 4
         assert c.request("get_targets")["targets"] == []
         assert c.request("ping")["pong"]
+
+
+def _failing(engine, fails):
+    """``engine`` whose step raises where ``fails(frame about to be made)``, with a ``recover`` that
+    skips that frame, as the tracker's does; returns the frames recovered from."""
+    original, recovered = engine.step, []
+
+    def step():
+        if fails(engine.frame + 1):
+            raise FloatingPointError("positions must be finite")
+        return original()
+
+    def recover():
+        recovered.append(engine.frame + 1)
+        engine.frame += 1
+
+    engine.step, engine.recover = step, recover
+    return recovered
+
+
+def test_an_engine_error_resets_the_tracking_and_the_source_goes_on():
+    engine = FakeEngine(fps=50.0)
+    armed = threading.Event()
+    recovered = _failing(engine, lambda frame: armed.is_set() and not recovered)
+    with running(engine) as st, Client(port=_port(st)) as c:
+        sub = c.subscribe(fields=["id"])
+        armed.set()
+        reason = "engine error: FloatingPointError: positions must be finite"
+        msg = c.next_update()
+        while not (msg["type"] == "event" and msg["event"]["type"] == "tracker_reset"):
+            msg = c.next_update()  # the subscribers are told
+        assert msg["sub"] == sub and msg["event"] == {"type": "tracker_reset", "frame": recovered[0] - 1,
+                                                      "reason": reason}
+        assert _frame_at_least(c, recovered[0] + 5)
+        state = c.request("get_state")
+        assert state["state"] == "running" and state["reason"] is None
+        assert recovered == [msg["event"]["frame"] + 1] and engine.resets == 0  # not played again from 0
+        assert [e for e in c.request("get_events")["events"] if e["type"] == "tracker_reset"] == [msg["event"]]
+
+
+def test_an_engine_that_keeps_failing_stops_visibly():
+    engine = FakeEngine(fps=50.0)
+    recovered = _failing(engine, lambda frame: frame >= 4)
+    with running(engine) as st, Client(port=_port(st)) as c:
+        assert wait_for(lambda: c.request("get_state")["state"] == "stopped", timeout_s=5)
+        state = c.request("get_state")
+        assert state["reason"] == "engine error: FloatingPointError: positions must be finite"
+        assert state["frame"] == 3 and recovered == [4, 5]  # the third failure in a row stops it
+        kinds = [e["type"] for e in c.request("get_events")["events"]]
+        assert kinds.count("tracker_reset") == 2 and kinds[-1] == "state"
+
+
+def _out_of_range(key):
+    """A value of the type of online parameter ``key`` beyond its range (a config file's, or the
+    narrower one online)."""
+    section, name = key.split(".")
+    f = next(f for f in dataclasses.fields(type(getattr(Config(), section))) if f.name == name)
+    if key in ONLINE_RANGES:
+        return ONLINE_RANGES[key][1] * 10
+    if f.metadata.get("hi") is not None:
+        return f.metadata["hi"] * 10
+    if isinstance(f.default, bool):
+        return "yes"
+    if f.metadata.get("choices"):
+        return "no such choice"
+    return [{"colour": "purple", "flow": "good", "w_colour": 1.0, "w_flow": 0.0}]  # fusion.rule
+
+
+@pytest.mark.parametrize("key", ONLINE_PARAMS)
+def test_every_online_parameter_refuses_a_value_beyond_its_range(key):
+    engine = FakeEngine()
+    with running(engine) as st, Client(port=_port(st)) as c:
+        before = c.request("get_params")[key]
+        with pytest.raises(ClientError) as info:
+            c.request("set_param", key=key, value=_out_of_range(key))
+        assert info.value.code == "invalid_value"
+        assert info.value.message.startswith(key) and "\n" not in info.value.message
+        assert c.request("get_params")[key] == before
+
+
+def test_set_param_refuses_what_would_stop_tracking_or_its_frame_rate():
+    engine = FakeEngine()
+    with running(engine) as st, Client(port=_port(st)) as c:
+        with pytest.raises(ClientError) as info:
+            c.request("set_param", key="tracker.adapt_to_speed", value=1e308)
+        assert info.value.message == "tracker.adapt_to_speed: must be in [0.0, 10.0], got 1e+308"
+        with pytest.raises(ClientError) as info:
+            c.request("set_param", key="tracker.particle_budget", value=1_000_000)  # a config file's most
+        assert info.value.code == "invalid_value"
+        assert info.value.message == ("tracker.particle_budget: must be in [1, 10000] while the tracker runs "
+                                      "(more needs a restart with it in the config file), got 1000000")
+        assert c.request("set_param", key="tracker.particle_budget", value=10_000)["value"] == 10_000
+        with pytest.raises(ClientError, match="invalid_value"):
+            c.request("set_param", key="tracker.likelihood_lambda", value=5e-324)  # overflows d^2 / lambda
 
 
 def test_answers_reach_a_client_that_closes_its_sending_side():

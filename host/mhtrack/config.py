@@ -184,13 +184,15 @@ class TrackerConfig:
                                     lo=0.0, lo_open=True, hi=100.0)
     adapt_to_speed: float = opt(0.5, "extra position noise per frame as a fraction of the distance the "
                                 "target moves in a frame (speed x dt); 0 = off", lo=0.0, hi=10.0)
+    # lambda and F at least 1e-6: smaller ones (a denormal such as 5e-324) overflow the residual
+    # sum_m d_m^2 / lambda and d_min / F to inf, and the likelihood to NaN
     likelihood_lambda: float = opt(0.05, "lambda of the likelihood exp(-sum_m d_m^2 / lambda) (Eq. 3.13)",
-                                   lo=0.0, lo_open=True, hi=100.0)
+                                   lo=1e-6, hi=100.0)
     penalty: str = opt("linear", "proximity penalty against other targets (Eq. 3.14-3.15)",
                        choices=("none", "hard", "linear"))
     penalty_distance: float = opt(0.35, "hypotheses closer than D_h to another target are penalised (m)",
                                   lo=0.0, hi=5.0)
-    penalty_factor: float = opt(0.35, "F of the linear penalty H = d_min / F", lo=0.0, lo_open=True, hi=100.0)
+    penalty_factor: float = opt(0.35, "F of the linear penalty H = d_min / F", lo=1e-6, hi=100.0)
     smoothing: float = opt(0.5, "exponential smoothing of the estimate; 0 = none, towards 1 = heavy",
                            lo=0.0, hi=1.0)
     box_size: tuple[float, ...] = opt((0.2, 0.3, 1.8), "target box: width (x), depth (y), height (z) (m)",

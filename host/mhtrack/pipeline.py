@@ -528,6 +528,14 @@ class TrackerEngine:
                                                   self.processor.width)
         self.start_people = np.zeros((0, 3))
 
+    def recover(self) -> None:
+        """After a :meth:`step` that raised: the tracking starts afresh (no targets, filters or
+        pending detections) with the frame after the one that failed; the background model, the
+        lighting and the source's position are kept, so that the people are found again in the
+        next frames rather than after the source is played again from its start."""
+        self.index += 1
+        self.tracker = Tracker(self.cfg, len(self.source.cameras), self.fps, seed=self.seed)
+
     def step(self) -> Snapshot | None:
         if self.index >= len(self.source):
             return None

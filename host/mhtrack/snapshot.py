@@ -15,7 +15,9 @@ Event dicts (``Snapshot.events``) always carry ``type`` and ``frame``; the types
 - ``background_update`` with ``state`` (``"updating"`` or ``"idle"``);
 - ``zone_enter`` / ``zone_leave`` / ``intrusion`` / ``intrusion_cleared`` with ``zone`` and ``id``
   (raised by the server's zone monitor, :mod:`mhtrack.server.zones`);
-- ``state`` with ``state`` (running / standby / stopped) and ``source_ended`` (raised by the server).
+- ``state`` with ``state`` (running / standby / stopped) and ``source_ended`` (raised by the server);
+  ``tracker_reset`` with ``reason`` (raised by the server where a frame failed and the engine
+  recovered: the targets are dropped, the source goes on with the next frame).
 """
 
 from __future__ import annotations
@@ -51,6 +53,12 @@ ONLINE_PARAMS = (
     "fusion.heading_threshold_deg", "fusion.rule",
     "lighting.enabled",
 )
+# Online parameters whose range while the tracker runs is narrower than a config file's (the file's
+# serves offline runs too), as (lowest, highest). The particle filters cost about 2.5 us per particle
+# and frame set in 4 views (PoCL on the 2-core reference VM: the tracker's update took 8 ms at 2000
+# particles, 20 ms at 8000, 82 ms at 32 000): 10 000 add about 20 ms to the default's 8, less than a
+# frame period at 25 fps, where 1 000 000 took 9 s a frame set (0.11 fps).
+ONLINE_RANGES = {"tracker.particle_budget": (1, 10_000)}
 
 
 class SourceError(ValueError):
@@ -150,7 +158,8 @@ class Engine(Protocol):
     ``step`` runs in the server's engine thread; ``latest_images`` and ``get_params`` may be called
     from another thread and must return objects that are not modified afterwards. ``set_param`` is
     called between two ``step`` calls. Optional methods: ``reset()`` (rewind the source; called on
-    ``start`` after ``stop``) and ``close()``.
+    ``start`` after ``stop``), ``recover()`` (after a ``step`` that raised: start the tracking afresh
+    from the next frame, the source's position kept) and ``close()``.
     """
 
     cameras: tuple[str, ...]
@@ -172,8 +181,9 @@ class Engine(Protocol):
 class OnlineParams:
     """The online parameters of a configuration: reads them and validates changes.
 
-    ``set`` checks the key against :data:`ONLINE_PARAMS` and the value through
-    :func:`mhtrack.config.with_value`, raising :class:`~mhtrack.config.ConfigError`.
+    ``set`` checks the key against :data:`ONLINE_PARAMS`, the value through
+    :func:`mhtrack.config.with_value` and against :data:`ONLINE_RANGES`, raising
+    :class:`~mhtrack.config.ConfigError`.
     """
 
     def __init__(self, cfg: _config.Config):
@@ -191,9 +201,15 @@ class OnlineParams:
         if key not in ONLINE_PARAMS:
             raise _config.ConfigError([f"{key}: not a parameter that may change online; "
                                        f"online: {', '.join(ONLINE_PARAMS)}"])
-        self.config = _config.with_value(self.config, key, value)
+        cfg = _config.with_value(self.config, key, value)
+        if key in ONLINE_RANGES:
+            lo, hi = ONLINE_RANGES[key]
+            if not lo <= value <= hi:
+                raise _config.ConfigError([f"{key}: must be in [{lo}, {hi}] while the tracker runs (more needs "
+                                           f"a restart with it in the config file), got {value}"])
+        self.config = cfg
         return self.config
 
 
 __all__ = ["TargetState", "Snapshot", "Engine", "OnlineParams", "SourceError", "TARGET_FIELDS", "TARGET_STATES",
-           "ONLINE_PARAMS", "STAGES", "STAGE_SEPARATOR", "SERVER_EVENT_TYPES"]
+           "ONLINE_PARAMS", "ONLINE_RANGES", "STAGES", "STAGE_SEPARATOR", "SERVER_EVENT_TYPES"]

@@ -31,6 +31,9 @@ log = logging.getLogger("mhtrack.server")
 RUNNING, STANDBY, STOPPED = "running", "standby", "stopped"
 EVENT_HISTORY = 1000
 ENGINE_CALL_TIMEOUT_S = 10.0
+# An engine that fails this many frames in a row, recovering after each, fails for good (a device
+# lost, a source gone): it stops visibly rather than reset the tracking at every frame.
+FAILED_FRAMES_TO_STOP = 3
 
 
 @dataclass
@@ -117,6 +120,7 @@ class Service:
         self._state = state
         self._reason: str | None = None
         self._stopped_before = state == STOPPED
+        self._failed_frames = 0  # frames in a row whose step raised
         self._cond = threading.Condition()
         self._calls: queue.SimpleQueue = queue.SimpleQueue()
         self._shutdown = False
@@ -185,13 +189,32 @@ class Service:
             base = next_t if next_t is not None else time.monotonic()
             try:
                 self._one_frame()
-            except Exception as exc:  # stop visibly (clients see the reason) rather than hang
+                self._failed_frames = 0
+            except Exception as exc:
                 log.exception("frame failed")
-                self._change_state(STOPPED, f"engine error: {type(exc).__name__}: {exc}")
+                self._frame_failed(f"engine error: {type(exc).__name__}: {exc}")
                 continue
             next_t = base + period
             if next_t < time.monotonic() - period:
                 next_t = None  # far behind (a slow frame): no burst to catch up
+
+    def _frame_failed(self, reason: str) -> None:
+        """Engine thread: a frame raised. An engine with ``recover`` starts its tracking afresh from
+        the next frame, the source's position and the background model kept, and a
+        ``tracker_reset`` event says so; one without, or after ``FAILED_FRAMES_TO_STOP`` failed
+        frames in a row, stops visibly (clients see the reason) rather than hang."""
+        self._failed_frames += 1
+        recover = getattr(self.engine, "recover", None)
+        if recover is not None and self._failed_frames < FAILED_FRAMES_TO_STOP:
+            try:
+                recover()
+            except Exception:
+                log.exception("recovery failed")
+            else:
+                self._emit({"type": "tracker_reset", "frame": self._engine_latest.frame, "reason": reason})
+                return
+        self._failed_frames = 0
+        self._change_state(STOPPED, reason)
 
     def _one_frame(self) -> None:
         snapshot = self.engine.step()
@@ -386,8 +409,8 @@ class Service:
         key, value = args["key"], args["value"]
         try:
             await self._in_engine(lambda: self.engine.set_param(key, value))
-        except ConfigError as exc:
-            raise P.ProtocolError(P.INVALID_VALUE, str(exc).removeprefix("config: ")) from None
+        except ConfigError as exc:  # one line, whatever the number of problems
+            raise P.ProtocolError(P.INVALID_VALUE, "; ".join(exc.problems)) from None
         return {"key": key, "value": self.engine.get_params().get(key, value)}
 
     async def _cmd_get_zones(self, args, session):
