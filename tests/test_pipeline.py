@@ -380,6 +380,150 @@ def test_tracking_stays_finite_at_the_ends_of_every_online_param_range(short_sce
             _until_both_tracked(engine)
 
 
+class _Reads:
+    """A config that notes each key read from its sections, "section.key" -> the values read."""
+
+    def __init__(self, cfg, reads: dict, section: str | None = None):
+        self._cfg, self._reads, self._section = cfg, reads, section
+
+    def __getattr__(self, name):
+        value = getattr(self._cfg, name)
+        if self._section is None:
+            return _Reads(value, self._reads, name)
+        self._reads.setdefault(f"{self._section}.{name}", []).append(value)
+        return value
+
+
+def _read_in_a_step(engine, key):
+    """The values of ``key`` the tracker reads while it steps a frame (``fusion.rule`` through the
+    table in force, ``fusion.rules``)."""
+    reads: dict = {}
+    cfg = engine.tracker.cfg
+    engine.tracker.cfg = _Reads(cfg, reads)
+    try:
+        engine.step()
+    finally:
+        engine.tracker.cfg = cfg
+    section, name = key.split(".")
+    return reads.get(f"{section}.{'rules' if name == 'rule' else name}", [])
+
+
+def _frames_to_register(engine, most=12):
+    """Frames until a person is registered again (``most`` + 1: none) once every target is lost,
+    by set_param too: for one frame any evidence counts as missing and one such frame loses a target."""
+    loss = {key: engine.get_params()[key] for key in ("tracker.loss_distance", "tracker.loss_frames")}
+    engine.set_param("tracker.loss_distance", 1e-6)
+    engine.set_param("tracker.loss_frames", 1)
+    engine.step()
+    assert not engine.tracker.targets
+    for key, value in loss.items():
+        engine.set_param(key, value)
+    for n in range(1, most + 1):
+        engine.step()
+        if engine.tracker.targets:
+            return n
+    return most + 1
+
+
+def _classifies_lighting(engine):
+    """Whether the lighting classifier runs in the next two frames (it runs every second one)."""
+    calls = []
+    if engine.lighting_model is not None:
+        predict = engine.lighting_model.predict
+        engine.lighting_model.predict = lambda histograms: calls.append(1) or predict(histograms)
+    engine.step()
+    engine.step()
+    return bool(calls)
+
+
+def test_every_online_param_set_reaches_what_the_engine_does(short_scene):
+    """Each online parameter changed with set_param on a running engine is what the next frames
+    use: the thresholds read by the tracker's step, the particles the filters hold, the frames a
+    detection must persist, the lighting classifier running or not. Flow is on, so that the fusion's
+    rule table is used; the motion models' noises are the next test's."""
+    from mhtrack.config import Config
+    from mhtrack.server import open_engine
+    from mhtrack.snapshot import ONLINE_PARAMS
+    engine = open_engine(short_scene, from_dict({**SHORT, "flow": {"enabled": True}}))
+    _until_both_tracked(engine)
+    rules = [{"colour": "bad", "flow": "bad", "w_colour": 0.0, "w_flow": 0.0},
+             {"colour": "bad", "flow": "good", "w_colour": 0.1, "w_flow": 0.9},
+             {"colour": "good", "flow": "bad", "w_colour": 1.0, "w_flow": 0.0},
+             {"colour": "good", "flow": "good", "w_colour": 0.6, "w_flow": 0.4}]
+    read = {"occlusion.visibility_threshold": 0.3, "tracker.adapt_to_speed": 1.5,
+            "tracker.likelihood_lambda": 0.2, "tracker.penalty": "hard", "tracker.penalty_distance": 0.5,
+            "tracker.penalty_factor": 0.5, "tracker.smoothing": 0.2, "tracker.loss_distance": 0.9,
+            "tracker.loss_frames": 40, "fusion.enabled": False, "fusion.speed_threshold": 0.05,
+            "fusion.distance_threshold": 0.8, "fusion.heading_threshold_deg": 30.0, "fusion.rule": rules}
+    model_noises = {"tracker.position_noise", "tracker.acceleration_noise"}
+    seen = {"tracker.particle_budget", "detector.confirm_frames", "detector.occupancy_threshold", "detector.enabled",
+            "lighting.enabled"}
+    assert set(read) | model_noises | seen == set(ONLINE_PARAMS)
+    defaults = engine.get_params()
+    for key, value in read.items():
+        engine.set_param(key, value)
+        section, name = key.split(".")
+        wanted = getattr(getattr(engine.cfg, section), "rules" if name == "rule" else name)
+        assert wanted != getattr(getattr(Config(), section), "rules" if name == "rule" else name), key
+        got = _read_in_a_step(engine, key)
+        assert got and all(v == wanted for v in got), (key, got[:3])
+        engine.set_param(key, defaults[key])
+    engine.set_param("tracker.particle_budget", 1400)
+    engine.step()
+    n = len(engine.tracker.targets)
+    assert n and engine.tracker.bank.segments.counts.tolist() == [1400 // n] * n
+    engine.set_param("detector.confirm_frames", 8)
+    assert _frames_to_register(engine) >= 8  # a person stands in view in every frame
+    engine.set_param("detector.confirm_frames", defaults["detector.confirm_frames"])
+    assert _frames_to_register(engine) <= 5
+    # no person's silhouette is filled whole; no detection at all
+    for key, value in (("detector.occupancy_threshold", 1.0), ("detector.enabled", False)):
+        engine.set_param(key, value)
+        assert _frames_to_register(engine, most=8) == 9, key
+        engine.set_param(key, defaults[key])
+        assert _frames_to_register(engine) <= 5, key
+    assert not _classifies_lighting(engine)
+    engine.set_param("lighting.enabled", True)
+    assert _classifies_lighting(engine)
+    engine.set_param("lighting.enabled", False)
+    assert not _classifies_lighting(engine)
+    assert set(engine.lighting.values()) == {"good"}
+
+
+def test_lighting_set_param_on_without_a_readable_model_is_refused(short_scene, tmp_path):
+    from mhtrack.config import ConfigError
+    from mhtrack.server import open_engine
+    missing = tmp_path / "nowhere.json"
+    engine = open_engine(short_scene, from_dict({**SHORT, "lighting": {"enabled": False, "model": str(missing)}}))
+    with pytest.raises(ConfigError) as info:
+        engine.set_param("lighting.enabled", True)
+    assert info.value.problems == [f"lighting.enabled: cannot switch the lighting on: {missing}: cannot read the "
+                                   "lighting model (No such file or directory)"]
+    assert engine.get_params()["lighting.enabled"] is False and engine.lighting_model is None
+
+
+@pytest.mark.parametrize("model, key, value", [("cwna", "tracker.acceleration_noise", 2.0),
+                                               ("brownian", "tracker.position_noise", 0.08)])
+def test_a_motion_noise_param_set_is_the_one_predict_uses(short_scene, model, key, value):
+    """The motion model is made with the tracker: set_param makes it anew with the new noise, which
+    the filters' prediction then draws from (the spread of one prediction step shows it)."""
+    from mhtrack.server import open_engine
+    engine = open_engine(short_scene, from_dict({**SHORT, "tracker": {"particle_budget": 600, "motion_model": model,
+                                                                        "adapt_to_speed": 0.0}}))
+    _until_both_tracked(engine)
+    used = []
+    predict = engine.tracker.bank.predict
+    engine.tracker.bank.predict = lambda m, *args: used.append(m) or predict(m, *args)
+    engine.set_param(key, value)
+    engine.step()
+    assert getattr(used[-1], key.split(".")[1]) == value
+    rng = np.random.default_rng(0)
+    states = np.zeros((20000, 6))
+    spread = used[-1].predict(states, 1.0 / engine.fps, rng)[:, 0].std()
+    expected = value if model == "brownian" else 0.5 * value / engine.fps ** 2
+    assert spread == pytest.approx(expected, rel=0.05)
+
+
 @pytest.mark.slow
 def test_people_present_at_start_leave_no_ghost_when_they_walk_away(tmp_path):
     """Two people stand in the room from the first frame and, without the empty room's first

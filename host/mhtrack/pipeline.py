@@ -24,7 +24,7 @@ import time
 
 import numpy as np
 
-from mhtrack.config import Config
+from mhtrack.config import Config, ConfigError
 from mhtrack.ops.bgsub import BackgroundSubtractor
 from mhtrack.ops.claimed import ClaimedCounts, ClaimedTables
 from mhtrack.ops.hypotheses import HypothesisKernels
@@ -36,7 +36,7 @@ from mhtrack.rig import (Areas, RigError, coverage_warning, crossing_warning, re
                          room_tracking_area)
 from mhtrack.robustness.background_update import BackgroundUpdate, region_mask
 from mhtrack.robustness.empty_room import first_background
-from mhtrack.robustness.lighting import (LightChangeDetector, LightingClassifier, LightingModelError, StableClasses,
+from mhtrack.robustness.lighting import (LightChangeDetector, LightingModelError, StableClasses, configured_model,
                                          median_brightness, normalise_counts)
 from mhtrack.snapshot import OnlineParams, Snapshot, TargetState
 from mhtrack.sources import FolderSource, stack_frames
@@ -498,12 +498,7 @@ class TrackerEngine:
         self.seed = seed
         self.tracker = Tracker(cfg, len(source.cameras), source.fps, seed=seed)
         self.params = OnlineParams(cfg)
-        self.lighting_model = LightingClassifier.load(cfg.lighting.model) if cfg.lighting.enabled else None
-        if self.lighting_model is not None and self.lighting_model.bins != cfg.lighting.bins:
-            raise LightingModelError(f"{cfg.lighting.model or 'the shipped lighting model'} expects "
-                                     f"{self.lighting_model.bins}-bin histograms and lighting.bins is "
-                                     f"{cfg.lighting.bins}: set lighting.bins = {self.lighting_model.bins} or "
-                                     f"train a model with {cfg.lighting.bins} bins")
+        self.lighting_model = configured_model(cfg.lighting) if cfg.lighting.enabled else None
         self.light_changes = LightChangeDetector(len(source.cameras), cfg.lighting.stability_frames)
         self.light_classes = StableClasses(len(source.cameras), cfg.lighting.stability_frames)
         self._rebuild_started = np.full(len(source.cameras), -np.inf)
@@ -700,12 +695,29 @@ class TrackerEngine:
         return self.params.get()
 
     def set_param(self, key: str, value) -> None:
-        cfg = self.params.set(key, value)
-        self.cfg = cfg
-        self.tracker.cfg = cfg
-        self.tracker.detection_enabled = cfg.detector.enabled
-        if cfg.tracker.particle_budget != self.tracker.bank.particle_budget:
-            self.tracker.bank.set_budget(cfg.tracker.particle_budget)
+        """Change one online parameter, in force from the next frame; a refused one (ConfigError)
+        leaves everything as it was."""
+        cfg = self.params.validated(key, value)
+        if cfg.lighting.enabled != self.cfg.lighting.enabled:
+            self._switch_lighting(cfg.lighting)
+        self.tracker.configure(cfg)
+        self.cfg = self.params.config = cfg
+
+    def _switch_lighting(self, settings) -> None:
+        """Lighting classification on or off (``lighting.enabled``). Switched on, it reads every
+        view afresh (classes and settled brightness); off, every view counts as well lit again, as
+        in a run without it, and light changes are no longer looked for."""
+        if not settings.enabled:
+            self.lighting_model = None
+            self.lighting = {name: "good" for name in self.cameras}
+            return
+        try:
+            model = configured_model(settings)
+        except LightingModelError as exc:
+            raise ConfigError([f"lighting.enabled: cannot switch the lighting on: {exc}"]) from None
+        self.light_changes = LightChangeDetector(len(self.cameras), settings.stability_frames)
+        self.light_classes = StableClasses(len(self.cameras), settings.stability_frames)
+        self.lighting_model = model
 
     def close(self) -> None:
         self.device.queue.finish()

@@ -181,9 +181,10 @@ class Engine(Protocol):
 class OnlineParams:
     """The online parameters of a configuration: reads them and validates changes.
 
-    ``set`` checks the key against :data:`ONLINE_PARAMS`, the value through
+    ``validated`` checks the key against :data:`ONLINE_PARAMS`, the value through
     :func:`mhtrack.config.with_value` and against :data:`ONLINE_RANGES`, raising
-    :class:`~mhtrack.config.ConfigError`.
+    :class:`~mhtrack.config.ConfigError`, and returns the changed configuration without keeping
+    it (an engine applies it first, and may still refuse it); ``set`` also keeps it.
     """
 
     def __init__(self, cfg: _config.Config):
@@ -197,7 +198,7 @@ class OnlineParams:
             out[key] = data[section][name]
         return out
 
-    def set(self, key: str, value) -> _config.Config:
+    def validated(self, key: str, value) -> _config.Config:
         if key not in ONLINE_PARAMS:
             raise _config.ConfigError([f"{key}: not a parameter that may change online; "
                                        f"online: {', '.join(ONLINE_PARAMS)}"])
@@ -207,7 +208,10 @@ class OnlineParams:
             if not lo <= value <= hi:
                 raise _config.ConfigError([f"{key}: must be in [{lo}, {hi}] while the tracker runs (more needs "
                                            f"a restart with it in the config file), got {value}"])
-        self.config = cfg
+        return cfg
+
+    def set(self, key: str, value) -> _config.Config:
+        self.config = self.validated(key, value)
         return self.config
 
 

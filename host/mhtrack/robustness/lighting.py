@@ -130,6 +130,17 @@ class LightingClassifier:
         return model
 
 
+def configured_model(settings) -> LightingClassifier:
+    """The classifier that the ``[lighting]`` settings name (``model``; empty: the shipped one);
+    :class:`LightingModelError` where it reads other histograms than of ``bins`` bins."""
+    model = LightingClassifier.load(settings.model)
+    if model.bins != settings.bins:
+        raise LightingModelError(f"{settings.model or 'the shipped lighting model'} expects {model.bins}-bin "
+                                 f"histograms and lighting.bins is {settings.bins}: set lighting.bins = "
+                                 f"{model.bins} or train a model with {settings.bins} bins")
+    return model
+
+
 def train(features: np.ndarray, labels, seed: int = 0, c: float = 10.0) -> LightingClassifier:
     """Fit the linear multi-class SVM on (n, N) normalised histograms and their class names."""
     import sklearn

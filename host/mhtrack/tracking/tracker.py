@@ -122,7 +122,6 @@ class Tracker:
         self.model = make_motion_model(cfg.tracker)
         self.targets: dict[int, Target] = {}
         self.confirmation = Confirmation(cfg.detector.confirm_frames, radius=2.5 * cfg.detector.grid_step)
-        self.detection_enabled = cfg.detector.enabled
         # (M,) bool views the floor scan and registration may use (None: all); a view whose
         # background model is being rebuilt leaves detection while the others carry on
         self.detection_views: np.ndarray | None = None
@@ -132,6 +131,17 @@ class Tracker:
         # milliseconds of the last step: "update" (occlusion test, hypotheses, filters, lifecycle)
         # and "detection" (floor scan and registration)
         self.timings_ms: dict[str, float] = {}
+
+    def configure(self, cfg) -> None:
+        """Put the online parameters of ``cfg`` (:data:`mhtrack.snapshot.ONLINE_PARAMS`) in force
+        from the next frame on. The thresholds are read from :attr:`cfg` every frame; what was
+        made from the config with the tracker is made or updated here: the motion model (its
+        noise), the confirmation's frames and the particle budget."""
+        self.cfg = cfg
+        self.model = make_motion_model(cfg.tracker)
+        self.confirmation.frames = cfg.detector.confirm_frames
+        if cfg.tracker.particle_budget != self.bank.particle_budget:
+            self.bank.set_budget(cfg.tracker.particle_budget)
 
     # -- the frame --------------------------------------------------------------------------
 
@@ -152,7 +162,7 @@ class Tracker:
         if self.targets and frame % max(1, round(GHOST_CHECK_S / self.dt)) == 0:
             self._drop_ghosts(frame, observer, ev)
         t1 = time.perf_counter()
-        if self.detection_enabled:
+        if self.cfg.detector.enabled:
             self._detect(frame, observer, ev, raster)
         for t in self.targets.values():
             t.remember(frame)
