@@ -152,3 +152,23 @@ def test_first_background_finds_the_people_standing_and_starts_the_model_without
     person = labels > 0
     assert mask[person].mean() > 0.6
     assert mask[~person].mean() < 0.01
+
+
+@pytest.mark.render
+def test_a_map_of_other_masks_leaves_the_frame_sets_map_as_it_was(room_frames, device):
+    from mhtrack.config import from_dict
+    from mhtrack.pipeline import FrameProcessor
+    from mhtrack.tracking.detection import floor_grid
+    frames, labels, _, cameras = room_frames
+    cfg = from_dict({"flow": {"enabled": False}})
+    cells, views = floor_grid((0.5, 0.5, 5.5, 4.5), cfg.detector.grid_step), np.ones(len(cameras), bool)
+    masks = np.random.default_rng(6).random(labels.shape) < 0.2
+    maps = []
+    for other in (False, True):
+        processor = FrameProcessor(device, cameras, cfg)
+        processor.process(frames, {})
+        processor.occupancy_map(cells, views, iterations=3)
+        if other:
+            processor.occupancy_map(cells, views, foreground=masks, iterations=20)
+        maps.append(processor.occupancy_map(cells, views, iterations=3))
+    np.testing.assert_array_equal(maps[1], maps[0])

@@ -216,8 +216,9 @@ class FrameProcessor:
         in ``views`` (M,) bool, from the last frame set's map of the same cells; the cells
         ``occupied`` (C,) bool are held occupied (tracked people), and those held last time start
         again from the prior. ``foreground`` (M, H, W) bool, where given, is explained instead of
-        the background model's mask; ``iterations``: at most so many (a map from the prior needs
-        more than one warm-started from the last frame set's)."""
+        the background model's mask, from the prior, and the frame sets' map is left as it was;
+        ``iterations``: at most so many (a map from the prior needs more than one warm-started
+        from the last frame set's)."""
         block = map_block(self.width)
         key = cells.tobytes()
         box, params = map_model(self.cfg.tracker.box_size, self.cfg.detector.grid_step)
@@ -229,15 +230,20 @@ class FrameProcessor:
             initial = np.full(len(cells), params.prior)
         else:
             initial = self._map.q.copy()
+        held = np.zeros(len(cells), bool) if occupied is None else np.asarray(occupied, bool)
+        if foreground is not None:
+            last = initial
+            initial = np.full(len(cells), params.prior)
+            initial[held] = 1.0
+            self._map.set_foreground(tile_shares(foreground, block))
+            q = self._map.solve(iterations, MAP_TOLERANCE, initial=initial, fixed=held, views=views)
+            self._map.q[:] = last
+            return q.astype(np.float64)
         if self._map_held is not None:
             initial[self._map_held] = params.prior
-        held = np.zeros(len(cells), bool) if occupied is None else np.asarray(occupied, bool)
         initial[held] = 1.0
         self._map_held = held
-        if foreground is None:
-            self._map.foreground_from(self.occupancy.integral, self.height, self.width, block)
-        else:
-            self._map.set_foreground(tile_shares(foreground, block))
+        self._map.foreground_from(self.occupancy.integral, self.height, self.width, block)
         q = self._map.solve(iterations, MAP_TOLERANCE, initial=initial, fixed=held, views=views)
         return q.astype(np.float64)
 
