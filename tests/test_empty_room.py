@@ -43,6 +43,21 @@ def test_surface_points_lie_on_the_room_and_project_back_to_their_pixels(room):
     assert np.all(p[:, 2] < size[2] - 1e-6)
 
 
+def test_surface_maps_send_each_sampled_pixel_to_the_same_surface_point_in_the_other_view():
+    cams = [_camera((0.3, 0.2, 2.7), (4.0, 3.5, 0.5), res=(701, 433)),
+            _camera((5.6, 4.7, 2.9), (2.0, 1.5, 0.5), res=(701, 433))]
+    maps = er.SurfaceMaps(cams, ROOM)
+    assert maps.stride == 701 // er.SAMPLED_WIDTH == 2
+    points, hit = er.surface_points(cams[0], ROOM, maps.stride)
+    mx, my, seen = maps.maps[0, 1]
+    assert mx.shape == hit.shape == (217, 351) and 0.2 < seen.mean() < hit.mean()
+    # where camera 1 sees camera 0's surface point, its own ray through that pixel meets the room there
+    theirs, their_hit = er.surface_at(cams[1], np.stack([mx, my], axis=-1)[seen], ROOM)
+    assert their_hit.all()
+    np.testing.assert_allclose(theirs, points[seen], atol=1e-4)  # float32 maps: 0.1 mm
+    assert np.all(mx[~seen] == -1) and np.all(my[~seen] == -1)
+
+
 def test_tile_shares_are_the_mean_of_each_tile():
     rng = np.random.default_rng(4)
     masks = rng.random((2, 23, 37)) < 0.3
@@ -104,7 +119,7 @@ def room_frames():
 @pytest.mark.render
 def test_the_views_disagree_on_the_people_not_on_the_floor(room_frames):
     frames, labels, _, cameras = room_frames
-    differs, _ = er.disagreement(frames, cameras, ROOM)
+    differs, _ = er.disagreement(frames, er.SurfaceMaps(cameras, ROOM))
     person = labels > 0
     seen = np.stack([er.surface_points(c, ROOM)[1] for c in cameras])
     # the people's pixels whose surface point another view sees: most disagree
@@ -117,10 +132,11 @@ def test_the_views_disagree_on_the_people_not_on_the_floor(room_frames):
 @pytest.mark.render
 def test_the_empty_room_restores_what_the_people_hide(room_frames):
     frames, labels, bare, cameras = room_frames
-    differs, gains = er.disagreement(frames, cameras, ROOM)
+    maps = er.SurfaceMaps(cameras, ROOM)
+    differs, gains = er.disagreement(frames, maps)
     positions = np.array([[2.2, 2.0, 0.0], [3.9, 3.1, 0.0]])
     people = er.person_masks(cameras, positions, (0.5, 0.5, 1.75), *frames.shape[1:3], margin_px=4)
-    background, replaced = er.empty_room(frames, cameras, ROOM, differs, gains, people)
+    background, replaced = er.empty_room(frames, maps, differs, gains, people)
     person = labels > 0
     assert replaced[person].mean() > 0.65  # not where the two people hide each other
     assert not replaced[~people].any()
@@ -141,8 +157,8 @@ def test_first_background_finds_the_people_standing_and_starts_the_model_without
     processor = FrameProcessor(device, cameras, cfg)
     processor.process(frames, {})
     area, step = (0.5, 0.5, 5.5, 4.5), cfg.detector.grid_step
-    found = er.first_background(processor, frames, ROOM, floor_grid(area, step), grid_shape(area, step),
-                                cfg.detector, cfg.tracker.box_size, cfg.background.freeze_margin_px)
+    found = er.first_background(processor, frames, er.SurfaceMaps(cameras, ROOM), floor_grid(area, step),
+                                grid_shape(area, step), cfg.detector, cfg.tracker.box_size, cfg.background.freeze_margin_px)
     truth = np.array([[2.2, 2.0], [3.9, 3.1]])
     assert len(found) == 2
     assert np.all(np.linalg.norm(found[:, None, :2] - truth[None], axis=2).min(axis=0) < 0.2)

@@ -580,5 +580,9 @@ def test_people_standing_from_the_first_frame_are_tracked_from_the_start(tmp_pat
         misses[empty_room] = metrics["misses"]
         if empty_room:
             assert metrics["false_positives"] <= 5 and metrics["id_switches"] == 0
+            events = [json.loads(line) for line in (out / "events.jsonl").read_text().splitlines()]
+            found = np.array([e["positions"] for e in events if e["type"] == "people_at_start"]).reshape(-1, 2)
+            assert len(found) == 2
+            assert np.all(np.hypot(*(found[:, None] - [[2.0, 2.0], [4.0, 3.5]]).T).min(axis=0) < 0.3)
     assert misses[True] <= 2 * 25, misses    # both found within a second
     assert misses[False] >= 2 * 55, misses   # the model learned them: nobody is found

@@ -35,7 +35,7 @@ from mhtrack.ops.project import REGION_BEHIND, REGION_OUTSIDE, BoxProjector, Pro
 from mhtrack.rig import (Areas, RigError, coverage_warning, crossing_warning, resolve_areas, room_size,
                          room_tracking_area)
 from mhtrack.robustness.background_update import BackgroundUpdate, region_mask
-from mhtrack.robustness.empty_room import first_background
+from mhtrack.robustness.empty_room import SurfaceMaps, first_background
 from mhtrack.robustness.lighting import (LightChangeDetector, LightingModelError, StableClasses, configured_model,
                                          median_brightness, normalise_counts)
 from mhtrack.snapshot import OnlineParams, Snapshot, TargetState
@@ -553,9 +553,14 @@ class TrackerEngine:
         timings["acquire"] = 1e3 * (time.perf_counter() - t0)
         self._release_start_people()
         self.processor.process(frames, timings, self._frozen_boxes())
-        if self.index == 0 and self.cfg.background.empty_room_at_start:
-            self.start_people = self._empty_room(frames)
         events = [{"type": "camera_problem", "frame": self.index, "message": m} for m in fs.problems]
+        if self.index == 0 and self.cfg.background.empty_room_at_start:
+            t_room = time.perf_counter()
+            self.start_people = self._empty_room(frames)
+            timings["empty_room"] = 1e3 * (time.perf_counter() - t_room)
+            if len(self.start_people):
+                events.append({"type": "people_at_start", "frame": self.index, "positions":
+                               [[round(float(x), 3), round(float(y), 3)] for x, y in self.start_people[:, :2]]})
         changed = self._classify_lighting(events)
         self._update_background(frames, changed, events)
         flooded = self.processor.foreground_fractions() > FOREGROUND_FLOOD
@@ -611,9 +616,9 @@ class TrackerEngine:
         positions (N, 3) of the people found standing in it."""
         dcfg = self.cfg.detector
         area = scan_area(self.cfg.areas.detection_area, self.cfg.areas.tracking_area, dcfg.edge_margin)
-        return first_background(self.processor, frames, self.room, floor_grid(area, dcfg.grid_step),
-                                grid_shape(area, dcfg.grid_step), dcfg, self.cfg.tracker.box_size,
-                                self.cfg.background.freeze_margin_px)
+        return first_background(self.processor, frames, SurfaceMaps(self.processor.cameras, self.room),
+                                floor_grid(area, dcfg.grid_step), grid_shape(area, dcfg.grid_step), dcfg,
+                                self.cfg.tracker.box_size, self.cfg.background.freeze_margin_px)
 
     def _release_start_people(self) -> None:
         """Let go of the people found in the first frame set once ``START_HOLD_S`` has passed, and

@@ -31,8 +31,8 @@ from mhtrack.tracking.detection import box_rectangles, filled_peaks, map_peaks, 
 DISAGREE = 0.15       # relative colour difference |a - b| / (a + b + 10) of one channel that disagrees
 BLUR_SIGMA_PX = 1.5   # the images compared are smoothed: cameras sample the surfaces differently
 GAIN_RANGE = (10.0, 245.0)  # the cameras' gain ratio is taken over pixels neither dark nor clipped
-GAIN_SAMPLES = 20000  # surface points a gain ratio is the median over (at most)
-SAMPLED_WIDTH = 640   # the views are compared at one pixel in stride, stride = width // this
+GAIN_SAMPLES = 20000  # surface points a gain ratio is taken over (at most; evenly spaced)
+SAMPLED_WIDTH = 320   # the views are compared at one pixel in stride, stride = width // this
 
 
 def sample_stride(width: int) -> int:
@@ -98,6 +98,27 @@ def view_map(points: np.ndarray, hit: np.ndarray, other) -> tuple[np.ndarray, np
             np.where(seen, uv[..., 1], -1).astype(np.float32), seen)
 
 
+class SurfaceMaps:
+    """The geometry by which the views of a rig are compared: the room's surface point at every
+    :func:`sample_stride`-th pixel of each camera, and where it lies in every other camera
+    (:func:`view_map`). Computed once, for cameras that do not move.
+
+    Args:
+        cameras: M cameras of one image size.
+        room: (x, y, z) metres or None, as for :func:`surface_at`.
+    """
+
+    def __init__(self, cameras, room=None):
+        self.cameras, self.room = list(cameras), room
+        self.stride = sample_stride(self.cameras[0].width)
+        self.maps: dict[tuple[int, int], tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        for m, cam in enumerate(self.cameras):
+            points, hit = surface_points(cam, room, self.stride)
+            for n, other in enumerate(self.cameras):
+                if n != m:
+                    self.maps[m, n] = view_map(points, hit, other)
+
+
 REMAP_ROW = 4096  # remap's maps are at most 32767 wide: points of any shape go as rows this long
 
 
@@ -116,45 +137,44 @@ def _gain(mine: np.ndarray, theirs: np.ndarray) -> np.ndarray:
     """(3,) the per-channel ratio of one camera's colours (N, 3) to another's at the same surface
     points (median: the people in either view are few)."""
     lo, hi = GAIN_RANGE
+    step = max(1, len(mine) // GAIN_SAMPLES)
+    mine, theirs = mine[::step], theirs[::step]
     ok = np.all((mine > lo) & (mine < hi) & (theirs > lo) & (theirs < hi), axis=1)
     if ok.sum() < 100:
         return np.ones(3, np.float32)
-    step = max(1, int(ok.sum()) // GAIN_SAMPLES)
-    return np.median(mine[ok][::step] / theirs[ok][::step], axis=0).astype(np.float32)
+    return np.median(mine[ok] / theirs[ok], axis=0).astype(np.float32)
 
 
 def _differs(mine: np.ndarray, theirs: np.ndarray) -> np.ndarray:
     return (np.abs(mine - theirs) / (mine + theirs + 10.0)).max(axis=-1) > DISAGREE
 
 
-def disagreement(frames: np.ndarray, cameras, room=None) -> tuple[np.ndarray, np.ndarray]:
+def disagreement(frames: np.ndarray, maps: SurfaceMaps) -> tuple[np.ndarray, np.ndarray]:
     """The pixels whose surface point most of the other views that see it show in another colour
-    (more than half of them; the one other where only one sees it), compared at every
-    :func:`sample_stride`-th pixel.
+    (more than half of them; the one other where only one sees it), compared at the sampled
+    pixels of ``maps``.
 
     Args:
-        frames: (M, H, W, 3) uint8 BGR, one frame set.
-        cameras: M cameras of the frames' size.
-        room: as for :func:`surface_at`.
+        frames: (M, H, W, 3) uint8 BGR, one frame set of the cameras of ``maps``.
+        maps: the rig's :class:`SurfaceMaps`.
     Returns:
         differs: (M, H, W) bool.
         gains: (M, M, 3) float32, the per-channel ratio of camera m's colours to camera n's at the
             surface points both see (1 where they share too few).
     """
     m_count, height, width = frames.shape[:3]
-    stride = sample_stride(width)
+    stride = maps.stride
     blurred = [_blurred(f) for f in frames]
     differs = np.zeros(frames.shape[:3], bool)
     gains = np.ones((m_count, m_count, 3), np.float32)
-    for m, cam in enumerate(cameras):
-        points, hit = surface_points(cam, room, stride)
+    for m in range(m_count):
         mine = blurred[m][::stride, ::stride]
-        votes = np.zeros(hit.shape, np.int32)
+        votes = np.zeros(mine.shape[:2], np.int32)
         counted = np.zeros_like(votes)
-        for n, other in enumerate(cameras):
+        for n in range(m_count):
             if n == m:
                 continue
-            mx, my, seen = view_map(points, hit, other)
+            mx, my, seen = maps.maps[m, n]
             theirs = _remap(blurred[n], mx, my)
             gains[m, n] = _gain(mine[seen], theirs[seen])
             votes += seen & _differs(mine, theirs * gains[m, n])
@@ -177,13 +197,13 @@ def person_masks(cameras, positions: np.ndarray, box_size, height: int, width: i
     return masks
 
 
-def empty_room(frames: np.ndarray, cameras, room, differs: np.ndarray, gains: np.ndarray,
+def empty_room(frames: np.ndarray, maps: SurfaceMaps, differs: np.ndarray, gains: np.ndarray,
                people: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The frame set with the people at start replaced by what the other views see behind them.
 
     Args:
-        frames: (M, H, W, 3) uint8 BGR, the first frame set.
-        room: as for :func:`surface_at`.
+        frames: (M, H, W, 3) uint8 BGR, the first frame set, of the cameras of ``maps``.
+        maps: the rig's :class:`SurfaceMaps`.
         differs, gains: :func:`disagreement` of ``frames``.
         people: (M, H, W) bool, the people's boxes in each view (:func:`person_masks`).
     Returns:
@@ -195,11 +215,12 @@ def empty_room(frames: np.ndarray, cameras, room, differs: np.ndarray, gains: np
     """
     background = frames.copy()
     replaced = np.zeros(frames.shape[:3], bool)
+    cameras = maps.cameras
     for m, cam in enumerate(cameras):
         ys, xs = np.nonzero(people[m] & differs[m])
         if not len(ys):
             continue
-        points, hit = surface_at(cam, np.column_stack([xs, ys]), room)
+        points, hit = surface_at(cam, np.column_stack([xs, ys]), maps.room)
         total = np.zeros((len(ys), 3), np.float32)
         count = np.zeros(len(ys), np.float32)
         for n, other in enumerate(cameras):
@@ -247,14 +268,14 @@ class MaskFill:
 START_MAP_ITERATIONS = 100  # the map of the first frame set starts from the prior
 
 
-def first_background(processor, frames: np.ndarray, room, cells: np.ndarray, grid: tuple[int, int],
+def first_background(processor, frames: np.ndarray, maps: SurfaceMaps, cells: np.ndarray, grid: tuple[int, int],
                      detector, box_size, margin_px: int) -> np.ndarray:
     """Start ``processor``'s background model from the empty room, after its first frame set.
 
     Args:
         processor: the :class:`mhtrack.pipeline.FrameProcessor` that has just processed ``frames``.
         frames: (M, H, W, 3) uint8 BGR, the first frame set.
-        room: (x, y, z) metres or None, as for :func:`surface_at`.
+        maps: the :class:`SurfaceMaps` of its cameras.
         cells, grid: the detector's floor cells (C, 3) and their (nx, ny) grid.
         detector: the ``detector`` settings (occupancy_threshold, min_views, contact_radius).
         box_size: the person box (width, depth, height), metres.
@@ -263,7 +284,7 @@ def first_background(processor, frames: np.ndarray, room, cells: np.ndarray, gri
         (N, 3) the floor positions of the people found standing in the first frame set, metres.
     """
     cameras = processor.cameras
-    differs, gains = disagreement(frames, cameras, room)
+    differs, gains = disagreement(frames, maps)
     views = np.ones(len(cameras), bool)
     occupancy = processor.occupancy_map(cells, views, foreground=differs, iterations=START_MAP_ITERATIONS)
     peaks = map_peaks(cells, occupancy, grid, detector.contact_radius)
@@ -273,7 +294,7 @@ def first_background(processor, frames: np.ndarray, room, cells: np.ndarray, gri
     positions = np.array([p for p, _ in peaks]).reshape(-1, 3)
     if len(positions):
         people = person_masks(cameras, positions, box_size, processor.height, processor.width, margin_px)
-        background, replaced = empty_room(frames, cameras, room, differs, gains, people)
+        background, replaced = empty_room(frames, maps, differs, gains, people)
         processor.bgsub.reinitialise(background, replaced)
         # what no other view shows behind the people is not known: learned once they leave
         processor.bgsub.forget(people & differs & ~replaced)
