@@ -505,8 +505,7 @@ class TrackerEngine:
         self.tracker = Tracker(cfg, len(source.cameras), source.fps, seed=seed)
         self.params = OnlineParams(cfg)
         self.lighting_model = configured_model(cfg.lighting) if cfg.lighting.enabled else None
-        self.light_changes = LightChangeDetector(len(source.cameras), cfg.lighting.stability_frames)
-        self.light_classes = StableClasses(len(source.cameras), cfg.lighting.stability_frames)
+        self._restart_lighting(cfg.lighting)
         self._rebuild_started = np.full(len(source.cameras), -np.inf)
         self.lighting = {name: "good" for name in self.cameras}
         self.background_update = BackgroundUpdate(len(source.cameras), self.processor.height, self.processor.width)
@@ -522,8 +521,7 @@ class TrackerEngine:
         self.index = 0
         self.processor = FrameProcessor(self.device, self.source.cameras, self.cfg)
         self.tracker = Tracker(self.cfg, len(self.source.cameras), self.fps, seed=self.seed)
-        self.light_changes = LightChangeDetector(len(self.source.cameras), self.cfg.lighting.stability_frames)
-        self.light_classes = StableClasses(len(self.source.cameras), self.cfg.lighting.stability_frames)
+        self._restart_lighting(self.cfg.lighting)
         self._rebuild_started = np.full(len(self.source.cameras), -np.inf)
         self.background_update = BackgroundUpdate(len(self.source.cameras), self.processor.height,
                                                   self.processor.width)
@@ -601,11 +599,15 @@ class TrackerEngine:
             changed.append(m)
         return changed
 
+    def _target_positions(self) -> np.ndarray:
+        """(T, 3) the targets' estimated positions, metres."""
+        return np.array([t.position for t in self.tracker.targets.values()]).reshape(-1, 3)
+
     def _regions_per_camera(self, positions: np.ndarray | None = None) -> list[np.ndarray]:
         """Each camera's (N, 4) rectangles of the boxes at ``positions`` (N, 3) that it sees;
         by default the targets' boxes, L(t) of Eq. 4.1."""
         if positions is None:
-            positions = np.array([t.position for t in self.tracker.targets.values()]).reshape(-1, 3)
+            positions = self._target_positions()
         if not len(positions):
             return [np.zeros((0, 4), int)] * len(self.cameras)
         boxes = self.processor.hypotheses.projector.project(positions, None, 0.0).read(self.device.queue)
@@ -626,7 +628,7 @@ class TrackerEngine:
         if self.index >= START_HOLD_S * self.fps:
             self.start_people = np.zeros((0, 3))
         elif len(self.start_people) and self.tracker.targets:
-            targets = np.array([t.position for t in self.tracker.targets.values()])
+            targets = self._target_positions()
             gap = np.hypot(*(self.start_people[:, None, :2] - targets[None, :, :2]).transpose(2, 0, 1))
             self.start_people = self.start_people[gap.min(axis=1) > self.cfg.detector.exclusion_radius]
 
@@ -636,7 +638,7 @@ class TrackerEngine:
         frame set that are held still (``START_HOLD_S``), enlarged by
         ``background.freeze_margin_px`` (None: nowhere)."""
         bg = self.cfg.background
-        targets = np.array([t.position for t in self.tracker.targets.values()]).reshape(-1, 3)
+        targets = self._target_positions()
         if not bg.freeze_under_targets or not (len(targets) or len(self.start_people)):
             return None
         positions = np.concatenate([targets, self.start_people])
@@ -726,9 +728,13 @@ class TrackerEngine:
             model = configured_model(settings)
         except LightingModelError as exc:
             raise ConfigError([f"lighting.enabled: cannot switch the lighting on: {exc}"]) from None
+        self._restart_lighting(settings)
+        self.lighting_model = model
+
+    def _restart_lighting(self, settings) -> None:
+        """The light-change detector and the class smoothing start afresh (``[lighting]``)."""
         self.light_changes = LightChangeDetector(len(self.cameras), settings.stability_frames)
         self.light_classes = StableClasses(len(self.cameras), settings.stability_frames)
-        self.lighting_model = model
 
     def close(self) -> None:
         self.device.queue.finish()
