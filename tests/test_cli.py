@@ -240,3 +240,87 @@ def test_a_bad_token_file_is_one_line_and_exit_2(tmp_path, capsys, content, mess
         assert err == f"mhtrack {argv[0]}: {path}: {message}\n"
     assert cli.main(["client", "standby", "--token-file", str(tmp_path / "missing")]) == 2
     assert "missing: cannot read the token file (No such file or directory)" in capsys.readouterr().err
+
+
+def _closed_port() -> int:
+    s = socket.socket()
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()  # nobody listens there now
+    return port
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["ping", "x=" + "9" * 5000], "argument 'x': integers must lie in [-2**63, 2**63 - 1]"),  # int()'s 4300 digits
+    (["get_targets", "ids=[1, 9223372036854775808]"], "argument 'ids': integers must lie in"),
+    (["9" * 5000], "command '999999999999...9999999999999': integers must lie in"),
+    (["set_param", "key=tracker.gate", "value=1e999"], "argument 'value': numbers must lie within a float's range"),
+    (["ping", "x=" + "[" * 100000], "argument 'x': nested too deeply"),
+    (["ping", "a" * 100000], "argument 'aaaaaaaaaaaa...aaaaaaaaaaaaa' is not KEY=VALUE"),
+    (["ping", "--host", "a" * 100000], "cannot connect: 'aaaaaaaaaaaa...aaaaaaaaaaaaa' is not a host name"),
+    (["²"], "connection: cannot connect to 127.0.0.1:"),  # a digit to isdigit(), not to int(): a name
+])
+def test_hostile_client_arguments_are_one_short_line_and_exit_2(capsys, argv, message):
+    assert cli.main(["client", *argv, "--port", str(_closed_port()), "--timeout", "2"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("mhtrack client: ") and message in err, err
+    assert len(err.splitlines()) == 1 and len(err) < 200
+
+
+@pytest.mark.parametrize("option, value, message", [
+    ("--port", "99999", "expected a TCP port, 1-65535, got '99999'"),  # the resolver would take it as 34463
+    ("--port", "9" * 5000, "expected a TCP port, 1-65535, got '999999999999...9999999999999'"),
+    ("--timeout", "nan", "expected seconds, more than 0 and at most 86400, got 'nan'"),
+    ("--timeout", "inf", "at most 86400, got 'inf'"),
+    ("--timeout", "-1", "more than 0"),
+    ("--timeout", "1e999", "got '1e999'"),
+])
+def test_client_options_out_of_range_are_usage_errors(capsys, option, value, message):
+    with pytest.raises(SystemExit) as exc:
+        cli.main(["client", "ping", option, value])
+    err = capsys.readouterr().err
+    assert exc.value.code == 2 and f"argument {option}: expected" in err and message in err
+    assert "Traceback" not in err
+
+
+def test_client_values_are_json_else_strings_and_nan_is_a_string():
+    assert cli._client_value("[1, 2.5, true]") == [1, 2.5, True]
+    assert cli._client_value("9223372036854775807") == 2**63 - 1
+    assert cli._client_value("fields") == "fields"
+    assert [cli._client_value(t) for t in ("NaN", "Infinity", "-Infinity")] == ["NaN", "Infinity", "-Infinity"]
+
+
+def _one_connection_server(handle) -> int:
+    """A TCP server on 127.0.0.1 that passes its first connection to ``handle`` in a thread."""
+    import threading
+    listener = socket.socket()
+    listener.bind(("127.0.0.1", 0))
+    listener.listen(1)
+
+    def serve():
+        with listener:
+            conn, _ = listener.accept()
+            with conn:
+                handle(conn)
+
+    threading.Thread(target=serve, daemon=True).start()
+    return listener.getsockname()[1]
+
+
+def _reset(conn):
+    import struct
+    conn.recv(1)
+    conn.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER, struct.pack("ii", 1, 0))  # close with RST
+
+
+@pytest.mark.parametrize("handle, code, message", [
+    (lambda conn: conn.sendall(b"SSH-2.0-OpenSSH_9.6\r\n"), 2, "not an mhtrack target server: it answered 'SSH-2.0"),
+    (lambda conn: conn.sendall(b'{"id": 1, "ok": true, "result": ' + b"9" * 5000 + b"}\n"), 2,
+     "not an mhtrack target server"),
+    (_reset, 2, "connection: the connection broke (Connection reset by peer)"),
+])
+def test_a_server_that_is_not_one_or_breaks_off_is_one_line(capsys, handle, code, message):
+    port = _one_connection_server(handle)
+    assert cli.main(["client", "ping", "--port", str(port), "--timeout", "5"]) == code
+    err = capsys.readouterr().err
+    assert err.startswith("mhtrack client: ") and message in err and len(err.splitlines()) == 1, err

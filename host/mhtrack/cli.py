@@ -5,7 +5,9 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import math
 import os
+import reprlib
 import sys
 from pathlib import Path
 
@@ -255,12 +257,40 @@ def _guarded(command: str, fn) -> int:
         return 2
 
 
+def _client_int(literal: str) -> int:
+    """An integer literal the protocol carries (64 bits); else ValueError. ``int()`` of a literal
+    raises past 4300 digits, and none of more than 20 can be in range anyway."""
+    from mhtrack.server.protocol import INT_MAX, INT_MIN
+    value = int(literal) if len(literal) <= len(str(INT_MIN)) else None
+    if value is None or not INT_MIN <= value <= INT_MAX:
+        raise ValueError("integers must lie in [-2**63, 2**63 - 1]")
+    return value
+
+
+class _NotJson(Exception):
+    pass
+
+
 def _client_value(text: str):
+    """``text`` as JSON, else as a plain string (NaN and Infinity are not JSON, so strings too).
+    ValueError for JSON that the protocol cannot carry."""
     import json
+
+    def number(literal):
+        value = float(literal)
+        if not math.isfinite(value):
+            raise ValueError("numbers must lie within a float's range")
+        return value
+
+    def constant(name):
+        raise _NotJson
+
     try:
-        return json.loads(text)
-    except json.JSONDecodeError:
+        return json.loads(text, parse_int=_client_int, parse_float=number, parse_constant=constant)
+    except (json.JSONDecodeError, _NotJson):
         return text
+    except RecursionError:
+        raise ValueError("nested too deeply") from None
 
 
 def _client(args) -> int:
@@ -270,10 +300,20 @@ def _client(args) -> int:
     for item in args.args:
         key, sep, value = item.partition("=")
         if not sep or not key:
-            print(f"mhtrack client: argument {item!r} is not KEY=VALUE", file=sys.stderr)
+            print(f"mhtrack client: argument {reprlib.repr(item)} is not KEY=VALUE", file=sys.stderr)
             return 2
-        params[key] = _client_value(value)
-    cmd = int(args.cmd) if args.cmd.isdigit() else args.cmd
+        try:
+            params[key] = _client_value(value)
+        except ValueError as exc:
+            print(f"mhtrack client: argument {reprlib.repr(key)}: {exc}", file=sys.stderr)
+            return 2
+    cmd = args.cmd
+    if cmd.isascii() and cmd.isdigit():  # a command number
+        try:
+            cmd = _client_int(cmd)
+        except ValueError as exc:
+            print(f"mhtrack client: command {reprlib.repr(cmd)}: {exc}", file=sys.stderr)
+            return 2
     try:
         with Client(args.host, args.port, token=given_token(args), timeout=args.timeout) as client:
             result = client.request(cmd, **params)
@@ -288,6 +328,28 @@ def _client(args) -> int:
         print(f"mhtrack client: {exc}", file=sys.stderr)
         return 1
     return 0
+
+
+def _port(text: str) -> int:
+    """A TCP port to connect to (the resolver takes 99999 as 34463, without a word)."""
+    if text.isascii() and text.isdigit() and len(text) <= 5 and 1 <= int(text) <= 65535:
+        return int(text)
+    raise argparse.ArgumentTypeError(f"expected a TCP port, 1-65535, got {reprlib.repr(text)}")
+
+
+MAX_CLIENT_TIMEOUT_S = 86400
+
+
+def _timeout(text: str) -> float:
+    """Seconds to wait: finite and positive, as a socket takes them, and not beyond a day."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not 0 < value <= MAX_CLIENT_TIMEOUT_S:
+        raise argparse.ArgumentTypeError(f"expected seconds, more than 0 and at most {MAX_CLIENT_TIMEOUT_S}, "
+                                         f"got {reprlib.repr(text)}")
+    return value
 
 
 def _range(text: str) -> tuple[int, int]:
@@ -723,9 +785,10 @@ answers with an error or does not answer in time, 2 when it cannot be reached.""
     p.add_argument("cmd", metavar="CMD", help="command name or number")
     p.add_argument("args", nargs="*", metavar="KEY=VALUE", help="arguments of the command")
     p.add_argument("--host", default="127.0.0.1", help="address of the server")
-    p.add_argument("--port", type=int, default=7700, help="TCP port of the server")
+    p.add_argument("--port", type=_port, default=7700, help="TCP port of the server")
     _add_token_options(p, "none")
-    p.add_argument("--timeout", type=float, default=5.0, metavar="S", help="seconds to wait for each answer")
+    p.add_argument("--timeout", type=_timeout, default=5.0, metavar="S",
+                   help=f"seconds to wait for each answer, at most {MAX_CLIENT_TIMEOUT_S}")
     p.add_argument("--count", type=int, default=10, metavar="N", help="subscribe: updates to print before exiting")
     p.add_argument("--compact", action="store_true", help="print the answer on one line")
 

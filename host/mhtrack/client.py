@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import collections
 import json
+import reprlib
 import socket
 import time
 
@@ -48,13 +49,18 @@ class Client:
             self.sock = socket.create_connection((host, port), timeout=timeout)
         except OSError as exc:
             raise ClientError("connection", f"cannot connect to {host}:{port} ({exc.strerror or exc})") from None
+        except UnicodeError:  # the resolver's IDNA encoding refuses the name (a label over 63 characters)
+            raise ClientError("connection", f"cannot connect: {reprlib.repr(host)} is not a host name") from None
         self._buf = b""
         self._next_id = 1
         self.pending: collections.deque = collections.deque()
 
     def send(self, message: dict) -> None:
         """Send one raw request object."""
-        self.sock.sendall((json.dumps(message) + "\n").encode())
+        try:
+            self.sock.sendall((json.dumps(message) + "\n").encode())
+        except OSError as exc:  # the server closed meanwhile (e.g. refusing a client too many)
+            raise ClientError("connection", f"the connection broke ({exc.strerror or exc})") from None
 
     def request(self, cmd, **args):
         """Send ``cmd`` (name or number) with ``args`` and return the answer's result."""
@@ -107,13 +113,22 @@ class Client:
                 chunk = self.sock.recv(65536)
             except socket.timeout:
                 raise TimeoutError("no message from the server in time") from None
+            except OSError as exc:
+                raise ClientError("connection", f"the connection broke ({exc.strerror or exc})") from None
             if not chunk:
                 raise ClientError("connection", "the server closed the connection")
             self._buf += chunk
             if len(self._buf) > MAX_LINE_BYTES:
                 raise ClientError("connection", "message longer than the client accepts")
         line, self._buf = self._buf.split(b"\n", 1)
-        return json.loads(line)
+        try:
+            msg = json.loads(line)
+        except ValueError:  # not JSON, not UTF-8 or an integer past 4300 digits
+            msg = None
+        if not isinstance(msg, dict):
+            raise ClientError("connection", "not an mhtrack target server: it answered "
+                              f"{reprlib.repr(line.decode('utf-8', 'replace'))}")
+        return msg
 
     def close(self) -> None:
         self.sock.close()
