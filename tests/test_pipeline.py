@@ -299,7 +299,7 @@ def test_an_engine_error_resets_the_tracker_and_keeps_the_source_position(short_
         events = c.request("get_events")["events"]
     assert state["state"] == "running" and state["reason"] is None
     resets = [e for e in events if e["type"] == "tracker_reset"]
-    assert len(resets) == 1 and resets[0]["frame"] == 29 and "must be finite" in resets[0]["reason"]
+    assert len(resets) == 1 and resets[0]["frame"] == 29 and resets[0]["reason"] == "engine error: ValueError"
     assert engine.processor is processor and engine.tracker is not first  # background kept, tracker new
     gt = read_positions(short_scene / "gt.csv")
     again = [e for e in events if e["type"] == "target_registered" and 30 < e["frame"] <= 40]

@@ -380,22 +380,24 @@ def test_open_engine_replays_recordings_and_names_what_it_cannot_open(tmp_path):
         open_engine(tmp_path / "nothing", Config())
 
 
-def test_an_engine_or_recording_failure_stops_visibly():
+def test_an_engine_or_recording_failure_stops_visibly(caplog):
     engine = FakeEngine(fps=50.0)
     original = engine.step
 
     def failing_step():
         if engine.frame >= 4:
-            raise RuntimeError("camera unplugged")
+            raise RuntimeError("cannot read /srv/site-7/cam0.mp4")
         return original()
 
     engine.step = failing_step
     with running(engine) as st, Client(port=_port(st)) as c:
         assert wait_for(lambda: c.request("get_state")["state"] == "stopped", timeout_s=5)
         state = c.request("get_state")
-        assert state["reason"] == "engine error: RuntimeError: camera unplugged" and state["frame"] == 4
+        assert state["reason"] == "engine error: RuntimeError" and state["frame"] == 4
         assert c.request("get_targets")["targets"] == []
         assert c.request("ping")["pong"]
+        assert "/srv/site-7" not in json.dumps(c.request("get_events"))  # the state event's reason too
+    assert "/srv/site-7/cam0.mp4" in caplog.text and "Traceback" in caplog.text  # the log has it all
 
 
 def _failing(engine, fails):
@@ -423,7 +425,7 @@ def test_an_engine_error_resets_the_tracking_and_the_source_goes_on():
     with running(engine) as st, Client(port=_port(st)) as c:
         sub = c.subscribe(fields=["id"])
         armed.set()
-        reason = "engine error: FloatingPointError: positions must be finite"
+        reason = "engine error: FloatingPointError"  # not the exception's text: that goes to the log
         msg = c.next_update()
         while not (msg["type"] == "event" and msg["event"]["type"] == "tracker_reset"):
             msg = c.next_update()  # the subscribers are told
@@ -442,7 +444,7 @@ def test_an_engine_that_keeps_failing_stops_visibly():
     with running(engine) as st, Client(port=_port(st)) as c:
         assert wait_for(lambda: c.request("get_state")["state"] == "stopped", timeout_s=5)
         state = c.request("get_state")
-        assert state["reason"] == "engine error: FloatingPointError: positions must be finite"
+        assert state["reason"] == "engine error: FloatingPointError"
         assert state["frame"] == 3 and recovered == [4, 5]  # the third failure in a row stops it
         kinds = [e["type"] for e in c.request("get_events")["events"]]
         assert kinds.count("tracker_reset") == 2 and kinds[-1] == "state"

@@ -192,7 +192,8 @@ class Service:
                 self._failed_frames = 0
             except Exception as exc:
                 log.exception("frame failed")
-                self._frame_failed(f"engine error: {type(exc).__name__}: {exc}")
+                # its text may show paths, configuration or data: clients get its kind, the log the rest
+                self._frame_failed(f"engine error: {type(exc).__name__}")
                 continue
             next_t = base + period
             if next_t < time.monotonic() - period:
