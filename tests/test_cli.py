@@ -186,7 +186,7 @@ def one_frame_source(tmp_path_factory):
     ('[device]\nname = "no such device"\n', "no OpenCL device matches"),
     ('[lighting]\nmodel = "/nonexistent/model.json"\n', "cannot read the lighting model"),
     ('[lighting]\nbins = 17\n', "expects 32-bin histograms and lighting.bins is 17"),
-    ('[areas]\ntracking_area = [0, 0, 1e5, 1e5]\ndetection_area = [1, 1, 9, 9]\n', "at most 100000 m²"),
+    ('[areas]\ntracking_area = [0, 0, 1000, 1000]\ndetection_area = [1, 1, 9, 9]\n', "at most 100000 m²"),
     ('[tracker]\nmin_views = 5\n', "tracker.min_views is 5 and the input has 4 camera(s)"),
 ])
 def test_start_up_errors_of_track_are_one_line(one_frame_source, tmp_path, capsys, config, message):

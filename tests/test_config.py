@@ -1,6 +1,8 @@
 import dataclasses
+import math
 import subprocess
 import sys
+import typing
 
 import pytest
 
@@ -149,13 +151,35 @@ def test_absurd_values_are_refused(key, absurd):
         with_value(Config(), key, absurd)
 
 
-def test_every_integer_key_has_an_upper_bound():
-    """An integer key sizes a buffer, a loop or a wait: each has a bound (or a list of choices)."""
-    unbounded = [key for key, tp, allowed, _, _ in describe_keys()
-                 if tp == "int" and (not allowed or allowed.endswith(", inf]"))]
+def _number_keys(cls=Config, prefix=""):
+    """(dotted key, metadata) of every integer and float key, in lists and in [[tables]] too."""
+    hints = typing.get_type_hints(cls)
+    for f in dataclasses.fields(cls):
+        tp, key = hints[f.name], prefix + (f.metadata.get("toml_key") or f.name)
+        item = typing.get_args(tp)[0] if typing.get_origin(tp) is tuple else tp
+        if dataclasses.is_dataclass(item):
+            yield from _number_keys(item, f"{key}.")
+        elif item in (int, float):
+            yield key, f.metadata
+
+
+def test_every_number_key_has_finite_bounds():
+    """An integer key sizes a buffer, a loop or a wait, a float one the filters' arithmetic or a
+    distance on the floor: each has a finite lower and upper bound (or a list of choices)."""
+    unbounded = [key for key, m in _number_keys() if not m.get("choices") and not all(
+        m.get(end) is not None and math.isfinite(m[end]) for end in ("lo", "hi"))]
     assert unbounded == []
+    assert {"areas.tracking_area", "fusion.rule.w_flow", "server.zone.polygon", "flow.lambda"} <= \
+        {key for key, _ in _number_keys()}  # lists and [[tables]] too
     with pytest.raises(ConfigError, match=r"background.history: must be in \[1, 100000\]"):
         from_dict({"background": {"history": 10**400}})
+    with pytest.raises(ConfigError, match=r"background.var_threshold: must be in \(0.0, 1000.0\]"):
+        from_dict({"background": {"var_threshold": 1e300}})
+    with pytest.raises(ConfigError, match=r"areas.tracking_area\[2\]: must be in \[-10000.0, 10000.0\]"):
+        from_dict({"areas": {"tracking_area": [0.0, 0.0, 1e300, 5.0]}})
+    zone = {"name": "cell", "polygon": [0.0, 0.0, 1.0, 0.0, 1.0, 1.0], "safety_distance": 1e300}
+    with pytest.raises(ConfigError, match=r"server.zone\[0\].safety_distance: must be in \[0.0, 100.0\]"):
+        from_dict({"server": {"zone": [zone]}})
 
 
 def test_control_characters_in_strings_are_written_back_readable(tmp_path):

@@ -55,16 +55,25 @@ class CamerasConfig:
     names: tuple[str, ...] = opt((), "cameras to use by name; empty = every calibrated camera")
 
 
+# a floor coordinate (m) at most this far from the origin: 10 km takes in any building's frame, and
+# the tracking area's 100 000 m² (mhtrack.rig) lies well inside
+FLOOR_M = 10_000.0
+# a MOG2 variance (squared grey levels) at most the square of the 0..255 range: no mode has more,
+# and it stays below float16's largest, 65504, as [device] model_storage = "float16" keeps it
+VARIANCE_MAX = 255.0 ** 2
+
+
 @dataclass(frozen=True)
 class AreasConfig:
     tracking_area: tuple[float, ...] = opt((), "xmin, ymin, xmax, ymax of the tracking area on the floor (m); "
                                            "a target leaving it is dropped; empty = the input's room "
                                            "(scenario.toml), else the floor that two cameras see",
-                                           length=4, empty_ok=True)
+                                           length=4, empty_ok=True, lo=-FLOOR_M, hi=FLOOR_M)
     detection_area: tuple[float, ...] = opt((), "xmin, ymin, xmax, ymax of the floor area scanned for new "
                                             "targets (m), inside the tracking area; empty = the tracking area "
                                             "less 0.25 m on every side, so that a person registered at the "
-                                            "edge is not dropped again at once", length=4, empty_ok=True)
+                                            "edge is not dropped again at once", length=4, empty_ok=True,
+                                            lo=-FLOOR_M, hi=FLOOR_M)
 
 
 @dataclass(frozen=True)
@@ -77,13 +86,14 @@ class BackgroundConfig:
     learning_rate: float = opt(0.002, "learning rate alpha; 0 = OpenCV's automatic 1/min(2 n, history), "
                                "which learns people who walk in during the first minutes into the background",
                                lo=0.0, hi=1.0)
+    # the squared distances are in variances: 1000 is 31 standard deviations, far past camera noise
     var_threshold: float = opt(16.0, "squared Mahalanobis distance for foreground (MOG2's varThreshold)",
-                               lo=0.0, lo_open=True)
+                               lo=0.0, lo_open=True, hi=1000.0)
     var_threshold_gen: float = opt(9.0, "squared distance to match an existing mode (MOG2's "
-                                   "varThresholdGen)", lo=0.0, lo_open=True)
-    var_init: float = opt(15.0, "initial variance of a new mode", lo=0.0, lo_open=True)
-    var_min: float = opt(4.0, "lower bound of a mode's variance", lo=0.0, lo_open=True)
-    var_max: float = opt(75.0, "upper bound of a mode's variance", lo=0.0, lo_open=True)
+                                   "varThresholdGen)", lo=0.0, lo_open=True, hi=1000.0)
+    var_init: float = opt(15.0, "initial variance of a new mode", lo=0.0, lo_open=True, hi=VARIANCE_MAX)
+    var_min: float = opt(4.0, "lower bound of a mode's variance", lo=0.0, lo_open=True, hi=VARIANCE_MAX)
+    var_max: float = opt(75.0, "upper bound of a mode's variance", lo=0.0, lo_open=True, hi=VARIANCE_MAX)
     background_ratio: float = opt(0.9, "weight fraction of the modes that form the background",
                                   lo=0.0, hi=1.0, lo_open=True)
     complexity_reduction: float = opt(0.05, "complexity reduction prior c_T (Zivkovic)", lo=0.0, hi=1.0)
@@ -111,15 +121,16 @@ class FlowConfig:
                              "flow is in pixels of that scale", lo=0.0, hi=1.0, lo_open=True)
     tau: float = opt(0.25, "time step of the primal-dual scheme (custom preset)", lo=0.0, hi=0.25,
                      lo_open=True)
+    # lambda and theta up to some 700 and 30 times OpenCV's defaults, far past any useful flow
     lambda_: float = opt(0.15, "weight of the data term, lambda, for grey levels 0..255 (custom preset)",
-                         lo=0.0, lo_open=True, toml_key="lambda")
-    theta: float = opt(0.3, "coupling of u and v, theta (custom preset)", lo=0.0, lo_open=True)
+                         lo=0.0, lo_open=True, hi=100.0, toml_key="lambda")
+    theta: float = opt(0.3, "coupling of u and v, theta (custom preset)", lo=0.0, lo_open=True, hi=10.0)
     scales: int = opt(5, "pyramid levels; fewer where a level would fall under 16 px (custom preset)",
                       lo=1, hi=16)
     scale_step: float = opt(0.8, "size ratio between pyramid levels (custom preset)", lo=0.1, hi=0.99)
     warps: int = opt(5, "warps of the second image per pyramid level (custom preset)", lo=1, hi=50)
     epsilon: float = opt(0.01, "a warp stops once the mean squared flow update per pixel is at most "
-                         "epsilon^2 (custom preset)", lo=0.0, lo_open=True)
+                         "epsilon^2 (custom preset)", lo=0.0, lo_open=True, hi=10.0)  # 10 px: no warp goes on
     inner_iterations: int = opt(30, "primal-dual iterations after each median filtering, at most "
                                 "(OpenCV's innerIterations; custom preset)", lo=1, hi=1000)
     outer_iterations: int = opt(10, "median filterings per warp, each followed by inner_iterations "
@@ -143,7 +154,7 @@ class DetectorConfig:
                               "false: the thesis's floor scan, every cell whose box passes "
                               "occupancy_threshold (where view cones cross, phantoms pass that)")
     exclusion_radius: float = opt(0.5, "cells closer than this to a target are not scanned for bodies, only for "
-                                  "heads (contact_radius) (m)", lo=0.0)
+                                  "heads (contact_radius) (m)", lo=0.0, hi=5.0)  # as tracker.penalty_distance
     min_views: int = opt(3, "views that must see a candidate's whole box, its occupancy passing in each, "
                          "where the rig has that many views of the floor point; where it has fewer, all it "
                          "has, at least 2 (registration then needs the tracker's min_views clean views)",
@@ -151,7 +162,7 @@ class DetectorConfig:
     edge_margin: float = opt(0.1, "the scan reaches this far beyond the detection area, towards the tracking "
                              "area's edges; a person found there, at the edge of the views and of the people "
                              "walking in behind them, is registered only with one clean view more than "
-                             "tracker.min_views (m); 0 = off", lo=0.0)
+                             "tracker.min_views (m); 0 = off", lo=0.0, hi=5.0)
     confirm_frames: int = opt(3, "consecutive frames a detection must persist before registration", lo=1, hi=250)
     clean_overlap: float = opt(0.3, "largest share of a box's region in a view that the regions of the tracked "
                                "targets may cover, in front of it or behind, for the view to be clean: a new "
@@ -160,7 +171,7 @@ class DetectorConfig:
                                lo=0.0, hi=1.0)
     contact_radius: float = opt(0.35, "a person standing closer than exclusion_radius to a tracked one (a group "
                                 "in contact) is looked for by the head boxes (tracker.head_box): at this distance "
-                                "or more from every target; 0 = off", lo=0.0)
+                                "or more from every target; 0 = off", lo=0.0, hi=5.0)
     head_threshold: float = opt(0.4, "foreground fraction of the head box, in every view that sees it whole, "
                                 "that marks a person in contact with a tracked one; at registration also of the "
                                 "part of it that the tracked people's silhouettes leave uncovered",
@@ -196,7 +207,7 @@ class TrackerConfig:
     smoothing: float = opt(0.5, "exponential smoothing of the estimate; 0 = none, towards 1 = heavy",
                            lo=0.0, hi=1.0)
     box_size: tuple[float, ...] = opt((0.2, 0.3, 1.8), "target box: width (x), depth (y), height (z) (m)",
-                                      length=3, lo=0.01)
+                                      length=3, lo=0.01, hi=3.0)  # a person's, not a room's
     min_views: int = opt(2, "views a target must be visible in to be updated; fewer and it coasts", lo=1, hi=64)
     claimed_pixels: bool = opt(True, "a hypothesis's pixels that the occlusion raster gives to another target "
                                "are left out of its colour histogram; where that target is in front they "
@@ -208,38 +219,40 @@ class TrackerConfig:
                                     "in front of it too", lo=0.0, hi=1.0)
     lookalike_penalty_distance: float = opt(0.6, "hypotheses closer than this to a target that looks like their "
                                             "own are weighted by their distance to it over this, on top of the "
-                                            "proximity penalty (m); 0 = off", lo=0.0)
+                                            "proximity penalty (m); 0 = off", lo=0.0, hi=5.0)
     lookalike_pair_radius: float = opt(1.0, "a target with exactly one look-alike closer than this (a pair of "
                                        "twins, not a group dressed alike) counts the look-alike's pixels as "
                                        "background only beyond the share they take of its own predicted region, "
-                                       "and weighs its head box with pair_head_lambda (m); 0 = never", lo=0.0)
+                                       "and weighs its head box with pair_head_lambda (m); 0 = never", lo=0.0,
+                                       hi=5.0)
     head_box: tuple[float, ...] = opt((0.16, 0.16, 0.12), "the head box above each hypothesis: width (x), depth "
-                                      "(y), height (z) (m)", length=3, lo=0.01)
+                                      "(y), height (z) (m)", length=3, lo=0.01, hi=1.0)
     head_bottom: float = opt(1.53, "height of the head box's bottom above the floor (m): the heads of people "
                              "1.65-1.85 m tall fill it, the shoulders below it are wider than the heads",
-                             lo=0.0)
+                             lo=0.0, hi=3.0)  # as box_size's height
     head_lambda: float = opt(0.3, "lambda of the head term exp(-sum_m (1 - f_m)^2 / lambda) that weights each "
                              "hypothesis by the foreground fraction f_m of its head box in its views: from "
                              "ceiling cameras the heads of a group in contact stand apart where their bodies "
-                             "merge; 0 = off", lo=0.0)
+                             "merge; 0 = off", lo=0.0, hi=100.0)  # as likelihood_lambda
     pair_head_lambda: float = opt(0.12, "lambda of the head term for a target with exactly one look-alike "
                                   "closer than lookalike_pair_radius: nothing in the colour tells twins apart, "
                                   "their heads stand apart (a group dressed alike keeps head_lambda: in contact "
-                                  "a head box takes in the neighbours' heads)", lo=0.0, lo_open=True)
+                                  "a head box takes in the neighbours' heads)", lo=0.0, lo_open=True, hi=100.0)
     loss_distance: float = opt(0.8, "fused distance above which the evidence counts as missing",
                                lo=0.0, lo_open=True, hi=10.0)
     loss_frames: int = opt(25, "frames of missing evidence after which a target is declared lost", lo=1,
                            hi=100_000)
     vanish_distance: float = opt(0.85, "fused distance at or above which the target's region holds nothing of "
                                  "it in any view it is seen in (the person is gone; a tracked person scores "
-                                 "below 0.8 on the thesis scenarios)", lo=0.0, lo_open=True)
+                                 "below 0.8 on the thesis scenarios)", lo=0.0, lo_open=True,
+                                 hi=10.0)  # as loss_distance
     vanish_frames: int = opt(2, "frames at vanish_distance after which a target is declared lost (sooner "
                              "than loss_frames: its estimate would walk on at its last velocity)", lo=1,
                              hi=100_000)  # as loss_frames
     pixel_stride: int = opt(2, "pixel subsampling of the region histograms (1 = every pixel)", lo=1, hi=16)
     flow_direction_bins: int = opt(8, "bins of the flow-direction histogram (Eq. 3.11)", lo=2, hi=64)
     flow_min_magnitude_px: float = opt(0.3, "flow vectors shorter than this are ignored (pixels/frame)",
-                                       lo=0.0)
+                                       lo=0.0, hi=100.0)
 
 
 @dataclass(frozen=True)
@@ -309,9 +322,10 @@ class LightingConfig:
 @dataclass(frozen=True)
 class ZoneConfig:
     name: str = opt("", "zone name")
-    polygon: tuple[float, ...] = opt((), "floor polygon x0, y0, x1, y1, ... (m), at least 3 points")
+    polygon: tuple[float, ...] = opt((), "floor polygon x0, y0, x1, y1, ... (m), at least 3 points",
+                                     lo=-FLOOR_M, hi=FLOOR_M)
     safety_distance: float = opt(0.0, "robot zone: a target this close (m) raises an intrusion event; "
-                                 "0 = plain zone (enter / leave only)", lo=0.0)
+                                 "0 = plain zone (enter / leave only)", lo=0.0, hi=100.0)
 
 
 @dataclass(frozen=True)
