@@ -198,6 +198,37 @@ def test_start_up_errors_of_track_are_one_line(one_frame_source, tmp_path, capsy
     assert message in err and "Traceback" not in err and len(err.strip().splitlines()) == 1, err
 
 
+ASCII_LOCALE = {"LC_ALL": "C", "LANG": "C", "PYTHONUTF8": "0", "PYTHONCOERCECLOCALE": "0"}  # no UTF-8 mode
+
+
+@pytest.mark.render
+def test_track_writes_its_config_as_utf8_whatever_the_locale(one_frame_source, tmp_path):
+    """RUN/config.toml is TOML, so UTF-8, also where the locale's encoding is ASCII (or Latin-1)."""
+    import os
+    import subprocess
+    import sys
+    from mhtrack.config import load_config
+    path = tmp_path / "site.toml"
+    path.write_text('[[server.zone]]\nname = "Küche"\npolygon = [1.0, 1.0, 2.0, 1.0, 2.0, 2.0]\n', encoding="utf-8")
+    done = subprocess.run([sys.executable, "-m", "mhtrack", "track", "--input", str(one_frame_source), "--config",
+                           str(path), "--out", str(tmp_path / "run"), "-q"], capture_output=True, text=True,
+                          env={**os.environ, **ASCII_LOCALE}, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert load_config(tmp_path / "run" / "config.toml").server.zone[0].name == "Küche"
+
+
+def test_config_defaults_are_utf8_whatever_the_locale():
+    """`mhtrack config --defaults > site.toml` gives the file that the loader reads (it holds a §)."""
+    import os
+    import subprocess
+    import sys
+    from conftest import REPO
+    done = subprocess.run([sys.executable, "-m", "mhtrack", "config", "--defaults"], capture_output=True,
+                          env={**os.environ, **ASCII_LOCALE}, timeout=60)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout == (REPO / "configs" / "default.toml").read_bytes()
+
+
 def test_the_token_comes_from_the_command_line_a_file_or_the_environment(tmp_path, monkeypatch):
     """--token or --token-file (not both), else MHTRACK_TOKEN, else none (a server's config then)."""
     secret = tmp_path / "token"

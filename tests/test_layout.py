@@ -1,5 +1,5 @@
 """The layout shows the architecture: import paths are file paths, and the kernels' wrappers in
-``ops`` know nothing of the tracker that uses them."""
+``ops`` know nothing of the tracker that uses them. And the package's text files are UTF-8."""
 
 import ast
 from pathlib import Path
@@ -27,6 +27,34 @@ def _is_module(name: str) -> bool:
         return True
     base = PACKAGE.joinpath(*parts) if parts else PACKAGE
     return base.with_suffix(".py").is_file() or (base / "__init__.py").is_file()
+
+
+def _text_without_encoding(path: Path) -> list[str]:
+    """The calls in a file that open, read or write a text file without naming its encoding."""
+    calls = []
+    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"), str(path))):
+        if not isinstance(node, ast.Call):
+            continue
+        f = node.func
+        name = f.id if isinstance(f, ast.Name) else f.attr if isinstance(f, ast.Attribute) else None
+        if name not in ("open", "read_text", "write_text") or any(k.arg == "encoding" for k in node.keywords):
+            continue
+        if name == "open":
+            if isinstance(f, ast.Attribute) and isinstance(f.value, ast.Name) and f.value.id == "os":
+                continue  # a file descriptor, no text
+            modes = node.args[1 if isinstance(f, ast.Name) else 0:][:1] + [k.value for k in node.keywords
+                                                                            if k.arg == "mode"]
+            if modes and isinstance(modes[0], ast.Constant) and "b" in str(modes[0].value):
+                continue
+        calls.append(f"{path.relative_to(REPO)}:{node.lineno}: {ast.unparse(node)[:80]}")
+    return calls
+
+
+def test_text_files_are_opened_as_utf8():
+    """Without an encoding, Python reads and writes text in the locale's: a RUN/config.toml or a
+    scenario.toml with a non-ASCII name is then not UTF-8 (which TOML requires) in a Latin-1
+    locale, and raises UnicodeEncodeError in an ASCII one."""
+    assert [call for f in sorted(PACKAGE.rglob("*.py")) for call in _text_without_encoding(f)] == []
 
 
 def test_every_import_path_is_a_file_path():

@@ -337,7 +337,7 @@ def load_voxelpose_json(path: str | Path, image_size, unit_m: float = 0.001) -> 
     millimetres), ``fx fy cx cy``, ``k`` (3 radial), ``p`` (2 tangential); x_cam = R (X - T)."""
     path = Path(path)
     try:
-        data = json.loads(path.read_text())
+        data = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, json.JSONDecodeError) as exc:
         raise CalibrationError(f"{path}: cannot read JSON calibration ({exc})") from None
     cams = []

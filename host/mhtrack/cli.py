@@ -20,6 +20,7 @@ def _info(args) -> int:
 
 def _config(args) -> int:
     from mhtrack import config
+    sys.stdout.reconfigure(encoding="utf-8")  # TOML, to be redirected to a file, is UTF-8 whatever the locale
     if args.defaults:
         print(config.documented_toml(), end="")
         return 0
@@ -64,7 +65,7 @@ def _evaluate_detections(args) -> int:
         metrics["area"] = list(args.area)
     args.out.mkdir(parents=True, exist_ok=True)
     path = args.out / "detection_metrics.json"
-    path.write_text(json.dumps(metrics, indent=1))
+    path.write_text(json.dumps(metrics, indent=1), encoding="utf-8")
     print(evaluation.format_detection_summary(metrics))
     print(f"wrote {path}")
     return 0

@@ -199,6 +199,7 @@ def configuration_markdown() -> str:
 
 
 def main() -> int:
+    sys.stdout.reconfigure(encoding="utf-8")  # it is redirected to a file, which is UTF-8 whatever the locale
     sys.stdout.write(configuration_markdown())
     return 0
 

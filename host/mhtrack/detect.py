@@ -119,7 +119,7 @@ def run(input_dir, cfg: Config, out, frames: int | None = None, maps: bool = Fal
         (out / "maps").mkdir(exist_ok=True)
     count, times = 0, []
     bar = Progress(n, "detect", enabled=progress)
-    with open(out / "detections.csv", "w", newline="") as fh:
+    with open(out / "detections.csv", "w", newline="", encoding="utf-8") as fh:
         writer = csv.writer(fh)
         writer.writerow(["frame", "x", "y", "score"])
         for i, answers, ms in detections(source, cfg, device, n, {"": cfg.detector.occupancy_map}):

@@ -245,7 +245,7 @@ class Device:
         """Build any ``.cl`` file with the shared header on the include path (cached)."""
         path = Path(path).resolve()
         try:
-            body = path.read_text()
+            body = path.read_text(encoding="utf-8")
         except OSError as exc:
             raise KernelBuildError(str(path), None, f"cannot read kernel source: {exc}", "", None) from exc
         # The #line directive makes the compiler report errors against the real file name.
@@ -284,7 +284,7 @@ class Device:
     def _write_log(log_path: Path, path: Path, options: tuple[str, ...], log: str) -> Path | None:
         try:
             log_path.parent.mkdir(parents=True, exist_ok=True)
-            log_path.write_text(f"# {path}\n# options: {' '.join(options)}\n{log}")
+            log_path.write_text(f"# {path}\n# options: {' '.join(options)}\n{log}", encoding="utf-8")
             return log_path
         except OSError:
             return None

@@ -482,7 +482,7 @@ def write_report(metrics: dict, per_target: list[TargetErrors], out_dir: str | P
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     path = out / "metrics.json"
-    path.write_text(json.dumps(metrics, indent=1))
+    path.write_text(json.dumps(metrics, indent=1), encoding="utf-8")
     for te in per_target:
         plot_target(te, out / f"target_{te.gt_id}.png")
     plot_trajectories(per_target, out / "trajectories.png", events)

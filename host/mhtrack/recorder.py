@@ -84,12 +84,12 @@ class Recorder:
         self.run_dir.mkdir(parents=True, exist_ok=True)
         self._fsync = settings.fsync
         if meta is not None:
-            with (self.run_dir / "run.json").open("w") as f:
+            with (self.run_dir / "run.json").open("w", encoding="utf-8") as f:
                 f.write(json.dumps(meta, indent=1) + "\n")
                 self._flush(f)
         self._lock = threading.Lock()
-        self._tracks = tracks.open("w", newline="")
-        self._events = (self.run_dir / "events.jsonl").open("w")
+        self._tracks = tracks.open("w", newline="", encoding="utf-8")
+        self._events = (self.run_dir / "events.jsonl").open("w", encoding="utf-8")
         self._tracks.write(",".join(TRACKS_HEADER) + "\n")
         self._flush(self._tracks, self._events)
         if self._fsync:  # a new file survives a power cut only once its folder's entry for it does

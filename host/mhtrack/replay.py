@@ -105,7 +105,7 @@ def _source_fps(run_dir: Path, input_dir: Path | None) -> float | None:
     meta = run_dir / "run.json"
     if meta.exists():
         try:
-            fps = json.loads(meta.read_text()).get("fps")
+            fps = json.loads(meta.read_text(encoding="utf-8")).get("fps")
         except (OSError, UnicodeDecodeError, json.JSONDecodeError, AttributeError):
             raise SourceError(f"{meta}: not a readable JSON object") from None
         if fps is not None:
@@ -115,7 +115,7 @@ def _source_fps(run_dir: Path, input_dir: Path | None) -> float | None:
     if input_dir is not None:
         for scenario in sorted(input_dir.glob("*.toml")):
             try:
-                fps = tomllib.loads(scenario.read_text()).get("scenario", {}).get("fps")
+                fps = tomllib.loads(scenario.read_text(encoding="utf-8")).get("scenario", {}).get("fps")
             except tomllib.TOMLDecodeError:
                 continue
             if fps:

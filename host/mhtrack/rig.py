@@ -145,7 +145,7 @@ def _room(folder) -> dict:
     if not path.is_file():
         return {}
     try:
-        return tomllib.loads(path.read_text()).get("room", {})
+        return tomllib.loads(path.read_text(encoding="utf-8")).get("room", {})
     except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
         raise RigError(f"{path}: cannot read the room ({exc})") from None
 

@@ -147,7 +147,7 @@ class FolderSource:
         scenario = self.folder / "scenario.toml"
         if scenario.is_file():
             try:
-                fps = tomllib.loads(scenario.read_text()).get("scenario", {}).get("fps")
+                fps = tomllib.loads(scenario.read_text(encoding="utf-8")).get("scenario", {}).get("fps")
                 if isinstance(fps, (int, float)) and fps > 0:
                     return float(fps)
             except (tomllib.TOMLDecodeError, OSError):

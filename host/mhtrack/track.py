@@ -153,7 +153,7 @@ def run(input_dir, cfg: Config, out, frames: int | None = None, video: bool | No
             "warnings": engine.warnings}
     with Recorder(out, meta=meta, overwrite=overwrite, settings=cfg.recorder) as rec:
         (out / "config.toml").write_text("# the configuration in force; [server] token is left blank (a secret)\n"
-                                         + dump_toml(without_token(cfg)))
+                                         + dump_toml(without_token(cfg)), encoding="utf-8")
         bar = Progress(n, label, enabled=progress)
         for i in range(n):
             snap = engine.step()
@@ -175,7 +175,8 @@ def run(input_dir, cfg: Config, out, frames: int | None = None, video: bool | No
         writer.release()
     stages = sorted({k for t in per_frame for k in t})
     medians = {k: float(np.median([t.get(k, 0.0) for t in per_frame])) for k in stages}
-    (out / "timings.json").write_text(json.dumps({"median_ms": medians, "per_frame_ms": per_frame}, indent=1))
+    (out / "timings.json").write_text(json.dumps({"median_ms": medians, "per_frame_ms": per_frame}, indent=1),
+                                      encoding="utf-8")
     if cfg.recorder.top_view and trajectories:
         top_view(trajectories, cfg.areas.tracking_area, out / "top_view.png",
                  gt=ground_truth_paths(input_dir, len(per_frame)))

@@ -145,7 +145,7 @@ def light_drop_frame(sim: Path) -> int | None:
     """The first frame whose true lighting class (``SIM/lighting.csv``) differs from the first
     frame's in some camera; None if the light never changes class."""
     first: dict[str, str] = {}
-    with open(sim / "lighting.csv", newline="") as fh:
+    with open(sim / "lighting.csv", newline="", encoding="utf-8") as fh:
         for row in csv.DictReader(fh):
             cam, label = row["camera"], row["label"]
             if first.setdefault(cam, label) != label:
@@ -178,16 +178,16 @@ def track_mode(sim: Path, cfg, out: Path, frames: int | None, label: str, progre
     track.run(sim, cfg, out, frames=frames, video=False, progress=progress, overwrite=True, on_engine=record,
               label=f"experiment-fusion: track, {label}")
     save_records(records, out / "hypotheses.npz")
-    with open(out / "likelihood.csv", "w", newline="") as fh:
+    with open(out / "likelihood.csv", "w", newline="", encoding="utf-8") as fh:
         w = csv.DictWriter(fh, LIKELIHOOD_HEADER)
         w.writeheader()
         w.writerows(record_rows(records, cfg.tracker.likelihood_lambda))
-    return len(json.loads((out / "timings.json").read_text())["per_frame_ms"])
+    return len(json.loads((out / "timings.json").read_text(encoding="utf-8"))["per_frame_ms"])
 
 
 def read_table(path: Path) -> dict[str, np.ndarray]:
     """A CSV of numbers (and a ``state`` column, dropped) as columns."""
-    with open(path, newline="") as fh:
+    with open(path, newline="", encoding="utf-8") as fh:
         rows = list(csv.DictReader(fh))
     if not rows:
         return {}
@@ -424,7 +424,7 @@ def report(out, sim, drop: int | None, n_frames: int, stretch: int = STRETCH_FRA
     rows = {}
     for mode in MODES:
         summary["runs"][mode] = evaluate_mode(sim, out / mode, drop, n_frames)
-        summary["median_ms"][mode] = json.loads((out / mode / "timings.json").read_text())["median_ms"]
+        summary["median_ms"][mode] = json.loads((out / mode / "timings.json").read_text(encoding="utf-8"))["median_ms"]
         rows[mode] = read_table(out / mode / "likelihood.csv")
         summary["likelihood"][mode] = stretch_means(rows[mode], spans)
     camera = sorted(p.stem for p in (sim / "calibration").glob("*.yml"))[0]
@@ -433,5 +433,5 @@ def report(out, sim, drop: int | None, n_frames: int, stretch: int = STRETCH_FRA
     plot_weights(read_table(out / "fusion" / "tracks.csv"), events, out / "weights.png")
     if seconds is not None:
         summary["seconds"] = round(seconds, 1)
-    (out / "summary.json").write_text(json.dumps(summary, indent=1))
+    (out / "summary.json").write_text(json.dumps(summary, indent=1), encoding="utf-8")
     return summary

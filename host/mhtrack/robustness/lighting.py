@@ -94,18 +94,18 @@ class LightingClassifier:
 
     def save(self, path: str | Path) -> None:
         Path(path).parent.mkdir(parents=True, exist_ok=True)
-        Path(path).write_text(self.to_json())
+        Path(path).write_text(self.to_json(), encoding="utf-8")
 
     @classmethod
     def load(cls, path: str | Path | None = None) -> "LightingClassifier":
         """Load a model file; ``None`` or empty: the model shipped with mhtrack."""
         if not path:
-            text = (resources.files("mhtrack.data") / DEFAULT_MODEL).read_text()
+            text = (resources.files("mhtrack.data") / DEFAULT_MODEL).read_text(encoding="utf-8")
             where = f"the shipped model {DEFAULT_MODEL}"
         else:
             where = str(path)
             try:
-                text = Path(path).read_text()
+                text = Path(path).read_text(encoding="utf-8")
             except OSError as exc:
                 raise LightingModelError(f"{where}: cannot read the lighting model ({exc.strerror})") from None
         try:
@@ -185,7 +185,7 @@ def read_training_set(folder: str | Path, bins: int, variant: str = "three"):
     folder = Path(folder)
     path = folder / "labels.csv"
     try:
-        rows = list(csv.DictReader(path.open()))
+        rows = list(csv.DictReader(path.open(encoding="utf-8")))
     except OSError as exc:
         raise LightingModelError(f"{path}: cannot read ({exc.strerror})") from None
     feats, labels = [], []

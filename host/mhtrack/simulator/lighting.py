@@ -66,14 +66,14 @@ def generate_lighting_images(out: str | Path, count: int, seed: int = 0, resolut
     out = Path(out)
     _prepare(out, overwrite)
     (out / "scenario.toml").write_text(f"# lighting training images: count = {count}, seed = {seed}, "
-                                       f"resolution = [{w}, {h}]\n")
+                                       f"resolution = [{w}, {h}]\n", encoding="utf-8")
     (out / "images").mkdir()
     rng = np.random.default_rng(seed)
     ctx = create_context()
     bar = Progress(count, "simulate-lighting", unit="images", enabled=progress)
     written = 0
     try:
-        with open(out / "labels.csv", "w") as labels:
+        with open(out / "labels.csv", "w", encoding="utf-8") as labels:
             labels.write("file,label,intensity,light_scale,gain,noise_gain\n")
             scene = 0
             while written < count:

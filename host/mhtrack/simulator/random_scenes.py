@@ -343,7 +343,7 @@ def write_random_suite(out: str | Path, count: int, seed: int, mix: Mix = Mix(),
             raise FileExistsError(f"{path}: exists; pass --overwrite to replace it")
         text = random_scenario_text(seed, i, mix)
         loads_scenario(text, str(path))
-        path.write_text(text)
+        path.write_text(text, encoding="utf-8")
         paths.append(path)
     return paths
 

@@ -59,7 +59,7 @@ def simulate(scenario: Scenario, out: str | Path, frames: int | None = None, *, 
         raise SimulatorError(f"--frames must be at least 1, got {n_frames}")
     _prepare(out, overwrite)
     cameras = scenario.calibrated_cameras()
-    (out / "scenario.toml").write_text(scenario.source_text)
+    (out / "scenario.toml").write_text(scenario.source_text, encoding="utf-8")
     for cam in cameras:
         save_calibration(cam, out / "calibration" / f"{cam.name}.yml")
         (out / cam.name).mkdir()
@@ -67,7 +67,8 @@ def simulate(scenario: Scenario, out: str | Path, frames: int | None = None, *, 
             (out / "masks" / cam.name).mkdir(parents=True)
     bar = Progress(n_frames, f"simulate {scenario.scenario.name}", enabled=progress)
     with Renderer(scenario) as renderer, ThreadPoolExecutor(max_workers=2) as pool, \
-            open(out / "gt.csv", "w") as gt, open(out / "lighting.csv", "w") as light:
+            open(out / "gt.csv", "w", encoding="utf-8") as gt, \
+            open(out / "lighting.csv", "w", encoding="utf-8") as light:
         gt.write("frame,id,x,y,z\n")
         light.write("frame,camera,intensity,label\n")
         pending = []
