@@ -6,10 +6,11 @@ import cv2
 import numpy as np
 import pytest
 
+from mhtrack.client import Client, ClientError
 from mhtrack.config import from_dict
 from mhtrack.replay import ReplayEngine
 from mhtrack.snapshot import SourceError
-from server_helpers import FakeEngine, fake_position, make_scene, record_fake
+from server_helpers import FakeEngine, fake_position, make_scene, record_fake, running
 
 pytestmark = pytest.mark.server
 
@@ -94,3 +95,20 @@ def test_replay_camera_selection_and_errors(scene):
     engine = ReplayEngine(root / "run" / "rec", root / "scene", loop=True)
     frames = [engine.step().frame for _ in range(26)]
     assert frames == list(range(12)) * 2 + [0, 1]
+
+
+def test_a_replay_refuses_set_param_since_it_applies_none(scene):
+    """The replay serves the recorded tracks: no online parameter changes them, so a change is
+    refused with invalid_value rather than answered ok and echoed by get_params while ignored."""
+    root, _ = scene
+    engine = ReplayEngine(root / "run" / "rec")
+    before = engine.get_params()
+    with running(engine) as st, Client(port=st.server.tcp_address[1]) as c:
+        for key, value in (("tracker.particle_budget", 500), ("detector.enabled", False),
+                           ("lighting.enabled", False)):
+            with pytest.raises(ClientError) as info:
+                c.request("set_param", key=key, value=value)
+            assert info.value.code == "invalid_value"
+            assert info.value.message == (f"{key}: a replay serves the recorded tracks and applies no parameter; "
+                                          "serve the source to track it with other ones")
+        assert c.request("get_params") == before

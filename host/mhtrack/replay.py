@@ -149,7 +149,7 @@ class ReplayEngine:
         run_dir: the recording folder.
         input_dir: optional simulator output folder the recording was made from.
         config: configuration (box size, camera names, fixed weights for recordings without
-            weights, the online parameters).
+            weights); get_params shows its online parameters, which set_param refuses to change.
         loop: start again at the first frame after the last, instead of ending.
         trajectory_length: (x, y) positions kept per target.
     """
@@ -297,7 +297,10 @@ class ReplayEngine:
         return self._params.get()
 
     def set_param(self, key: str, value) -> None:
-        self._params.set(key, value)
+        """Refused: a replay serves the recorded tracks and tracks nothing, so no online parameter
+        would change what it serves (answering ok would claim a change that does not happen)."""
+        raise _config.ConfigError([f"{key}: a replay serves the recorded tracks and applies no parameter; "
+                                   "serve the source to track it with other ones"])
 
     def close(self) -> None:
         for cap in self._videos.values():
