@@ -355,3 +355,19 @@ def test_a_server_that_is_not_one_or_breaks_off_is_one_line(capsys, handle, code
     assert cli.main(["client", "ping", "--port", str(port), "--timeout", "5"]) == code
     err = capsys.readouterr().err
     assert err.startswith("mhtrack client: ") and message in err and len(err.splitlines()) == 1, err
+
+
+def test_config_show_leaves_the_token_out(tmp_path, capsys):
+    """--show prints the configuration in force, which people paste into issues: the token is
+    blank, a comment says one is set, and the output still loads."""
+    from mhtrack.config import load_config
+    site = tmp_path / "site.toml"
+    site.write_text('[server]\ntoken = "s3cret-t0ken"\nport = 7710\n')
+    assert cli.main(["config", "--check", str(site), "--show"]) == 0
+    out = capsys.readouterr().out
+    assert "s3cret-t0ken" not in out and "# [server] token is set; left blank here (a secret)" in out
+    shown = tmp_path / "shown.toml"
+    shown.write_text(out.split("\n", 1)[1])  # after the line "FILE: valid"
+    assert load_config(shown).server.token == "" and load_config(shown).server.port == 7710
+    assert cli.main(["config", "--show"]) == 0
+    assert "token is set" not in capsys.readouterr().out

@@ -27,7 +27,9 @@ def _config(args) -> int:
     cfg = config.load_config(args.check)
     print(f"{args.check}: valid" if args.check else "built-in defaults: valid")
     if args.show:
-        print(config.dump_toml(cfg), end="")
+        if cfg.server.token:  # the output is often pasted into issues or mails: the secret stays out
+            print("# [server] token is set; left blank here (a secret)")
+        print(config.dump_toml(config.without_token(cfg)), end="")
     return 0
 
 
@@ -807,7 +809,8 @@ from (docs/configuration.md). Writes nothing; --defaults and --show print TOML o
     p.add_argument("--check", type=Path, metavar="FILE", help="TOML file to validate (default: the built-in "
                    "configuration)")
     p.add_argument("--defaults", action="store_true", help="print configs/default.toml, every key documented")
-    p.add_argument("--show", action="store_true", help="print the configuration in force")
+    p.add_argument("--show", action="store_true", help="print the configuration in force, the token left "
+                   "blank")
 
     p = _command(sub, "simulate-lighting", """\
 Render labelled training images for the lighting classifier: the lab under many light levels,
