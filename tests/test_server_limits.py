@@ -242,7 +242,9 @@ def test_the_reserved_place_admits_only_a_client_with_the_token():
             c.request("ping")
         with pytest.raises(ClientError) as info:  # the reserved place: a first request without the token
             Client(port=port).request("ping")
-        assert info.value.code == "too_many_clients" and "token" in info.value.message
+        assert info.value.code == "too_many_clients" and info.value.message == (
+            "the server takes 2 clients; the place kept for the operator needs the server's token with the "
+            "first request")  # which limit it met, as a client without a token place is told
         assert wait_for(lambda: len(st.server.tcp.connections) == 2)
         with Client(port=port, token="s3cret") as operator:
             assert operator.request("standby")["state"] == "standby"

@@ -35,10 +35,11 @@ FAREWELL_S = 1.0        # how long a closing connection's last answers may take 
 class Connection:
     """One client: reads request lines, answers them in order, forwards its subscriptions.
 
-    ``reserved``: it holds the place kept for the token, so its first request must carry it.
+    ``reserved``: why it got no ordinary place (None: it has one); it then holds the place kept for
+    the token, so its first request must carry it.
     """
 
-    def __init__(self, service: Service, reader, writer, limits: ServerConfig, reserved: bool = False):
+    def __init__(self, service: Service, reader, writer, limits: ServerConfig, reserved: str | None = None):
         self.service = service
         self.reader = reader
         self.writer = writer
@@ -169,8 +170,8 @@ class Connection:
 
     def _refuse_place(self, request_id) -> None:
         self.refuse(request_id, P.TOO_MANY_CLIENTS,
-                    "every place is taken; the one kept for the operator needs the server's token "
-                    "with the first request")
+                    f"{self.reserved}; the place kept for the operator needs the server's token with "
+                    "the first request")
 
     def close(self) -> None:
         if self.closed:
@@ -237,11 +238,10 @@ class TcpServer:
     async def _serve_client(self, reader, writer) -> None:
         peer = _peer(writer)
         why = self._no_place(peer)
-        reserved = why is not None and bool(self.service.token) and self.reserved is None
-        if why is not None and not reserved:
+        if why is not None and not (self.service.token and self.reserved is None):
             await _turn_away(writer, why)
             return
-        conn = Connection(self.service, reader, writer, self.limits, reserved)
+        conn = Connection(self.service, reader, writer, self.limits, reserved=why)
         self._add(conn, peer)
         writer_task = asyncio.create_task(conn.write_loop())
         try:
