@@ -126,6 +126,13 @@ def running(engine, config=None, **kw):
         yield st
 
 
+def client(st, **kw):
+    """A :class:`~mhtrack.client.Client` of the server that :func:`running` started, with its token
+    (generated where the config has none), as an operator who holds the token file connects."""
+    from mhtrack.client import Client
+    return Client(port=st.server.tcp_address[1], token=st.server.service.token, **kw)
+
+
 def wait_for(predicate, timeout_s=10.0, step_s=0.02):
     """Poll ``predicate`` until true (bounded in time); returns its last value."""
     deadline = time.monotonic() + timeout_s

@@ -201,7 +201,8 @@ def test_dashboard_shows_processing_stages_lighting_and_timings(browser):
         weights = browser.js("[...document.querySelectorAll('#targets tbody tr')].map(r => "
                              "[...r.cells].slice(7, 9).map(c => c.textContent))")
         assert weights == [["0.80", "0.20"], ["0.80", "0.20"]]
-        assert browser.js("document.getElementById('token').hidden") is True  # no token on this server
+        browser.click("#token")  # none configured: the one the server made
+        browser.call("Input.insertText", text=st.server.service.token)
         browser.click("#btn-stop")
         assert wait_for(lambda: st.server.service.state == "stopped", timeout_s=10)
         assert wait_for(lambda: browser.js("document.querySelectorAll('#targets tbody tr').length") == 0)

@@ -154,11 +154,10 @@ def test_bad_frame_rates_are_named(tmp_path):
 def test_a_recording_across_stop_and_start_never_repeats_a_frame_and_id(tmp_path):
     """The live service's start after a stop begins the source again at frame 0: that pass goes to
     a segment of its own, and replay plays the passes one after the other, never merged."""
-    from mhtrack.client import Client
-    from server_helpers import running, wait_for
+    from server_helpers import client, running, wait_for
     engine = FakeEngine(n_targets=2, fps=100.0)
     with Recorder(tmp_path / "run", meta={"fps": engine.fps}) as rec:
-        with running(engine, recorder=rec) as st, Client(port=st.server.tcp_address[1]) as c:
+        with running(engine, recorder=rec) as st, client(st) as c:
             assert wait_for(lambda: rec.frames_written >= 10)
             c.request("stop")
             first_pass = rec.frames_written

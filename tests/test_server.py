@@ -16,7 +16,7 @@ from mhtrack.config import Config, from_dict
 from mhtrack.server import open_engine
 from mhtrack.server.protocol import COMMANDS, COMMANDS_BY_ID
 from mhtrack.snapshot import ONLINE_PARAMS, ONLINE_RANGES, TARGET_FIELDS, SourceError
-from server_helpers import FakeEngine, RawClient, fake_position, record_fake, running, wait_for
+from server_helpers import FakeEngine, RawClient, client, fake_position, record_fake, running, wait_for
 
 pytestmark = pytest.mark.server
 
@@ -90,14 +90,18 @@ BAD = [
     (b'{"id": 19, "cmd": "subscribe", "every_ms": "fast"}\n', "bad_argument", 19),
     (b'{"id": 20, "cmd": "subscribe", "events": 1}\n', "bad_argument", 20),
     (b'{"id": 21, "cmd": "ping", "verbose": true}\n', "bad_argument", 21),
-    (b'{"id": 22, "cmd": "set_param", "key": "tracker.particle_budget"}\n', "bad_argument", 22),
-    (b'{"id": 23, "cmd": "set_param", "key": "tracker.particle_budget", "value": -3}\n', "invalid_value", 23),
-    (b'{"id": 24, "cmd": "set_param", "key": "tracker.particle_budget", "value": "many"}\n', "invalid_value", 24),
-    (b'{"id": 25, "cmd": "set_param", "key": "tracker.box_size", "value": [1, 1, 1]}\n', "invalid_value", 25),
-    (b'{"id": 26, "cmd": "set_param", "key": 7, "value": 1}\n', "bad_argument", 26),
-    (b'{"id": 27, "cmd": "set_zone", "zone": {"name": "a", "polygon": [[0, 0]]}}\n', "invalid_value", 27),
-    (b'{"id": 28, "cmd": "set_zone", "zone": "robot"}\n', "bad_argument", 28),
-    (b'{"id": 29, "cmd": "remove_zone", "name": "nowhere"}\n', "not_found", 29),
+    (b'{"id": 22, "cmd": "set_param", "token": "t", "key": "tracker.particle_budget"}\n', "bad_argument", 22),
+    (b'{"id": 23, "cmd": "set_param", "token": "t", "key": "tracker.particle_budget", "value": -3}\n',
+     "invalid_value", 23),
+    (b'{"id": 24, "cmd": "set_param", "token": "t", "key": "tracker.particle_budget", "value": "many"}\n',
+     "invalid_value", 24),
+    (b'{"id": 25, "cmd": "set_param", "token": "t", "key": "tracker.box_size", "value": [1, 1, 1]}\n',
+     "invalid_value", 25),
+    (b'{"id": 26, "cmd": "set_param", "token": "t", "key": 7, "value": 1}\n', "bad_argument", 26),
+    (b'{"id": 27, "cmd": "set_zone", "token": "t", "zone": {"name": "a", "polygon": [[0, 0]]}}\n',
+     "invalid_value", 27),
+    (b'{"id": 28, "cmd": "set_zone", "token": "t", "zone": "robot"}\n', "bad_argument", 28),
+    (b'{"id": 29, "cmd": "remove_zone", "token": "t", "name": "nowhere"}\n', "not_found", 29),
     (b'{"id": 30, "cmd": "get_targets", "zone": "nowhere"}\n', "not_found", 30),
     (b'{"id": 31, "cmd": "unsubscribe", "sub": 42}\n', "not_found", 31),
     (b'{"id": 32, "cmd": "get_events", "since": "yesterday"}\n', "bad_argument", 32),
@@ -109,7 +113,7 @@ BAD = [
 
 def test_bad_requests_get_error_answers_and_the_connection_survives():
     engine = FakeEngine()
-    with running(engine) as st:
+    with running(engine, from_dict({"server": {"token": "t"}})) as st:  # the control lines carry it
         raw = RawClient(_port(st))
         for line, code, rid in BAD:
             raw.send(line)
@@ -231,6 +235,30 @@ def test_control_commands_need_the_token():
         assert status == 200 and answer["result"]["state"] == "running"
 
 
+def test_without_a_configured_token_control_needs_a_generated_one():
+    """A server with [server] token blank is not open to whoever connects: it makes a token of its
+    own (another each time), which control needs over TCP and HTTP; reading and subscribing do not."""
+    engine = FakeEngine(fps=50.0)
+    with running(engine) as st, running(FakeEngine()) as other:
+        service = st.server.service
+        assert service.token_generated and len(service.token) >= 40 and service.token != other.server.service.token
+        with Client(port=_port(st)) as c:
+            for token in (None, "", other.server.service.token):
+                c.token = token
+                with pytest.raises(ClientError, match="unauthorized"):
+                    c.request("standby")
+            sub = c.subscribe(fields=["id"], events=False)
+            assert c.next_update()["sub"] == sub
+            assert c.request("get_targets")["targets"] and c.request("get_state")["state"] == "running"
+        req = urllib.request.Request(f"http://127.0.0.1:{st.server.http_address[1]}/api/command", method="POST",
+                                     data=b'{"cmd": "stop"}', headers={"Content-Type": "application/json"})
+        with pytest.raises(urllib.error.HTTPError) as info:
+            urllib.request.urlopen(req, timeout=5)
+        assert info.value.code == 403 and service.state == "running"
+        with client(st) as c:
+            assert c.request("standby")["state"] == "standby"
+
+
 def test_set_param_runs_in_the_engine_thread_and_is_validated():
     engine = FakeEngine()
     calls = []
@@ -241,7 +269,7 @@ def test_set_param_runs_in_the_engine_thread_and_is_validated():
         original(key, value)
 
     engine.set_param = recording_set_param
-    with running(engine) as st, Client(port=_port(st)) as c:
+    with running(engine) as st, client(st) as c:
         assert _frame_at_least(c, 1)
         rules = [{"colour": "bad", "flow": "bad", "w_colour": 0.0, "w_flow": 0.0},
                  {"colour": "bad", "flow": "good", "w_colour": 0.0, "w_flow": 1.0},
@@ -263,7 +291,7 @@ def test_set_param_runs_in_the_engine_thread_and_is_validated():
 
 def test_standby_stop_start_and_the_end_of_the_source():
     engine = FakeEngine(fps=50.0, frames=40)
-    with running(engine) as st, Client(port=_port(st)) as c:
+    with running(engine) as st, client(st) as c:
         assert _frame_at_least(c, 5)
         c.request("standby")
         frame = c.request("get_state")["frame"]
@@ -318,7 +346,7 @@ def test_zone_events_reach_subscribers():
     fps, omega = 50.0, 2.0
     engine = FakeEngine(n_targets=1, fps=fps, omega=omega)  # target 1 circles (3, 3), radius 1 m, from 72 deg
     west = [[1.5, 2.0], [2.1, 2.0], [2.1, 4.0], [1.5, 4.0]]  # x <= 2.1: from about 154 to 206 deg
-    with running(engine) as st, Client(port=_port(st)) as c:
+    with running(engine) as st, client(st) as c:
         c.request("set_zone", zone={"name": "west", "polygon": west, "safety_distance": 0.2})
         c.subscribe(fields=["id"], zone="west")
         events, in_zone = [], []
@@ -469,7 +497,7 @@ def _out_of_range(key):
 @pytest.mark.parametrize("key", ONLINE_PARAMS)
 def test_every_online_parameter_refuses_a_value_beyond_its_range(key):
     engine = FakeEngine()
-    with running(engine) as st, Client(port=_port(st)) as c:
+    with running(engine) as st, client(st) as c:
         before = c.request("get_params")[key]
         with pytest.raises(ClientError) as info:
             c.request("set_param", key=key, value=_out_of_range(key))
@@ -480,7 +508,7 @@ def test_every_online_parameter_refuses_a_value_beyond_its_range(key):
 
 def test_set_param_refuses_what_would_stop_tracking_or_its_frame_rate():
     engine = FakeEngine()
-    with running(engine) as st, Client(port=_port(st)) as c:
+    with running(engine) as st, client(st) as c:
         with pytest.raises(ClientError) as info:
             c.request("set_param", key="tracker.adapt_to_speed", value=1e308)
         assert info.value.message == "tracker.adapt_to_speed: must be in [0.0, 10.0], got 1e+308"
@@ -506,7 +534,7 @@ def test_answers_reach_a_client_that_closes_its_sending_side():
 
 def test_a_server_can_begin_in_standby():
     engine = FakeEngine(fps=50.0)
-    with running(engine, state="standby") as st, Client(port=_port(st)) as c:
+    with running(engine, state="standby") as st, client(st) as c:
         time.sleep(0.2)
         assert engine.steps == 0 and c.request("get_state")["frame"] == -1
         c.request("start")

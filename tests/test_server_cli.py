@@ -2,10 +2,15 @@
 
 import csv
 import json
+import os
+import re
 import signal
+import stat
 import subprocess
 import sys
+import threading
 import time
+from pathlib import Path
 
 import pytest
 
@@ -17,7 +22,9 @@ MHTRACK = [sys.executable, "-m", "mhtrack"]
 
 
 def _start(args, tmp_path, env=None):
-    """Start a server process and return it with its TCP port (read from its announcement)."""
+    """Start a server process and return it with its TCP port (read from its announcement); a
+    token it generates goes to tmp_path/runtime, not to the user's runtime folder."""
+    env = {**(os.environ if env is None else env), "XDG_RUNTIME_DIR": str(tmp_path / "runtime")}
     proc = subprocess.Popen(MHTRACK + args + ["--port", "0", "--http-port", "0"], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, env=env)
     line = proc.stdout.readline()  # "mhtrack: target server on 127.0.0.1:PORT"
@@ -136,7 +143,6 @@ def test_a_torn_recording_is_served_with_a_one_line_warning(tmp_path):
 def test_the_token_can_stay_out_of_ps(tmp_path):
     """A server given its token by file, or by MHTRACK_TOKEN over [server] token, holds it without
     its command line showing it; a client given it either way controls it, any other is refused."""
-    import os
     record_fake(tmp_path / "run", FakeEngine(fps=50.0), 5)
     (tmp_path / "site.toml").write_text('[server]\ntoken = "from-config"\n')
     (tmp_path / "token").write_text("from-file\n")
@@ -156,3 +162,48 @@ def test_the_token_can_stay_out_of_ps(tmp_path):
             assert _client(port, "standby", "--token-file", str(tmp_path / "mine"), env=env).returncode == 0
         finally:
             _interrupt(proc)
+    assert not (tmp_path / "runtime").exists()  # a token given: none generated
+
+
+GENERATED = re.compile(r"mhtrack: no token configured, so control needs this one: (\S+) \(in (\S+), readable by "
+                       r"you only, for clients' --token-file\)\n")
+
+
+def test_without_a_token_one_is_made_printed_once_and_kept_for_the_user_only(tmp_path):
+    """No token given or configured: the server makes one, prints it once with the file that holds
+    it (made readable by the user only), and control needs it; reading does not."""
+    record_fake(tmp_path / "run", FakeEngine(fps=50.0), 5)
+    env = {k: v for k, v in os.environ.items() if k != "MHTRACK_TOKEN"}
+    proc, port = _start(["replay", str(tmp_path / "run"), "--standby", "--loop"], tmp_path, env=env)
+    watchdog = threading.Timer(30, proc.kill)  # a line that never comes fails the test, not hangs it
+    watchdog.start()
+    try:
+        line = proc.stdout.readline()
+        found = GENERATED.fullmatch(line)
+        assert found, line
+        token, path = found.group(1), Path(found.group(2))
+        assert path == tmp_path / "runtime" / "mhtrack" / f"token-{port}" and len(token) >= 40
+        assert path.read_text() == token + "\n"
+        assert stat.S_IMODE(path.stat().st_mode) == 0o600 and stat.S_IMODE(path.parent.stat().st_mode) == 0o700
+        refused = _client(port, "start", env=env)
+        assert refused.returncode == 1 and "unauthorized" in refused.stderr
+        assert json.loads(_client(port, "get_state", env=env).stdout)["state"] == "standby"
+        assert _client(port, "start", "--token-file", str(path), env=env).returncode == 0
+        assert json.loads(_client(port, "get_state", env=env).stdout)["state"] == "running"
+    finally:
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=15)
+        watchdog.cancel()
+    assert proc.returncode == 130 and (line + out + err).count(token) == 1
+    assert not path.exists()  # its token is void once the server ends
+
+
+def test_a_token_file_left_by_a_killed_server_is_replaced(tmp_path, monkeypatch):
+    from mhtrack.server import write_token_file
+    monkeypatch.setenv("XDG_RUNTIME_DIR", str(tmp_path))
+    old = tmp_path / "mhtrack" / "token-7700"
+    old.parent.mkdir()
+    old.write_text("old\n")
+    old.chmod(0o644)
+    assert write_token_file("new", 7700) == old
+    assert old.read_text() == "new\n" and stat.S_IMODE(old.stat().st_mode) == 0o600

@@ -100,10 +100,11 @@ def test_bad_http_requests_are_answered_not_fatal():
 
 def test_only_the_dashboards_own_page_gives_commands():
     engine = FakeEngine(fps=50.0)
-    with running(engine) as st:  # the default: no token
+    with running(engine) as st:
         port = st.server.http_address[1]
         own = f"127.0.0.1:{port}"
-        standby = b'{"id": 1, "cmd": "standby"}'
+        token = st.server.service.token  # a page of another site is refused even where it has it
+        standby = json.dumps({"id": 1, "cmd": "standby", "token": token}).encode()
         # what a page of another site can send without the browser asking first: refused, nothing done
         for ctype in ("text/plain", "application/x-www-form-urlencoded", "multipart/form-data; boundary=x"):
             assert _request(port, "POST", "/api/command", {"Host": own, "Content-Type": ctype}, standby) == 415
@@ -127,7 +128,7 @@ def test_only_the_dashboards_own_page_gives_commands():
         same_origin = {"Host": own, "Origin": f"http://{own}", **JSON}
         assert _request(port, "POST", "/api/command", same_origin, standby) == 200
         assert st.server.service.state == "standby"
-        start = b'{"id": 2, "cmd": "start"}'
+        start = json.dumps({"id": 2, "cmd": "start", "token": token}).encode()
         utf8 = {"Host": f"localhost:{port}", "Origin": f"http://localhost:{port}",
                 "Content-Type": "Application/JSON; charset=utf-8"}
         assert _request(port, "POST", "/api/command", utf8, start) == 200
@@ -135,16 +136,16 @@ def test_only_the_dashboards_own_page_gives_commands():
 
 
 def test_allowed_hosts_name_the_dashboard_too():
-    cfg = from_dict({"server": {"allowed_hosts": ["Tracker.Lab"]}})
+    cfg = from_dict({"server": {"allowed_hosts": ["Tracker.Lab"], "token": "t"}})
     with running(FakeEngine(fps=50.0), cfg) as st:
         port = st.server.http_address[1]
         assert _request(port, "GET", "/api/state", {"Host": "tracker.lab"}) == 200  # behind a proxy: any port
         assert _request(port, "GET", "/api/state", {"Host": "other.lab"}) == 421
         via_proxy = {"Host": "tracker.lab", "Origin": "https://tracker.lab", **JSON}
-        assert _request(port, "POST", "/api/command", via_proxy, b'{"cmd": "standby"}') == 200
+        assert _request(port, "POST", "/api/command", via_proxy, b'{"cmd": "standby", "token": "t"}') == 200
         assert st.server.service.state == "standby"
         elsewhere = {"Host": "tracker.lab", "Origin": "https://other.lab", **JSON}
-        assert _request(port, "POST", "/api/command", elsewhere, b'{"cmd": "start"}') == 403
+        assert _request(port, "POST", "/api/command", elsewhere, b'{"cmd": "start", "token": "t"}') == 403
 
 
 def test_huge_integers_and_internal_errors_are_json_answers():

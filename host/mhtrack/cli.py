@@ -611,7 +611,7 @@ def _add_live_options(p) -> None:
     p.add_argument("--host", help="address to bind (default: [server] host, 127.0.0.1)")
     p.add_argument("--port", type=int, help="TCP port of the target server (default: [server] port, 7700)")
     p.add_argument("--http-port", type=int, help="dashboard port (default: [server] http_port, 7701; 0 = none)")
-    _add_token_options(p, "[server] token")
+    _add_token_options(p, "[server] token, else one made at start and printed")
     p.add_argument("--images", type=Path, metavar="DIR",
                    help="simulator output folder with the camera images of a recorded run")
     p.add_argument("--standby", action="store_true", help="start in standby (a client's start runs it)")
@@ -752,7 +752,11 @@ Run the tracker live on a source folder and serve its targets: newline-delimited
 (--port; commands, floor zones, safety distances: docs/protocol.md) and a web dashboard over HTTP
 (--http-port). A recorded run folder (one with tracks.csv) is replayed instead, as replay does.
 Records what it serves to --record RUN (tracks.csv, events.jsonl, run.json), or to
-runs/serve-<time> when the configuration's [recorder] enabled is set. Runs until Ctrl-C.""", _serve, """\
+runs/serve-<time> when the configuration's [recorder] enabled is set. Runs until Ctrl-C.
+
+Control commands need a token. Without one given or configured it makes one, prints it once and
+keeps it, readable by you only, in $XDG_RUNTIME_DIR/mhtrack/token-PORT (else
+~/.local/state/mhtrack/) while it runs, for client --token-file.""", _serve, """\
   mhtrack serve --input sim --token-file ~/.mhtrack-token
   mhtrack client get_targets --port 7700""")
     p.add_argument("--input", required=True, metavar="SOURCE",

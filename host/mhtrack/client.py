@@ -38,7 +38,7 @@ class Client:
 
     Args:
         host, port: the server's address.
-        token: sent with every request (control commands need it when the server has one).
+        token: sent with every request (control commands need it: the server always has one).
         timeout: seconds to wait for the connection and for each answer.
     """
 

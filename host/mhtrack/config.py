@@ -333,11 +333,12 @@ class ServerConfig:
     host: str = opt("127.0.0.1", "address the TCP and HTTP servers bind to")
     port: int = opt(7700, "TCP port of the target server", lo=1, hi=65535)
     http_port: int = opt(7701, "HTTP port of the dashboard; 0 = no dashboard", lo=0, hi=65535)
-    token: str = opt("", "token that control commands must carry; empty = none needed; the MHTRACK_TOKEN "
-                     "variable and serve's --token-file or --token override it; never copied into "
-                     "RUN/config.toml")
-    max_clients: int = opt(64, "simultaneous clients (with a token, one more place is kept for a client "
-                           "whose first request carries it)", lo=1, hi=10_000)
+    token: str = opt("", "token that control commands must carry; empty = a random one made at start, "
+                     "which serve and replay print once and write to a file only the user can read; "
+                     "the MHTRACK_TOKEN variable and serve's --token-file or --token override it; never "
+                     "copied into RUN/config.toml")
+    max_clients: int = opt(64, "simultaneous clients (one more place is kept for a client whose first "
+                           "request carries the token)", lo=1, hi=10_000)
     max_clients_per_peer: int = opt(56, "simultaneous clients from one address; all local processes share "
                                     "127.0.0.1, so it must cover the local clients, and the rest of "
                                     "max_clients stays for other hosts", lo=1, hi=10_000)

@@ -8,6 +8,7 @@ servers on one asyncio loop; :func:`serve` is ``mhtrack serve`` / ``mhtrack repl
 from __future__ import annotations
 
 import asyncio
+import os
 import threading
 from pathlib import Path
 
@@ -71,18 +72,48 @@ class LiveServer:
         await asyncio.to_thread(self.service.shutdown)
 
 
+def token_folder() -> Path:
+    """Where :func:`serve` writes a generated token: ``mhtrack/`` in the user's runtime folder
+    (``$XDG_RUNTIME_DIR``, which only they may enter and which logging out empties), else in
+    ``~/.local/state``."""
+    runtime = os.environ.get("XDG_RUNTIME_DIR")
+    return (Path(runtime) if runtime else Path.home() / ".local" / "state") / "mhtrack"
+
+
+def write_token_file(token: str, port: int) -> Path:
+    """``token`` in ``token_folder()/token-PORT``, a new file that only the user may read."""
+    folder = token_folder()
+    folder.mkdir(mode=0o700, parents=True, exist_ok=True)
+    path = folder / f"token-{port}"
+    path.unlink(missing_ok=True)  # left by a server that was killed: its token is void
+    # made with its mode, not chmod-ed after writing, so that it is never readable by others; and
+    # O_EXCL refuses a link planted in its place
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    with os.fdopen(fd, "w", encoding="utf-8") as f:
+        f.write(token + "\n")
+    return path
+
+
 def serve(server: LiveServer, announce=print) -> None:
-    """Run ``server`` until interrupted (Ctrl-C)."""
+    """Run ``server`` until interrupted (Ctrl-C). A token it generated is announced once and
+    written to :func:`write_token_file`'s file for the time it runs."""
     async def main():
         await server.start()
-        host, port = server.tcp_address
-        announce(f"mhtrack: target server on {host}:{port}")
-        if server.http_address:
-            announce(f"mhtrack: dashboard on http://{server.http_address[0]}:{server.http_address[1]}/")
+        token_file = None
         try:
+            host, port = server.tcp_address
+            announce(f"mhtrack: target server on {host}:{port}")
+            if server.http_address:
+                announce(f"mhtrack: dashboard on http://{server.http_address[0]}:{server.http_address[1]}/")
+            if server.service.token_generated:
+                token_file = write_token_file(server.service.token, port)
+                announce(f"mhtrack: no token configured, so control needs this one: {server.service.token} "
+                         f"(in {token_file}, readable by you only, for clients' --token-file)")
             await asyncio.Event().wait()
         finally:
             await server.close()
+            if token_file is not None:
+                token_file.unlink(missing_ok=True)
     asyncio.run(main())
 
 

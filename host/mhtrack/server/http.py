@@ -186,8 +186,7 @@ class DashboardServer:
                 "zones": [z.to_json() for z in s.zones.zones()],
                 "intruding": [{"zone": z, "id": i} for z, i in s.zones.intruding()],
                 "areas": {"tracking": list(cfg.areas.tracking_area), "detection": list(cfg.areas.detection_area)},
-                "images": {k: [int(v.shape[1]), int(v.shape[0])] for k, v in images.items()},
-                "token_required": bool(s.token)}
+                "images": {k: [int(v.shape[1]), int(v.shape[0])] for k, v in images.items()}}
 
     async def _image(self, key: str) -> bytes | None:
         frame = self.service.latest.frame

@@ -4,7 +4,7 @@ A request is an object ``{"id": ID, "cmd": NAME_OR_NUMBER, "token": "...", ARG: 
 ``id`` (optional, a number, string or null) is echoed in the answer; ``cmd`` is a command name or
 its numeric id in the function mapper (the thesis's §3.7: the client sends a command id and the
 function mapper calls the function that packs the data); ``token`` is needed by control commands
-when the server has one; the command's arguments sit beside them. Every integer in a request is
+(the server always has one); the command's arguments sit beside them. Every integer in a request is
 64-bit (:data:`INT_MIN` .. :data:`INT_MAX`), as most JSON libraries read them. Answers are
 ``{"id": ID, "ok": true, "result": ...}`` or
 ``{"id": ID, "ok": false, "error": {"code": CODE, "message": TEXT}}``. Subscriptions push

@@ -17,6 +17,7 @@ import json
 import logging
 import math
 import queue
+import secrets
 import threading
 import time
 from dataclasses import dataclass, field
@@ -99,7 +100,8 @@ class Service:
 
     Args:
         engine: an object following :class:`mhtrack.snapshot.Engine`.
-        config: the configuration ([server] token, zones and max_subscriptions, [areas] for the dashboard).
+        config: the configuration ([server] token, zones and max_subscriptions, [areas] for the dashboard);
+            without a token one is generated (``token_generated``), which control then needs.
         recorder: optional :class:`mhtrack.recorder.Recorder` that gets every snapshot and event.
         state: the state to begin in (running, standby or stopped).
     """
@@ -111,7 +113,10 @@ class Service:
         self.config = config
         self.recorder = recorder
         self.zones = ZoneMonitor(Zone.from_config(z) for z in config.server.zone)
-        self.token = config.server.token
+        # never open to whoever can connect: without a token configured, a random one, which
+        # serve() prints and writes to a file only the user can read
+        self.token_generated = not config.server.token
+        self.token = config.server.token or secrets.token_urlsafe(32)
         self.latest = Snapshot(frame=-1, timestamp=0.0)
         self.events = collections.deque(maxlen=EVENT_HISTORY)
         self.sessions: set[Session] = set()
@@ -326,8 +331,8 @@ class Service:
             raise
 
     def token_ok(self, token: str | None) -> bool:
-        """Whether ``token`` is the server's (compared in constant time); any is when it has none."""
-        return not self.token or hmac.compare_digest((token or "").encode(), self.token.encode())
+        """Whether ``token`` is the server's (compared in constant time)."""
+        return hmac.compare_digest((token or "").encode(), self.token.encode())
 
     async def _in_engine(self, fn):
         return await asyncio.wait_for(asyncio.wrap_future(self.call_in_engine(fn)), ENGINE_CALL_TIMEOUT_S)

@@ -9,9 +9,9 @@ of the loop, so that a flooding client takes its share of the loop, not all of i
 
 Places are bounded ([server] max_clients in all, max_clients_per_peer from one address), and a
 connection that sends no valid request within idle_timeout_s is closed, so that connections that
-only hold a place give it back. When the server has a token, one more place is kept for a
-connection whose first request carries it: an operator still gets in to stop the cell while
-others hold every place.
+only hold a place give it back. One more place is kept for a connection whose first request
+carries the server's token: an operator still gets in to stop the cell while others hold every
+place.
 """
 
 from __future__ import annotations
@@ -238,7 +238,7 @@ class TcpServer:
     async def _serve_client(self, reader, writer) -> None:
         peer = _peer(writer)
         why = self._no_place(peer)
-        if why is not None and not (self.service.token and self.reserved is None):
+        if why is not None and self.reserved is not None:
             await _turn_away(writer, why)
             return
         conn = Connection(self.service, reader, writer, self.limits, reserved=why)

@@ -193,7 +193,6 @@ function drawHeader(data) {
   $("fps").textContent = fmt(s.fps, 1);
   $("source-fps").textContent = fmt(s.source_fps, 1);
   $("background").textContent = s.background_update;
-  $("token").hidden = !data.token_required;
 }
 
 let lastFrame = null;
