@@ -2,7 +2,8 @@
 
 It loads the dashboard of a replayed simulated run, sees the targets move (the DOM's positions
 change between two reads and equal the recording's at the frame shown), sees the projected boxes in
-both camera views, and presses standby with the mouse (refused without the token, done with it).
+both camera views, and presses standby with the mouse (refused without the token, done with it);
+it logs in with the one-time link, which works once.
 """
 
 import contextlib
@@ -189,7 +190,8 @@ def test_dashboard_shows_moving_targets_and_standby_works(recorded_run, browser)
 def test_dashboard_shows_processing_stages_lighting_and_timings(browser):
     engine = FakeEngine(n_targets=2, fps=25.0, size=(40, 56))  # gives camera images and a foreground stage
     with running(engine) as st:
-        browser.call("Page.navigate", url=f"http://127.0.0.1:{st.server.http_address[1]}/")
+        login = f"http://127.0.0.1:{st.server.http_address[1]}/?login={st.server.http.login.issue()}"
+        browser.call("Page.navigate", url=login)  # the one-time link serve prints: no token configured
         loaded = "[...document.querySelectorAll('figure.stage img')].filter(i => i.naturalWidth === 56).length"
         assert wait_for(lambda: browser.js(loaded) == 2, timeout_s=20), "the stage images never loaded"
         captions = browser.js("[...document.querySelectorAll('figure.stage figcaption')].map(c => c.textContent)")
@@ -201,14 +203,21 @@ def test_dashboard_shows_processing_stages_lighting_and_timings(browser):
         weights = browser.js("[...document.querySelectorAll('#targets tbody tr')].map(r => "
                              "[...r.cells].slice(7, 9).map(c => c.textContent))")
         assert weights == [["0.80", "0.20"], ["0.80", "0.20"]]
-        browser.click("#token")  # none configured: the one the server made
-        browser.call("Input.insertText", text=st.server.service.token)
+        assert wait_for(lambda: browser.js("document.getElementById('message').textContent") == "logged in")
+        assert browser.js("location.search") == ""  # the spent link is not left in the address bar
+        assert browser.js("document.getElementById('token').value") == st.server.service.token
         browser.click("#btn-stop")
         assert wait_for(lambda: st.server.service.state == "stopped", timeout_s=10)
         assert wait_for(lambda: browser.js("document.querySelectorAll('#targets tbody tr').length") == 0)
         browser.click("#btn-start")
         assert wait_for(lambda: st.server.service.state == "running", timeout_s=10)
         assert engine.resets == 1
+        browser.call("Page.navigate", url=login)  # the link again: refused, the tab keeps its token
+        message = "document.getElementById('message')?.textContent || ''"  # null while the page loads
+        assert wait_for(lambda: "used already" in browser.js(message))
+        assert browser.js("document.getElementById('token').value") == st.server.service.token
+        browser.click("#btn-standby")
+        assert wait_for(lambda: st.server.service.state == "standby", timeout_s=10)
 
 
 def test_another_page_in_the_browser_cannot_command_the_tracker(browser):

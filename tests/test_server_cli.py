@@ -1,10 +1,12 @@
 """``mhtrack replay`` / ``serve`` / ``client`` as separate processes on 127.0.0.1."""
 
 import csv
+import http.client
 import json
 import os
 import re
 import signal
+import socket
 import stat
 import subprocess
 import sys
@@ -21,12 +23,12 @@ pytestmark = pytest.mark.server
 MHTRACK = [sys.executable, "-m", "mhtrack"]
 
 
-def _start(args, tmp_path, env=None):
+def _start(args, tmp_path, env=None, http_port=0):
     """Start a server process and return it with its TCP port (read from its announcement); a
     token it generates goes to tmp_path/runtime, not to the user's runtime folder."""
     env = {**(os.environ if env is None else env), "XDG_RUNTIME_DIR": str(tmp_path / "runtime")}
-    proc = subprocess.Popen(MHTRACK + args + ["--port", "0", "--http-port", "0"], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, env=env)
+    proc = subprocess.Popen(MHTRACK + args + ["--port", "0", "--http-port", str(http_port)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     line = proc.stdout.readline()  # "mhtrack: target server on 127.0.0.1:PORT"
     if not line.startswith("mhtrack: target server on 127.0.0.1:"):
         proc.kill()
@@ -166,22 +168,55 @@ def test_the_token_can_stay_out_of_ps(tmp_path):
 
 
 GENERATED = re.compile(r"mhtrack: no token configured, so control needs this one: (\S+) \(in (\S+), readable by "
-                       r"you only, for clients' --token-file\)\n")
+                       r"you only, for clients' --token-file\)(?:; log the dashboard in once, within 5 minutes, "
+                       r"at http://127.0.0.1:(\d+)/\?login=(\S+))?\n")
 
 
-def test_without_a_token_one_is_made_printed_once_and_kept_for_the_user_only(tmp_path):
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _log_in(http_port, nonce):
+    """The dashboard page's exchange of the login link's nonce: (status, answer)."""
+    conn = http.client.HTTPConnection("127.0.0.1", http_port, timeout=5)
+    try:
+        conn.request("POST", "/api/login", body=json.dumps({"login": nonce}),
+                     headers={"Content-Type": "application/json"})
+        response = conn.getresponse()
+        return response.status, json.loads(response.read())
+    finally:
+        conn.close()
+
+
+@pytest.mark.parametrize("dashboard", [True, False])
+def test_without_a_token_one_is_made_printed_once_and_kept_for_the_user_only(tmp_path, dashboard):
     """No token given or configured: the server makes one, prints it once with the file that holds
-    it (made readable by the user only), and control needs it; reading does not."""
+    it (made readable by the user only) and the dashboard's one-time login link, and control needs
+    it; reading does not."""
     record_fake(tmp_path / "run", FakeEngine(fps=50.0), 5)
     env = {k: v for k, v in os.environ.items() if k != "MHTRACK_TOKEN"}
-    proc, port = _start(["replay", str(tmp_path / "run"), "--standby", "--loop"], tmp_path, env=env)
+    http_port = _free_port() if dashboard else 0
+    proc, port = _start(["replay", str(tmp_path / "run"), "--standby", "--loop"], tmp_path, env=env,
+                        http_port=http_port)
     watchdog = threading.Timer(30, proc.kill)  # a line that never comes fails the test, not hangs it
     watchdog.start()
     try:
         line = proc.stdout.readline()
+        if dashboard:
+            assert line == f"mhtrack: dashboard on http://127.0.0.1:{http_port}/\n"
+            line = proc.stdout.readline()
         found = GENERATED.fullmatch(line)
         assert found, line
         token, path = found.group(1), Path(found.group(2))
+        if dashboard:
+            assert int(found.group(3)) == http_port
+            status, answer = _log_in(http_port, found.group(4))
+            assert status == 200 and answer["result"]["token"] == token
+            assert _log_in(http_port, found.group(4))[0] == 403  # once only
+        else:
+            assert found.group(3) is None
         assert path == tmp_path / "runtime" / "mhtrack" / f"token-{port}" and len(token) >= 40
         assert path.read_text() == token + "\n"
         assert stat.S_IMODE(path.stat().st_mode) == 0o600 and stat.S_IMODE(path.parent.stat().st_mode) == 0o700

@@ -3,6 +3,7 @@
 import http.client
 import json
 import socket
+import time
 import urllib.error
 import urllib.request
 
@@ -168,3 +169,50 @@ def test_huge_integers_and_internal_errors_are_json_answers():
             assert answer["id"] == rid and answer["error"]["code"] == code, (body[:50], answer)
             assert "Error" not in answer["error"]["message"] and "secret" not in answer["error"]["message"]
         assert _get(port, "/api/command", data=b'{"cmd": "ping"}', method="POST")[0] == 200
+
+
+def _login(port, nonce, headers=None):
+    """POST /api/login as the dashboard's page sends it: (status, answer)."""
+    conn = http.client.HTTPConnection("127.0.0.1", port, timeout=5)
+    try:
+        own = f"127.0.0.1:{port}"
+        conn.request("POST", "/api/login", body=json.dumps({"login": nonce}),
+                     headers=headers or {"Host": own, "Origin": f"http://{own}", **JSON})
+        response = conn.getresponse()
+        return response.status, response.read()
+    finally:
+        conn.close()
+
+
+def test_the_login_link_gives_the_token_once():
+    with running(FakeEngine()) as st:
+        port, login = st.server.http_address[1], st.server.http.login
+        nonce = login.issue()
+        own = f"127.0.0.1:{port}"
+        # another page cannot spend it, nor read what it would get
+        assert _login(port, nonce, {"Host": own, "Origin": "http://evil.example", **JSON})[0] == 403
+        assert _login(port, nonce, {"Host": own, "Content-Type": "text/plain"})[0] == 415
+        assert _login(port, nonce, {"Host": f"evil.example:{port}", **JSON})[0] == 421
+        for wrong in (nonce[:-1], "\udcff"):  # the second not even UTF-8
+            assert _login(port, wrong)[0] == 403
+        status, body = _login(port, nonce)
+        assert status == 200 and json.loads(body)["result"] == {"token": st.server.service.token}
+        status, body = _login(port, nonce)  # a second use
+        error = json.loads(body)["error"]
+        assert status == 403 and error["code"] == "unauthorized" and "used already" in error["message"]
+        assert st.server.service.token not in body.decode()
+        first, second = login.issue(), login.issue()
+        assert _login(port, first)[0] == 403 and _login(port, second)[0] == 200  # the last link issued only
+        for bad in (b'{"login": 5}', b'["x"]', b"{nope", b"\xff"):
+            assert _request(port, "POST", "/api/login", {"Host": own, **JSON}, bad) == 400
+        assert _request(port, "GET", "/api/login", {"Host": own}) == 405
+
+
+def test_an_old_login_link_is_refused():
+    from mhtrack.server.http import OneTimeLogin
+    with running(FakeEngine()) as st:
+        st.server.http.login = OneTimeLogin(ttl_s=0.2)
+        nonce = st.server.http.login.issue()
+        time.sleep(0.3)
+        status, body = _login(st.server.http_address[1], nonce)
+        assert status == 403 and "minutes old" in json.loads(body)["error"]["message"]

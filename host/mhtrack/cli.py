@@ -754,9 +754,10 @@ Run the tracker live on a source folder and serve its targets: newline-delimited
 Records what it serves to --record RUN (tracks.csv, events.jsonl, run.json), or to
 runs/serve-<time> when the configuration's [recorder] enabled is set. Runs until Ctrl-C.
 
-Control commands need a token. Without one given or configured it makes one, prints it once and
-keeps it, readable by you only, in $XDG_RUNTIME_DIR/mhtrack/token-PORT (else
-~/.local/state/mhtrack/) while it runs, for client --token-file.""", _serve, """\
+Control commands need a token. Without one given or configured it makes one, prints it once with
+a link that logs the dashboard in (once, within 5 minutes), and keeps it, readable by you only, in
+$XDG_RUNTIME_DIR/mhtrack/token-PORT (else ~/.local/state/mhtrack/) while it runs, for client
+--token-file.""", _serve, """\
   mhtrack serve --input sim --token-file ~/.mhtrack-token
   mhtrack client get_targets --port 7700""")
     p.add_argument("--input", required=True, metavar="SOURCE",

@@ -95,8 +95,9 @@ def write_token_file(token: str, port: int) -> Path:
 
 
 def serve(server: LiveServer, announce=print) -> None:
-    """Run ``server`` until interrupted (Ctrl-C). A token it generated is announced once and
-    written to :func:`write_token_file`'s file for the time it runs."""
+    """Run ``server`` until interrupted (Ctrl-C). A token it generated is announced once, with the
+    dashboard's one-time login link, and written to :func:`write_token_file`'s file for the time it
+    runs."""
     async def main():
         await server.start()
         token_file = None
@@ -107,8 +108,13 @@ def serve(server: LiveServer, announce=print) -> None:
                 announce(f"mhtrack: dashboard on http://{server.http_address[0]}:{server.http_address[1]}/")
             if server.service.token_generated:
                 token_file = write_token_file(server.service.token, port)
-                announce(f"mhtrack: no token configured, so control needs this one: {server.service.token} "
-                         f"(in {token_file}, readable by you only, for clients' --token-file)")
+                line = (f"mhtrack: no token configured, so control needs this one: {server.service.token} "
+                        f"(in {token_file}, readable by you only, for clients' --token-file)")
+                if server.http_address:
+                    login = server.http.login
+                    line += (f"; log the dashboard in once, within {login.ttl_s / 60:g} minutes, at "
+                             f"http://{server.http_address[0]}:{server.http_address[1]}/?login={login.issue()}")
+                announce(line)
             await asyncio.Event().wait()
         finally:
             await server.close()

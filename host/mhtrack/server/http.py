@@ -3,22 +3,28 @@
 Routes: ``GET /`` the page; ``GET /static/NAME`` its script and style; ``GET /api/state`` the state,
 the latest snapshot, zones and areas as JSON; ``GET /api/image?key=KEY`` the latest image of a
 camera ("cam0") or processing stage ("cam0:foreground") as JPEG; ``POST /api/command`` one request
-of the TCP protocol (the same JSON object, token included) and its answer. One request per
-connection; bodies and headers are bounded.
+of the TCP protocol (the same JSON object, token included) and its answer; ``POST /api/login``
+``{"login": NONCE}``, the nonce of the one-time login link, answered once with the token. One
+request per connection; bodies and headers are bounded.
 
 Other web pages the operator's browser shows must not reach it: every request's ``Host`` must name
 the address the request came in on (or localhost on loopback, or a [server] allowed_hosts name),
 which a DNS-rebinding page cannot; ``POST /api/command`` takes only ``application/json``, which a
 cross-site form or "simple" fetch cannot send without the browser asking first (and this server
-answers no CORS preflight), and refuses an ``Origin`` other than the dashboard's own.
+answers no CORS preflight), and refuses an ``Origin`` other than the dashboard's own; so does
+``POST /api/login``. The page keeps the token in sessionStorage, which other origins cannot read
+(a cookie would go to every port of the host, and with every request, wherever it came from).
 """
 
 from __future__ import annotations
 
 import asyncio
+import hmac
 import ipaddress
 import json
 import logging
+import secrets
+import time
 import urllib.parse
 from importlib import resources
 
@@ -38,6 +44,7 @@ LOOPBACK_NAMES = frozenset({"localhost", "127.0.0.1", "::1"})
 _TYPES = {".html": "text/html; charset=utf-8", ".js": "text/javascript; charset=utf-8",
           ".css": "text/css; charset=utf-8"}
 _ERROR_STATUS = {P.UNAUTHORIZED: 403, P.NOT_FOUND: 404}
+LOGIN_TTL_S = 300.0  # long enough to open the link, short enough that an old log's is no use
 
 
 def _static_files() -> dict[str, bytes]:
@@ -52,13 +59,41 @@ def _own_names(local_address: str) -> set[str]:
     return {str(ip)} | (set(LOOPBACK_NAMES) if ip.is_loopback else set())
 
 
+class OneTimeLogin:
+    """The nonce of the dashboard's login link (``/?login=NONCE``), which the page exchanges for
+    the token once, within ``ttl_s`` of its issue: the link logs a browser in without the token
+    itself in the address bar and the history."""
+
+    def __init__(self, ttl_s: float = LOGIN_TTL_S):
+        self.ttl_s = ttl_s
+        self._nonce: str | None = None
+        self._expires = 0.0
+
+    def issue(self) -> str:
+        """A new nonce; the one before it no longer works."""
+        self._nonce = secrets.token_urlsafe(16)
+        self._expires = time.monotonic() + self.ttl_s
+        return self._nonce
+
+    def redeem(self, nonce: str) -> bool:
+        """Whether ``nonce`` is the one issued, unused and in time; it is used up then."""
+        # a JSON string may hold lone surrogates, which a plain encode() refuses
+        ok = (self._nonce is not None and time.monotonic() < self._expires
+              and hmac.compare_digest(nonce.encode("utf-8", "surrogatepass"), self._nonce.encode()))
+        if ok:
+            self._nonce = None
+        return ok
+
+
 class DashboardServer:
-    """The dashboard on ``host``:``port``; ``allowed_hosts``: other names it answers to (see above)."""
+    """The dashboard on ``host``:``port``; ``allowed_hosts``: other names it answers to (see above);
+    ``login``: the nonce of its login link."""
 
     def __init__(self, service: Service, host: str, port: int, allowed_hosts=()):
         self.service = service
         self.host, self.port = host, port
         self.allowed_hosts = frozenset(h.lower() for h in allowed_hosts)
+        self.login = OneTimeLogin()
         self.static = _static_files()
         self._jpeg_cache: dict[str, tuple[int, bytes]] = {}
         self._server: asyncio.AbstractServer | None = None
@@ -138,13 +173,13 @@ class DashboardServer:
             if jpeg is None:
                 return 404, "text/plain", b"no such image\n"
             return 200, "image/jpeg", jpeg
-        if method == "POST" and url.path == "/api/command":
+        if method == "POST" and url.path in ("/api/command", "/api/login"):
             if not self._origin_ok(headers.get("origin"), headers["host"]):
                 return 403, "text/plain", b"commands are taken from the dashboard's own page only\n"
             if headers.get("content-type", "").split(";")[0].strip().lower() != "application/json":
                 return 415, "text/plain", b"a command is a JSON body: Content-Type: application/json\n"
-            return await self._command(body)
-        if url.path in ("/", "/api/state", "/api/image", "/api/command"):
+            return await self._command(body) if url.path == "/api/command" else self._login(body)
+        if url.path in ("/", "/api/state", "/api/image", "/api/command", "/api/login"):
             return 405, "text/plain", b"method not allowed\n"
         return 404, "text/plain", b"not found\n"
 
@@ -177,6 +212,21 @@ class DashboardServer:
         except Exception:  # a bug: answered as over TCP, with the id and without the exception's text
             log.exception("command failed")
             return 500, "application/json", P.internal_error(request.id if request is not None else None)
+
+    def _login(self, body: bytes):
+        """The token for ``{"login": NONCE}`` with the login link's nonce, once."""
+        try:
+            request = json.loads(body)
+        except (ValueError, RecursionError):
+            request = None
+        nonce = request.get("login") if isinstance(request, dict) else None
+        if not isinstance(nonce, str):
+            return 400, "application/json", P.error(None, P.BAD_REQUEST, 'a login is {"login": NONCE}')
+        if not self.login.redeem(nonce):
+            return 403, "application/json", P.error(
+                None, P.UNAUTHORIZED, f"this login link was used already or is more than "
+                f"{self.login.ttl_s / 60:g} minutes old; type the token into the token field")
+        return 200, "application/json", P.answer(None, {"token": self.service.token})
 
     async def dashboard_state(self) -> dict:
         s = self.service

@@ -1,5 +1,6 @@
 // mhtrack dashboard: polls /api/state, draws the camera views with the projected boxes, the top
-// view of the floor, the tables, and sends start / stop / standby through /api/command.
+// view of the floor, the tables, and sends start / stop / standby through /api/command with the
+// token, typed into its field or got through the login link that serve prints (/?login=NONCE).
 "use strict";
 
 const POLL_MS = 200;
@@ -214,9 +215,33 @@ async function poll() {
   setTimeout(poll, POLL_MS);
 }
 
+// The token stays in sessionStorage: for this tab's reloads, and readable by no other origin.
+const tokenField = $("token");
+tokenField.value = sessionStorage.getItem("token") || "";
+tokenField.addEventListener("input", () => sessionStorage.setItem("token", tokenField.value));
+
+async function login(nonce) {
+  history.replaceState(null, "", location.pathname);  // the link works once: no use keeping it
+  const message = $("message");
+  try {
+    const response = await fetch("/api/login", {method: "POST", body: JSON.stringify({login: nonce}),
+                                                 headers: {"Content-Type": "application/json"}});
+    const answer = await response.json();
+    if (answer.ok) {
+      tokenField.value = answer.result.token;
+      sessionStorage.setItem("token", answer.result.token);
+    }
+    message.textContent = answer.ok ? "logged in" : `login: ${answer.error.message}`;
+    message.className = answer.ok ? "ok" : "error";
+  } catch (err) {
+    message.textContent = `login: ${err}`;
+    message.className = "error";
+  }
+}
+
 async function command(cmd) {
   const body = {id: requestId++, cmd};
-  const token = $("token").value;
+  const token = tokenField.value;
   if (token) body.token = token;
   const message = $("message");
   try {
@@ -234,4 +259,6 @@ async function command(cmd) {
 for (const cmd of ["start", "stop", "standby"]) {
   $(`btn-${cmd}`).addEventListener("click", () => command(cmd));
 }
+const nonce = new URLSearchParams(location.search).get("login");
+if (nonce !== null) login(nonce);
 poll();
