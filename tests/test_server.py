@@ -200,7 +200,7 @@ def test_control_commands_need_the_token():
     engine = FakeEngine()
     with running(engine, cfg) as st:
         port = _port(st)
-        for token in (None, "wrong", "s3cre", "s3cret!"):
+        for token in (None, "wrong", "s3cre", "s3cret!", "\udcff"):  # the last not even UTF-8
             with Client(port=port, token=token) as c:
                 for cmd, args in (("standby", {}), ("stop", {}), ("start", {}),
                                   ("set_param", {"key": "tracker.particle_budget", "value": 10}),

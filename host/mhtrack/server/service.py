@@ -331,8 +331,9 @@ class Service:
             raise
 
     def token_ok(self, token: str | None) -> bool:
-        """Whether ``token`` is the server's (compared in constant time)."""
-        return hmac.compare_digest((token or "").encode(), self.token.encode())
+        """Whether ``token`` is the server's (compared in constant time). A JSON string may hold
+        lone surrogates, which a plain encode() refuses; the server's own token cannot."""
+        return hmac.compare_digest((token or "").encode("utf-8", "surrogatepass"), self.token.encode())
 
     async def _in_engine(self, fn):
         return await asyncio.wait_for(asyncio.wrap_future(self.call_in_engine(fn)), ENGINE_CALL_TIMEOUT_S)
