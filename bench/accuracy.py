@@ -33,12 +33,17 @@ import numpy as np
 
 from mhtrack import evaluation, track
 from mhtrack.config import ConfigError, load_config
+from mhtrack.rig import DETECTION_INSET_M
 from mhtrack.simulator.render import SimulatorError
 from mhtrack.simulator.scenario import Scenario, ScenarioError, load_scenario
 from mhtrack.simulator.writer import simulate
 from mhtrack.snapshot import SourceError
 
 LATE_S = 1.0  # a person first matched more than this long after entering the area registered late
+# the sub-kinds of misses and false positives (each a part of them, not a partition):
+DISPLACED_M = 1.0  # a false positive this close to a person missed in its frame is a track beside them
+STILL_M = 0.2  # a person missed this close to where they were first seen has not moved from there
+EDGE_M = DETECTION_INSET_M  # a person missed this close to the tracking area's edge is at its edge
 REPO = Path(__file__).resolve().parents[1]
 # what a bad scene raises while it is rendered, tracked or evaluated: it is skipped, the suite goes on
 SCENE_ERRORS = (ConfigError, SimulatorError, SourceError, evaluation.EvaluationError)
@@ -96,7 +101,39 @@ def _ghosts(tracks: np.ndarray, pairs: dict) -> dict:
     return {"ghost_frames": int(np.count_nonzero(~hit)), "pure_ghost_tracks": len(set(ids) - set(ids[hit]))}
 
 
-def failure_breakdown(gt: np.ndarray, tracks: np.ndarray, fps: float, gate_m: float = 0.5) -> dict:
+def _where(gt: np.ndarray, tracks: np.ndarray, events, area) -> dict:
+    """Sub-kinds of the misses and false positives by where they lie: false positives beside a
+    person missed in their frame, misses of people on the spot where they were first seen, and
+    misses at the tracking area's edge (``area`` xmin, ymin, xmax, ymax; None: not counted).
+
+    Args:
+        gt, tracks: (N, 5) and (M, 5) rows frame, id, x, y, z (m); events: py-motmetrics's
+            ``mot_events`` of their match.
+    """
+    xy_gt = {(int(f), int(g)): (x, y) for f, g, x, y, _ in gt}
+    xy_track = {(int(f), int(t)): (x, y) for f, t, x, y, _ in tracks}
+    first = {}
+    for f, g, x, y, _ in gt:
+        first.setdefault(int(g), (x, y))
+    missed: dict[int, list] = {}
+    out = {"displaced_frames": 0, "still_missed_frames": 0, "edge_missed_frames": 0}
+    for (f, _), kind, o in zip(events.index, events.Type, events.OId):
+        if kind == "MISS":
+            x, y = xy_gt[(int(f), int(o))]
+            missed.setdefault(int(f), []).append((x, y))
+            out["still_missed_frames"] += int(np.hypot(x - first[int(o)][0], y - first[int(o)][1]) < STILL_M)
+            if area is not None:
+                x0, y0, x1, y1 = area
+                out["edge_missed_frames"] += int(min(x - x0, y - y0, x1 - x, y1 - y) < EDGE_M)
+    for (f, _), kind, h in zip(events.index, events.Type, events.HId):
+        if kind == "FP" and int(f) in missed:
+            p = np.array(xy_track[(int(f), int(h))])
+            out["displaced_frames"] += int(np.hypot(*(np.array(missed[int(f)]) - p).T).min() < DISPLACED_M)
+    return out
+
+
+def failure_breakdown(gt: np.ndarray, tracks: np.ndarray, fps: float, gate_m: float = 0.5,
+                      area=None) -> dict:
     """Where the misses, false positives and identity switches of a run come from.
 
     Args:
@@ -110,12 +147,15 @@ def failure_breakdown(gt: np.ndarray, tracks: np.ndarray, fps: float, gate_m: fl
         lost_frames: person-frames unmatched after the person's first match;
         ghost_frames: track frames matched to nobody (py-motmetrics's false positives);
         pure_ghost_tracks: track ids matched to nobody in any frame;
-        switches: py-motmetrics's identity switches.
+        switches: py-motmetrics's identity switches;
+        displaced_frames, still_missed_frames, edge_missed_frames: :func:`_where` (``area``, the
+            tracking area, for the last).
         entry_missed_frames + lost_frames are py-motmetrics's misses.
     """
     acc, pairs = evaluation.match(gt, tracks, gate_m)
     return {**_entries(gt, pairs, fps), **_ghosts(tracks, pairs),
-            "switches": int(np.count_nonzero(acc.mot_events.Type == "SWITCH"))}
+            "switches": int(np.count_nonzero(acc.mot_events.Type == "SWITCH")),
+            **_where(gt, tracks, acc.mot_events, area)}
 
 
 def total_breakdown(breakdowns: list[dict]) -> dict:
@@ -148,7 +188,7 @@ def evaluate_run(run_dir: Path, sc: Scenario) -> tuple[dict, dict]:
     gt = evaluation.within_area(evaluation.read_positions(run_dir / "gt.csv"), area)
     tracks = evaluation.within_area(evaluation.read_positions(run_dir / "tracks.csv"), area)
     metrics, _ = evaluation.evaluate(gt, tracks)
-    return metrics, failure_breakdown(gt, tracks, sc.scenario.fps)
+    return metrics, failure_breakdown(gt, tracks, sc.scenario.fps, area=area)
 
 
 def scene_fields(name: str, sc: Scenario, frames: int) -> dict:
@@ -399,6 +439,9 @@ BREAKDOWN_LABELS = (
     ("pure_ghost_tracks", "pure ghost tracks (never matched)"),
     ("switches", "identity switches"),
     ("lost_frames", "lost (person-frames unmatched after the first match)"),
+    ("displaced_frames", f"of the false positives: beside a person missed then (< {DISPLACED_M:g} m)"),
+    ("still_missed_frames", f"of the misses: on the spot where first seen (< {STILL_M:g} m)"),
+    ("edge_missed_frames", f"of the misses: at the tracking area's edge (< {EDGE_M:g} m)"),
 )
 
 

@@ -42,12 +42,33 @@ def test_failure_breakdown_counts_each_kind():
     b = accuracy.failure_breakdown(gt, tracks, FPS)
     assert b == {"entry_missed_frames": 10 + 10 + 30, "never_matched_people": 1,
                  "entry_delays": [10, 0, 0, 30], "late_people": 1, "lost_frames": 20,
-                 "ghost_frames": 10, "pure_ghost_tracks": 1, "switches": 1}
+                 "ghost_frames": 10, "pure_ghost_tracks": 1, "switches": 1,
+                 # everyone stands still; track 900 is 2 m from person 4, the only one it could be beside
+                 "displaced_frames": 0, "still_missed_frames": 70, "edge_missed_frames": 0}
     # the kinds split py-motmetrics's counts, nothing counted twice or left out
     metrics, _ = evaluate(gt, tracks)
     assert b["entry_missed_frames"] + b["lost_frames"] == metrics["misses"]
     assert b["ghost_frames"] == metrics["false_positives"]
     assert b["switches"] == metrics["id_switches"]
+
+
+def test_breakdown_tells_tracks_beside_people_people_on_their_spot_and_at_the_edge():
+    """A walks from (2, 5) at 5 cm a frame, followed exactly for frames 0-19 and 0.7 m to the side
+    for 20-39; B stands 0.1 m inside the area's edge, never tracked; C stands at (8, 8), tracked for
+    frames 0-9 only; track 40 stands at (5, 8), 3 m from anyone, for frames 0-9."""
+    walk = np.arange(40.0)
+    a = np.column_stack([walk, np.full(40, 1.0), 2 + 0.05 * walk, np.full(40, 5.0), np.zeros(40)])
+    a_track = a.copy()
+    a_track[:, 1] = 10
+    a_track[20:, 3] += 0.7
+    gt = _sorted(a, _rows(2, range(20), 5, 0.1), _rows(3, range(20), 8, 8))
+    tracks = _sorted(a_track, _rows(30, range(10), 8, 8), _rows(40, range(10), 5, 8))
+    b = accuracy.failure_breakdown(gt, tracks, FPS, area=(0, 0, 10, 10))
+    assert (b["lost_frames"], b["entry_missed_frames"], b["ghost_frames"]) == (20 + 10, 20, 20 + 10)
+    assert b["displaced_frames"] == 20  # A's track beside A; track 40 beside nobody
+    assert b["still_missed_frames"] == 20 + 10  # B and C; A had walked 1 m when first missed
+    assert b["edge_missed_frames"] == 20  # B
+    assert accuracy.failure_breakdown(gt, tracks, FPS)["edge_missed_frames"] == 0  # no area given
 
 
 def test_total_breakdown_sums_scenes_and_pools_delays():
