@@ -1,9 +1,12 @@
 """The ``mhtrack`` command line: help, version, and the argument forms (no server, no OpenCL)."""
 
+import json
+import shutil
 import socket
 from importlib import metadata
 from pathlib import Path
 
+import cv2
 import pytest
 
 import mhtrack
@@ -371,3 +374,20 @@ def test_config_show_leaves_the_token_out(tmp_path, capsys):
     assert load_config(shown).server.token == "" and load_config(shown).server.port == 7710
     assert cli.main(["config", "--show"]) == 0
     assert "token is set" not in capsys.readouterr().out
+
+
+@pytest.mark.render
+def test_a_corrupt_jpeg_frame_is_a_camera_problem_event_and_tracking_goes_on(one_frame_source, tmp_path):
+    source = tmp_path / "source"
+    shutil.copytree(one_frame_source, source)
+    png = source / "cam2" / "000000.png"
+    data = bytearray(cv2.imencode(".jpg", cv2.imread(str(png)))[1].tobytes())
+    middle = (data.find(b"\xff\xda") + len(data)) // 2
+    data[middle:middle + 16] = bytes(b ^ 0xFF for b in data[middle:middle + 16])  # bits flipped mid-scan
+    png.unlink()
+    (source / "cam2" / "000000.jpg").write_bytes(bytes(data))
+    assert cli.main(["track", "--input", str(source), "--out", str(tmp_path / "run"), "-q"]) == 0
+    events = [json.loads(line) for line in (tmp_path / "run" / "events.jsonl").read_text().splitlines()]
+    problems = [e for e in events if e["type"] == "camera_problem"]
+    assert len(problems) == 1 and problems[0]["frame"] == 0, events
+    assert problems[0]["message"].startswith("camera cam2: 000000.jpg is damaged (decoder: Corrupt JPEG data")

@@ -103,3 +103,41 @@ def test_cameras_of_different_sizes_are_processed_at_one_size(tmp_path, rng):
     scale = np.array([80 / 120, 60 / 70])
     np.testing.assert_allclose(u_resampled, (u_native + 0.5) * scale - 0.5, atol=1e-9)
     assert np.array_equal(front, front2)
+
+
+def test_jpegs_cut_short_or_corrupt_are_left_out_with_a_problem(tmp_path, rng, capfd):
+    """OpenCV decodes a damaged JPEG as far as it can, saying so only on stderr: such a frame is
+    left out with a problem for its camera, its neighbours decode as they are."""
+    frames = _folder(tmp_path, rng, n=4)
+    for name in ("cam0", "cam1"):
+        for i, f in enumerate(frames[name]):
+            (tmp_path / name / f"{i:06d}.png").unlink()
+            (tmp_path / name / f"{i:06d}.jpg").write_bytes(cv2.imencode(".jpg", f)[1].tobytes())
+    cut = tmp_path / "cam0" / "000001.jpg"
+    cut.write_bytes(cut.read_bytes()[:-40])
+    flipped = tmp_path / "cam1" / "000002.jpg"
+    data = bytearray(flipped.read_bytes())
+    scan = data.find(b"\xff\xda")
+    middle = (scan + len(data)) // 2
+    data[middle:middle + 16] = bytes(b ^ 0xFF for b in data[middle:middle + 16])
+    flipped.write_bytes(bytes(data))
+    assert cv2.imdecode(np.frombuffer(bytes(data), np.uint8), cv2.IMREAD_COLOR) is not None  # decodes, wrongly
+    src = FolderSource(tmp_path)
+    capfd.readouterr()
+    assert src.read(0).complete and not src.read(0).problems
+    fs = src.read(1)
+    assert fs.images[0] is None and fs.images[1] is not None
+    assert fs.problems == ["camera cam0: 000001.jpg is damaged (decoder: Premature end of JPEG file)"]
+    fs = src.read(2)
+    assert fs.images[0] is not None and fs.images[1] is None and len(fs.problems) == 1
+    assert fs.problems[0].startswith("camera cam1: 000002.jpg is damaged (decoder: Corrupt JPEG data")
+    assert "Corrupt JPEG" not in capfd.readouterr().err  # an event now, not a line on stderr
+
+
+def test_pngs_cut_short_are_left_out_with_a_problem(tmp_path, rng):
+    _folder(tmp_path, rng, n=3)
+    cut = tmp_path / "cam1" / "000001.png"
+    cut.write_bytes(cut.read_bytes()[:-20])
+    fs = FolderSource(tmp_path).read(1)
+    assert fs.images[0] is not None and fs.images[1] is None
+    assert fs.problems == ["camera cam1: 000001.png unreadable"]

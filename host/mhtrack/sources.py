@@ -5,15 +5,21 @@ camera, either an image sequence ``<camera>/<number>.png`` (also .jpg, .bmp; the
 frame) or a video ``<camera>.mkv`` (also .mp4, .avi). The simulator writes such folders, with the
 frame rate in ``scenario.toml``.
 
-A missing or unreadable frame never stops the source: that camera's image is ``None`` for the
-frame and the problem is reported in :attr:`FrameSet.problems`; a camera that fails
-``STOPPED_AFTER`` frames in a row is reported as stopped until it delivers again.
+A missing, unreadable or damaged frame never stops the source: that camera's image is ``None`` for
+the frame and the problem is reported in :attr:`FrameSet.problems`; a camera that fails
+``STOPPED_AFTER`` frames in a row is reported as stopped until it delivers again. A JPEG cut short
+or with corrupt data is dropped, not used as far as it decodes: the garbage blocks of a part-decoded
+view would be foreground to the background model, and what is detected in them ghosts.
 """
 
 from __future__ import annotations
 
+import os
+import tempfile
+import threading
 import tomllib
 from concurrent.futures import ThreadPoolExecutor
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -27,6 +33,13 @@ IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".bmp")
 VIDEO_EXTENSIONS = (".mkv", ".mp4", ".avi")
 DEFAULT_FPS = 25.0
 STOPPED_AFTER = 5
+# libjpeg reports a file cut short or corrupt entropy-coded data only as a warning printed on
+# stderr (jerror.h: JWRN_JPEG_EOF; JWRN_HIT_MARKER, JWRN_EXTRANEOUS_DATA, JWRN_HUFF_BAD_CODE, ...)
+# and OpenCV returns the part-decoded image as if it were whole, so the warnings are read back
+# from stderr while the frames decode. (A flip in a coefficient's value bits leaves the code
+# lengths intact: no decoder can see it.)
+DAMAGE_WARNINGS = ("Corrupt JPEG data", "Premature end of JPEG file")
+_STDERR_LOCK = threading.Lock()  # file descriptor 2 is the process's: one capture at a time
 
 
 @dataclass
@@ -46,6 +59,39 @@ class FrameSet:
     @property
     def complete(self) -> bool:
         return all(img is not None for img in self.images)
+
+
+@contextmanager
+def _stderr_captured():
+    """What is written to file descriptor 2 (C libraries included) inside the block: a list of
+    lines, filled when the block ends (and left empty where descriptor 2 is closed)."""
+    lines: list[str] = []
+    with _STDERR_LOCK, tempfile.TemporaryFile() as sink:
+        try:
+            saved = os.dup(2)
+        except OSError:
+            yield lines
+            return
+        os.dup2(sink.fileno(), 2)
+        try:
+            yield lines
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+            sink.seek(0)
+            lines.extend(sink.read().decode(errors="replace").splitlines(keepends=True))
+
+
+def _decoded(fn, *args):
+    """``fn(*args)`` with stderr captured: (its result, the lines that are the decoder's
+    :data:`DAMAGE_WARNINGS`); whatever else was written goes on to stderr."""
+    with _stderr_captured() as printed:
+        result = fn(*args)
+    damage = [line for line in printed if any(w in line for w in DAMAGE_WARNINGS)]
+    rest = "".join(line for line in printed if line not in damage)
+    if rest:
+        os.write(2, rest.encode())
+    return result, damage
 
 
 class _ImageSequence:
@@ -160,7 +206,7 @@ class FolderSource:
     def _check_sizes(self) -> None:
         for cam, reader in zip(self.cameras, self._readers):
             for i in range(min(reader.count, 10)):
-                img, _ = reader.read(i)
+                (img, _), _ = _decoded(reader.read, i)  # a damaged frame is reported when read
                 if img is not None:
                     if img.shape[:2] != (cam.height, cam.width):
                         raise SourceError(f"{self.folder}: camera {cam.name} delivers {img.shape[1]}x{img.shape[0]} "
@@ -189,7 +235,9 @@ class FolderSource:
         The cameras' files are decoded in parallel (OpenCV releases the GIL while it decodes)."""
         def one(reader):
             return reader.read(index) if index < reader.count else (None, "past its last frame")
-        results = list(self._pool.map(one, self._readers))
+        results, damage = _decoded(lambda: list(self._pool.map(one, self._readers)))
+        if damage:
+            self._blame(index, results)
         images, problems = [], []
         for k, (cam, native, (img, problem)) in enumerate(zip(self.cameras, self._native, results)):
             if img is not None and img.shape[:2] != (native.height, native.width):
@@ -205,6 +253,17 @@ class FolderSource:
                 self._failures[k] = 0
             images.append(img)
         return FrameSet(index, images, problems)
+
+    def _blame(self, index: int, results: list) -> None:
+        """The decoder warned of damage while the cameras' images of frame ``index`` decoded in
+        parallel, naming no file: each image is decoded again alone, and where the decoder warns
+        again its entry of ``results`` becomes (None, problem)."""
+        for k, reader in enumerate(self._readers):
+            if isinstance(reader, _ImageSequence) and results[k][0] is not None:
+                path = reader.files[reader.first + index]
+                _, damage = _decoded(cv2.imread, str(path), cv2.IMREAD_COLOR)
+                if damage:
+                    results[k] = (None, f"{path.name} is damaged (decoder: {damage[0].strip()})")
 
     def __len__(self) -> int:
         return self.frame_count
