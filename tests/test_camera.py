@@ -147,6 +147,10 @@ def test_invalid_cameras_rejected():
         Camera("c", K + [[0, 3, 0], [0, 0, 0], [0, 0, 0]], None, np.eye(3), np.zeros(3), 640, 480)
     with pytest.raises(CalibrationError, match="image size"):
         Camera("c", K, None, np.eye(3), np.zeros(3), 0, 480)
+    # finite, but infinite in the float32 numbers of the kernels
+    for K_, t in ((K * [[1e300], [1e300], [1]], np.zeros(3)), (K, [0, 0, 1e300])):
+        with pytest.raises(CalibrationError, match="beyond ±3.4e38, the range of the float32"):
+            Camera("c", K_, None, np.eye(3), t, 640, 480)
 
 
 def test_calibration_dir_sorted(tmp_path, rng):

@@ -78,6 +78,11 @@ class Camera:
                                    f"(camera_matrix[0][1] = {K[0, 1]})")
         if not np.allclose(R @ R.T, np.eye(3), atol=1e-5) or np.linalg.det(R) < 0:
             raise CalibrationError(f"camera {self.name!r}: R is not a rotation matrix")
+        with np.errstate(over="ignore"):
+            in_float32 = all(np.all(np.isfinite(v.astype(np.float32))) for v in (K, t, dist))
+        if not in_float32:  # the kernels compute in float32 (packed), where such values are inf
+            raise CalibrationError(f"camera {self.name!r}: calibration values beyond ±3.4e38, the range of the "
+                                   f"float32 numbers the device computes with")
         if int(self.width) <= 0 or int(self.height) <= 0:
             raise CalibrationError(f"camera {self.name!r}: image size must be positive, "
                                    f"got {self.width}x{self.height}")
