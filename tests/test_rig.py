@@ -33,6 +33,14 @@ def test_seen_floor_is_where_two_footprints_overlap():
         seen_floor([_down("a", 0.0, 0.0), _down("b", 9.0, 0.0)])
 
 
+def test_seen_floor_is_not_lost_to_a_camera_kilometres_away():
+    """A calibration that puts a camera 1e30 m away once set the search grid's size, so that no
+    cell was seen twice; that camera is now left for check_views to name."""
+    cams = [_down("a", 2.0, 3.0), _down("b", 3.0, 3.0)]
+    far = Camera("far", cams[0].K, None, cams[0].R, cams[0].t - cams[0].R @ [1e30, 0.0, 0.0], 400, 400)
+    assert seen_floor(cams + [far]) == seen_floor(cams)
+
+
 def test_areas_come_from_the_configuration_else_the_room_else_the_seen_floor():
     cams = [_down("a", 2.0, 3.0), _down("b", 3.0, 3.0)]
     given = resolve_areas((1.0, 1.0, 4.0, 4.0), (), (0.5, 0.5, 8.5, 6.5), cams)

@@ -127,10 +127,19 @@ def _floor_hits(cam: Camera) -> np.ndarray:
 def seen_floor(cameras: list[Camera], views: int = MIN_VIEWS_TO_LOCATE) -> tuple[float, float, float, float]:
     """The bounding box (xmin, ymin, xmax, ymax) of the floor points that ``views`` cameras see
     whole (:func:`coverage`), on a ``SEEN_FLOOR_STEP_M`` grid. Raises :class:`RigError` if none."""
-    hits = np.concatenate([_floor_hits(c) for c in cameras])
-    lo, hi = hits.min(axis=0), hits.max(axis=0)
-    step = max(SEEN_FLOOR_STEP_M, float(np.max(hi - lo)) / 800)  # at most 800 x 800 points
-    counts = coverage(cameras, (lo[0], lo[1], hi[0], hi[1]), step)
+    hits = [_floor_hits(c) for c in cameras]
+    if views >= 2:
+        # a point that two cameras see lies in both their bounds: a bound that meets no other
+        # (a camera that looks elsewhere, or one its calibration puts kilometres away) is left out
+        # of the grid, whose size it would set
+        boxes = [(h.min(axis=0), h.max(axis=0)) for h in hits]
+        hits = [h for i, (h, (lo, hi)) in enumerate(zip(hits, boxes))
+                if any(np.all(lo <= hi_b) and np.all(lo_b <= hi) for j, (lo_b, hi_b) in enumerate(boxes) if j != i)]
+    counts = np.zeros((0, 0))
+    if hits:
+        lo, hi = np.concatenate(hits).min(axis=0), np.concatenate(hits).max(axis=0)
+        step = max(SEEN_FLOOR_STEP_M, float(np.max(hi - lo)) / 800)  # at most 800 x 800 points
+        counts = coverage(cameras, (lo[0], lo[1], hi[0], hi[1]), step)
     iy, ix = np.nonzero(counts >= views)
     if not len(ix):
         raise RigError(f"no floor point is seen by {views} of the {len(cameras)} cameras "
