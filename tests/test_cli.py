@@ -391,3 +391,28 @@ def test_a_corrupt_jpeg_frame_is_a_camera_problem_event_and_tracking_goes_on(one
     problems = [e for e in events if e["type"] == "camera_problem"]
     assert len(problems) == 1 and problems[0]["frame"] == 0, events
     assert problems[0]["message"].startswith("camera cam2: 000000.jpg is damaged (decoder: Corrupt JPEG data")
+
+
+@pytest.mark.render
+@pytest.mark.parametrize("fx, t_scale, message", [
+    (1e-9, 1.0, "camera cam1: its calibration (fx 1e-09, fy 1e-09, "),
+    (None, 1e300, "cam1.yml: camera 'cam1': calibration values beyond ±3.4e38"),
+])
+def test_an_absurd_calibration_is_refused_at_start_in_one_line(one_frame_source, tmp_path, capsys, fx, t_scale,
+                                                              message):
+    from mhtrack.camera import load_calibration
+    source = tmp_path / "source"
+    shutil.copytree(one_frame_source, source)
+    path = source / "calibration" / "cam1.yml"
+    cam = load_calibration(path)
+    K = cam.K.copy()
+    if fx is not None:
+        K[0, 0] = K[1, 1] = fx
+    fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_WRITE)
+    for key, value in (("image_width", cam.width), ("image_height", cam.height), ("camera_matrix", K),
+                       ("R", cam.R), ("tvec", cam.t.reshape(3, 1) * t_scale)):
+        fs.write(key, value)
+    fs.release()
+    assert cli.main(["track", "--input", str(source), "--out", str(tmp_path / "run"), "-q"]) == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err and len(err.strip().splitlines()) == 1, err

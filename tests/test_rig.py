@@ -5,8 +5,8 @@ import pytest
 
 from mhtrack.camera import Camera
 from mhtrack.config import from_dict, load_config
-from mhtrack.rig import (DETECTION_INSET_M, PERSON_TOP_M, RigError, coverage, coverage_warning, crossing_angles,
-                         crossing_warning, resolve_areas, room_tracking_area, seen_floor)
+from mhtrack.rig import (DETECTION_INSET_M, PERSON_TOP_M, Areas, RigError, check_views, coverage, coverage_warning,
+                         crossing_angles, crossing_warning, resolve_areas, room_tracking_area, seen_floor)
 
 
 def _down(name, x, y, z=3.0, hfov=90.0):
@@ -39,6 +39,33 @@ def test_seen_floor_is_not_lost_to_a_camera_kilometres_away():
     cams = [_down("a", 2.0, 3.0), _down("b", 3.0, 3.0)]
     far = Camera("far", cams[0].K, None, cams[0].R, cams[0].t - cams[0].R @ [1e30, 0.0, 0.0], 400, 400)
     assert seen_floor(cams + [far]) == seen_floor(cams)
+
+
+def test_check_views_refuses_calibrations_under_which_a_camera_cannot_watch_the_area():
+    areas = Areas((1.0, 1.0, 4.0, 4.0), (1.25, 1.25, 3.75, 3.75), "the configuration")
+    good = [_down("a", 2.0, 3.0), _down("b", 3.0, 3.0)]
+    # a camera that sees part of the area passes, even a part between the area's sample points
+    corner = Camera.look_at("corner", (0.0, 0.0, 3.0), (0.5, 0.5, 0.0), (400, 300), 40.0)
+    check_views(good + [corner], areas)
+    hall = Areas((0.0, 0.0, 300.0, 300.0), (1.0, 1.0, 299.0, 299.0), "the configuration")
+    check_views([Camera.look_at("patch", (151.3, 150.4, 1.0), (151.5, 150.4, 0.0), (400, 300), 10.0)], hall)
+    K, R, t = good[0].K, good[0].R, good[0].t
+    tiny = K.copy()
+    tiny[0, 0] = tiny[1, 1] = 1e-9
+    bad = {"fx = fy = 1e-9": Camera("bad", tiny, None, R, t, 400, 400),
+           "a camera 1e30 m away": Camera("bad", K, None, R, t * 1e30, 400, 400)}
+    for why, cam in bad.items():
+        with pytest.raises(RigError, match=r"camera bad: its calibration \(fx .* projects all of the tracking "
+                                           r"area \[1.0, 1.0, 4.0, 4.0\] \(from the configuration\) into "
+                                           r".* px² of its image"):
+            check_views(good + [cam], areas)
+            pytest.fail(why)
+    up = Camera.look_at("bad", (2.0, 3.0, 3.0), (2.0, 3.0, 9.0), (400, 400), 90.0)
+    with pytest.raises(RigError, match="camera bad: the tracking area .* lies wholly behind it"):
+        check_views(good + [up], areas)
+    away = Camera.look_at("bad", (2.5, 2.5, 3.0), (2.5, 30.0, 3.0), (400, 300), 30.0)
+    with pytest.raises(RigError, match=r"camera bad: none of the tracking area .* falls in its 400x300 image"):
+        check_views(good + [away], areas)
 
 
 def test_areas_come_from_the_configuration_else_the_room_else_the_seen_floor():

@@ -32,7 +32,7 @@ from mhtrack.ops.occlusion import OcclusionTest
 from mhtrack.ops.occupancy import Occupancy
 from mhtrack.ops.pom import OccupancyMap, PomParams, block_strips
 from mhtrack.ops.project import REGION_BEHIND, REGION_OUTSIDE, BoxProjector, ProjectedBounds
-from mhtrack.rig import (Areas, RigError, coverage_warning, crossing_warning, resolve_areas, room_size,
+from mhtrack.rig import (Areas, RigError, check_views, coverage_warning, crossing_warning, resolve_areas, room_size,
                          room_tracking_area)
 from mhtrack.robustness.background_update import BackgroundUpdate, region_mask
 from mhtrack.robustness.empty_room import SurfaceMaps, first_background
@@ -474,9 +474,11 @@ class DeviceObserver:
 def areas_in_force(source: FolderSource, cfg: Config) -> tuple[Config, Areas, list[str]]:
     """``cfg`` with the tracking and detection areas of ``source``'s rig in force
     (:func:`mhtrack.rig.resolve_areas`), the areas, and warnings where the rig sees part of the
-    tracking area with too few cameras or from too few directions."""
+    tracking area with too few cameras or from too few directions. Raises :class:`RigError` where a
+    camera's calibration cannot be watching the tracking area (:func:`mhtrack.rig.check_views`)."""
     areas = resolve_areas(cfg.areas.tracking_area, cfg.areas.detection_area, room_tracking_area(source.folder),
                           source.cameras)
+    check_views(source.cameras, areas)
     cfg = dataclasses.replace(cfg, areas=dataclasses.replace(cfg.areas, tracking_area=areas.tracking,
                                                              detection_area=areas.detection))
     warnings = [coverage_warning(source.cameras, areas.tracking), crossing_warning(source.cameras, areas.tracking)]

@@ -15,6 +15,7 @@ so that a person registered at the edge is not dropped again at once.
 asks for as many views as the rig has there (never fewer than ``MIN_VIEWS_TO_LOCATE``), and
 :func:`coverage_warning` says at start where part of the tracking area has fewer, and
 :func:`crossing_warning` where the cameras that see it all look from nearly one direction.
+:func:`check_views` refuses a calibration under which a camera cannot be watching the tracking area.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from mhtrack.camera import Camera
@@ -37,6 +39,10 @@ SEEN_FLOOR_STEP_M = 0.1
 # Larger tracking areas are refused: the 0.1 m grids of the coverage checks hold 10^7 cells at
 # this size (a hall of 316 x 316 m), and beyond it soon more than memory
 MAX_AREA_M2 = 1.0e5
+# a calibration that squeezes the whole tracking area into less than this of its image (fx = 1e-9,
+# a camera 1e30 m away) is no camera's that watches it
+MIN_VIEW_PX2 = 1.0
+VIEW_SAMPLES = 33  # points along each side of the area, and of the image, that check_views projects
 # two views whose floor lines cross at less than this locate a person about three times worse
 # along them than across (1 / sin 20°)
 WEAK_CROSSING_DEG = 20.0
@@ -208,6 +214,61 @@ def resolve_areas(tracking_area, detection_area, room_area, cameras: list[Camera
         raise RigError(f"the detection area {list(d)} must lie inside the tracking area {list(t)} "
                        f"(from {origin})")
     return Areas(tuple(map(float, t)), tuple(map(float, d)), origin)
+
+
+def check_views(cameras: list[Camera], areas: Areas) -> None:
+    """Raises :class:`RigError` for the first camera whose calibration cannot be that of a camera
+    watching the tracking area: the area's points (a grid on the floor and at ``PERSON_TOP_M``) in
+    front of it project all into less than ``MIN_VIEW_PX2`` of its image (their convex hull), or
+    the area lies wholly behind it or outside its image (no point of it projects into the image
+    and no pixel's ray meets it there). A camera that sees part of the area passes. Non-finite
+    pixels are left out: with values in float32's range (:class:`~mhtrack.camera.Camera` refuses
+    others) only a rational model's vanishing denominator, far outside the view, gives them."""
+    area = areas.tracking
+    where = f"the tracking area {list(area)} (from {areas.origin})"
+    x0, y0, x1, y1 = area
+    gx, gy = np.meshgrid(np.linspace(x0, x1, VIEW_SAMPLES), np.linspace(y0, y1, VIEW_SAMPLES))
+    points = np.concatenate([np.stack([gx, gy, np.full_like(gx, z)], -1).reshape(-1, 3) for z in (0.0, PERSON_TOP_M)])
+    for cam in cameras:
+        px, front = cam.project(points)
+        px = px[front & np.all(np.isfinite(px), axis=-1)]
+        if not len(px):
+            raise RigError(f"camera {cam.name}: {where} lies wholly behind it: check its calibration (the sign and "
+                           f"units of tvec), or leave the camera out with cameras.names")
+        spread = _hull_px2(px)
+        if spread < MIN_VIEW_PX2:
+            distance = float(np.linalg.norm(cam.centre - [(x0 + x1) / 2, (y0 + y1) / 2, 0.0]))
+            raise RigError(f"camera {cam.name}: its calibration (fx {cam.K[0, 0]:.3g}, fy {cam.K[1, 1]:.3g}, "
+                           f"{distance:.3g} m from the area) projects all of {where} into {spread:.2g} px² of "
+                           f"its image: check the calibration")
+        if not (cam.in_image(px).any() or _rays_meet(cam, area)):
+            raise RigError(f"camera {cam.name}: none of {where} falls in its {cam.width}x{cam.height} image: "
+                           f"check its calibration, or leave the camera out with cameras.names")
+
+
+def _hull_px2(pixels: np.ndarray) -> float:
+    """Area (px²) of the convex hull of (n, 2) finite pixels, scaled to unit size first so that
+    float32 (cv2.convexHull's) loses nothing at any size."""
+    centre = pixels.mean(axis=0)
+    scale = float(np.max(np.abs(pixels - centre)))
+    if scale == 0:
+        return 0.0
+    hull = cv2.convexHull(((pixels - centre) / scale).astype(np.float32))
+    return float(cv2.contourArea(hull)) * scale ** 2
+
+
+def _rays_meet(cam: Camera, area) -> bool:
+    """True where the ray of some pixel of a ``VIEW_SAMPLES`` grid over ``cam``'s image meets
+    ``area`` on the floor or at ``PERSON_TOP_M``: it sees a part of the area too small for the
+    area's own grid to land in."""
+    x0, y0, x1, y1 = area
+    u, v = np.meshgrid(np.linspace(0, cam.width - 1, VIEW_SAMPLES), np.linspace(0, cam.height - 1, VIEW_SAMPLES))
+    pixels = np.column_stack([u.ravel(), v.ravel()])
+    for z in (0.0, PERSON_TOP_M):
+        p, hit = cam.pixel_to_plane(pixels, z)
+        if np.any(hit & (p[:, 0] >= x0) & (p[:, 0] <= x1) & (p[:, 1] >= y0) & (p[:, 1] <= y1)):
+            return True
+    return False
 
 
 def coverage_warning(cameras: list[Camera], area, views: int = MIN_VIEWS_TO_LOCATE) -> str | None:
