@@ -1,7 +1,10 @@
-"""``mhtrack replay`` / ``serve`` / ``client`` as separate processes on 127.0.0.1."""
+"""``mhtrack replay`` and ``serve`` as separate processes on 127.0.0.1, and ``mhtrack client``
+against them (in this process but for the end-to-end run of ``test_replay_and_client_commands``)."""
 
+import contextlib
 import csv
 import http.client
+import io
 import json
 import os
 import re
@@ -13,9 +16,11 @@ import sys
 import threading
 import time
 from pathlib import Path
+from unittest import mock
 
 import pytest
 
+from mhtrack import cli
 from server_helpers import FakeEngine, fake_position, record_fake
 
 pytestmark = pytest.mark.server
@@ -36,9 +41,19 @@ def _start(args, tmp_path, env=None, http_port=0):
     return proc, int(line.rsplit(":", 1)[1])
 
 
-def _client(port, *args, env=None):
+def _client_process(port, *args, env=None):
     return subprocess.run(MHTRACK + ["client", *args, "--port", str(port)], capture_output=True, text=True,
                           timeout=30, env=env)
+
+
+def _client(port, *args, env=None):
+    """``mhtrack client`` run in this process (the server is the process under test; a client
+    process would add a second of start-up per call), answered as subprocess.run answers."""
+    out, err = io.StringIO(), io.StringIO()
+    with mock.patch.dict(os.environ, env if env is not None else os.environ, clear=True), \
+            contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        code = cli.main(["client", *args, "--port", str(port)])
+    return subprocess.CompletedProcess(["mhtrack", "client", *args], code, out.getvalue(), err.getvalue())
 
 
 def _interrupt(proc):
@@ -60,24 +75,24 @@ def test_replay_and_client_commands(tmp_path):
     proc, port = _start(["replay", str(tmp_path / "run"), "--token", "tk"], tmp_path)
     try:
         time.sleep(0.3)
-        out = _client(port, "get_targets", "ids=[2]", 'fields=["id", "position"]', "--compact")
+        out = _client_process(port, "get_targets", "ids=[2]", 'fields=["id", "position"]', "--compact")
         assert out.returncode == 0, out.stderr
         got = json.loads(out.stdout)
         assert got["targets"][0]["position"] == pytest.approx(fake_position(2, got["frame"], fps), abs=2e-6)
-        refused = _client(port, "standby")
+        refused = _client_process(port, "standby")
         assert refused.returncode == 1 and refused.stderr.strip() == \
             "mhtrack client: unauthorized: standby needs the server's token"
-        assert _client(port, "9", "--token", "tk").returncode == 0  # standby by its number
-        assert json.loads(_client(port, "get_state").stdout)["state"] == "standby"
-        _client(port, "start", "--token", "tk")
-        sub = _client(port, "subscribe", 'fields=["id"]', "events=false", "--count", "3", "--compact")
+        assert _client_process(port, "9", "--token", "tk").returncode == 0  # standby by its number
+        assert json.loads(_client_process(port, "get_state").stdout)["state"] == "standby"
+        _client_process(port, "start", "--token", "tk")
+        sub = _client_process(port, "subscribe", 'fields=["id"]', "events=false", "--count", "3", "--compact")
         lines = sub.stdout.strip().splitlines()
         assert sub.returncode == 0 and json.loads(lines[0]) == {"sub": 1}
         updates = [json.loads(x) for x in lines[-3:]]
         assert [u["frame"] - updates[0]["frame"] for u in updates] == [0, 1, 2]
-        bad = _client(port, "ping", "verbose")
+        bad = _client_process(port, "ping", "verbose")
         assert bad.returncode == 2 and "not KEY=VALUE" in bad.stderr
-        bad = _client(port, "ping", "verbose=1")
+        bad = _client_process(port, "ping", "verbose=1")
         assert bad.returncode == 1 and "bad_argument" in bad.stderr
     finally:
         code, err = _interrupt(proc)
