@@ -7,7 +7,7 @@ import pytest
 
 from conftest import REPO
 from mhtrack import camera
-from mhtrack.ops import bgsub, likelihood, pom, project, tvl1
+from mhtrack.ops import bgsub, likelihood, occupancy, pom, project, tvl1
 
 DEFINE = re.compile(r"^#define\s+(\w+)\s+([-+0-9.eEf]+)\b", re.M)
 
@@ -26,6 +26,7 @@ def _defines(name: str) -> dict[str, float]:
     ("bgsub.cl", "FOREGROUND_VALUE", bgsub.FOREGROUND),
     ("bgsub.cl", "SHADOW_VALUE", bgsub.SHADOW),
     ("occupancy.cl", "FOREGROUND_VALUE", bgsub.FOREGROUND),
+    ("occupancy.cl", "CHUNK", occupancy.CHUNK),
     ("likelihood.cl", "TILE_INTS", likelihood.TILE_INTS),
     ("tvl1.cl", "HALO", tvl1.HALO),
     ("tvl1.cl", "VEC", tvl1.VEC),

@@ -17,6 +17,8 @@ import pyopencl as cl
 
 from mhtrack.device import Device
 
+CHUNK = 8  # columns per work-item of integral_columns (kernels/occupancy.cl)
+
 
 class Occupancy:
     """Integral images and rectangle occupancy for M cameras of H x W pixels."""
@@ -57,7 +59,7 @@ class Occupancy:
         cl.enqueue_nd_range_kernel(q, self._rows, (self.device.round_up(self.height + 1, self._local_rows),
                                                    self.cameras), (self._local_rows, 1))
         self._columns.set_args(self.integral, w, h)
-        column_items = (self.width + 7) // 8  # 8 columns per work-item (kernels/occupancy.cl CHUNK)
+        column_items = -(-self.width // CHUNK)
         cl.enqueue_nd_range_kernel(q, self._columns, (self.device.round_up(column_items, self._local_columns),
                                                       self.cameras), (self._local_columns, 1))
 
