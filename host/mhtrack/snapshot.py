@@ -54,10 +54,8 @@ ONLINE_PARAMS = (
     "lighting.enabled",
 )
 # Online parameters whose range while the tracker runs is narrower than a config file's (the file's
-# serves offline runs too), as (lowest, highest). The particle filters cost about 2.5 us per particle
-# and frame set in 4 views (PoCL on the 2-core reference VM: the tracker's update took 8 ms at 2000
-# particles, 20 ms at 8000, 82 ms at 32 000): 10 000 add about 20 ms to the default's 8, less than a
-# frame period at 25 fps, where 1 000 000 took 9 s a frame set (0.11 fps).
+# serves offline runs too), as (lowest, highest): the filters' cost grows with the particle budget,
+# and this one keeps their update within a frame period at 25 fps (docs/protocol.md, set_param).
 ONLINE_RANGES = {"tracker.particle_budget": (1, 10_000)}
 
 

@@ -93,8 +93,8 @@ class BgsubParams:
 def choose_storage(storage: str) -> str:
     """``float32`` or ``float16`` for the model; ``auto`` is float32 on every device.
 
-    Measured (bench/RESULTS.md): on PoCL float16 storage is no faster (the kernel is bound by its
-    arithmetic there, not by memory), and everywhere its 11-bit mantissa cannot hold the small
+    On PoCL float16 storage is no faster (the kernel is bound by its arithmetic there, not by
+    memory; docs/benchmarks.md#bgsub), and everywhere its 11-bit mantissa cannot hold the small
     mean steps of a slow learning rate (a mean near 200 moves in steps of 0.125, so it stays where
     the first frames put it); it is used only on request.
     """

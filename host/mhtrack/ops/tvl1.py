@@ -50,7 +50,7 @@ class TVL1Params:
 PRESETS: dict[str, TVL1Params] = {
     "opencv": TVL1Params(),
     # For tracking at 376x240: 4 halving levels, one warp each of 2 x [3x3 median, 6 iterations]
-    # (bench/RESULTS.md has its speed and accuracy).
+    # (docs/benchmarks.md#tvl1 has its speed and accuracy).
     "realtime": TVL1Params(scales=4, scale_step=0.5, warps=1, inner_iterations=6, outer_iterations=2,
                            median_filter=3),
 }

@@ -12,8 +12,8 @@ moment. The tracker refuses a candidate whose mean distance to its surroundings 
 under ``GHOST_DISTANCE``, and the engine re-learns the background there, so that the ghost is gone
 the next frame. A ghost registered beside the person who walked away from it matched less well
 while they stood close; targets standing still are checked again every half second, and dropped as
-ghosts where they match their surroundings. (On a first scene of two people present at start, 2026-12-22: ghosts 0.42-0.56,
-people 0.61-0.87.)
+ghosts where they match their surroundings. How ``GHOST_DISTANCE`` was chosen is in
+docs/tracking.md.
 """
 
 from __future__ import annotations
