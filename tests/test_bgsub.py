@@ -253,13 +253,11 @@ def test_agrees_with_opencv_mog2_on_cdnet_highway(device, shared_data):
 
 def test_frames_from_device_buffers_give_the_same_result(device, rng):
     """Host arrays, a device buffer of M*H*W*3 bytes, and frames written straight into
-    ``frames`` (apply(None)) are the same input; from_config takes the config's sections."""
+    ``frames`` (apply(None)) are the same input."""
     import pyopencl as cl
 
-    from mhtrack.config import Config, with_value
-    cfg = with_value(with_value(Config(), "background.modes", 3), "lighting.bins", 16)
     cams, h, w = 2, 9, 14
-    subs = [BackgroundSubtractor.from_config(device, cfg, cams, h, w) for _ in range(3)]
+    subs = [BackgroundSubtractor(device, cams, h, w, BackgroundConfig(modes=3), v_bins=16) for _ in range(3)]
     assert subs[0].modes == 3 and subs[0].v_bins == 16
     for frame in scene_video(rng, cams, h, w, 5):
         subs[0].apply(frame)

@@ -37,7 +37,7 @@ from dataclasses import dataclass
 import numpy as np
 import pyopencl as cl
 
-from mhtrack.config import BackgroundConfig, Config
+from mhtrack.config import BackgroundConfig
 from mhtrack.device import Device
 
 PLANES_PER_MODE = 5
@@ -188,14 +188,6 @@ class BackgroundSubtractor:
         cl.enqueue_fill_buffer(self.device.queue, self.modes_used, np.uint8(0), 0, self.model_plane)
         cl.enqueue_fill_buffer(self.device.queue, self.model, np.uint8(0), 0, self.model.size)
         self.frame_number = 0
-
-    @classmethod
-    def from_config(cls, device: Device, config: Config, cameras: int, height: int, width: int
-                    ) -> "BackgroundSubtractor":
-        """A subtractor with the config's ``background`` section, ``lighting.bins`` and
-        ``device.model_storage``."""
-        return cls(device, cameras, height, width, config.background, v_bins=config.lighting.bins,
-                   storage=config.device.model_storage)
 
     def _upload(self, frames) -> None:
         if frames is None:  # already written into self.frames by the caller
