@@ -9,7 +9,7 @@ import time
 import pytest
 
 from mhtrack.client import Client, ClientError
-from mhtrack.config import from_dict
+from mhtrack.config import ServerConfig, from_dict
 from mhtrack.server.service import Service, Session, Subscription
 from mhtrack.snapshot import TargetState
 from server_helpers import FakeEngine, RawClient, running, wait_for
@@ -99,7 +99,7 @@ def test_an_update_is_serialised_once_per_distinct_field_set(monkeypatch):
     monkeypatch.setattr(TargetState, "to_dict",
                         lambda self, fields=None: calls.append(fields) or to_dict(self, fields))
     engine = FakeEngine(n_targets=5)
-    service = Service(engine, from_dict({}))
+    service = Service(engine, ServerConfig())
     got = []
     for _ in range(40):
         session = Session(push=got.append)

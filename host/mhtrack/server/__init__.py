@@ -49,7 +49,7 @@ class LiveServer:
         from mhtrack.server.service import Service
         from mhtrack.server.tcp import TcpServer
         sc = config.server
-        self.service = Service(engine, config, recorder=recorder, state=state)
+        self.service = Service(engine, sc, config.areas, recorder=recorder, state=state)
         host = sc.host if host is None else host
         self.tcp = TcpServer(self.service, host, sc.port if port is None else port, sc)
         if http_port is None:

@@ -231,11 +231,12 @@ class DashboardServer:
     async def dashboard_state(self) -> dict:
         s = self.service
         images = await asyncio.to_thread(s.engine.latest_images)
-        cfg = getattr(s.engine, "cfg", s.config)  # a tracker engine holds the areas of its rig
+        engine_cfg = getattr(s.engine, "cfg", None)  # a tracker engine holds the areas of its rig
+        areas = engine_cfg.areas if engine_cfg is not None else s.areas
         return {"state": s.state_dict(), "snapshot": s.latest.to_dict(),
                 "zones": [z.to_json() for z in s.zones.zones()],
                 "intruding": [{"zone": z, "id": i} for z, i in s.zones.intruding()],
-                "areas": {"tracking": list(cfg.areas.tracking_area), "detection": list(cfg.areas.detection_area)},
+                "areas": {"tracking": list(areas.tracking_area), "detection": list(areas.detection_area)},
                 "images": {k: [int(v.shape[1]), int(v.shape[0])] for k, v in images.items()}}
 
     async def _image(self, key: str) -> bytes | None:

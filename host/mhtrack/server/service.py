@@ -22,7 +22,7 @@ import threading
 import time
 from dataclasses import dataclass, field
 
-from mhtrack.config import Config, ConfigError
+from mhtrack.config import AreasConfig, ConfigError, ServerConfig
 from mhtrack.server import protocol as P
 from mhtrack.server.zones import Zone, ZoneError, ZoneMonitor
 from mhtrack.snapshot import Snapshot
@@ -100,23 +100,26 @@ class Service:
 
     Args:
         engine: an object following :class:`mhtrack.snapshot.Engine`.
-        config: the configuration ([server] token, zones and max_subscriptions, [areas] for the dashboard);
-            without a token one is generated (``token_generated``), which control then needs.
+        settings: the [server] section (token, zones, max_subscriptions); without a token one is
+            generated (``token_generated``), which control then needs.
+        areas: the [areas] the dashboard draws where the engine holds none of its own (default: none).
         recorder: optional :class:`mhtrack.recorder.Recorder` that gets every snapshot and event.
         state: the state to begin in (running, standby or stopped).
     """
 
-    def __init__(self, engine, config: Config, recorder=None, state: str = RUNNING):
+    def __init__(self, engine, settings: ServerConfig, areas: AreasConfig | None = None, recorder=None,
+                 state: str = RUNNING):
         if state not in (RUNNING, STANDBY, STOPPED):
             raise ValueError(f"state must be running, standby or stopped, got {state!r}")
         self.engine = engine
-        self.config = config
+        self.settings = settings
+        self.areas = areas or AreasConfig()
         self.recorder = recorder
-        self.zones = ZoneMonitor(Zone.from_config(z) for z in config.server.zone)
+        self.zones = ZoneMonitor(Zone.from_config(z) for z in settings.zone)
         # never open to whoever can connect: without a token configured, a random one, which
         # serve() prints and writes to a file only the user can read
-        self.token_generated = not config.server.token
-        self.token = config.server.token or secrets.token_urlsafe(32)
+        self.token_generated = not settings.token
+        self.token = settings.token or secrets.token_urlsafe(32)
         self.latest = Snapshot(frame=-1, timestamp=0.0)
         self.events = collections.deque(maxlen=EVENT_HISTORY)
         self.sessions: set[Session] = set()
@@ -377,7 +380,7 @@ class Service:
             raise P.ProtocolError(P.BAD_REQUEST, "subscribe needs a TCP connection")
         if "zone" in args and self.zones.get(args["zone"]) is None:
             raise P.ProtocolError(P.NOT_FOUND, f"no zone named {args['zone']!r}")
-        limit = self.config.server.max_subscriptions
+        limit = self.settings.max_subscriptions
         if len(session.subscriptions) >= limit:  # each one costs every frame: bounded per client
             raise P.ProtocolError(P.TOO_MANY_SUBSCRIPTIONS, f"a client may hold {limit} subscriptions; "
                                   "unsubscribe one first")
