@@ -45,8 +45,7 @@ def main(argv=None) -> int:
         for case in suite.cases:
             case.repeats, case.warmup = 3, 1
     print(f"# {datetime.date.today().isoformat()} — {machine_line(device)}")
-    records = [suite.run_case(c, progress=lambda s: print(s, end="", file=sys.stderr, flush=True))
-               for c in suite.cases]
+    records = [suite.run_case(c) for c in suite.cases]
     print(table(records, suite.bandwidth_gbs))
     if args.json:
         save_json(records, args.json)

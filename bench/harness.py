@@ -90,13 +90,16 @@ class Suite:
             self._bandwidth = copy_bandwidth_gbs(self.device)
         return self._bandwidth
 
-    def run_case(self, case: Case, progress: Callable[[str], None] = print) -> Record:
+    def run_case(self, case: Case, progress: bool = True) -> Record:
+        """Time ``case``; ``progress``: a bar on stderr (a line every tenth when not a terminal)."""
+        from mhtrack.progress import Progress
         state = case.setup(self.rng)
         for _ in range(case.warmup):
             case.ours(state)
             if case.reference is not None:
                 case.reference(state)
         ours, ref = [], []
+        bar = Progress(case.repeats, f"  {case.name} [{case.size}]", unit="runs", enabled=progress)
         for i in range(case.repeats):
             if i % 5 == 0:  # fresh inputs now and then, so that no cache flatters either side
                 state = case.setup(self.rng)
@@ -108,8 +111,8 @@ class Suite:
                 t0 = time.perf_counter()
                 case.reference(state)
                 ref.append((time.perf_counter() - t0) * 1e3)
-            progress(f"\r  {case.name} [{case.size}] {i + 1}/{case.repeats}")
-        progress("\n")
+            bar.update()
+        bar.close()
         ours_ms = statistics.median(ours)
         ref_ms = statistics.median(ref) if ref else None
         achieved = case.bytes_moved / (ours_ms / 1e3) / 1e9 if case.bytes_moved else 0.0

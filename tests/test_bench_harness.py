@@ -33,10 +33,22 @@ def test_suite_runs_a_case_and_reports_ratio(device):
 
     suite = Suite(device)
     rec = suite.run_case(Case("copy", "4 MB", setup, ours, reference, "numpy.copyto", 2 * n * 4,
-                              repeats=6, warmup=1, extra=extra), progress=lambda s: None)
+                              repeats=6, warmup=1, extra=extra), progress=False)
     assert rec.ours_ms > 0 and rec.reference_ms > 0
     assert rec.speedup == rec.reference_ms / rec.ours_ms
     assert rec.extra["max_abs_error"] == 0.0
     assert 0 < rec.bandwidth_fraction < 10
     text = table([rec], suite.bandwidth_gbs)
     assert "| copy | 4 MB |" in text and "numpy.copyto" in text
+
+
+def test_progress_is_the_commands_plain_lines_when_not_a_terminal(device, capsys):
+    """The harness reports progress as every mhtrack command does (mhtrack.progress): a log gets
+    plain lines and a summary, not a line redrawn with carriage returns."""
+    suite = Suite(device)
+    suite.run_case(Case("noop", "1", lambda rng: None, lambda s: None, None, "-", 0, repeats=5, warmup=0))
+    err = capsys.readouterr().err
+    assert "\r" not in err
+    lines = err.splitlines()
+    assert lines[0].startswith("  noop [1]: run 1/5 (20 %)") and lines[-2].startswith("  noop [1]: run 5/5 (100 %)")
+    assert lines[-1].startswith("  noop [1]: 5 runs in ")
