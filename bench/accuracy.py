@@ -31,7 +31,8 @@ from pathlib import Path
 
 import numpy as np
 
-from mhtrack import evaluation, track
+from mhtrack import evaluation
+from mhtrack.apps import track
 from mhtrack.config import ConfigError, load_config
 from mhtrack.rig import DETECTION_INSET_M
 from mhtrack.simulator.render import SimulatorError

@@ -2,7 +2,7 @@
 over a suite of simulated scenes, the occupancy map against the thesis's floor scan.
 
 Each scene is rendered into a temporary folder; both of the tracker's ways of finding people run
-on the same pre-processed frame sets, with no tracking (:func:`mhtrack.detect.detections`): the
+on the same pre-processed frame sets, with no tracking (:func:`mhtrack.apps.detect.detections`): the
 peaks of the occupancy map whose box is filled in enough views (``map``) and the floor scan
 (``scan``), with the built-in configuration otherwise. Each is scored as on Wildtrack (MODA, MODP,
 precision, recall; matched at 0.5 m) inside the scenario's own tracking area. Rows are cached in
@@ -36,7 +36,7 @@ SCORES = ("moda", "modp", "precision", "recall")
 def detect_scene(sim: Path, frames: int, device) -> dict[str, np.ndarray]:
     """Each method's detections over the first ``frames`` frame sets of the rendered scene ``sim``:
     {name: (D, 4) frame, x, y, score}."""
-    from mhtrack.detect import detections
+    from mhtrack.apps.detect import detections
     from mhtrack.pipeline import areas_in_force
     from mhtrack.sources import FolderSource
     cfg = load_config(None)

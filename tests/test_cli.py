@@ -10,7 +10,7 @@ import cv2
 import pytest
 
 import mhtrack
-from mhtrack import cli
+from mhtrack.apps import cli
 
 
 def _flat(text: str) -> str:
@@ -164,7 +164,7 @@ def test_a_folder_named_mhtrack_where_it_runs_does_not_hide_the_shipped_files(tm
     import sys
     (tmp_path / "mhtrack").mkdir()
     code = ("from mhtrack.robustness.lighting import LightingClassifier; LightingClassifier.load(None)\n"
-            "from mhtrack.demo import scenario_path; assert scenario_path('s5_2_1_four_targets').is_file()\n"
+            "from mhtrack.apps.demo import scenario_path; assert scenario_path('s5_2_1_four_targets').is_file()\n"
             "from mhtrack.server.http import _static_files; assert 'index.html' in _static_files()\n"
             "from mhtrack.device import kernels_dir; assert (kernels_dir() / 'pom.cl').is_file()\n")
     done = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True)

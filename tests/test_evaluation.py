@@ -346,7 +346,8 @@ def test_read_detections_and_bad_files(tmp_path):
 def test_evaluate_scores_one_segment_of_a_recording(tmp_path, capsys, monkeypatch):
     """A recording that spans a stop and a start holds two passes of the source, both from frame 0:
     evaluate scores the one asked for, and refuses to merge them."""
-    from mhtrack import cli, evaluation
+    from mhtrack import evaluation
+    from mhtrack.apps import cli
     for plot in ("plot_target", "plot_trajectories"):  # the plots have tests of their own; here they cost seconds
         monkeypatch.setattr(evaluation, plot, lambda *args, **kwargs: None)
     from mhtrack.recorder import Recorder

@@ -8,8 +8,8 @@ import sys
 import numpy as np
 import pytest
 
+from mhtrack.apps.fusion_experiment import RecordingObserver, load_records, read_table
 from mhtrack.evaluation import evaluate, read_events, read_positions, within_area
-from mhtrack.robustness.fusion_experiment import RecordingObserver, load_records, read_table
 
 pytestmark = [pytest.mark.slow, pytest.mark.render]
 

@@ -1,5 +1,6 @@
-"""The layout shows the architecture: import paths are file paths, and the kernels' wrappers in
-``ops`` know nothing of the tracker that uses them. And the package's text files are UTF-8."""
+"""The layout shows the architecture: import paths are file paths, the kernels' wrappers in
+``ops`` know nothing of the tracker that uses them, and the library nothing of the applications
+built on it. And the package's text files are UTF-8."""
 
 import ast
 from pathlib import Path
@@ -67,6 +68,15 @@ def test_every_import_path_is_a_file_path():
 def test_ops_do_not_import_the_tracker():
     offenders = {(f.name, name) for f in (PACKAGE / "ops").glob("*.py") for name in _imports(f)
                  if name.startswith("mhtrack.tracking")}
+    assert not offenders
+
+
+def test_the_library_does_not_import_the_applications():
+    """The applications (mhtrack.apps: the command, track, demo, detect, the 5.5 experiment) are
+    built on the library; nothing outside them imports them."""
+    library = [f for f in PACKAGE.rglob("*.py") if (PACKAGE / "apps") not in f.parents]
+    offenders = {(str(f.relative_to(PACKAGE)), name) for f in library for name in _imports(f)
+                 if name.startswith("mhtrack.apps") and f.name != "__main__.py"}
     assert not offenders
 
 

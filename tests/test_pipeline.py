@@ -38,7 +38,7 @@ def _scenario(frames=75, res=(224, 144)):
 def tiny_run(tmp_path_factory):
     from mhtrack.simulator.scenario import from_dict as scenario_from_dict
     from mhtrack.simulator.writer import simulate
-    from mhtrack.track import run
+    from mhtrack.apps.track import run
     root = tmp_path_factory.mktemp("pipeline")
     sim = simulate(scenario_from_dict(_scenario()), root / "sim", progress=False)
     cfg = from_dict({"flow": {"enabled": False}, "lighting": {"enabled": False},
@@ -78,7 +78,7 @@ def test_run_folder_contents(tiny_run):
 def test_the_floor_scan_tracks_both_people(tiny_run, tmp_path):
     """Detection by the thesis's floor scan instead of the occupancy map: both people registered,
     kept apart and tracked as closely as with the map."""
-    from mhtrack.track import run
+    from mhtrack.apps.track import run
     sim, _ = tiny_run
     cfg = from_dict({"flow": {"enabled": False}, "lighting": {"enabled": False},
                      "background": {"learning_rate": 0.002}, "tracker": {"particle_budget": 600},
@@ -127,7 +127,7 @@ def test_the_map_and_the_floor_scan_both_find_both_people(tiny_run):
     both people within 0.3 m once they have stood in the views for a few frames, with no phantom;
     the cell scores for the heat maps (map occupancy, mean box fill) lie in [0, 1]."""
     from mhtrack.config import load_config
-    from mhtrack.detect import detections
+    from mhtrack.apps.detect import detections
     from mhtrack.device import default_device
     from mhtrack.pipeline import areas_in_force
     from mhtrack.sources import FolderSource
@@ -188,7 +188,7 @@ def test_light_drop_rebuilds_the_background_and_keeps_both_people(tmp_path):
     every view is covered, detection pauses meanwhile, and both keep their identities."""
     from mhtrack.simulator.scenario import from_dict as scenario_from_dict
     from mhtrack.simulator.writer import simulate
-    from mhtrack.track import run
+    from mhtrack.apps.track import run
     data = _scenario(frames=130)
     data["light"] = [{"position": [3.0, 3.0, 2.95], "schedule": [[0, 1.0], [44, 1.0], [45, 0.12]]}]
     # paths that turn, so that the people move across every view and expose what they hid
@@ -532,7 +532,7 @@ def test_people_present_at_start_leave_no_ghost_when_they_walk_away(tmp_path):
     a ghost and re-learned, no track stays behind, and no person is ever taken for a ghost."""
     from mhtrack.simulator.scenario import from_dict as scenario_from_dict
     from mhtrack.simulator.writer import simulate
-    from mhtrack.track import run
+    from mhtrack.apps.track import run
     data = _scenario(frames=110, res=(376, 240))
     starts = {1: (2.0, 2.0), 2: (4.0, 1.5)}
     data["target"][0]["path"] = [[0, *starts[1]], [40, *starts[1]], [109, 4.2, 3.8]]
@@ -565,7 +565,7 @@ def test_people_standing_from_the_first_frame_are_tracked_from_the_start(tmp_pat
     registered within a second and tracked to the end; without it, neither is ever seen."""
     from mhtrack.simulator.scenario import from_dict as scenario_from_dict
     from mhtrack.simulator.writer import simulate
-    from mhtrack.track import run
+    from mhtrack.apps.track import run
     data = _scenario(frames=60, res=(376, 240))
     data["target"][0]["path"] = [[0, 2.0, 2.0], [59, 2.0, 2.0]]
     data["target"][1]["path"] = [[0, 4.0, 3.5], [59, 4.0, 3.5]]

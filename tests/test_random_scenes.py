@@ -6,7 +6,7 @@ import tomllib
 import numpy as np
 import pytest
 
-from mhtrack.cli import main
+from mhtrack.apps.cli import main
 from mhtrack.rig import coverage
 from mhtrack.simulator.random_scenes import (FLOOR_PER_PERSON_M2, MIN_SEPARATION_M, Mix, random_scenario_text,
                                              write_random_suite)

@@ -255,7 +255,7 @@ def test_the_run_folder_keeps_the_configuration_but_not_the_token(tmp_path, monk
     every other key is kept, and replay still takes the areas from it."""
     import dataclasses
 
-    from mhtrack import track
+    from mhtrack.apps import track
     from mhtrack.config import load_config, to_dict
     from server_helpers import make_scene
 

@@ -153,7 +153,7 @@ def test_empty_areas_validate_and_given_ones_are_checked():
 
 @pytest.mark.render
 def test_track_takes_the_room_from_the_input_and_warns_where_few_cameras_see(tmp_path, capsys):
-    from mhtrack import track
+    from mhtrack.apps import track
     from mhtrack.simulator.scenario import loads_scenario
     from mhtrack.simulator.writer import simulate
     from test_simulator import tiny

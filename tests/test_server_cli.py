@@ -20,7 +20,7 @@ from unittest import mock
 
 import pytest
 
-from mhtrack import cli
+from mhtrack.apps import cli
 from server_helpers import FakeEngine, fake_position, record_fake
 
 pytestmark = pytest.mark.server

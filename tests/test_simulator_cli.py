@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from conftest import REPO
+from mhtrack.apps.cli import main
 from mhtrack.camera import load_calibration
-from mhtrack.cli import main
 from mhtrack.simulator import scene
 from mhtrack.simulator.render import INSUFFICIENT_BELOW, SATURATED_ABOVE, Renderer
 from mhtrack.simulator.scenario import load_scenario

@@ -1,9 +1,9 @@
-"""RUN/top_view.png (mhtrack.track.top_view): the tracks on the floor in metres, with the ground truth."""
+"""RUN/top_view.png (mhtrack.apps.track.top_view): the tracks on the floor in metres, with the ground truth."""
 
 import cv2
 import numpy as np
 
-from mhtrack.track import GT_GREY, ground_truth_paths, top_view
+from mhtrack.apps.track import GT_GREY, ground_truth_paths, top_view
 
 GREY = round(float(GT_GREY) * 255)
 

@@ -1,3 +1,3 @@
-from mhtrack.cli import main
+from mhtrack.apps.cli import main
 
 raise SystemExit(main())

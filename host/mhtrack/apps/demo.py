@@ -26,7 +26,8 @@ def run(out, scenario: str = DEFAULT_SCENARIO, frames: int | None = None, config
     """Simulate ``scenario`` into ``out/sim``, track it into ``out/run``, evaluate into
     ``out/eval`` inside the tracking area in force (the scenario's, unless ``config`` sets one);
     returns the metrics. Without ``config``: the built-in one."""
-    from mhtrack import evaluation, track
+    from mhtrack import evaluation
+    from mhtrack.apps import track
     from mhtrack.config import Config, load_config
     from mhtrack.simulator.scenario import load_scenario
     from mhtrack.simulator.writer import simulate

@@ -74,7 +74,8 @@ def _evaluate_detections(args) -> int:
 
 
 def _detect(args) -> int:
-    from mhtrack import config, detect
+    from mhtrack import config
+    from mhtrack.apps import detect
     from mhtrack.snapshot import SourceError
     cfg = config.load_config(args.config)
     try:
@@ -89,7 +90,8 @@ def _detect(args) -> int:
 
 
 def _track(args) -> int:
-    from mhtrack import config, track
+    from mhtrack import config
+    from mhtrack.apps import track
     from mhtrack.snapshot import SourceError
     cfg = config.load_config(args.config)
     try:
@@ -127,7 +129,8 @@ def _train_light(args) -> int:
 
 
 def _demo(args) -> int:
-    from mhtrack import config, demo, evaluation
+    from mhtrack import config, evaluation
+    from mhtrack.apps import demo
     from mhtrack.simulator.render import SimulatorError
     from mhtrack.snapshot import SourceError
     cfg = config.load_config(args.config) if args.config else None
@@ -144,7 +147,7 @@ def _demo(args) -> int:
 
 def _experiment_fusion(args) -> int:
     from mhtrack import config
-    from mhtrack.robustness import fusion_experiment
+    from mhtrack.apps import fusion_experiment
     from mhtrack.simulator.render import SimulatorError
     from mhtrack.snapshot import SourceError
     cfg = config.load_config(args.config) if args.config else None
@@ -400,7 +403,7 @@ def _simulate(args) -> int:
         return 2
     path = args.scenario
     if not path.exists():  # a shipped scenario's name, as demo --scenario takes it
-        from mhtrack.demo import scenario_path
+        from mhtrack.apps.demo import scenario_path
         try:
             path = scenario_path(str(path))
         except FileNotFoundError as exc:

@@ -166,10 +166,10 @@ def mode_config(cfg, mode: str):
 
 
 def track_mode(sim: Path, cfg, out: Path, frames: int | None, label: str, progress: bool) -> int:
-    """Track ``sim`` with ``cfg`` into the run folder ``out`` (``mhtrack.track.run``), recording the
+    """Track ``sim`` with ``cfg`` into the run folder ``out`` (``mhtrack.apps.track.run``), recording the
     hypotheses' distances (``hypotheses.npz``, ``likelihood.csv``); returns the number of frames
     tracked."""
-    from mhtrack import track
+    from mhtrack.apps import track
     records: list[dict] = []
 
     def record(engine):
@@ -386,8 +386,8 @@ def run(out, scenario: str = DEFAULT_SCENARIO, frames: int | None = None, config
         sim: an existing simulator output folder to track instead of rendering ``scenario``.
         stretch: frames of each lighting stretch of ``likelihood.png``.
     """
+    from mhtrack.apps.demo import scenario_path
     from mhtrack.config import Config
-    from mhtrack.demo import scenario_path
     from mhtrack.simulator.scenario import load_scenario
     from mhtrack.simulator.writer import simulate
     from mhtrack.sources import FolderSource
