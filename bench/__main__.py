@@ -29,7 +29,8 @@ def main(argv=None) -> int:
         return detection.main(argv[1:])
     parser = argparse.ArgumentParser(prog="python -m bench", description=__doc__)
     parser.add_argument("names", nargs="*", help=f"benchmarks to run (default all): {', '.join(available())}")
-    parser.add_argument("--json", type=Path, help="write the records to this JSON file")
+    parser.add_argument("--json", type=Path, help="write the records, machine and date to this JSON file "
+                        "(python -m bench.report puts them into docs/benchmarks.md)")
     parser.add_argument("--quick", action="store_true", help="fewer repeats (a smoke run)")
     args = parser.parse_args(argv)
     unknown = sorted(set(args.names) - set(available()))
@@ -40,7 +41,10 @@ def main(argv=None) -> int:
     device = Device()
     suite = Suite(device)
     for name in args.names or available():
+        first = len(suite.cases)
         importlib.import_module(f"bench.bench_{name}").register(suite)
+        for case in suite.cases[first:]:
+            case.benchmark = name
     if args.quick:
         for case in suite.cases:
             case.repeats, case.warmup = 3, 1
@@ -48,7 +52,7 @@ def main(argv=None) -> int:
     records = [suite.run_case(c) for c in suite.cases]
     print(table(records, suite.bandwidth_gbs))
     if args.json:
-        save_json(records, args.json)
+        save_json(records, args.json, device, suite.bandwidth_gbs)
     return 0
 
 

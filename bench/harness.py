@@ -35,6 +35,7 @@ class Case:
     repeats: int = 20
     warmup: int = 3
     extra: Callable | None = None  # extra(state) -> dict of accuracy figures etc. for the record
+    benchmark: str = ""  # the bench_<name> module that registered it
 
 
 @dataclass
@@ -51,6 +52,7 @@ class Record:
     bytes: int
     bandwidth_fraction: float | None
     extra: dict = field(default_factory=dict)
+    benchmark: str = ""
 
 
 def _spread(samples: list[float]) -> float:
@@ -122,7 +124,7 @@ class Suite:
             reference_spread_ms=_spread(ref) if ref else None,
             speedup=(ref_ms / ours_ms) if ref_ms else None, bytes=case.bytes_moved,
             bandwidth_fraction=(achieved / self.bandwidth_gbs) if case.bytes_moved else None,
-            extra=case.extra(state) if case.extra else {},
+            extra=case.extra(state) if case.extra else {}, benchmark=case.benchmark,
         )
 
 
@@ -146,6 +148,27 @@ def table(records: list[Record], bandwidth_gbs: float) -> str:
     return "\n".join(lines)
 
 
-def save_json(records: list[Record], path) -> None:
-    with open(path, "w") as fh:
-        json.dump([asdict(r) for r in records], fh, indent=1)
+def commit() -> str | None:
+    """The checkout's commit (short hash, ``+`` where the tree differs from it); None outside git."""
+    import subprocess
+    from pathlib import Path
+    root = Path(__file__).resolve().parents[1]
+    try:
+        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=root, capture_output=True, text=True,
+                              check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root,
+                               capture_output=True, text=True, check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return None
+    return head + ("+" if dirty else "")
+
+
+def save_json(records: list[Record], path, device, bandwidth_gbs: float, date: str | None = None) -> None:
+    """One run's records with what bench.report needs to show them: the UTC date and time
+    (ISO 8601), the machine and device, the commit and the copy bandwidth (GB/s)."""
+    import datetime
+    date = date or datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
+    result = {"date": date, "machine": machine_line(device), "commit": commit(), "bandwidth_gbs": bandwidth_gbs,
+              "records": [asdict(r) for r in records]}
+    with open(path, "w", encoding="utf-8") as fh:
+        json.dump(result, fh, indent=1)
