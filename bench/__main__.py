@@ -1,7 +1,8 @@
 """``python -m bench [NAMES ...] [--json FILE]``: run the benchmarks and print a table.
 
 ``python -m bench accuracy --suite DIR ...`` runs the accuracy suite instead (:mod:`bench.accuracy`),
-``python -m bench detection --suite DIR ...`` detection alone over a suite (:mod:`bench.detection`)."""
+``python -m bench detection --suite DIR ...`` detection alone over a suite (:mod:`bench.detection`),
+``python -m bench stress [--seconds S] ...`` the live service under issue 26's load (:mod:`bench.stress`)."""
 
 import argparse
 import datetime
@@ -27,6 +28,9 @@ def main(argv=None) -> int:
     if argv[:1] == ["detection"]:
         from bench import detection
         return detection.main(argv[1:])
+    if argv[:1] == ["stress"]:
+        from bench import stress
+        return stress.main(argv[1:])
     parser = argparse.ArgumentParser(prog="python -m bench", description=__doc__)
     parser.add_argument("names", nargs="*", help=f"benchmarks to run (default all): {', '.join(available())}")
     parser.add_argument("--json", type=Path, help="write the records, machine and date to this JSON file "
