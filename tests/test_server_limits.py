@@ -149,6 +149,22 @@ def test_a_subscription_flood_freezes_nobody():
     assert flooded > 1e6  # the flood was answered (errors after the 16th), not ignored
 
 
+def test_the_answers_of_a_burst_leave_in_few_writes():
+    """A write per answer made a flood cost the loop more in system calls than in requests."""
+    with running(FakeEngine(fps=FPS)) as st:
+        raw = RawClient(_port(st))
+        raw.send(b'{"id": 0, "cmd": "ping"}\n')
+        assert raw.answer()["ok"]
+        writer = next(iter(st.server.tcp.connections)).writer
+        writes = []
+        write = writer.write
+        writer.write = lambda data: (writes.append(data), write(data))[-1]
+        raw.send(b"".join(b'{"id": %d, "cmd": "ping"}\n' % i for i in range(1, 321)))
+        assert [raw.answer()["id"] for _ in range(320)] == list(range(1, 321))
+        raw.close()
+    assert len(writes) <= 40, f"320 answers in {len(writes)} writes"
+
+
 def _idle_sockets(port, n, source="127.0.0.1"):
     socks = []
     for _ in range(n):

@@ -4,8 +4,9 @@ Per client, answers and pushed updates are queued separately: answers are never 
 that sends requests without reading the answers is simply not read from once ``ANSWER_BACKLOG``
 answers wait), pushed updates sit in a bounded queue whose oldest entries are dropped and counted
 when the client does not keep up. Each client has its own writer task, so a stalled client delays
-nobody else, and the engine runs in its own thread. A client's requests are handled one per turn
-of the loop, so that a flooding client takes its share of the loop, not all of it.
+nobody else, and the engine runs in its own thread. A client's requests are handled 16 per turn
+of the loop, so that a flooding client takes its share of the loop, not all of it, and their
+answers leave in one write.
 
 Places are bounded ([server] max_clients in all, max_clients_per_peer from one address), and a
 connection that sends no valid request within idle_timeout_s is closed, so that connections that
@@ -28,6 +29,9 @@ log = logging.getLogger("mhtrack.server")
 
 ANSWER_BACKLOG = 64     # answers waiting before the client's requests are no longer read
 WRITE_BATCH = 64        # messages written per drain
+# requests handled before a connection yields to the loop: their answers then leave in one write,
+# where one write per answer cost a flood more than the requests themselves
+REQUESTS_PER_TURN = 16
 READ_CHUNK = 65536
 FAREWELL_S = 1.0        # how long a closing connection's last answers may take to go out
 
@@ -111,11 +115,12 @@ class Connection:
                     partial, skipping = bytearray(), False
                 if not skipping:
                     partial += rest
-                for line in lines:
+                for n, line in enumerate(lines, 1):
                     if self.closed or self.closing:
                         return
                     await self._handle_line(line)
-                    await asyncio.sleep(0)  # one request per turn: a flood shares the loop with the others
+                    if n % REQUESTS_PER_TURN == 0:  # a flood shares the loop with the others
+                        await asyncio.sleep(0)
                 if not skipping and len(partial) > self.max_line_bytes:
                     self._answer(self._too_long())
                     partial, skipping = bytearray(), True
