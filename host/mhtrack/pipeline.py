@@ -25,6 +25,7 @@ import time
 import numpy as np
 
 from mhtrack.config import Config, ConfigError
+from mhtrack.health import engine_health
 from mhtrack.ops.bgsub import BackgroundSubtractor
 from mhtrack.ops.claimed import ClaimedCounts, ClaimedTables
 from mhtrack.ops.hypotheses import HypothesisKernels
@@ -577,8 +578,11 @@ class TrackerEngine:
         timings.update(self.tracker.timings_ms)
         timings["total"] = 1e3 * (time.perf_counter() - t0)
         self._images = {name: img for name, img in zip(self.cameras, images) if img is not None}
+        health = engine_health(self.cameras, self.source.camera_states(), self.background_update.cameras_updating(),
+                               self.tracker.detection_views, self.cfg.detector.enabled)
         snap = Snapshot(self.index, self.index / self.fps, tuple(self._target_states()), dict(self.lighting),
-                        "updating" if self.background_update.active else "idle", timings, tuple(events + ev.events))
+                        "updating" if self.background_update.active else "idle", timings, tuple(events + ev.events),
+                        health=health)
         self.index += 1
         return snap
 

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from mhtrack import config as _config
+from mhtrack.health import Health
 from mhtrack.recorder import SEGMENT_STARTED, event_segments, recorded_lines
 from mhtrack.snapshot import (BACKGROUND_STATES, SERVER_EVENT_TYPES, TARGET_STATES, OnlineParams, Snapshot, SourceError,
                               TargetState)
@@ -41,6 +42,9 @@ _REQUIRED_COLUMNS = ("frame", "id", "x", "y", "z", "vx", "vy", "vz")
 # raised afresh by the replaying server and its recorder (which marks segments of its own)
 _NOT_REPLAYED = (*SERVER_EVENT_TYPES, SEGMENT_STARTED)
 _VIDEO_SUFFIXES = (".mkv", ".avi", ".mp4", ".mov")
+# A recording holds no capture times, and its positions are of the past whatever they were: a robot
+# that reaches a replay by mistake must not take them for the room's now.
+REPLAY_HEALTH = Health(notes=("replay of a recording: the positions are not of the room now",))
 
 
 def _read_tracks(path: Path) -> dict[tuple[int, int], list[dict]]:
@@ -143,7 +147,9 @@ class ReplayEngine:
     Trajectories are rebuilt from the recorded positions; with ``input_dir`` (a simulator output
     folder: ``<camera>/%06d.png`` or ``<camera>.mkv`` plus ``calibration/``) the camera images are
     shown and each target's box is projected into every camera (``regions``); ``views`` are then the cameras the box projects into. The frame rate is ``fps`` if given, else
-    ``RUN/run.json``'s, else the scenario's in ``input_dir``, else 25.
+    ``RUN/run.json``'s, else the scenario's in ``input_dir``, else 25. The snapshots' capture time
+    is when the replay read the frame (the recording holds none) and their health is never ok
+    (:data:`REPLAY_HEALTH`).
 
     Args:
         run_dir: the recording folder.
@@ -254,7 +260,7 @@ class ReplayEngine:
         self._read_videos(frame)
         return Snapshot(frame=frame, timestamp=frame / self.fps, targets=tuple(targets),
                         lighting=dict(self._lighting), background_update=self._background,
-                        timings_ms={}, events=tuple(events))
+                        timings_ms={}, events=tuple(events), health=REPLAY_HEALTH)
 
     def _read_videos(self, frame: int) -> None:
         """Videos are read in order as the frames advance; image folders are read on demand."""

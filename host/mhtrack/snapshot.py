@@ -18,6 +18,9 @@ Event dicts (``Snapshot.events``) always carry ``type`` and ``frame``; the types
 - ``state`` with ``state`` (running / standby / stopped) and ``source_ended`` (raised by the server);
   ``tracker_reset`` with ``reason`` (raised by the server where a frame failed and the engine
   recovered: the targets are dropped, the source goes on with the next frame).
+
+Times of day (``capture_time``, ``publish_time``, ``valid_until``) are Unix times in seconds, of
+the server's clock.
 """
 
 from __future__ import annotations
@@ -29,6 +32,7 @@ from typing import Mapping, Protocol, runtime_checkable
 import numpy as np
 
 from mhtrack import config as _config
+from mhtrack.health import Health
 
 TARGET_STATES = ("tracking", "coasting", "lost")
 BACKGROUND_STATES = ("idle", "updating")
@@ -125,6 +129,13 @@ class Snapshot:
         background_update: "idle" or "updating" (the background model update procedure runs).
         timings_ms: pipeline stage -> milliseconds spent on it this frame.
         events: event dicts raised this frame, each with "type" and "frame" (see the module doc).
+        capture_time: when the frame set was captured, Unix time (s): a time the source gives, else
+            the live service sets the time the engine began to read it.
+        publish_time: when the live service published the snapshot, Unix time (s).
+        valid_until: until when its positions may be used, Unix time (s): ``capture_time`` plus
+            [server] lifespan_ms (set by the live service).
+        health: whether the positions can be trusted (:class:`mhtrack.health.Health`); the engine
+            gives its part, the live service the rest.
     """
 
     frame: int
@@ -134,6 +145,24 @@ class Snapshot:
     background_update: str = "idle"
     timings_ms: Mapping[str, float] = field(default_factory=dict)
     events: tuple[dict, ...] = ()
+    capture_time: float | None = None
+    publish_time: float | None = None
+    valid_until: float | None = None
+    health: Health = field(default_factory=Health)
+
+    @property
+    def latency_ms(self) -> float | None:
+        """Milliseconds from capture to publication (None until both are known)."""
+        if self.capture_time is None or self.publish_time is None:
+            return None
+        return 1e3 * (self.publish_time - self.capture_time)
+
+    def freshness(self) -> dict:
+        """The frame, time and freshness fields every interface carries (docs/protocol.md)."""
+        latency = self.latency_ms
+        return {"frame": self.frame, "timestamp": self.timestamp, "capture_time": self.capture_time,
+                "publish_time": self.publish_time, "latency_ms": None if latency is None else round(latency, 3),
+                "valid_until": self.valid_until, "health": self.health.to_dict()}
 
     def target(self, target_id: int) -> TargetState | None:
         for t in self.targets:
@@ -143,8 +172,7 @@ class Snapshot:
 
     def to_dict(self, fields=None) -> dict:
         """JSON-ready dict; ``fields`` selects the target fields."""
-        return {"frame": self.frame, "timestamp": self.timestamp,
-                "targets": [t.to_dict(fields) for t in self.targets],
+        return {**self.freshness(), "targets": [t.to_dict(fields) for t in self.targets],
                 "lighting": dict(self.lighting), "background_update": self.background_update,
                 "timings_ms": dict(self.timings_ms), "events": [dict(e) for e in self.events]}
 
@@ -164,7 +192,9 @@ class Engine(Protocol):
     fps: float  # frame rate of the source (frames/s); the server plays the source at this rate, 0 = unpaced
 
     def step(self) -> Snapshot | None:
-        """Process the next frame; None when the source has ended."""
+        """Process the next frame; None when the source has ended. The snapshot's ``capture_time``
+        (where the source gives one) and ``health`` are what the engine knows; the server sets the
+        rest of the freshness fields."""
 
     def latest_images(self) -> dict[str, np.ndarray]:
         """Image key ("cam0", "cam0:foreground") -> (H, W, 3) BGR uint8 image of the last frame."""

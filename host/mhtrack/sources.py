@@ -27,6 +27,7 @@ import cv2
 import numpy as np
 
 from mhtrack.camera import CalibrationError, Camera, load_calibration_dir
+from mhtrack.health import camera_state
 from mhtrack.snapshot import SourceError
 
 IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".bmp")
@@ -229,6 +230,11 @@ class FolderSource:
     @property
     def camera_names(self) -> list[str]:
         return [c.name for c in self.cameras]
+
+    def camera_states(self) -> list[str]:
+        """Each camera's state after the last frame set read (:func:`mhtrack.health.camera_state`):
+        up, lagging (it failed its last frames) or stopped (``STOPPED_AFTER`` or more in a row)."""
+        return [camera_state(n, STOPPED_AFTER) for n in self._failures]
 
     def read(self, index: int) -> FrameSet:
         """The frame set ``index`` (0-based); unreadable images are ``None`` with a problem noted.
