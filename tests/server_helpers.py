@@ -13,12 +13,15 @@ import numpy as np
 
 from bench.boxes import fake_position, make_scene  # noqa: F401 (the tests import them from here)
 from mhtrack.config import Config
+from mhtrack.health import Health
 from mhtrack.snapshot import OnlineParams, Snapshot, TargetState
 
 
 class FakeEngine:
     """Follows the engine protocol: ``n_targets`` targets on :func:`fake_position`, ``frames`` frames
-    (None = endless), camera images and a foreground stage of (h, w) pixels."""
+    (None = endless), camera images and a foreground stage of (h, w) pixels. Each snapshot carries
+    :attr:`health`; clearing :attr:`gate` stalls ``step`` (a source that delivers nothing) until it
+    is set again."""
 
     def __init__(self, n_targets=3, fps=25.0, frames=None, cameras=("cam0", "cam1"), size=(48, 64), config=None,
                  omega=0.5):
@@ -30,11 +33,15 @@ class FakeEngine:
         self.steps = 0
         self.resets = 0
         self.step_thread = None
+        self.health = Health()
+        self.gate = threading.Event()
+        self.gate.set()
         self._images = {}
         self._lock = threading.Lock()
 
     def step(self):
         self.step_thread = threading.get_ident()
+        self.gate.wait()
         if self.frames is not None and self.frame + 1 >= self.frames:
             return None
         self.frame += 1
@@ -61,7 +68,7 @@ class FakeEngine:
         events = ({"type": "target_registered", "frame": f, "id": 1},) if f == 0 else ()
         return Snapshot(frame=f, timestamp=f / self.fps, targets=tuple(targets),
                         lighting={c: "good" for c in self.cameras}, background_update="idle",
-                        timings_ms={"bgsub": 1.5, "filters": 2.0}, events=events)
+                        timings_ms={"bgsub": 1.5, "filters": 2.0}, events=events, health=self.health)
 
     def latest_images(self):
         with self._lock:
@@ -113,6 +120,15 @@ def wait_for(predicate, timeout_s=10.0, step_s=0.02):
         if value or time.monotonic() > deadline:
             return value
         time.sleep(step_s)
+
+
+def next_targets(c, timeout=None) -> dict:
+    """The next pushed targets update of :class:`~mhtrack.client.Client` ``c``: heartbeats and
+    events between are skipped (``timeout``: seconds for each message)."""
+    while True:
+        msg = c.next_update(timeout)
+        if msg["type"] == "targets":
+            return msg
 
 
 class RawClient:

@@ -1,13 +1,29 @@
 """Freshness and health in every interface (issue 25, part 1): each snapshot's capture and
 publication times, validity and health; the heartbeat; the deadline."""
 
+import dataclasses
+import json
+import time
+import urllib.request
+
 import pytest
 
 from mhtrack.config import from_dict
 from mhtrack.health import Health, camera_state, engine_health
 from mhtrack.replay import ReplayEngine
 from mhtrack.sources import STOPPED_AFTER, FolderSource
-from server_helpers import FakeEngine, make_scene, record_fake
+from server_helpers import FakeEngine, client, make_scene, next_targets, record_fake, running, wait_for
+
+pytestmark = pytest.mark.server
+
+DEADLINE_MS, LIFESPAN_MS = 300.0, 250.0
+CFG = from_dict({"server": {"deadline_ms": DEADLINE_MS, "lifespan_ms": LIFESPAN_MS}})
+
+
+def _dashboard(st) -> dict:
+    port = st.server.http_address[1]
+    with urllib.request.urlopen(f"http://127.0.0.1:{port}/api/state", timeout=5) as answer:
+        return json.loads(answer.read())
 
 
 def test_health_names_every_condition_that_makes_positions_unreliable():
@@ -66,3 +82,75 @@ def test_a_replay_is_never_ok(tmp_path):
     record_fake(tmp_path / "run", FakeEngine(fps=50.0), 3)
     health = ReplayEngine(tmp_path / "run").step().health
     assert not health.ok and health.problems == ("replay of a recording: the positions are not of the room now",)
+
+
+def test_every_interface_carries_capture_publication_and_validity():
+    start = time.time()
+    with running(FakeEngine(fps=50.0), CFG) as st, client(st) as c:
+        c.subscribe(fields=["id"])
+        update = next_targets(c)
+        answers = {"get_targets": c.request("get_targets"), "get_target": c.request("get_target", target=1),
+                   "get_state": c.request("get_state"), "dashboard": _dashboard(st)["snapshot"]}
+    got_by = time.time()
+    for where, msg in {"update": update, **answers}.items():
+        assert start <= msg["capture_time"] <= msg["publish_time"] <= got_by, where
+        assert msg["valid_until"] == pytest.approx(msg["capture_time"] + LIFESPAN_MS / 1e3, abs=1e-9), where
+        assert msg["latency_ms"] == pytest.approx(1e3 * (msg["publish_time"] - msg["capture_time"]), abs=1e-3), where
+        assert msg["health"]["ok"] and msg["health"]["lag_ms"] == pytest.approx(msg["latency_ms"], abs=1e-3), where
+    for where in ("get_targets", "get_target", "get_state"):  # age: from the capture to the answer
+        msg = answers[where]
+        assert msg["age_ms"] >= msg["latency_ms"] and msg["age_ms"] <= 1e3 * (got_by - msg["capture_time"]), where
+
+
+def test_a_capture_time_the_engine_gives_is_kept_and_a_late_frame_set_is_not_ok():
+    engine = FakeEngine(fps=50.0)
+    original = engine.step
+    engine.step = lambda: dataclasses.replace(original(), capture_time=time.time() - 1.0)  # 1 s old
+    with running(engine, CFG) as st, client(st) as c:
+        c.subscribe(fields=["id"])
+        update = next_targets(c)
+    assert update["latency_ms"] >= 1000.0 and update["valid_until"] < update["publish_time"]
+    assert not update["health"]["ok"] and update["health"]["lag_ms"] == pytest.approx(update["latency_ms"], abs=1e-3)
+    assert update["health"]["problems"][0].startswith("processing lag")
+
+
+def test_a_stopped_camera_reaches_every_interface():
+    engine = FakeEngine(fps=50.0)
+    engine.health = Health(cameras={"cam0": "up", "cam1": "stopped"}, detection_paused=("cam1",))
+    with running(engine, CFG) as st, client(st) as c:
+        c.subscribe(fields=["id"])
+        for msg in (next_targets(c), c.request("get_state"), _dashboard(st)["state"]):
+            assert not msg["health"]["ok"] and msg["health"]["cameras"] == {"cam0": "up", "cam1": "stopped"}
+            assert msg["health"]["problems"] == ["camera cam1 stopped", "detection paused in cam1"]
+
+
+def test_positions_past_their_lifespan_are_not_ok_before_the_deadline():
+    engine = FakeEngine(fps=50.0)
+    cfg = from_dict({"server": {"deadline_ms": 2000.0, "lifespan_ms": 150.0}})
+    with running(engine, cfg) as st, client(st) as c:
+        assert wait_for(lambda: c.request("get_state")["health"]["ok"])
+        engine.gate.clear()  # the source delivers nothing from now on
+        try:
+            state = c.request("get_state")
+            while state["age_ms"] <= 150.0:
+                if state["age_ms"] < 140.0:
+                    assert state["health"]["ok"], state
+                time.sleep(0.01)
+                state = c.request("get_state")
+            assert not state["health"]["ok"] and state["health"]["expired"] and state["age_ms"] < 2000.0
+            assert state["health"]["problems"] == ["positions expired: older than their lifespan"]
+        finally:
+            engine.gate.set()
+
+
+def test_a_stopped_tracker_says_so_in_its_last_update():
+    with running(FakeEngine(fps=50.0), CFG) as st, client(st) as c:
+        c.subscribe(fields=["id"])
+        next_targets(c)
+        c.request("stop")
+        update = next_targets(c)
+        while update["targets"]:  # frame sets published before the stop took effect
+            update = next_targets(c)
+        assert update["state"] == "stopped" and update["health"]["state"] == "stopped"
+        assert "tracker stopped: positions not updated" in update["health"]["problems"]
+        assert not c.request("get_state")["health"]["ok"]

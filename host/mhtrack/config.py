@@ -350,6 +350,11 @@ class ServerConfig:
     queue_length: int = opt(256, "updates queued per subscriber before the oldest are dropped", lo=1,
                             hi=100_000)
     max_line_bytes: int = opt(65536, "longest accepted request line", lo=64, hi=16 * 1024 * 1024)
+    lifespan_ms: float = opt(500.0, "how long positions may be used after their frame set's capture "
+                             "(milliseconds): each snapshot's valid_until is capture_time plus this; a "
+                             "client treats the workspace as occupied once it has passed", lo=1.0, hi=60_000.0)
+    deadline_ms: float = opt(500.0, "the processing lag (capture to publication, milliseconds) above "
+                             "which positions count as unreliable", lo=10.0, hi=60_000.0)
     allowed_hosts: tuple[str, ...] = opt((), "host names the dashboard also answers to in the Host and "
                                          "Origin headers (a DNS name of this machine, a reverse proxy); "
                                          "empty = only the address it was reached on (and localhost when "

@@ -1,11 +1,11 @@
 """The web dashboard: a small HTTP/1.1 server on the same asyncio loop as the target server.
 
-Routes: ``GET /`` the page; ``GET /static/NAME`` its script and style; ``GET /api/state`` the state,
-the latest snapshot, zones and areas as JSON; ``GET /api/image?key=KEY`` the latest image of a
-camera ("cam0") or processing stage ("cam0:foreground") as JPEG; ``POST /api/command`` one request
-of the TCP protocol (the same JSON object, token included) and its answer; ``POST /api/login``
-``{"login": NONCE}``, the nonce of the one-time login link, answered once with the token. One
-request per connection; bodies and headers are bounded.
+Routes: ``GET /`` the page; ``GET /static/NAME`` its script and style; ``GET /api/state`` the state
+(with the health now), the latest snapshot, zones and areas as JSON; ``GET /api/image?key=KEY``
+the latest image of a camera ("cam0") or processing stage ("cam0:foreground") as JPEG;
+``POST /api/command`` one request of the TCP protocol (the same JSON object, token included) and
+its answer; ``POST /api/login`` ``{"login": NONCE}``, the nonce of the one-time login link,
+answered once with the token. One request per connection; bodies and headers are bounded.
 
 Other web pages the operator's browser shows must not reach it: every request's ``Host`` must name
 the address the request came in on (or localhost on loopback, or a [server] allowed_hosts name),
@@ -233,7 +233,8 @@ class DashboardServer:
         images = await asyncio.to_thread(s.engine.latest_images)
         engine_cfg = getattr(s.engine, "cfg", None)  # a tracker engine holds the areas of its rig
         areas = engine_cfg.areas if engine_cfg is not None else s.areas
-        return {"state": s.state_dict(), "snapshot": s.latest.to_dict(),
+        # the health now, not the last snapshot's: a stalled tracker must not look healthy
+        return {"state": s.state_dict(), "snapshot": {**s.latest.to_dict(), "health": s.health().to_dict()},
                 "zones": [z.to_json() for z in s.zones.zones()],
                 "intruding": [{"zone": z, "id": i} for z, i in s.zones.intruding()],
                 "areas": {"tracking": list(areas.tracking_area), "detection": list(areas.detection_area)},

@@ -3,8 +3,9 @@ mapper that both the TCP server and the dashboard call.
 
 The engine runs in its own thread, paced to the source's frame rate, so that no client can delay
 it: each frame's snapshot gets its zone events, is recorded, then handed to the asyncio loop, which
-updates the data bank (the latest snapshot) and queues updates for the subscribers. Everything that
-touches the engine (state changes, parameter changes) runs in the engine thread between frames.
+stamps it with its publication time, validity and health, updates the data bank (the latest
+snapshot) and queues updates for the subscribers. Everything that touches the engine (state
+changes, parameter changes) runs in the engine thread between frames.
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ from __future__ import annotations
 import asyncio
 import collections
 import concurrent.futures
+import dataclasses
 import hmac
 import json
 import logging
@@ -23,6 +25,7 @@ import time
 from dataclasses import dataclass, field
 
 from mhtrack.config import AreasConfig, ConfigError, ServerConfig
+from mhtrack.health import Health
 from mhtrack.server import protocol as P
 from mhtrack.server.zones import Zone, ZoneError, ZoneMonitor
 from mhtrack.snapshot import Snapshot
@@ -35,6 +38,7 @@ ENGINE_CALL_TIMEOUT_S = 10.0
 # An engine that fails this many frames in a row, recovering after each, fails for good (a device
 # lost, a source gone): it stops visibly rather than reset the tracking at every frame.
 FAILED_FRAMES_TO_STOP = 3
+NO_FRAME_YET = "no frame set processed yet"
 
 
 @dataclass
@@ -61,8 +65,7 @@ class _UpdateBodies:
     def __init__(self, service: Service, snapshot: Snapshot):
         self.service = service
         self.snapshot = snapshot
-        head = json.dumps({"frame": snapshot.frame, "timestamp": snapshot.timestamp, "state": service.state},
-                          separators=(",", ":"))
+        head = json.dumps({**snapshot.freshness(), "state": service.state}, separators=(",", ":"))
         self.head = head[1:-1].encode() + b',"targets":['
         self._targets: dict = {}  # fields -> {target id: its JSON}
         self._bodies: dict = {}   # Subscription.key() -> body
@@ -120,7 +123,7 @@ class Service:
         # serve() prints and writes to a file only the user can read
         self.token_generated = not settings.token
         self.token = settings.token or secrets.token_urlsafe(32)
-        self.latest = Snapshot(frame=-1, timestamp=0.0)
+        self.latest = Snapshot(frame=-1, timestamp=0.0, health=Health(notes=(NO_FRAME_YET,)))
         self.events = collections.deque(maxlen=EVENT_HISTORY)
         self.sessions: set[Session] = set()
         self._engine_latest = self.latest  # the engine thread's own view of the last frame
@@ -226,11 +229,14 @@ class Service:
         self._change_state(STOPPED, reason)
 
     def _one_frame(self) -> None:
+        read_at = time.time()  # the engine reads the frame set first: its capture time, unless it knows better
         snapshot = self.engine.step()
         if snapshot is None:
             self._emit({"type": "source_ended", "frame": self._engine_latest.frame})
             self._change_state(STOPPED, "source ended")
             return
+        if snapshot.capture_time is None:
+            snapshot = dataclasses.replace(snapshot, capture_time=read_at)
         snapshot = self.zones.process(snapshot)
         if self.recorder is not None:
             self.recorder.write(snapshot)
@@ -256,19 +262,22 @@ class Service:
             if self._stopped_before and hasattr(self.engine, "reset"):
                 self.engine.reset()
             self._stopped_before = False
+        empty = None
         if state == STOPPED and before != STOPPED:
             self._stopped_before = True
             last = self._engine_latest
             gone = self.zones.update(last.frame, ())
             empty = Snapshot(frame=last.frame, timestamp=last.timestamp, lighting=last.lighting,
-                             background_update=last.background_update)
+                             background_update=last.background_update, capture_time=last.capture_time,
+                             health=last.health)
             for e in gone:
                 self._emit(e)
-            self._to_loop(self._publish, empty, None)
         with self._cond:
             self._state = state
             self._reason = reason
             self._cond.notify_all()
+        if empty is not None:  # after the state, which its health shows
+            self._to_loop(self._publish, empty, None)
         if before != state:
             self._emit({"type": "state", "frame": self._engine_latest.frame, "state": state, "reason": reason})
         return {"state": state, "previous": before}
@@ -276,9 +285,12 @@ class Service:
     # loop thread --------------------------------------------------------------------------
 
     def _publish(self, snapshot: Snapshot, published_at: float | None) -> None:
-        self.latest = snapshot
+        """Publish a snapshot: a frame set the engine processed at monotonic time ``published_at``,
+        or (None) the empty one of a stop."""
         if published_at is not None:
             self.publish_times.append(published_at)
+        snapshot = self._stamped(snapshot, published_at is not None)
+        self.latest = snapshot
         now = time.monotonic()
         bodies = _UpdateBodies(self, snapshot)
         for session in list(self.sessions):
@@ -289,6 +301,34 @@ class Service:
                 session.push(b'{"type":"targets","sub":%d,"dropped":%d,%s'
                              % (sub.number, session.dropped, bodies.body(sub)))
         self._publish_events(snapshot.events)
+
+    def _stamped(self, snapshot: Snapshot, frame_set: bool) -> Snapshot:
+        """``snapshot`` with its publication time, validity and the service's part of its health;
+        ``frame_set``: it is a frame set's (else the empty one of a stop, which keeps the last lag)."""
+        now = time.time()
+        capture = snapshot.capture_time
+        if not frame_set:
+            lag_ms = self.latest.health.lag_ms
+        else:
+            lag_ms = 0.0 if capture is None else max(0.0, 1e3 * (now - capture))
+        valid_until = None if capture is None else capture + self.settings.lifespan_ms / 1e3
+        health = dataclasses.replace(snapshot.health, lag_ms=lag_ms, lag_limit_ms=self.settings.deadline_ms,
+                                     state=self._state, expired=valid_until is not None and now > valid_until)
+        return dataclasses.replace(snapshot, publish_time=now, valid_until=valid_until, health=health)
+
+    def health(self) -> Health:
+        """The health now: the last frame set's, with the service's state and whether its positions
+        have expired."""
+        valid_until = self.latest.valid_until
+        return dataclasses.replace(self.latest.health, state=self._state,
+                                   expired=valid_until is not None and time.time() > valid_until)
+
+    def freshness(self) -> dict:
+        """The freshness fields of the latest snapshot (docs/protocol.md), with the health now and
+        ``age_ms``, milliseconds since its capture: what every answer about it carries."""
+        s = self.latest
+        age = None if s.capture_time is None else round(1e3 * (time.time() - s.capture_time), 3)
+        return {**s.freshness(), "age_ms": age, "health": self.health().to_dict()}
 
     def _publish_events(self, events) -> None:
         if not events:
@@ -348,7 +388,7 @@ class Service:
 
     def state_dict(self, session: Session | None = None) -> dict:
         s = self.latest
-        return {"state": self._state, "reason": self._reason, "frame": s.frame, "timestamp": s.timestamp,
+        return {"state": self._state, "reason": self._reason, **self.freshness(),
                 "fps": round(self.measured_fps(), 3) if self._state == RUNNING else 0.0,
                 "source_fps": float(getattr(self.engine, "fps", 0.0) or 0.0),
                 "cameras": list(self.engine.cameras), "lighting": dict(s.lighting),
@@ -365,15 +405,13 @@ class Service:
         targets = self.select(s, args.get("ids"), args.get("zone"))
         if "zone" in args and self.zones.get(args["zone"]) is None:
             raise P.ProtocolError(P.NOT_FOUND, f"no zone named {args['zone']!r}")
-        return {"frame": s.frame, "timestamp": s.timestamp,
-                "targets": [t.to_dict(args.get("fields")) for t in targets]}
+        return {**self.freshness(), "targets": [t.to_dict(args.get("fields")) for t in targets]}
 
     async def _cmd_get_target(self, args, session):
         t = self.latest.target(args["target"])
         if t is None:
             raise P.ProtocolError(P.NOT_FOUND, f"no target {args['target']} in frame {self.latest.frame}")
-        return {"frame": self.latest.frame, "timestamp": self.latest.timestamp,
-                "target": t.to_dict(args.get("fields"))}
+        return {**self.freshness(), "target": t.to_dict(args.get("fields"))}
 
     async def _cmd_subscribe(self, args, session):
         if session is None:
