@@ -16,14 +16,24 @@ from server_helpers import FakeEngine, client, make_scene, next_targets, record_
 
 pytestmark = pytest.mark.server
 
-DEADLINE_MS, LIFESPAN_MS = 300.0, 250.0
-CFG = from_dict({"server": {"deadline_ms": DEADLINE_MS, "lifespan_ms": LIFESPAN_MS}})
+DEADLINE_MS, HEARTBEAT_MS, LIFESPAN_MS = 300.0, 100.0, 250.0
+CFG = from_dict({"server": {"deadline_ms": DEADLINE_MS, "heartbeat_ms": HEARTBEAT_MS, "lifespan_ms": LIFESPAN_MS}})
+# how late a timed message may come on a shared, busy machine (s)
+TOLERANCE_S = 0.3
 
 
 def _dashboard(st) -> dict:
     port = st.server.http_address[1]
     with urllib.request.urlopen(f"http://127.0.0.1:{port}/api/state", timeout=5) as answer:
         return json.loads(answer.read())
+
+
+def _next_of(c, kind, timeout=2.0):
+    """The next pushed message of ``kind`` ("heartbeat", or an event type), with when it came."""
+    while True:
+        msg = c.next_update(timeout)
+        if msg["type"] == kind or (msg["type"] == "event" and msg["event"]["type"] == kind):
+            return time.monotonic(), msg
 
 
 def test_health_names_every_condition_that_makes_positions_unreliable():
@@ -91,6 +101,7 @@ def test_every_interface_carries_capture_publication_and_validity():
         update = next_targets(c)
         answers = {"get_targets": c.request("get_targets"), "get_target": c.request("get_target", target=1),
                    "get_state": c.request("get_state"), "dashboard": _dashboard(st)["snapshot"]}
+        _, beat = _next_of(c, "heartbeat")
     got_by = time.time()
     for where, msg in {"update": update, **answers}.items():
         assert start <= msg["capture_time"] <= msg["publish_time"] <= got_by, where
@@ -100,6 +111,8 @@ def test_every_interface_carries_capture_publication_and_validity():
     for where in ("get_targets", "get_target", "get_state"):  # age: from the capture to the answer
         msg = answers[where]
         assert msg["age_ms"] >= msg["latency_ms"] and msg["age_ms"] <= 1e3 * (got_by - msg["capture_time"]), where
+    assert beat["health"]["ok"] and beat["capture_time"] <= beat["time"] <= got_by
+    assert beat["valid_until"] == pytest.approx(beat["capture_time"] + LIFESPAN_MS / 1e3, abs=1e-9)
 
 
 def test_a_capture_time_the_engine_gives_is_kept_and_a_late_frame_set_is_not_ok():
@@ -119,7 +132,7 @@ def test_a_stopped_camera_reaches_every_interface():
     engine.health = Health(cameras={"cam0": "up", "cam1": "stopped"}, detection_paused=("cam1",))
     with running(engine, CFG) as st, client(st) as c:
         c.subscribe(fields=["id"])
-        for msg in (next_targets(c), c.request("get_state"), _dashboard(st)["state"]):
+        for msg in (next_targets(c), _next_of(c, "heartbeat")[1], c.request("get_state"), _dashboard(st)["state"]):
             assert not msg["health"]["ok"] and msg["health"]["cameras"] == {"cam0": "up", "cam1": "stopped"}
             assert msg["health"]["problems"] == ["camera cam1 stopped", "detection paused in cam1"]
 
@@ -143,7 +156,7 @@ def test_positions_past_their_lifespan_are_not_ok_before_the_deadline():
             engine.gate.set()
 
 
-def test_a_stopped_tracker_says_so_in_its_last_update():
+def test_a_stopped_tracker_says_so_in_its_last_update_and_misses_no_deadline():
     with running(FakeEngine(fps=50.0), CFG) as st, client(st) as c:
         c.subscribe(fields=["id"])
         next_targets(c)
@@ -153,4 +166,68 @@ def test_a_stopped_tracker_says_so_in_its_last_update():
             update = next_targets(c)
         assert update["state"] == "stopped" and update["health"]["state"] == "stopped"
         assert "tracker stopped: positions not updated" in update["health"]["problems"]
-        assert not c.request("get_state")["health"]["ok"]
+        time.sleep(2 * DEADLINE_MS / 1e3)
+        state = c.request("get_state")
+        assert not state["health"]["ok"] and not state["health"]["deadline_missed"]
+        assert "deadline_missed" not in [e["type"] for e in c.request("get_events")["events"]]
+
+
+def test_heartbeats_come_without_targets_and_without_frames():
+    with running(FakeEngine(n_targets=0, fps=50.0), CFG) as st, client(st) as c:
+        c.subscribe(events=False)
+        first, _ = _next_of(c, "heartbeat")
+        beats = [_next_of(c, "heartbeat") for _ in range(10)]
+    gaps = [b[0] - a[0] for a, b in zip([(first, None)] + beats, beats)]
+    assert sum(gaps) / len(gaps) == pytest.approx(HEARTBEAT_MS / 1e3, abs=0.03)
+    assert all(msg["health"]["ok"] and msg["frame"] >= 0 for _, msg in beats)
+    # standby: no frame set ever processed, nothing new to say, and still a heartbeat each period
+    with running(FakeEngine(fps=50.0), CFG, state="standby") as st, client(st) as c:
+        c.subscribe()
+        beats = [_next_of(c, "heartbeat") for _ in range(5)]
+        assert c.request("get_events")["events"] == []  # no deadline while it does not run
+    assert (beats[-1][0] - beats[0][0]) / 4 == pytest.approx(HEARTBEAT_MS / 1e3, abs=0.03)
+    for _, msg in beats:
+        assert msg["frame"] == -1 and msg["capture_time"] is None and msg["state"] == "standby"
+        assert msg["health"]["problems"] == ["tracker standby: positions not updated", "no frame set processed yet"]
+
+
+def test_a_stalled_source_misses_the_deadline_on_every_interface_until_frames_flow():
+    engine = FakeEngine(fps=50.0)
+    with running(engine, CFG) as st, client(st) as c:
+        try:
+            c.subscribe(fields=["id"])
+            update = next_targets(c)
+            last_frame, last_at = update["frame"], time.monotonic()
+            assert update["health"]["ok"]
+            engine.gate.clear()  # the source delivers nothing from now on
+            while True:
+                msg = c.next_update(timeout=2.0)
+                got = time.monotonic()
+                if msg["type"] == "targets":
+                    last_frame, last_at = msg["frame"], got
+                elif msg["type"] == "event" and msg["event"]["type"] == "deadline_missed":
+                    missed, missed_at = msg["event"], got
+                    break
+            assert missed == {"type": "deadline_missed", "frame": last_frame, "deadline_ms": DEADLINE_MS}
+            assert DEADLINE_MS / 1e3 - 0.05 <= missed_at - last_at <= DEADLINE_MS / 1e3 + TOLERANCE_S
+            beats = [_next_of(c, "heartbeat") for _ in range(4)]
+            assert beats[0][0] - missed_at < TOLERANCE_S  # at once: the health changed
+            for _, beat in beats:  # the heartbeat goes on, not ok, with the last frame set's times
+                assert beat["frame"] == last_frame and not beat["health"]["ok"]
+                assert beat["health"]["deadline_missed"] and beat["age_ms"] > DEADLINE_MS
+            assert (beats[-1][0] - beats[0][0]) / 3 == pytest.approx(HEARTBEAT_MS / 1e3, abs=0.05)
+            for state in (c.request("get_state"), _dashboard(st)["state"]):
+                assert not state["health"]["ok"] and state["health"]["deadline_missed"]
+            dashboard = _dashboard(st)
+            assert not dashboard["snapshot"]["health"]["ok"] and missed in dashboard["events"]
+            assert c.request("get_targets")["health"]["deadline_missed"]
+        finally:
+            engine.gate.set()
+        _, resumed = _next_of(c, "frames_resumed")
+        assert resumed["event"]["frame"] == last_frame + 1 and resumed["event"]["stalled_ms"] > DEADLINE_MS
+        # the frame set the stalled step returns counts as read before the stall, so too late;
+        # the next is on time
+        assert next_targets(c)["frame"] == last_frame + 1 and next_targets(c)["health"]["ok"]
+        assert c.request("get_state")["health"]["ok"]
+        kinds = [e["type"] for e in c.request("get_events")["events"]]
+        assert kinds.count("deadline_missed") == 1 and kinds.count("frames_resumed") == 1

@@ -16,7 +16,8 @@ from mhtrack.config import Config, from_dict
 from mhtrack.server import open_engine
 from mhtrack.server.protocol import COMMANDS, COMMANDS_BY_ID
 from mhtrack.snapshot import ONLINE_PARAMS, ONLINE_RANGES, TARGET_FIELDS, SourceError
-from server_helpers import FakeEngine, RawClient, client, fake_position, record_fake, running, wait_for
+from server_helpers import (FakeEngine, RawClient, client, fake_position, next_targets, record_fake, running,
+                            wait_for)
 
 pytestmark = pytest.mark.server
 
@@ -248,7 +249,7 @@ def test_without_a_configured_token_control_needs_a_generated_one():
                 with pytest.raises(ClientError, match="unauthorized"):
                     c.request("standby")
             sub = c.subscribe(fields=["id"], events=False)
-            assert c.next_update()["sub"] == sub
+            assert next_targets(c)["sub"] == sub
             assert c.request("get_targets")["targets"] and c.request("get_state")["state"] == "running"
         req = urllib.request.Request(f"http://127.0.0.1:{st.server.http_address[1]}/api/command", method="POST",
                                      data=b'{"cmd": "stop"}', headers={"Content-Type": "application/json"})
@@ -355,7 +356,7 @@ def test_zone_events_reach_subscribers():
             msg = c.next_update()
             if msg["type"] == "event":
                 events.append(msg["event"])
-            else:
+            elif msg["type"] == "targets":
                 in_zone.append((msg["frame"], [t["id"] for t in msg["targets"]]))
         kinds = [e["type"] for e in events]
         assert kinds == ["intrusion", "zone_enter", "zone_leave", "intrusion_cleared"], kinds

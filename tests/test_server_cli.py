@@ -85,11 +85,12 @@ def test_replay_and_client_commands(tmp_path):
         assert _client_process(port, "9", "--token", "tk").returncode == 0  # standby by its number
         assert json.loads(_client_process(port, "get_state").stdout)["state"] == "standby"
         _client_process(port, "start", "--token", "tk")
-        sub = _client_process(port, "subscribe", 'fields=["id"]', "events=false", "--count", "3", "--compact")
+        sub = _client_process(port, "subscribe", 'fields=["id"]', "events=false", "--count", "6", "--compact")
         lines = sub.stdout.strip().splitlines()
-        assert sub.returncode == 0 and json.loads(lines[0]) == {"sub": 1}
-        updates = [json.loads(x) for x in lines[-3:]]
-        assert [u["frame"] - updates[0]["frame"] for u in updates] == [0, 1, 2]
+        assert sub.returncode == 0 and json.loads(lines[0]) == {"sub": 1} and len(lines) == 7
+        updates = [u for u in map(json.loads, lines[1:]) if u["type"] == "targets"]  # heartbeats between
+        assert len(updates) >= 3
+        assert [u["frame"] - updates[0]["frame"] for u in updates] == list(range(len(updates)))
         bad = _client_process(port, "ping", "verbose")
         assert bad.returncode == 2 and "not KEY=VALUE" in bad.stderr
         bad = _client_process(port, "ping", "verbose=1")

@@ -12,7 +12,7 @@ from mhtrack.client import Client, ClientError
 from mhtrack.config import ServerConfig, from_dict
 from mhtrack.server.service import Service, Session, Subscription
 from mhtrack.snapshot import TargetState
-from server_helpers import FakeEngine, RawClient, running, wait_for
+from server_helpers import FakeEngine, RawClient, next_targets, running, wait_for
 
 pytestmark = pytest.mark.server
 
@@ -119,7 +119,7 @@ def test_a_subscription_flood_freezes_nobody():
         port = _port(st)
         with Client(port=port, timeout=2.0) as good:
             good.subscribe(fields=["id", "position"], events=False)
-            good.next_update()
+            next_targets(good)
             flooder = Flooder(port)
             try:
                 frames, pings = [], []
@@ -130,7 +130,7 @@ def test_a_subscription_flood_freezes_nobody():
                         pings.append(_ping_s(port))
                         next_ping += 0.25
                     try:
-                        frames.append((time.monotonic(), good.next_update(timeout=0.5)["frame"]))
+                        frames.append((time.monotonic(), next_targets(good, timeout=0.5)["frame"]))
                     except TimeoutError:
                         pass
                 flooded = flooder.received
@@ -208,7 +208,7 @@ def test_idle_connections_are_closed_and_subscribers_are_not_idle():
                     s.close()
             time.sleep(0.6)  # past the idle timeout: a subscriber that only reads stays
             subscriber.pending.clear()
-            assert subscriber.next_update(timeout=1.0)["type"] == "targets"
+            assert next_targets(subscriber, timeout=1.0)["sub"] == 1
     assert waited < 2.0, f"idle connections were closed after {waited:.2f} s (timeout 0.5 s)"
 
 

@@ -4,8 +4,11 @@
     with Client("127.0.0.1", 7700, token="secret") as c:
         print(c.request("get_state"))
         c.subscribe(every_ms=100, fields=["id", "position"])
-        for update in c.updates(count=10):
-            print(update["frame"], update["targets"])
+        for msg in c.updates(count=10):  # updates, events and heartbeats
+            if msg["type"] != "event" and not msg["health"]["ok"]:
+                print("treat the workspace as occupied:", msg["health"]["problems"])
+            elif msg["type"] == "targets":
+                print(msg["frame"], msg["targets"])
 
 ``request`` returns the answer's ``result`` or raises :class:`ClientError` with the server's error
 code; pushed updates that arrive while waiting for an answer are kept for ``next_update``. The
@@ -89,7 +92,8 @@ class Client:
         return self.request("subscribe", **args)["sub"]
 
     def next_update(self, timeout: float | None = None) -> dict:
-        """The next pushed message (``{"type": "targets", ...}`` or ``{"type": "event", ...}``)."""
+        """The next pushed message: ``{"type": "targets", ...}``, ``{"type": "event", ...}`` or
+        ``{"type": "heartbeat", ...}`` (docs/protocol.md)."""
         if self.pending:
             return self.pending.popleft()
         deadline = time.monotonic() + (self.timeout if timeout is None else timeout)

@@ -353,8 +353,13 @@ class ServerConfig:
     lifespan_ms: float = opt(500.0, "how long positions may be used after their frame set's capture "
                              "(milliseconds): each snapshot's valid_until is capture_time plus this; a "
                              "client treats the workspace as occupied once it has passed", lo=1.0, hi=60_000.0)
-    deadline_ms: float = opt(500.0, "the processing lag (capture to publication, milliseconds) above "
-                             "which positions count as unreliable", lo=10.0, hi=60_000.0)
+    heartbeat_ms: float = opt(200.0, "period of the heartbeat every subscriber gets, frames or not, with "
+                              "the health (milliseconds)", lo=10.0, hi=10_000.0)
+    deadline_ms: float = opt(500.0, "a running tracker that processes no frame set for this long "
+                             "(milliseconds) raises deadline_missed and is not ok until frames flow "
+                             "again; also the processing lag (capture to publication) above which "
+                             "positions count as unreliable. Must exceed the source's frame period",
+                             lo=10.0, hi=60_000.0)
     allowed_hosts: tuple[str, ...] = opt((), "host names the dashboard also answers to in the Host and "
                                          "Origin headers (a DNS name of this machine, a reverse proxy); "
                                          "empty = only the address it was reached on (and localhost when "

@@ -17,7 +17,9 @@ Event dicts (``Snapshot.events``) always carry ``type`` and ``frame``; the types
   (raised by the server's zone monitor, :mod:`mhtrack.server.zones`);
 - ``state`` with ``state`` (running / standby / stopped) and ``source_ended`` (raised by the server);
   ``tracker_reset`` with ``reason`` (raised by the server where a frame failed and the engine
-  recovered: the targets are dropped, the source goes on with the next frame).
+  recovered: the targets are dropped, the source goes on with the next frame);
+- ``deadline_missed`` with ``deadline_ms`` (no frame set processed within [server] deadline_ms)
+  and ``frames_resumed`` with ``stalled_ms`` (the first frame set after it), raised by the server.
 
 Times of day (``capture_time``, ``publish_time``, ``valid_until``) are Unix times in seconds, of
 the server's clock.
@@ -43,7 +45,8 @@ STAGE_SEPARATOR = ":"
 STAGES = ("foreground", "hs_bins", "flow")
 # Events the server's zone monitor and state machine raise itself; a replay does not repeat the
 # recorded ones, so that they are raised once, from the zones and state of the replaying server.
-SERVER_EVENT_TYPES = ("zone_enter", "zone_leave", "intrusion", "intrusion_cleared", "state", "source_ended")
+SERVER_EVENT_TYPES = ("zone_enter", "zone_leave", "intrusion", "intrusion_cleared", "state", "source_ended",
+                      "deadline_missed", "frames_resumed")
 
 # Parameters that may change while the tracker runs (thresholds, particle budget, penalty, fusion
 # rules); everything else needs a restart.

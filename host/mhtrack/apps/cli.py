@@ -785,7 +785,7 @@ the camera images of the simulator folder the run was tracked from. Writes nothi
 
     p = _command(sub, "client", """\
 Send one command to a target server (mhtrack serve or replay) and print its JSON answer; with
-subscribe, then print --count updates, one per line. Arguments are KEY=VALUE, the values JSON or
+subscribe, then print --count pushed lines (updates, events, heartbeats), one per line. Arguments are KEY=VALUE, the values JSON or
 plain strings; 'mhtrack client commands' lists the commands, their numbers and arguments
 (docs/protocol.md). Options may come before or after the command. Exit status 1 when the server
 answers with an error or does not answer in time, 2 when it cannot be reached.""", _client, """\
@@ -800,7 +800,7 @@ answers with an error or does not answer in time, 2 when it cannot be reached.""
     _add_token_options(p, "none")
     p.add_argument("--timeout", type=_timeout, default=5.0, metavar="S",
                    help=f"seconds to wait for each answer, at most {MAX_CLIENT_TIMEOUT_S}")
-    p.add_argument("--count", type=int, default=10, metavar="N", help="subscribe: updates to print before exiting")
+    p.add_argument("--count", type=int, default=10, metavar="N", help="subscribe: pushed lines to print before exiting")
     p.add_argument("--compact", action="store_true", help="print the answer on one line")
 
     p = _command(sub, "info", """\

@@ -58,14 +58,19 @@ class LiveServer:
         self.http = DashboardServer(self.service, host, http_port, sc.allowed_hosts) if dashboard else None
         self.tcp_address: tuple[str, int] | None = None
         self.http_address: tuple[str, int] | None = None
+        self._watch: asyncio.Task | None = None
 
     async def start(self) -> None:
         self.tcp_address = await self.tcp.start()
         if self.http is not None:
             self.http_address = await self.http.start()
         self.service.start_engine(asyncio.get_running_loop())
+        self._watch = asyncio.create_task(self.service.watch())
 
     async def close(self) -> None:
+        if self._watch is not None:
+            self._watch.cancel()
+            await asyncio.gather(self._watch, return_exceptions=True)
         await self.tcp.close()
         if self.http is not None:
             await self.http.close()

@@ -1,7 +1,7 @@
 """The web dashboard: a small HTTP/1.1 server on the same asyncio loop as the target server.
 
 Routes: ``GET /`` the page; ``GET /static/NAME`` its script and style; ``GET /api/state`` the state
-(with the health now), the latest snapshot, zones and areas as JSON; ``GET /api/image?key=KEY``
+(with the health now), the latest snapshot, the latest events, zones and areas as JSON; ``GET /api/image?key=KEY``
 the latest image of a camera ("cam0") or processing stage ("cam0:foreground") as JPEG;
 ``POST /api/command`` one request of the TCP protocol (the same JSON object, token included) and
 its answer; ``POST /api/login`` ``{"login": NONCE}``, the nonce of the one-time login link,
@@ -44,6 +44,7 @@ LOOPBACK_NAMES = frozenset({"localhost", "127.0.0.1", "::1"})
 _TYPES = {".html": "text/html; charset=utf-8", ".js": "text/javascript; charset=utf-8",
           ".css": "text/css; charset=utf-8"}
 _ERROR_STATUS = {P.UNAUTHORIZED: 403, P.NOT_FOUND: 404}
+EVENTS_SHOWN = 30  # the latest events in the state, those raised between frames (deadline_missed) too
 LOGIN_TTL_S = 300.0  # long enough to open the link, short enough that an old log's is no use
 
 
@@ -235,6 +236,7 @@ class DashboardServer:
         areas = engine_cfg.areas if engine_cfg is not None else s.areas
         # the health now, not the last snapshot's: a stalled tracker must not look healthy
         return {"state": s.state_dict(), "snapshot": {**s.latest.to_dict(), "health": s.health().to_dict()},
+                "events": list(s.events)[-EVENTS_SHOWN:],
                 "zones": [z.to_json() for z in s.zones.zones()],
                 "intruding": [{"zone": z, "id": i} for z, i in s.zones.intruding()],
                 "areas": {"tracking": list(areas.tracking_area), "detection": list(areas.detection_area)},

@@ -5,7 +5,8 @@ The engine runs in its own thread, paced to the source's frame rate, so that no 
 it: each frame's snapshot gets its zone events, is recorded, then handed to the asyncio loop, which
 stamps it with its publication time, validity and health, updates the data bank (the latest
 snapshot) and queues updates for the subscribers. Everything that touches the engine (state
-changes, parameter changes) runs in the engine thread between frames.
+changes, parameter changes) runs in the engine thread between frames. :meth:`Service.watch`, on
+the loop, sends the heartbeats and raises ``deadline_missed`` when frame sets stop coming.
 """
 
 from __future__ import annotations
@@ -132,6 +133,9 @@ class Service:
         self._reason: str | None = None
         self._stopped_before = state == STOPPED
         self._failed_frames = 0  # frames in a row whose step raised
+        # monotonic time of the last frame set processed, or of the last start: the deadline runs from it
+        self._progress_at = time.monotonic()
+        self._deadline_missed = False  # loop thread's
         self._cond = threading.Condition()
         self._calls: queue.SimpleQueue = queue.SimpleQueue()
         self._shutdown = False
@@ -255,6 +259,12 @@ class Service:
             self.recorder.write_event(event)
         self._to_loop(self._publish_events, [event])
 
+    def _emit_here(self, event: dict) -> None:
+        """Loop thread: record and publish an event the loop raises, at once."""
+        if self.recorder is not None:
+            self.recorder.write_event(event)
+        self._publish_events([event])
+
     def _change_state(self, state: str, reason: str | None = None) -> dict:
         """Engine thread: apply a state change."""
         before = self._state
@@ -273,6 +283,8 @@ class Service:
             for e in gone:
                 self._emit(e)
         with self._cond:
+            if state == RUNNING and before != RUNNING:
+                self._progress_at = time.monotonic()  # no frame set was due while it did not run
             self._state = state
             self._reason = reason
             self._cond.notify_all()
@@ -289,6 +301,11 @@ class Service:
         or (None) the empty one of a stop."""
         if published_at is not None:
             self.publish_times.append(published_at)
+            if self._deadline_missed:
+                self._deadline_missed = False
+                self._emit_here({"type": "frames_resumed", "frame": snapshot.frame,
+                                 "stalled_ms": round(1e3 * (published_at - self._progress_at), 1)})
+            self._progress_at = published_at
         snapshot = self._stamped(snapshot, published_at is not None)
         self.latest = snapshot
         now = time.monotonic()
@@ -313,14 +330,15 @@ class Service:
             lag_ms = 0.0 if capture is None else max(0.0, 1e3 * (now - capture))
         valid_until = None if capture is None else capture + self.settings.lifespan_ms / 1e3
         health = dataclasses.replace(snapshot.health, lag_ms=lag_ms, lag_limit_ms=self.settings.deadline_ms,
-                                     state=self._state, expired=valid_until is not None and now > valid_until)
+                                     state=self._state, deadline_missed=self._deadline_missed,
+                                     expired=valid_until is not None and now > valid_until)
         return dataclasses.replace(snapshot, publish_time=now, valid_until=valid_until, health=health)
 
     def health(self) -> Health:
-        """The health now: the last frame set's, with the service's state and whether its positions
-        have expired."""
+        """The health now: the last frame set's, with the service's state, the deadline and whether
+        its positions have expired."""
         valid_until = self.latest.valid_until
-        return dataclasses.replace(self.latest.health, state=self._state,
+        return dataclasses.replace(self.latest.health, state=self._state, deadline_missed=self._deadline_missed,
                                    expired=valid_until is not None and time.time() > valid_until)
 
     def freshness(self) -> dict:
@@ -329,6 +347,41 @@ class Service:
         s = self.latest
         age = None if s.capture_time is None else round(1e3 * (time.time() - s.capture_time), 3)
         return {**s.freshness(), "age_ms": age, "health": self.health().to_dict()}
+
+    async def watch(self) -> None:
+        """Loop thread, until cancelled: a heartbeat every [server] heartbeat_ms to every client
+        holding a subscription, and ``deadline_missed`` once no frame set has been processed
+        within [server] deadline_ms while running (the health is not ok until one is)."""
+        beat_s, deadline_s = self.settings.heartbeat_ms / 1e3, self.settings.deadline_ms / 1e3
+        next_beat = time.monotonic() + beat_s
+        while True:
+            now = time.monotonic()
+            watching = self._state == RUNNING and not self._deadline_missed
+            if watching and now >= self._progress_at + deadline_s:
+                self._deadline_missed = True
+                self._emit_here({"type": "deadline_missed", "frame": self.latest.frame,
+                                 "deadline_ms": self.settings.deadline_ms})
+                next_beat = now  # the health changed: the subscribers hear it at once
+            if now >= next_beat:
+                self._heartbeat()
+                next_beat += beat_s
+                if next_beat <= now:  # the loop was held up: no burst to catch up
+                    next_beat = now + beat_s
+            wake = next_beat
+            if self._state == RUNNING and not self._deadline_missed:
+                wake = min(wake, self._progress_at + deadline_s)
+            await asyncio.sleep(max(0.0, wake - time.monotonic()))
+
+    def _heartbeat(self) -> None:
+        """Loop thread: one heartbeat to each client holding a subscription (one per client, not
+        per subscription: it is about the tracker, not about a selection of its targets)."""
+        listening = [session for session in self.sessions if session.subscriptions]
+        if not listening:
+            return
+        body = json.dumps({"time": time.time(), **self.freshness(), "state": self._state},
+                          separators=(",", ":"))[1:].encode() + b"\n"
+        for session in listening:
+            session.push(b'{"type":"heartbeat","dropped":%d,%s' % (session.dropped, body))
 
     def _publish_events(self, events) -> None:
         if not events:
