@@ -3,7 +3,8 @@
 It loads the dashboard of a replayed simulated run, sees the targets move (the DOM's positions
 change between two reads and equal the recording's at the frame shown), sees the projected boxes in
 both camera views, and presses standby with the mouse (refused without the token, done with it);
-it logs in with the one-time link, which works once.
+it logs in with the one-time link, which works once; and the health bar turns red, the last
+positions greyed out, while the source delivers nothing.
 """
 
 import contextlib
@@ -238,3 +239,23 @@ def test_another_page_in_the_browser_cannot_command_the_tracker(browser):
         assert attempts == ["sent", "blocked", "blocked"]
         time.sleep(0.2)
         assert st.server.service.state == "running"
+
+
+def test_dashboard_shows_a_stalled_tracker_as_not_ok(browser):
+    """The health bar: green while frames flow, red naming the missed deadline (which the events
+    list shows too) while the source delivers nothing, green again once it does."""
+    engine = FakeEngine(fps=25.0)
+    cfg = from_dict({"server": {"deadline_ms": 300.0}})
+    bar = "[document.getElementById('health')?.className, document.getElementById('health')?.textContent]"
+    with running(engine, cfg) as st:
+        browser.call("Page.navigate", url=f"http://127.0.0.1:{st.server.http_address[1]}/")
+        try:
+            assert wait_for(lambda: browser.js(bar)[0] == "health ok", timeout_s=20), browser.js(bar)
+            engine.gate.clear()
+            assert wait_for(lambda: browser.js(bar)[0] == "health unhealthy", timeout_s=5)
+            assert "deadline missed" in browser.js(bar)[1] and "treat the workspace as occupied" in browser.js(bar)[1]
+            assert browser.js("getComputedStyle(document.querySelector('main')).opacity") == "0.45"
+            assert wait_for(lambda: browser.js("document.querySelectorAll('#events li.deadline_missed').length") == 1)
+        finally:
+            engine.gate.set()
+        assert wait_for(lambda: browser.js(bar)[0] == "health ok", timeout_s=5)

@@ -1,13 +1,13 @@
-// mhtrack dashboard: polls /api/state, draws the camera views with the projected boxes, the top
-// view of the floor, the tables, and sends start / stop / standby through /api/command with the
-// token, typed into its field or got through the login link that serve prints (/?login=NONCE).
+// mhtrack dashboard: polls /api/state, shows the health (a red bar whenever the positions must not
+// be trusted), draws the camera views with the projected boxes, the top view of the floor, the
+// tables, and sends start / stop / standby through /api/command with the token, typed into its
+// field or got through the login link that serve prints (/?login=NONCE).
 "use strict";
 
 const POLL_MS = 200;
 const SVG_NS = "http://www.w3.org/2000/svg";
 const $ = (id) => document.getElementById(id);
 let requestId = 1;
-const seenEvents = [];
 
 // The same colour for a target everywhere: hues spread by the golden angle.
 function targetColour(id) {
@@ -170,11 +170,12 @@ function drawTables(data) {
   });
   $("lighting").tBodies[0].replaceChildren(...pairs(snap.lighting));
   $("timings").tBodies[0].replaceChildren(...pairs(snap.timings_ms, 1));
-  for (const e of snap.events) {
-    seenEvents.unshift(e);
-  }
-  seenEvents.splice(30);
-  $("events").replaceChildren(...seenEvents.map((e) => {
+}
+
+// The server's latest events, newest first: those raised between frames (deadline_missed, state
+// changes) too, so drawn at every poll.
+function drawEvents(data) {
+  $("events").replaceChildren(...data.events.slice().reverse().map((e) => {
     const li = document.createElement("li");
     li.className = `event ${e.type}`;
     const rest = Object.entries(e).filter(([k]) => k !== "type" && k !== "frame")
@@ -196,12 +197,26 @@ function drawHeader(data) {
   $("background").textContent = s.background_update;
 }
 
+// Whether the positions may be used, as the server judges it now (its health names stale
+// positions too, by its own clock, so the browser's does not matter).
+function drawHealth(data) {
+  const s = data.state;
+  const bar = $("health");
+  bar.className = s.health.ok ? "health ok" : "health unhealthy";
+  document.body.classList.toggle("unhealthy", !s.health.ok);  // the last positions, greyed out
+  bar.textContent = s.health.ok
+    ? `ok: frame ${s.frame}, ${fmt(s.age_ms, 0)} ms old, latency ${fmt(s.latency_ms, 0)} ms`
+    : `NOT OK, treat the workspace as occupied: ${s.health.problems.join("; ")}`;
+}
+
 let lastFrame = null;
 async function poll() {
   try {
     const response = await fetch("/api/state", {cache: "no-store"});
     const data = await response.json();
     drawHeader(data);
+    drawHealth(data);
+    drawEvents(data);
     if (data.snapshot.frame !== lastFrame || data.state.state !== "running") {
       lastFrame = data.snapshot.frame;
       drawCameras(data);
@@ -211,6 +226,9 @@ async function poll() {
   } catch (err) {
     $("state").textContent = "disconnected";
     $("state").className = "badge stopped";
+    $("health").className = "health unhealthy";
+    document.body.classList.add("unhealthy");
+    $("health").textContent = "NOT OK, treat the workspace as occupied: no answer from the tracker";
   }
   setTimeout(poll, POLL_MS);
 }
