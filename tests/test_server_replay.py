@@ -6,11 +6,11 @@ import cv2
 import numpy as np
 import pytest
 
-from mhtrack.client import Client, ClientError
+from mhtrack.client import ClientError
 from mhtrack.config import from_dict
 from mhtrack.replay import ReplayEngine
 from mhtrack.snapshot import SourceError
-from server_helpers import FakeEngine, fake_position, make_scene, record_fake, running
+from server_helpers import FakeEngine, client, fake_position, make_scene, record_fake, running
 
 pytestmark = pytest.mark.server
 
@@ -103,7 +103,7 @@ def test_a_replay_refuses_set_param_since_it_applies_none(scene):
     root, _ = scene
     engine = ReplayEngine(root / "run" / "rec")
     before = engine.get_params()
-    with running(engine) as st, Client(port=st.server.tcp_address[1]) as c:
+    with running(engine) as st, client(st) as c:
         for key, value in (("tracker.particle_budget", 500), ("detector.enabled", False),
                            ("lighting.enabled", False)):
             with pytest.raises(ClientError) as info:
