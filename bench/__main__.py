@@ -2,7 +2,8 @@
 
 ``python -m bench accuracy --suite DIR ...`` runs the accuracy suite instead (:mod:`bench.accuracy`),
 ``python -m bench detection --suite DIR ...`` detection alone over a suite (:mod:`bench.detection`),
-``python -m bench stress [--seconds S] ...`` the live service under issue 26's load (:mod:`bench.stress`)."""
+``python -m bench stress [--seconds S] ...`` the live service under issue 26's load (:mod:`bench.stress`),
+``python -m bench start --suite DIR ...`` the people found at the start of each scene (:mod:`bench.start`)."""
 
 import argparse
 import datetime
@@ -28,6 +29,9 @@ def main(argv=None) -> int:
     if argv[:1] == ["detection"]:
         from bench import detection
         return detection.main(argv[1:])
+    if argv[:1] == ["start"]:
+        from bench import start
+        return start.main(argv[1:])
     if argv[:1] == ["stress"]:
         from bench import stress
         return stress.main(argv[1:])
