@@ -69,12 +69,17 @@ def test_clear_errors(tmp_path, rng):
         FolderSource(tmp_path)
 
 
-def test_only_calibrated_cameras_with_frames(tmp_path, rng):
+def test_a_calibrated_camera_without_frames_stops_the_source_naming_it(tmp_path, rng):
+    """Leaving it out without a word would leave the rig a view short (its video named other than
+    its calibration, say); naming the cameras to use leaves it out on purpose."""
     _folder(tmp_path, rng)
     (tmp_path / "masks").mkdir()  # other folders (the simulator's masks) are not cameras
-    save_calibration(random_camera(rng), tmp_path / "calibration" / "cam9.yml")
     assert FolderSource(tmp_path).camera_names == ["cam0", "cam1"]
-    with pytest.raises(SourceError, match="no frames for camera 'cam9'"):
+    save_calibration(random_camera(rng), tmp_path / "calibration" / "cam9.yml")
+    with pytest.raises(SourceError, match=r"no frames for calibrated camera 'cam9' .*\(\[cameras\] names\)"):
+        FolderSource(tmp_path)
+    assert FolderSource(tmp_path, camera_names=["cam0", "cam1"]).camera_names == ["cam0", "cam1"]
+    with pytest.raises(SourceError, match="no frames for calibrated camera 'cam9'"):
         FolderSource(tmp_path, camera_names=["cam0", "cam9"])
 
 

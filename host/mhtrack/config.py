@@ -52,7 +52,7 @@ class DeviceConfig:
 @dataclass(frozen=True)
 class CamerasConfig:
     calibration: str = opt("", "folder of OpenCV FileStorage calibrations; empty = <input>/calibration")
-    names: tuple[str, ...] = opt((), "cameras to use by name; empty = every calibrated camera")
+    names: tuple[str, ...] = opt((), "cameras to use by name; empty = every calibrated camera (each must have frames)")
 
 
 # a floor coordinate (m) at most this far from the origin: 10 km takes in any building's frame, and

@@ -141,7 +141,7 @@ class FolderSource:
 
     Args:
         folder: the source folder.
-        camera_names: cameras to use (default: every calibrated camera that has frames).
+        camera_names: cameras to use (default: every calibrated camera; each must have frames).
         calibration: calibration folder (default ``folder/calibration``).
     """
 
@@ -164,14 +164,13 @@ class FolderSource:
         for cam in chosen:
             reader = self._reader(cam.name)
             if reader is None:
-                if camera_names:
-                    raise SourceError(f"{self.folder}: no frames for camera {cam.name!r} "
-                                      f"(expected {cam.name}/000000.png or {cam.name}.mkv)")
-                continue
+                # a calibrated camera left out without a word would leave the rig a view short
+                # and its floor seen by fewer cameras than the user planned
+                hint = "" if camera_names else "; to track without it, name the cameras to use ([cameras] names)"
+                raise SourceError(f"{self.folder}: no frames for calibrated camera {cam.name!r} "
+                                  f"(expected {cam.name}/000000.png or {cam.name}.mkv){hint}")
             self.cameras.append(cam)
             self._readers.append(reader)
-        if not self.cameras:
-            raise SourceError(f"{self.folder}: none of the calibrated cameras ({', '.join(by_name)}) has frames")
         self.frame_count = max(r.count for r in self._readers)
         self.fps = self._fps()
         self._failures = [0] * len(self.cameras)
