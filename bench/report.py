@@ -71,7 +71,8 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python -m bench.report", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("results", nargs="+", type=Path, metavar="RESULT.json", help="python -m bench --json files")
-    parser.add_argument("--doc", type=Path, default=DOC, help=f"page to update (default: {DOC.relative_to(DOC.parents[1])})")
+    parser.add_argument("--doc", type=Path, default=DOC,
+                        help=f"page to update (default: {DOC.relative_to(DOC.parents[1])})")
     args = parser.parse_args(argv)
     try:
         best = latest([load(p) for p in args.results])

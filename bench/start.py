@@ -64,7 +64,8 @@ def run_scene(scene, out: Path) -> dict:
 
 def describe(row: dict) -> str:
     """A scene's progress line."""
-    return f"found {row['found']} of {row['people']}, {row['false']} of no one  {_clock(row['render_s'] + row['start_s'])}"
+    return (f"found {row['found']} of {row['people']}, {row['false']} of no one  "
+            f"{_clock(row['render_s'] + row['start_s'])}")
 
 
 def aggregate(rows: list[dict]) -> dict:

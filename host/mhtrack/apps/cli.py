@@ -785,10 +785,11 @@ the camera images of the simulator folder the run was tracked from. Writes nothi
 
     p = _command(sub, "client", """\
 Send one command to a target server (mhtrack serve or replay) and print its JSON answer; with
-subscribe, then print --count pushed lines (updates, events, heartbeats), one per line. Arguments are KEY=VALUE, the values JSON or
-plain strings; 'mhtrack client commands' lists the commands, their numbers and arguments
-(docs/protocol.md). Options may come before or after the command. Exit status 1 when the server
-answers with an error or does not answer in time, 2 when it cannot be reached.""", _client, """\
+subscribe, then print --count pushed lines (updates, events, heartbeats), one per line.
+Arguments are KEY=VALUE, the values JSON or plain strings; 'mhtrack client commands' lists the
+commands, their numbers and arguments (docs/protocol.md). Options may come before or after the
+command. Exit status 1 when the server answers with an error or does not answer in time, 2 when it
+cannot be reached.""", _client, """\
   mhtrack client get_targets --port 7700
   mhtrack client --compact get_targets 'fields=["id", "position"]' ids=[2]
   mhtrack client subscribe events=false --count 50
