@@ -329,17 +329,20 @@ class Service:
         else:
             lag_ms = 0.0 if capture is None else max(0.0, 1e3 * (now - capture))
         valid_until = None if capture is None else capture + self.settings.lifespan_ms / 1e3
-        health = dataclasses.replace(snapshot.health, lag_ms=lag_ms, lag_limit_ms=self.settings.deadline_ms,
-                                     state=self._state, deadline_missed=self._deadline_missed,
-                                     expired=valid_until is not None and now > valid_until)
+        health = self._service_health(snapshot.health, valid_until, now, lag_ms=lag_ms,
+                                      lag_limit_ms=self.settings.deadline_ms)
         return dataclasses.replace(snapshot, publish_time=now, valid_until=valid_until, health=health)
 
     def health(self) -> Health:
         """The health now: the last frame set's, with the service's state, the deadline and whether
         its positions have expired."""
-        valid_until = self.latest.valid_until
-        return dataclasses.replace(self.latest.health, state=self._state, deadline_missed=self._deadline_missed,
-                                   expired=valid_until is not None and time.time() > valid_until)
+        return self._service_health(self.latest.health, self.latest.valid_until, time.time())
+
+    def _service_health(self, health: Health, valid_until: float | None, now: float, **more) -> Health:
+        """``health`` with the service's part at Unix time ``now``: its state, the deadline, and
+        whether positions valid until ``valid_until`` have expired; ``more`` fields replaced too."""
+        return dataclasses.replace(health, state=self._state, deadline_missed=self._deadline_missed,
+                                   expired=valid_until is not None and now > valid_until, **more)
 
     def freshness(self) -> dict:
         """The freshness fields of the latest snapshot (docs/protocol.md), with the health now and
